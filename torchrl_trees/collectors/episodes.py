@@ -1,0 +1,115 @@
+"""EPS: samples from the oracle's own episodes (the paper's §3.4.1)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.data import ReplayBuffer
+from torchrl.envs.utils import ExplorationType
+
+from torchrl_trees.collectors.base import SamplerBase
+from torchrl_trees.envs import get_spec, make_env
+
+__all__ = ["EpisodeSampler"]
+
+
+class EpisodeSampler(SamplerBase):
+    """EPS: the oracle acts deterministically for whole episodes until ``n_samples`` are logged.
+
+    Runs ``num_envs`` copies of the environment side by side under a TorchRL
+    :class:`~torchrl.collectors.Collector`; every visited observation is logged with the oracle's
+    action (which is, by construction, its label). Episodes that are still running when the budget is
+    reached are cut there, as in the paper.
+
+    Args:
+        oracle: deterministic actor, ``"observation"`` -> ``"action"``.
+        env_name: short environment name (see :data:`torchrl_trees.envs.ENVS`).
+        n_samples: number of samples to log (``n_s``; ITER's ``n_b``).
+        num_envs: environments stepped together.
+        seed: seed of the environments (initial states).
+        iteration: value of the ``"iteration"`` entry of the samples.
+        replay_buffer: optional buffer the samples are written to.
+
+    Yields:
+        TensorDicts of batch ``[n]`` with ``"observation"`` ``[n, D]``, ``"action"``, ``"iteration"``,
+        ``"episode"`` (an id per episode) and ``"step"`` (the time step within the episode); at most
+        ``n_samples`` frames in total, in time order.
+
+    Example:
+        >>> from torchrl_trees.oracles import load_oracle                      # doctest: +SKIP
+        >>> data = EpisodeSampler(load_oracle("pendulum"), "pendulum", n_samples=1000).collect()
+        >>> data["observation"].shape                                          # doctest: +SKIP
+        torch.Size([1000, 3])
+    """
+
+    def __init__(
+        self,
+        oracle: TensorDictModuleBase,
+        env_name: str,
+        *,
+        n_samples: int,
+        num_envs: int = 10,
+        seed: int = 0,
+        iteration: int = 0,
+        replay_buffer: ReplayBuffer | None = None,
+    ):
+        super().__init__(oracle, replay_buffer=replay_buffer)
+        self.spec = get_spec(env_name)
+        if n_samples < 1:
+            raise ValueError(f"n_samples must be >= 1, got {n_samples}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.n_samples = int(n_samples)
+        self.num_envs = int(min(num_envs, n_samples))
+        self.seed = int(seed)
+        self.iteration = int(iteration)
+        self.total_frames = self.n_samples
+
+    def iterator(self) -> Iterator[TensorDict]:
+        env = make_env(self.spec.name, batch_size=self.num_envs, seed=self.seed)
+        steps = min(self.spec.max_episode_steps, math.ceil(self.n_samples / self.num_envs))
+        frames_per_batch = steps * self.num_envs
+        collector = Collector(
+            env,
+            self.oracle,
+            frames_per_batch=frames_per_batch,
+            total_frames=math.ceil(self.n_samples / frames_per_batch) * frames_per_batch,
+            exploration_type=ExplorationType.DETERMINISTIC,
+            auto_register_policy_transforms=False,
+        )
+        remaining = self.n_samples
+        step_in_episode = torch.zeros(self.num_envs, dtype=torch.long)
+        try:
+            for batch in collector:  # [num_envs, steps]
+                batch = batch.transpose(0, 1)  # [steps, num_envs]: time order across envs
+                done = batch["next", "done"].squeeze(-1)
+                # the time step of every frame within its episode
+                step = torch.empty(done.shape, dtype=torch.long)
+                for t in range(batch.shape[0]):
+                    step[t] = step_in_episode
+                    step_in_episode = torch.where(done[t], 0, step_in_episode + 1)
+                flat = batch.reshape(-1)[:remaining]
+                samples = TensorDict(
+                    observation=flat["observation"],
+                    action=flat["action"],
+                    iteration=torch.full((flat.numel(),), self.iteration, dtype=torch.long),
+                    episode=flat["collector", "traj_ids"],
+                    step=step.reshape(-1)[:remaining],
+                    batch_size=flat.batch_size,
+                )
+                remaining -= samples.numel()
+                self.oracle_queries += batch.numel()  # the oracle acted on every collected frame
+                yield self._emit(samples)
+                if remaining <= 0:
+                    break
+        finally:
+            collector.shutdown()
+
+    def collect(self) -> TensorDict:
+        """Run to completion and return all samples as one TensorDict of batch ``[n_samples]``."""
+        return torch.cat(list(self), 0)
