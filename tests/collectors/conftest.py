@@ -9,7 +9,7 @@ class PendulumController(nn.Module):
     """A hand-written energy/PD controller standing in for a trained oracle (any deterministic actor)."""
 
     def forward(self, obs):
-        cos, sin, omega = obs.unbind(-1)
+        _cos, sin, omega = obs.unbind(-1)
         return (-(2.0 * sin + 0.5 * omega)).clamp(-2, 2).unsqueeze(-1)
 
 
