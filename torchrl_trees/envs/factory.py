@@ -7,16 +7,35 @@ from collections.abc import Sequence
 
 import torch
 
+from torchrl_trees.envs.batched import BatchedEnv
+from torchrl_trees.envs.classic_control import (
+    AcrobotTorchEnv,
+    CartPoleTorchEnv,
+    MountainCarContinuousTorchEnv,
+    MountainCarTorchEnv,
+    PendulumTorchEnv,
+)
 from torchrl_trees.envs.registry import get_spec
+from torchrl_trees.envs.swingup import CartPoleSwingUpTorchEnv
 
-__all__ = ["BACKENDS", "make_env"]
+__all__ = ["BACKENDS", "TORCH_ENVS", "make_env"]
 
 logger = logging.getLogger(__name__)
 
 BACKENDS = ("auto", "gym", "torch")
 
-# name -> callable(batch_size, device, seed) -> EnvBase, filled by the pure-torch envs module.
-TORCH_ENVS: dict[str, object] = {}
+# registry name -> pure-torch batched env class (constructor: batch_size=, device=, seed=).
+TORCH_ENVS: dict[str, type[BatchedEnv]] = {
+    cls.name: cls
+    for cls in (
+        AcrobotTorchEnv,
+        CartPoleTorchEnv,
+        CartPoleSwingUpTorchEnv,
+        MountainCarContinuousTorchEnv,
+        MountainCarTorchEnv,
+        PendulumTorchEnv,
+    )
+}
 
 
 def _as_batch_size(batch_size: int | Sequence[int] | torch.Size) -> torch.Size:

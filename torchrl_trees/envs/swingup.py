@@ -22,9 +22,12 @@ from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
+import torch
 from gymnasium import spaces
 
-__all__ = ["CartPoleSwingUpEnv", "SwingUpParams"]
+from torchrl_trees.envs.batched import BatchedEnv
+
+__all__ = ["CartPoleSwingUpEnv", "CartPoleSwingUpTorchEnv", "SwingUpParams"]
 
 
 class SwingUpParams:
@@ -112,3 +115,58 @@ class CartPoleSwingUpEnv(gym.Env):
         reward = (1.0 + math.cos(theta)) / 2.0
         terminated = bool(abs(x) > p.x_threshold)
         return self._obs(), reward, terminated, False, {}
+
+
+class CartPoleSwingUpTorchEnv(BatchedEnv):
+    """Batched pure-torch ``CartPoleSwingUp-v1``: same equations, float64 state, as the gym env above.
+
+    Reset ``N((0, 0, pi, 0), 0.2²)`` per coordinate; terminated when ``|x| > 2.4``; truncated after
+    1000 steps.
+
+    >>> env = CartPoleSwingUpTorchEnv(batch_size=(2,), seed=0)
+    >>> env.reset()["observation"].shape
+    torch.Size([2, 5])
+    """
+
+    name = "cartpole_swingup"
+    state_dim = 4
+    params = SwingUpParams()
+
+    def _sample_state(self, shape):
+        p = self.params
+        noise = torch.randn((*shape, 4), generator=self.rng, dtype=torch.float64, device=self.device)
+        mean = torch.tensor(p.init_mean, dtype=torch.float64, device=self.device)
+        return mean + p.init_std * noise
+
+    def _observe(self, state):
+        x, x_dot, theta, theta_dot = state.unbind(-1)
+        obs = (x, x_dot, torch.cos(theta), torch.sin(theta), theta_dot)
+        return torch.stack(obs, -1).to(torch.float32)
+
+    def _dynamics(self, state, action, fresh):
+        action = self._discrete_action(action)
+        p = self.params
+        x, x_dot, theta, theta_dot = state.unbind(-1)
+        forces = torch.tensor(p.forces, dtype=torch.float64, device=state.device)
+        force = forces[action]
+        sin, cos = torch.sin(theta), torch.cos(theta)
+        m_p, l_, b = p.mass_pole, p.pole_length, p.friction
+        total = p.mass_cart + p.mass_pole
+        x_acc = (
+            -2 * m_p * l_ * theta_dot**2 * sin
+            + 3 * m_p * p.gravity * sin * cos
+            + 4 * force
+            - 4 * b * x_dot
+        ) / (4 * total - 3 * m_p * cos**2)
+        theta_acc = (
+            -3 * m_p * l_ * theta_dot**2 * sin * cos
+            + 6 * total * p.gravity * sin
+            + 6 * (force - b * x_dot) * cos
+        ) / (4 * l_ * total - 3 * m_p * l_ * cos**2)
+        x = x + p.dt * x_dot
+        theta = theta + p.dt * theta_dot
+        x_dot = x_dot + p.dt * x_acc
+        theta_dot = theta_dot + p.dt * theta_acc
+        reward = (1.0 + torch.cos(theta)) / 2.0
+        terminated = torch.abs(x) > p.x_threshold
+        return torch.stack((x, x_dot, theta, theta_dot), -1), reward, terminated

@@ -1,0 +1,257 @@
+"""``BatchedEnv``: the base of the pure-torch, batched TorchRL environments.
+
+Each subclass reproduces one gymnasium environment (time limit included) for a whole batch of
+environments at once. The physical state lives inside the env as a ``float64`` tensor
+``state [*B, S]`` (gymnasium computes in ``float64`` too); where gymnasium rounds to ``float32``
+(a ``float32`` reset state, a ``float32`` action entering the dynamics) the subclass rounds at the
+same place with :func:`f32`, so that trajectories agree with gymnasium's to the last ``float32`` bit
+up to the rare last-bit differences between torch's and numpy's ``sin``/``cos``.
+
+Spec-first, as pytorch/rl's ``torchrl/envs/custom/pendulum.py``: ``_make_spec``, ``_reset``,
+``_step`` and ``_set_seed`` (a ``torch.Generator`` that drives every initial state). Unlike that
+example the env is *stateful* (the state is not carried in the tensordict), which keeps a rollout's
+tensordicts small and its steps cheap.
+
+Keys: ``"observation"`` ``float32 [*B, D]``; ``"action"`` (``int64 [*B]`` index for discrete
+actions, ``float32 [*B, A]`` for continuous ones); ``"reward"`` ``float32 [*B, 1]``; ``"done"``,
+``"terminated"``, ``"truncated"`` ``bool [*B, 1]`` (truncated at the registry's
+``max_episode_steps``, as gymnasium's ``TimeLimit``).
+
+Partial steps and resets: a ``"_step"`` mask ``bool [*B]`` in the step input (TorchRL's rollout with
+``break_when_all_done=True`` writes it) steps only the masked envs; the others keep their state and
+step count and report reward 0 and their previous done flags. A ``"_reset"`` mask resets only the
+masked envs. ``env.reset(TensorDict(state=s, batch_size=env.batch_size), set_state=True)`` starts
+from the given states ``s [*B, S]`` instead of random ones (used for common random numbers and for
+the equivalence tests against gymnasium).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_trees.envs.registry import EnvSpec, get_spec
+
+__all__ = ["BatchedEnv", "f32"]
+
+
+def f32(x: torch.Tensor) -> torch.Tensor:
+    """Round a ``float64`` tensor to the nearest ``float32`` value, keeping ``float64`` storage.
+
+    One float32 operation equals the float64 operation followed by :func:`f32` (float64 has more
+    than twice float32's precision), which is how the subclasses emulate numpy's float32 arithmetic.
+
+    >>> f32(torch.tensor([0.1], dtype=torch.float64)).item()
+    0.10000000149011612
+    """
+    return x.to(torch.float32).to(torch.float64)
+
+
+class BatchedEnv(EnvBase):
+    """Base class: a batch of ``B`` copies of one environment of :data:`torchrl_trees.envs.ENVS`.
+
+    Subclasses set ``name`` (registry key) and ``state_dim`` and implement
+    ``_sample_state(shape) -> float64 [*shape, S]``, ``_observe(state) -> float32 [*, D]`` and
+    ``_dynamics(state, action, fresh) -> (next_state, reward float64 [*B], terminated bool [*B])``
+    where ``fresh [*B]`` is ``True`` on the first step after a reset (some gymnasium envs keep a
+    ``float64`` reset state but ``float32`` states afterwards).
+
+    Args:
+        batch_size: ``()`` or ``(B,)``.
+        device: device of all tensors.
+        seed: seed of the env's ``torch.Generator``; ``None`` draws one from torch's global RNG.
+
+    Example:
+        >>> from torchrl_trees.envs import make_env
+        >>> env = make_env("cartpole", batch_size=4, backend="torch", seed=0)
+        >>> td = env.rollout(3, break_when_any_done=False)
+        >>> td["next", "observation"].shape, td["action"].dtype
+        (torch.Size([4, 3, 4]), torch.int64)
+        >>> env.state.shape  # float64 physical state [B, S]
+        torch.Size([4, 4])
+    """
+
+    name: ClassVar[str]
+    state_dim: ClassVar[int]
+    batch_locked = True
+    _supports_set_state = True
+
+    def __init__(self, *, batch_size=(), device="cpu", seed: int | None = None):
+        batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
+        if len(batch_size) > 1:
+            raise ValueError(f"batch_size must be () or (B,), got {tuple(batch_size)}")
+        super().__init__(device=device, batch_size=batch_size)
+        self.env_spec: EnvSpec = get_spec(self.name)
+        self.max_episode_steps = self.env_spec.max_episode_steps
+        self._make_spec()
+        shape = self.batch_size
+        self._state = torch.zeros(*shape, self.state_dim, dtype=torch.float64, device=self.device)
+        self._elapsed = torch.zeros(shape, dtype=torch.int64, device=self.device)
+        self._fresh = torch.ones(shape, dtype=torch.bool, device=self.device)
+        self._terminated = torch.zeros(shape, dtype=torch.bool, device=self.device)
+        self._truncated = torch.zeros(shape, dtype=torch.bool, device=self.device)
+        self.rng: torch.Generator | None = None
+        if seed is None:
+            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        self.set_seed(seed)
+
+    # ---------------------------------------------------------------- specs
+    def _make_spec(self) -> None:
+        spec, shape = self.env_spec, self.batch_size
+        d = spec.observation_dim
+        self.observation_spec = Composite(
+            observation=Bounded(
+                low=torch.tensor(spec.observation_low, dtype=torch.float32).expand(*shape, d),
+                high=torch.tensor(spec.observation_high, dtype=torch.float32).expand(*shape, d),
+                shape=(*shape, d),
+                dtype=torch.float32,
+                device=self.device,
+            ),
+            shape=shape,
+            device=self.device,
+        )
+        if spec.discrete:
+            self.action_spec = Categorical(
+                spec.n_actions, shape=shape, dtype=torch.int64, device=self.device
+            )
+        else:
+            a = spec.action_dim
+            self.action_spec = Bounded(
+                low=torch.tensor(spec.action_low, dtype=torch.float32).expand(*shape, a),
+                high=torch.tensor(spec.action_high, dtype=torch.float32).expand(*shape, a),
+                shape=(*shape, a),
+                dtype=torch.float32,
+                device=self.device,
+            )
+        self.reward_spec = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=self.device)
+        flag = {
+            k: Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=self.device)
+            for k in ("done", "terminated", "truncated")
+        }
+        self.done_spec = Composite(**flag, shape=shape, device=self.device)
+
+    def _set_seed(self, seed: int | None) -> None:
+        rng = torch.Generator(device=self.device)
+        rng.manual_seed(int(seed) if seed is not None else torch.seed())
+        self.rng = rng
+
+    # ---------------------------------------------------------------- state
+    @property
+    def state(self) -> torch.Tensor:
+        """A copy of the physical state, ``float64 [*B, S]``."""
+        return self._state.clone()
+
+    def sample_initial_state(self, shape=()) -> torch.Tensor:
+        """Draw initial states ``float64 [*shape, S]`` from the env's generator (gymnasium's law).
+
+        Does not change the env; pass the result to ``reset(..., set_state=True)``.
+        """
+        shape = torch.Size([shape] if isinstance(shape, int) else shape)
+        return self._sample_state(shape)
+
+    def _uniform(self, shape, low: float, high: float) -> torch.Tensor:
+        u = torch.rand(shape, generator=self.rng, dtype=torch.float64, device=self.device)
+        return low + (high - low) * u
+
+    def _mask(self, td: TensorDictBase | None, key: str) -> torch.Tensor | None:
+        if td is None:
+            return None
+        mask = td.get(key, None)
+        if mask is None:
+            return None
+        return mask.reshape(self.batch_size).to(self.device)
+
+    def _done_td(self, observation, reward=None) -> TensorDict:
+        shape = self.batch_size
+        terminated = self._terminated.unsqueeze(-1)
+        truncated = self._truncated.unsqueeze(-1)
+        out = {
+            "observation": observation,
+            "done": terminated | truncated,
+            "terminated": terminated,
+            "truncated": truncated,
+        }
+        if reward is not None:
+            out["reward"] = reward
+        return TensorDict(out, batch_size=shape, device=self.device)
+
+    # ---------------------------------------------------------------- reset / step
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        shape = self.batch_size
+        if kwargs.get("set_state") and tensordict is not None and "state" in tensordict.keys():
+            new = tensordict.get("state").to(device=self.device, dtype=torch.float64)
+            if new.shape != (*shape, self.state_dim):
+                raise ValueError(
+                    f"state must have shape {(*shape, self.state_dim)} (batch, state_dim), "
+                    f"got {tuple(new.shape)}"
+                )
+        else:
+            new = self._sample_state(shape)
+        mask = self._mask(tensordict, "_reset")
+        if mask is None or bool(mask.all()):
+            self._state = new.clone()
+            self._elapsed.zero_()
+            self._fresh.fill_(True)
+            self._terminated.zero_()
+            self._truncated.zero_()
+        else:
+            self._state = torch.where(mask.unsqueeze(-1), new, self._state)
+            self._elapsed = torch.where(mask, 0, self._elapsed)
+            self._fresh = self._fresh | mask
+            self._terminated = self._terminated & ~mask
+            self._truncated = self._truncated & ~mask
+        return self._done_td(self._observe(self._state))
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action")
+        state, reward, terminated = self._dynamics(self._state, action, self._fresh)
+        elapsed = self._elapsed + 1
+        truncated = elapsed >= self.max_episode_steps
+        mask = self._mask(tensordict, "_step")
+        if mask is not None:
+            state = torch.where(mask.unsqueeze(-1), state, self._state)
+            reward = torch.where(mask, reward, 0.0)
+            elapsed = torch.where(mask, elapsed, self._elapsed)
+            terminated = torch.where(mask, terminated, self._terminated)
+            truncated = torch.where(mask, truncated, self._truncated)
+            self._fresh = self._fresh & ~mask
+        else:
+            self._fresh = torch.zeros_like(self._fresh)
+        self._state, self._elapsed = state, elapsed
+        self._terminated, self._truncated = terminated, truncated
+        reward = reward.to(torch.float32).unsqueeze(-1)
+        return self._done_td(self._observe(state), reward)
+
+    # ---------------------------------------------------------------- subclass API
+    def _discrete_action(self, action: torch.Tensor) -> torch.Tensor:
+        """Check a categorical action: ``int64 [*B]`` indices (fails early on one-hot or floats)."""
+        if action.shape != self.batch_size or action.is_floating_point():
+            raise ValueError(
+                f"{self.env_spec.gym_id} expects integer action indices of shape "
+                f"{tuple(self.batch_size)} (categorical encoding), got {action.dtype} "
+                f"{tuple(action.shape)}; pass the index, not a one-hot vector"
+            )
+        return action
+
+    def _continuous_action(self, action: torch.Tensor) -> torch.Tensor:
+        """Check a continuous action ``[*B, A]`` and return it as float32."""
+        shape = (*self.batch_size, self.env_spec.action_dim)
+        if action.shape != shape:
+            raise ValueError(
+                f"{self.env_spec.gym_id} expects float actions of shape {shape}, "
+                f"got {tuple(action.shape)}"
+            )
+        return action.to(torch.float32)
+
+    def _sample_state(self, shape: torch.Size) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _observe(self, state: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _dynamics(self, state: torch.Tensor, action: torch.Tensor, fresh: torch.Tensor):
+        raise NotImplementedError

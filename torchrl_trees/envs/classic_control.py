@@ -1,0 +1,327 @@
+"""Pure-torch, batched versions of gymnasium's classic-control tasks (gymnasium 1.4 source).
+
+Every class mirrors the ``step``/``reset`` of its gymnasium counterpart line by line, in the same
+floating-point precision and the same order of operations, and adds gymnasium's ``TimeLimit``
+(``truncated`` at the registry's step limit). Precision choices, from gymnasium's source:
+
+- ``CartPole-v1``, ``MountainCar-v0``: ``float64`` state and arithmetic throughout.
+- ``Pendulum-v1``: ``float64`` state; the ``float32`` torque enters as numpy computes it
+  (``3.0 * u`` and ``0.001 * u**2`` rounded to ``float32``).
+- ``MountainCarContinuous-v0``: the reset state is ``float64``, every later state ``float32``; the
+  velocity update mixes ``float32`` and ``float64`` exactly as numpy's promotion rules do.
+- ``Acrobot-v1``: the reset state is rounded to ``float32``, then RK4 ("book" dynamics) in ``float64``.
+
+Example:
+    >>> import torch
+    >>> from torchrl_trees.envs import make_env
+    >>> env = make_env("pendulum", batch_size=8, backend="torch", seed=0)
+    >>> td = env.rollout(200, break_when_any_done=False)
+    >>> td["next", "truncated"][:, -1].all().item()  # the 200-step time limit
+    True
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from torchrl_trees.envs.batched import BatchedEnv, f32
+
+__all__ = [
+    "AcrobotTorchEnv",
+    "CartPoleTorchEnv",
+    "MountainCarContinuousTorchEnv",
+    "MountainCarTorchEnv",
+    "PendulumTorchEnv",
+]
+
+
+class CartPoleTorchEnv(BatchedEnv):
+    """``CartPole-v1``: state ``(x, x_dot, theta, theta_dot)``, obs = state, 2 actions, reward 1.
+
+    Reset uniform in ``[-0.05, 0.05]^4``; Euler integration with ``tau = 0.02``; terminated when
+    ``|x| > 2.4`` or ``|theta| > 12°``; truncated after 500 steps.
+
+    >>> env = CartPoleTorchEnv(batch_size=(3,), seed=0)
+    >>> env.reset()["observation"].shape
+    torch.Size([3, 4])
+    """
+
+    name = "cartpole"
+    state_dim = 4
+    gravity = 9.8
+    masscart = 1.0
+    masspole = 0.1
+    total_mass = masspole + masscart
+    length = 0.5
+    polemass_length = masspole * length
+    force_mag = 10.0
+    tau = 0.02
+    theta_threshold_radians = 12 * 2 * math.pi / 360
+    x_threshold = 2.4
+
+    def _sample_state(self, shape):
+        return self._uniform((*shape, 4), -0.05, 0.05)
+
+    def _observe(self, state):
+        return state.to(torch.float32)
+
+    def _dynamics(self, state, action, fresh):
+        action = self._discrete_action(action)
+        x, x_dot, theta, theta_dot = state.unbind(-1)
+        force = torch.where(action == 1, self.force_mag, -self.force_mag).to(state.dtype)
+        costheta, sintheta = torch.cos(theta), torch.sin(theta)
+        temp = (force + self.polemass_length * torch.square(theta_dot) * sintheta) / self.total_mass
+        thetaacc = (self.gravity * sintheta - costheta * temp) / (
+            self.length * (4.0 / 3.0 - self.masspole * torch.square(costheta) / self.total_mass)
+        )
+        xacc = temp - self.polemass_length * thetaacc * costheta / self.total_mass
+        x = x + self.tau * x_dot
+        x_dot = x_dot + self.tau * xacc
+        theta = theta + self.tau * theta_dot
+        theta_dot = theta_dot + self.tau * thetaacc
+        terminated = (
+            (x < -self.x_threshold)
+            | (x > self.x_threshold)
+            | (theta < -self.theta_threshold_radians)
+            | (theta > self.theta_threshold_radians)
+        )
+        return torch.stack((x, x_dot, theta, theta_dot), -1), torch.ones_like(x), terminated
+
+
+def _angle_normalize(x: torch.Tensor) -> torch.Tensor:
+    return torch.remainder(x + math.pi, 2 * math.pi) - math.pi
+
+
+class PendulumTorchEnv(BatchedEnv):
+    """``Pendulum-v1``: state ``(theta, theta_dot)``, obs ``(cos, sin, theta_dot)``, torque in ``[-2, 2]``.
+
+    Reset uniform in ``[-pi, pi] x [-1, 1]``; reward ``-(angle² + 0.1 theta_dot² + 0.001 u²)``;
+    never terminates; truncated after 200 steps.
+
+    >>> env = PendulumTorchEnv(batch_size=(2,), seed=0)
+    >>> env.rollout(5)["next", "reward"].shape
+    torch.Size([2, 5, 1])
+    """
+
+    name = "pendulum"
+    state_dim = 2
+    max_speed = 8
+    max_torque = 2.0
+    dt = 0.05
+    g = 10.0
+    m = 1.0
+    l = 1.0  # noqa: E741 (gymnasium's name)
+
+    def _sample_state(self, shape):
+        th = self._uniform(shape, -math.pi, math.pi)
+        thdot = self._uniform(shape, -1.0, 1.0)
+        return torch.stack((th, thdot), -1)
+
+    def _observe(self, state):
+        th, thdot = state.unbind(-1)
+        return torch.stack((torch.cos(th), torch.sin(th), thdot), -1).to(torch.float32)
+
+    def _dynamics(self, state, action, fresh):
+        th, thdot = state.unbind(-1)
+        g, m, l, dt = self.g, self.m, self.l, self.dt  # noqa: E741
+        u32 = self._continuous_action(action)[..., 0].clamp(-self.max_torque, self.max_torque)
+        u = u32.to(torch.float64)
+        # numpy: 0.001 * (u**2) and 3.0 * u are float32 products (u is np.float32)
+        u_cost = f32(f32(torch.tensor(0.001, dtype=torch.float64)) * f32(u * u))
+        costs = _angle_normalize(th) ** 2 + 0.1 * thdot**2 + u_cost
+        newthdot = thdot + (3 * g / (2 * l) * torch.sin(th) + f32(3.0 / (m * l**2) * u)) * dt
+        newthdot = newthdot.clamp(-self.max_speed, self.max_speed)
+        newth = th + newthdot * dt
+        terminated = torch.zeros_like(fresh)
+        return torch.stack((newth, newthdot), -1), -costs, terminated
+
+
+class MountainCarTorchEnv(BatchedEnv):
+    """``MountainCar-v0``: state = obs ``(position, velocity)``, 3 actions, reward -1 per step.
+
+    Reset position uniform in ``[-0.6, -0.4]``, velocity 0; terminated at ``position >= 0.5``;
+    truncated after 200 steps.
+
+    >>> MountainCarTorchEnv(seed=0).reset()["observation"].shape
+    torch.Size([2])
+    """
+
+    name = "mountaincar"
+    state_dim = 2
+    min_position = -1.2
+    max_position = 0.6
+    max_speed = 0.07
+    goal_position = 0.5
+    goal_velocity = 0
+    force = 0.001
+    gravity = 0.0025
+
+    def _sample_state(self, shape):
+        pos = self._uniform(shape, -0.6, -0.4)
+        return torch.stack((pos, torch.zeros_like(pos)), -1)
+
+    def _observe(self, state):
+        return state.to(torch.float32)
+
+    def _dynamics(self, state, action, fresh):
+        action = self._discrete_action(action)
+        position, velocity = state.unbind(-1)
+        velocity = velocity + (
+            (action - 1).to(torch.float64) * self.force + torch.cos(3 * position) * (-self.gravity)
+        )
+        velocity = velocity.clamp(-self.max_speed, self.max_speed)
+        position = (position + velocity).clamp(self.min_position, self.max_position)
+        velocity = torch.where((position == self.min_position) & (velocity < 0), 0.0, velocity)
+        terminated = (position >= self.goal_position) & (velocity >= self.goal_velocity)
+        return torch.stack((position, velocity), -1), torch.full_like(position, -1.0), terminated
+
+
+class MountainCarContinuousTorchEnv(BatchedEnv):
+    """``MountainCarContinuous-v0``: obs ``(position, velocity)``, force in ``[-1, 1]``.
+
+    Reward ``100`` on reaching ``position >= 0.45`` minus ``0.1 a²`` per step; truncated after 999
+    steps. Gymnasium stores the state as ``float32`` after the first step and mixes ``float32`` and
+    ``float64`` arithmetic (a clipped action is a Python float, an unclipped one an ``np.float32``);
+    this class reproduces both cases.
+
+    >>> env = MountainCarContinuousTorchEnv(batch_size=(2,), seed=0)
+    >>> env.rollout(3)["action"].shape
+    torch.Size([2, 3, 1])
+    """
+
+    name = "mountaincar_continuous"
+    state_dim = 2
+    min_action = -1.0
+    max_action = 1.0
+    min_position = -1.2
+    max_position = 0.6
+    max_speed = 0.07
+    goal_position = 0.45
+    goal_velocity = 0
+    power = 0.0015
+
+    def _sample_state(self, shape):
+        pos = self._uniform(shape, -0.6, -0.4)
+        return torch.stack((pos, torch.zeros_like(pos)), -1)
+
+    def _observe(self, state):
+        return state.to(torch.float32)
+
+    def _dynamics(self, state, action, fresh):
+        d = torch.float64
+        position, velocity = state.unbind(-1)
+        a = self._continuous_action(action)[..., 0].to(d)
+        # force = min(max(action[0], -1.0), 1.0): a Python float when clipped, else np.float32
+        clipped = (a < self.min_action) | (a > self.max_action)
+        force = a.clamp(self.min_action, self.max_action)
+        power32 = f32(torch.tensor(self.power, dtype=d))
+        # 3 * position: float64 on the (float64) reset state, float32 afterwards
+        cos_term = 0.0025 * torch.cos(torch.where(fresh, 3 * position, f32(3 * position)))
+        inc = torch.where(
+            clipped, force * self.power - cos_term, f32(f32(force * power32) - f32(cos_term))
+        )
+        # velocity += inc: float64 on the reset state, float32 (inc rounded first) afterwards
+        velocity = torch.where(fresh, velocity + inc, f32(velocity + f32(inc)))
+        vmax = torch.where(fresh, self.max_speed, f32(torch.tensor(self.max_speed, dtype=d)))
+        velocity = torch.minimum(torch.maximum(velocity, -vmax), vmax)
+        position = torch.where(fresh, position + velocity, f32(position + velocity))
+        pmin = torch.where(fresh, self.min_position, f32(torch.tensor(self.min_position, dtype=d)))
+        pmax = torch.where(fresh, self.max_position, f32(torch.tensor(self.max_position, dtype=d)))
+        position = torch.minimum(torch.maximum(position, pmin), pmax)
+        velocity = torch.where((position == pmin) & (velocity < 0), 0.0, velocity)
+        goal = torch.where(fresh, self.goal_position, f32(torch.tensor(self.goal_position, dtype=d)))
+        terminated = (position >= goal) & (velocity >= self.goal_velocity)
+        reward = torch.where(terminated, 100.0, 0.0) - a * a * 0.1
+        return torch.stack((f32(position), f32(velocity)), -1), reward, terminated
+
+
+class AcrobotTorchEnv(BatchedEnv):
+    """``Acrobot-v1``: two links, torque ``-1, 0, +1`` on the joint, RK4 over ``dt = 0.2``.
+
+    State ``(theta1, theta2, dtheta1, dtheta2)``, obs ``(cos θ1, sin θ1, cos θ2, sin θ2, dθ1, dθ2)``;
+    reset uniform in ``[-0.1, 0.1]^4`` (rounded to float32, as gymnasium); "book" dynamics; reward -1
+    per step, 0 on the terminating step (tip above the bar); truncated after 500 steps.
+
+    >>> AcrobotTorchEnv(batch_size=(2,), seed=0).reset()["observation"].shape
+    torch.Size([2, 6])
+    """
+
+    name = "acrobot"
+    state_dim = 4
+    dt = 0.2
+    LINK_LENGTH_1 = 1.0
+    LINK_LENGTH_2 = 1.0
+    LINK_MASS_1 = 1.0
+    LINK_MASS_2 = 1.0
+    LINK_COM_POS_1 = 0.5
+    LINK_COM_POS_2 = 0.5
+    LINK_MOI = 1.0
+    MAX_VEL_1 = 4 * math.pi
+    MAX_VEL_2 = 9 * math.pi
+    AVAIL_TORQUE = (-1.0, 0.0, +1)
+
+    def _sample_state(self, shape):
+        return f32(self._uniform((*shape, 4), -0.1, 0.1))
+
+    def _observe(self, s):
+        th1, th2, d1, d2 = s.unbind(-1)
+        obs = (torch.cos(th1), torch.sin(th1), torch.cos(th2), torch.sin(th2), d1, d2)
+        return torch.stack(obs, -1).to(torch.float32)
+
+    def _dsdt(self, s, a):
+        m1, m2 = self.LINK_MASS_1, self.LINK_MASS_2
+        l1 = self.LINK_LENGTH_1
+        lc1, lc2 = self.LINK_COM_POS_1, self.LINK_COM_POS_2
+        I1 = I2 = self.LINK_MOI
+        g = 9.8
+        pi = math.pi
+        cos, sin = torch.cos, torch.sin
+        theta1, theta2, dtheta1, dtheta2 = s
+        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * cos(theta2)) + I1 + I2
+        d2 = m2 * (lc2**2 + l1 * lc2 * cos(theta2)) + I2
+        phi2 = m2 * lc2 * g * cos(theta1 + theta2 - pi / 2.0)
+        phi1 = (
+            -m2 * l1 * lc2 * dtheta2**2 * sin(theta2)
+            - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * sin(theta2)
+            + (m1 * lc1 + m2 * l1) * g * cos(theta1 - pi / 2)
+            + phi2
+        )
+        ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * dtheta1**2 * sin(theta2) - phi2) / (
+            m2 * lc2**2 + I2 - d2**2 / d1
+        )
+        ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
+        return (dtheta1, dtheta2, ddtheta1, ddtheta2)
+
+    def _dynamics(self, state, action, fresh):
+        action = self._discrete_action(action)
+        torque = torch.tensor(self.AVAIL_TORQUE, dtype=torch.float64, device=state.device)[action]
+        y0 = state.unbind(-1)
+        dt = self.dt - 0
+        dt2 = dt / 2.0
+
+        def shift(y, k, h):
+            return tuple(yi + h * ki for yi, ki in zip(y, k, strict=True))
+
+        k1 = self._dsdt(y0, torque)
+        k2 = self._dsdt(shift(y0, k1, dt2), torque)
+        k3 = self._dsdt(shift(y0, k2, dt2), torque)
+        k4 = self._dsdt(shift(y0, k3, dt), torque)
+        ns = [
+            y + dt / 6.0 * (a + 2 * b + 2 * c + d)
+            for y, a, b, c, d in zip(y0, k1, k2, k3, k4, strict=True)
+        ]
+        for i in (0, 1):  # wrap(x, -pi, pi): subtract / add 2 pi until inside
+            x, diff = ns[i], math.pi - (-math.pi)
+            while bool((x > math.pi).any()):
+                x = torch.where(x > math.pi, x - diff, x)
+            while bool((x < -math.pi).any()):
+                x = torch.where(x < -math.pi, x + diff, x)
+            ns[i] = x
+        ns[2] = ns[2].clamp(-self.MAX_VEL_1, self.MAX_VEL_1)
+        ns[3] = ns[3].clamp(-self.MAX_VEL_2, self.MAX_VEL_2)
+        s = torch.stack(ns, -1)
+        terminated = -torch.cos(ns[0]) - torch.cos(ns[1] + ns[0]) > 1.0
+        reward = torch.where(terminated, 0.0, -1.0).to(torch.float64)
+        return s, reward, terminated
