@@ -1,5 +1,41 @@
-"""Oracles: deterministic TorchRL actors that label observations for the trees."""
+"""Oracles: deterministic TorchRL actors that label observations for the trees.
+
+``load_oracle("pendulum")`` returns the shipped actor of an environment (``torchrl_trees/oracles/zoo/``);
+``train_oracle`` trains new ones (PPO, DQN, TD3, SAC with TorchRL), ``episode_returns`` measures them.
+"""
 
 from torchrl_trees.oracles.actor import ClipAction, GreedyAction, oracle_actor
+from torchrl_trees.oracles.checkpoint import (
+    ZOO_DIR,
+    load_checkpoint,
+    load_oracle,
+    save_checkpoint,
+    zoo_path,
+)
+from torchrl_trees.oracles.episodes import episode_returns
+from torchrl_trees.oracles.networks import OracleNet
+from torchrl_trees.oracles.train import (
+    ALGORITHMS,
+    MIN_RETURNS,
+    benchmark_checkpoint,
+    ship_checkpoint,
+    train_oracle,
+)
 
-__all__ = ["ClipAction", "GreedyAction", "oracle_actor"]
+__all__ = [
+    "ALGORITHMS",
+    "MIN_RETURNS",
+    "ZOO_DIR",
+    "ClipAction",
+    "GreedyAction",
+    "OracleNet",
+    "benchmark_checkpoint",
+    "episode_returns",
+    "load_checkpoint",
+    "load_oracle",
+    "oracle_actor",
+    "save_checkpoint",
+    "ship_checkpoint",
+    "train_oracle",
+    "zoo_path",
+]

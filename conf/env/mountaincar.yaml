@@ -1,0 +1,11 @@
+# MountainCar-v0. Minimum for a shipped oracle: -106 (100 unseen episodes).
+defaults:
+  - override /oracle@_global_.oracle: ppo
+name: mountaincar
+train:                   # budget and evaluation, for whichever algorithm
+  total_frames: 500000   # env frames
+  eval_interval: 10240   # frames between evaluations of the greedy actor
+  eval_episodes: 50      # episodes per evaluation (seeds unseen by training)
+  stop_return: -100.0    # stop early once an evaluation mean reaches this (null = never)
+  shaping: mountaincar_energy  # potential-based shaping by the car's mechanical energy (training only)
+  shaping_scale: 100.0   # the shaping potential rises by ~100 from the valley to the flag

@@ -1,0 +1,11 @@
+# MountainCarContinuous-v0. Minimum for a shipped oracle: 92 (100 unseen episodes).
+defaults:
+  - override /oracle@_global_.oracle: sac
+name: mountaincar_continuous
+train:                   # budget and evaluation, for whichever algorithm
+  total_frames: 50000    # env frames
+  eval_interval: 2500    # frames between evaluations of the deterministic actor
+  eval_episodes: 20      # episodes per evaluation (seeds unseen by training)
+  stop_return: 94.0      # stop early once an evaluation mean reaches this (null = never)
+  shaping: mountaincar_energy  # potential-based shaping by the car's mechanical energy (training only)
+  shaping_scale: 30.0    # the shaping potential rises by ~30 from the valley to the flag

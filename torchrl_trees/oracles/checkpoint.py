@@ -1,0 +1,173 @@
+"""Oracle checkpoints: plain metadata + tensors, written atomically, loaded with ``weights_only=True``.
+
+A checkpoint is a ``dict``::
+
+    {"format": "torchrl_trees.oracle", "version": 1,
+     "env": "pendulum", "algorithm": "sac",
+     "architecture": {...},          # OracleNet(**architecture)
+     "state_dict": {name: tensor},   # the OracleNet's parameters and normalisation buffers
+     "metadata": {...}}              # frames, wall_time_s, eval_return_mean/std, num_parameters, ...
+
+The shipped ones live in ``torchrl_trees/oracles/zoo/<env>.pt``.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule
+
+from torchrl_trees.envs.registry import ENVS, get_spec
+from torchrl_trees.oracles.actor import oracle_actor
+from torchrl_trees.oracles.networks import OracleNet
+
+__all__ = ["ZOO_DIR", "load_checkpoint", "load_oracle", "save_checkpoint", "zoo_path"]
+
+FORMAT = "torchrl_trees.oracle"
+VERSION = 1
+ZOO_DIR = Path(__file__).resolve().parent / "zoo"
+
+
+def zoo_path(env: str) -> Path:
+    """Path of the shipped checkpoint of ``env`` (it may not exist yet)."""
+    return ZOO_DIR / f"{get_spec(env).name}.pt"
+
+
+def save_checkpoint(
+    path: str | os.PathLike, net: OracleNet, *, env: str, algorithm: str, metadata: dict
+) -> Path:
+    """Write ``net`` as an oracle checkpoint for ``env`` to ``path`` atomically (temp file + rename).
+
+    Example:
+        >>> import tempfile, os
+        >>> net = OracleNet(4, 2, hidden=(8,))
+        >>> p = save_checkpoint(os.path.join(tempfile.mkdtemp(), "c.pt"), net, env="cartpole",
+        ...                     algorithm="ppo", metadata={"frames": 0})
+        >>> load_oracle(p).module[0].architecture["out_dim"]
+        2
+    """
+    spec = get_spec(env)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "env": spec.name,
+        "algorithm": str(algorithm),
+        "architecture": net.architecture,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
+        "metadata": _plain(dict(metadata)),
+    }
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _plain(value):
+    """``value`` as plain Python values (what ``torch.load(weights_only=True)`` accepts)."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, bool) or value is None:
+        return value
+    if isinstance(value, int):
+        return int(value)
+    if isinstance(value, float):
+        return float(value)
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu().clone()
+    return str(value)
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """Read and validate an oracle checkpoint (``weights_only=True``); return its dict."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"oracle checkpoint {str(path)!r} does not exist")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # truncated, not a torch file, or unsafe pickled objects
+        raise ValueError(
+            f"{str(path)!r} is not a readable oracle checkpoint ({type(err).__name__}: {err}); "
+            "re-create it with examples/train_oracle.py or save_checkpoint()"
+        ) from err
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise ValueError(
+            f"{str(path)!r} is a torch file but not a torchrl_trees oracle checkpoint "
+            f"(expected a dict with format={FORMAT!r})"
+        )
+    if ckpt.get("version") != VERSION:
+        raise ValueError(f"{str(path)!r} has checkpoint version {ckpt.get('version')}, expected {VERSION}")
+    missing = {"env", "algorithm", "architecture", "state_dict", "metadata"} - set(ckpt)
+    if missing:
+        raise ValueError(f"{str(path)!r} lacks the checkpoint entries {sorted(missing)}")
+    return ckpt
+
+
+def load_oracle(
+    name_or_path: str | os.PathLike, *, env: str | None = None, device: str | torch.device = "cpu"
+) -> TensorDictModule:
+    """Load a deterministic oracle actor: a shipped one by env name, or a checkpoint file.
+
+    Args:
+        name_or_path: a short env name (``"pendulum"``: the shipped zoo checkpoint) or a path.
+        env: the environment the oracle must be for; a checkpoint trained on another env raises
+            ``ValueError``. Defaults to ``name_or_path`` when that is an env name.
+        device: where the actor's parameters live.
+
+    Returns:
+        ``TensorDictModule`` ``"observation" [*B, D]`` -> ``"action"`` (int64 ``[*B]`` for discrete
+        envs, float32 ``[*B, A]`` clipped to the bounds for continuous ones), in eval mode, with the
+        checkpoint's ``env``, ``algorithm``, ``architecture`` and ``metadata`` in ``actor.oracle_info``.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> actor = load_oracle("pendulum")  # doctest: +SKIP
+        >>> actor(TensorDict(observation=torch.zeros(4, 3), batch_size=[4]))["action"].shape  # doctest: +SKIP
+        torch.Size([4, 1])
+    """
+    if isinstance(name_or_path, str) and name_or_path in ENVS:
+        path = zoo_path(name_or_path)
+        env = name_or_path if env is None else env
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"no shipped oracle for {name_or_path!r} (expected {str(path)!r}); train one with "
+                f"`python examples/train_oracle.py env={name_or_path}` or pass a checkpoint path"
+            )
+    else:
+        path = Path(name_or_path)
+    ckpt = load_checkpoint(path)
+    if ckpt["env"] not in ENVS:
+        raise ValueError(f"{str(path)!r} is for the unknown environment {ckpt['env']!r}")
+    if env is not None and get_spec(env).name != ckpt["env"]:
+        raise ValueError(
+            f"{str(path)!r} is an oracle for {ckpt['env']!r}, not for {get_spec(env).name!r}; "
+            f"load the checkpoint trained on {get_spec(env).name!r} instead"
+        )
+    spec = get_spec(ckpt["env"])
+    arch = dict(ckpt["architecture"])
+    if arch.get("obs_dim") != spec.observation_dim:
+        raise ValueError(
+            f"{str(path)!r}: architecture obs_dim={arch.get('obs_dim')} does not match "
+            f"{spec.name!r} (D={spec.observation_dim})"
+        )
+    try:
+        net = OracleNet(**arch)
+        net.load_state_dict(ckpt["state_dict"])
+    except (TypeError, RuntimeError) as err:
+        raise ValueError(f"{str(path)!r}: weights do not match the stored architecture: {err}") from err
+    actor = oracle_actor(net, spec).to(device)
+    actor.oracle_info = {k: ckpt[k] for k in ("env", "algorithm", "architecture", "metadata")}
+    return actor
