@@ -317,7 +317,7 @@ def _bounds(space: dict, shape: tuple[int, ...], path: Path, key: str, *, strict
                 )
             logger.warning("%s: %s.%s unreadable; treating it as unbounded", path, key, name)
             arr = np.full(size, -math.inf if name == "low" else math.inf)
-        arr = np.where(np.abs(arr) >= _FLOAT32_MAX, np.sign(arr) * math.inf, arr)
+        arr = np.where(arr >= _FLOAT32_MAX, math.inf, np.where(arr <= -_FLOAT32_MAX, -math.inf, arr))
         out.append(arr.reshape(shape))
     return out[0], out[1]
 
