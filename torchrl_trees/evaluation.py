@@ -1,0 +1,336 @@
+"""Batched evaluation: ``T`` policies (an ensemble of trees, or one actor) × ``E`` episodes in one rollout.
+
+:func:`evaluate` runs every ensemble member on the same ``E`` initial states (common random numbers:
+episode ``e`` of every member starts from the same state for a given seed, which makes picking the
+best of ``T`` trees fair), all ``T × E`` environments stepped together. Every environment runs exactly
+one complete episode; a finished one stops contributing (its steps are masked) and the rollout ends
+when the last one finishes, so there is no "first ``E`` episodes to finish" bias towards short
+episodes.
+
+Environments with a pure-torch implementation (:data:`torchrl_trees.envs.factory.TORCH_ENVS`) are
+stepped as one batched TorchRL env with a ``"_step"`` mask; the others (LunarLander) as ``T × E``
+gymnasium envs of which only the unfinished ones are stepped (``vectorization="sync"``), or as a
+gymnasium ``AsyncVectorEnv`` with same-step autoreset whose finished sub-envs are masked out
+(``vectorization="async"``). A gymnasium vector env with autoreset disabled cannot be used: it refuses
+to step a finished sub-env.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tqdm.auto import tqdm
+
+from torchrl_trees.envs import get_spec, make_env
+from torchrl_trees.envs.factory import TORCH_ENVS
+
+__all__ = ["EvaluationResult", "evaluate", "policy_ensemble_size"]
+
+logger = logging.getLogger(__name__)
+
+VECTORIZATIONS = ("sync", "async")
+
+
+@dataclass
+class EvaluationResult:
+    """What :func:`evaluate` measured, for ``T`` ensemble members × ``E`` episodes.
+
+    Attributes:
+        returns: undiscounted episode returns, ``float64 [T, E]``.
+        lengths: episode lengths (steps), ``int64 [T, E]``.
+        observations: the observations at which the policy acted, ``float32 [N, D]``
+            (``N = lengths.sum()``), flat and ordered by member, then episode, then step; the reset
+            observation is included, the observation after the last step is not. ``None`` when
+            ``record_observations=False``.
+        member: ensemble member of each observation, ``int64 [N]`` (or ``None``).
+        episode: episode index ``e`` (in ``0..E-1``) of each observation, ``int64 [N]`` (or ``None``).
+
+    Example:
+        >>> result = evaluate(policy, "cartpole", episodes=100, seed=0)  # doctest: +SKIP
+        >>> result.returns.shape, result.mean_return.shape                  # doctest: +SKIP
+        (torch.Size([10, 100]), torch.Size([10]))
+        >>> result.member_observations(3).shape                            # doctest: +SKIP
+        torch.Size([41236, 4])
+    """
+
+    returns: torch.Tensor
+    lengths: torch.Tensor
+    observations: torch.Tensor | None = None
+    member: torch.Tensor | None = None
+    episode: torch.Tensor | None = None
+
+    @property
+    def ensemble_size(self) -> int:
+        """``T``, the number of ensemble members (1 for a plain actor)."""
+        return self.returns.shape[0]
+
+    @property
+    def episodes(self) -> int:
+        """``E``, the number of episodes per member."""
+        return self.returns.shape[1]
+
+    @property
+    def mean_return(self) -> torch.Tensor:
+        """Mean return per member, ``float64 [T]``."""
+        return self.returns.mean(-1)
+
+    @property
+    def std_return(self) -> torch.Tensor:
+        """Standard deviation of the return per member, ``float64 [T]``."""
+        return self.returns.std(-1)
+
+    def member_observations(self, t: int) -> torch.Tensor:
+        """The observations member ``t`` visited, ``[N_t, D]`` (``N_t = lengths[t].sum()``)."""
+        if self.observations is None:
+            raise ValueError("no observations were recorded; evaluate(..., record_observations=True)")
+        if not -self.ensemble_size <= t < self.ensemble_size:
+            raise IndexError(f"member {t} out of range for an ensemble of {self.ensemble_size}")
+        t = t % self.ensemble_size
+        offsets = torch.cat((self.lengths.new_zeros(1), self.lengths.sum(-1).cumsum(0)))
+        return self.observations[offsets[t] : offsets[t + 1]]
+
+
+def policy_ensemble_size(policy) -> int | None:
+    """The ensemble size ``T`` a policy expects, or ``None`` if it takes a plain batch ``[*B, D]``.
+
+    Looked up as ``policy.ensemble_shape`` or ``policy.ensemble_size``, else the ``ensemble_shape`` of
+    the first submodule that has one (an :class:`~torchrl_trees.modules.ObliqueTree`, duck-typed so
+    that this layer does not depend on the tree's module). A tree ensemble of shape
+    ``(T,)`` expects observations ``[T, N, D]`` (tree ``t`` acts on row ``t``); any other actor
+    (oracle, MLP, single tree) gets ``None``.
+    """
+    shape = getattr(policy, "ensemble_shape", None)
+    if shape is None and isinstance(getattr(policy, "ensemble_size", None), int):
+        shape = (policy.ensemble_size,) if policy.ensemble_size > 0 else ()
+    if shape is None and hasattr(policy, "modules"):
+        for module in policy.modules():
+            module_shape = getattr(module, "ensemble_shape", None)
+            if isinstance(module_shape, torch.Size):
+                shape = module_shape
+                break
+    if shape is None or len(shape) == 0:
+        return None
+    if len(shape) > 1:
+        raise ValueError(
+            f"evaluate supports a 1-D ensemble of trees, got ensemble shape {tuple(shape)}; "
+            "flatten the ensemble first"
+        )
+    return int(shape[0])
+
+
+def evaluate(
+    policy,
+    env_name: str,
+    *,
+    episodes: int,
+    seed: int,
+    record_observations: bool = True,
+    backend: str = "auto",
+    vectorization: str = "sync",
+    device: str | torch.device = "cpu",
+    progress: bool = True,
+) -> EvaluationResult:
+    """Run ``episodes`` complete episodes per ensemble member of ``policy`` in one batched rollout.
+
+    Args:
+        policy: a ``TensorDictModule`` reading ``"observation"`` and writing ``"action"`` (a
+            ``TreePolicy``, an oracle, any TorchRL actor), used deterministically as given. If it
+            holds an ensemble of ``T`` trees (see :func:`policy_ensemble_size`), it is called on
+            observations ``[T, E, D]`` and must return actions ``[T, E]`` (discrete) or
+            ``[T, E, A]``; otherwise on ``[E, D]``.
+        env_name: a key of :data:`torchrl_trees.envs.ENVS`.
+        episodes: ``E``, episodes per member (every member gets the same ``E`` initial states).
+        seed: seeds the initial states; the same seed gives the same episodes (and, for a
+            deterministic policy, the same result). Torch envs: the ``E`` states are
+            ``make_env(env_name, batch_size=T*E, backend="torch", seed=seed).sample_initial_state(E)``;
+            gym envs: episode ``e`` starts from ``reset(seed=s[e])`` with
+            ``s = numpy.random.SeedSequence(seed).generate_state(E)``.
+        record_observations: also return the visited observations (see :class:`EvaluationResult`).
+        backend: ``"auto"`` (torch where it exists), ``"torch"`` or ``"gym"``.
+        vectorization: for the gym backend, ``"sync"`` (only unfinished envs are stepped, in this
+            process) or ``"async"`` (a gymnasium ``AsyncVectorEnv``, one process per env).
+        device: device of the torch env and of the observations handed to the policy.
+        progress: show a tqdm bar (it appears only if the evaluation takes more than 2 s).
+
+    Returns:
+        An :class:`EvaluationResult` with ``returns`` and ``lengths`` ``[T, E]`` (``T = 1`` for a
+        plain actor).
+
+    Example:
+        >>> import torch
+        >>> from tensordict.nn import TensorDictModule
+        >>> push_right = TensorDictModule(
+        ...     lambda obs: torch.ones(obs.shape[:-1], dtype=torch.int64),
+        ...     in_keys=["observation"], out_keys=["action"])
+        >>> result = evaluate(push_right, "cartpole", episodes=5, seed=0)
+        >>> result.returns.shape, bool((result.returns < 20).all())
+        (torch.Size([1, 5]), True)
+    """
+    spec = get_spec(env_name)
+    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
+        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    if vectorization not in VECTORIZATIONS:
+        raise ValueError(f"vectorization must be one of {VECTORIZATIONS}, got {vectorization!r}")
+    if backend not in ("auto", "torch", "gym"):
+        raise ValueError(f"backend must be 'auto', 'torch' or 'gym', got {backend!r}")
+    if backend == "auto":
+        backend = "torch" if spec.name in TORCH_ENVS else "gym"
+    ens = policy_ensemble_size(policy)
+    t_size = ens or 1
+    n = t_size * episodes
+
+    def act(obs: torch.Tensor) -> torch.Tensor:
+        """Policy call on ``obs [N, D]`` -> action ``[N]`` or ``[N, A]``."""
+        shape = (t_size, episodes) if ens is not None else (n,)
+        td = TensorDict(observation=obs.reshape(*shape, obs.shape[-1]), batch_size=shape)
+        action = policy(td)["action"]
+        if tuple(action.shape[: len(shape)]) != shape:
+            raise ValueError(
+                f"the policy returned actions of shape {tuple(action.shape)} for observations of "
+                f"shape {tuple(td['observation'].shape)}; expected a leading {shape}"
+            )
+        return action.reshape(n, *action.shape[len(shape) :])
+
+    if backend == "torch":
+        stepper = _TorchStepper(spec.name, n, episodes, seed, device)
+    else:
+        if spec.name == "cartpole_swingup":
+            import torchrl_trees.envs  # noqa: F401  (registers CartPoleSwingUp-v1)
+        stepper = _GymStepper(spec, n, episodes, seed, vectorization)
+    try:
+        returns, lengths, visited = _rollout(
+            stepper, act, n, spec, record_observations, progress, f"evaluate {spec.name}"
+        )
+    finally:
+        stepper.close()
+    result = EvaluationResult(
+        returns=returns.reshape(t_size, episodes), lengths=lengths.reshape(t_size, episodes)
+    )
+    if record_observations:
+        obs_all, active_all = visited  # [L, N, D], [L, N]
+        keep = active_all.transpose(0, 1)  # [N, L]: env-major = member, then episode
+        result.observations = obs_all.transpose(0, 1)[keep]
+        env_id = torch.arange(n).repeat_interleave(result.lengths.reshape(-1))
+        result.member = env_id // episodes
+        result.episode = env_id % episodes
+    logger.info(
+        "evaluated %s: %d members x %d episodes, mean returns %s",
+        spec.name, t_size, episodes, [round(float(r), 2) for r in result.mean_return],
+    )
+    return result
+
+
+def _rollout(stepper, act, n, spec, record, progress, desc):
+    obs = stepper.reset()
+    active = torch.ones(n, dtype=torch.bool)
+    returns = torch.zeros(n, dtype=torch.float64)
+    lengths = torch.zeros(n, dtype=torch.int64)
+    obs_list, active_list = [], []
+    bar = tqdm(total=spec.max_episode_steps, desc=desc, disable=not progress, delay=2.0, leave=False)
+    with torch.no_grad(), bar:
+        for _ in range(spec.max_episode_steps + 1):  # the env truncates at max_episode_steps
+            if record:
+                obs_list.append(obs.cpu())
+                active_list.append(active.clone())
+            action = act(obs)
+            obs, reward, done = stepper.step(action, active)
+            returns += torch.where(active, reward, 0.0)
+            lengths += active
+            active &= ~done
+            bar.update(1)
+            if not bool(active.any()):
+                break
+        else:
+            raise RuntimeError(f"{spec.name}: episodes did not end after max_episode_steps + 1 steps")
+    visited = (torch.stack(obs_list), torch.stack(active_list)) if record else None
+    return returns, lengths, visited
+
+
+class _TorchStepper:
+    """One batched pure-torch env of ``n = T × E`` envs; every member gets the same ``E`` states."""
+
+    def __init__(self, name, n, episodes, seed, device):
+        self.env = make_env(name, batch_size=n, backend="torch", device=device, seed=seed)
+        self.n, self.episodes = n, episodes
+
+    def reset(self):
+        env = self.env
+        states = env.sample_initial_state(self.episodes).repeat(self.n // self.episodes, 1)
+        td = env.reset(TensorDict(state=states, batch_size=[self.n]), set_state=True)
+        return td["observation"]
+
+    def step(self, action, active):
+        td = TensorDict(action=action.to(self.env.device), _step=active.to(self.env.device),
+                        batch_size=[self.n])
+        out = self.env.step(td)["next"]
+        reward = out["reward"][..., 0].to("cpu", torch.float64)
+        return out["observation"], reward, out["done"][..., 0].cpu()
+
+    def close(self):
+        pass
+
+
+class _GymStepper:
+    """``n = T × E`` gymnasium envs; env ``t·E + e`` is seeded with the ``e``-th episode seed."""
+
+    def __init__(self, spec, n, episodes, seed, vectorization):
+        import gymnasium as gym
+
+        self.spec, self.n, self.vectorization = spec, n, vectorization
+        episode_seeds = np.random.SeedSequence(seed).generate_state(episodes).tolist()
+        self.seeds = [int(s) for s in episode_seeds] * (n // episodes)
+        if vectorization == "sync":
+            self.envs = [gym.make(spec.gym_id) for _ in range(n)]
+            self.vec = None
+        else:
+            from gymnasium.vector import AutoresetMode
+
+            self.envs = None
+            self.vec = gym.make_vec(
+                spec.gym_id, num_envs=n, vectorization_mode="async",
+                vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
+            )
+
+    def reset(self):
+        if self.vec is not None:
+            obs, _ = self.vec.reset(seed=self.seeds)
+        else:
+            obs = np.stack([env.reset(seed=s)[0] for env, s in zip(self.envs, self.seeds, strict=True)])
+        self.obs = torch.as_tensor(obs, dtype=torch.float32)
+        return self.obs
+
+    def _np_action(self, action):
+        action = action.detach().cpu()
+        if self.spec.discrete:
+            return action.to(torch.int64).numpy()
+        return action.to(torch.float32).numpy()
+
+    def step(self, action, active):
+        actions = self._np_action(action)
+        if self.vec is not None:
+            obs, reward, term, trunc, _ = self.vec.step(actions)
+            self.obs = torch.as_tensor(obs, dtype=torch.float32)
+            reward = torch.as_tensor(reward, dtype=torch.float64)
+            done = torch.as_tensor(np.logical_or(term, trunc))
+            return self.obs, reward, done
+        obs = self.obs.clone()
+        reward = torch.zeros(self.n, dtype=torch.float64)
+        done = torch.zeros(self.n, dtype=torch.bool)
+        for i in active.nonzero().flatten().tolist():
+            o, r, term, trunc, _ = self.envs[i].step(actions[i])
+            obs[i] = torch.from_numpy(np.asarray(o, dtype=np.float32))
+            reward[i] = float(r)
+            done[i] = bool(term or trunc)
+        self.obs = obs
+        return obs, reward, done
+
+    def close(self):
+        if self.vec is not None:
+            self.vec.close()
+        else:
+            for env in self.envs:
+                env.close()
