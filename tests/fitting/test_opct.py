@@ -1,0 +1,257 @@
+"""fit_opct against independent references: sklearn CART, a slow numpy transcription of spyct's
+one-node splitter, brute-force leaf statistics, and the batched-vs-one-at-a-time contract."""
+
+import numpy as np
+import pytest
+import torch
+from sklearn.tree import DecisionTreeClassifier
+
+from torchrl_trees.fitting import OPCT_DEFAULTS, fit_opct, tree_seeds
+from torchrl_trees.modules import ObliqueTree
+
+
+def accuracy(tree: ObliqueTree, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    t = tree.ensemble_shape[0]
+    return (tree(x.expand(t, *x.shape)).argmax(-1) == y).double().mean(-1)
+
+
+def oblique_data(n=1500, d=6, seed=0, margin=0.1):
+    """Labels from a random hyperplane; samples within ``margin`` of it are dropped (separable)."""
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(3 * n, d, generator=g)
+    w = torch.randn(d, generator=g)
+    w = w / w.norm()
+    x = x[(x @ w - 0.2).abs() > margin][:n]
+    return x, (x @ w > 0.2).long()
+
+
+def xor_blobs(seed=0):
+    """Four Gaussian blobs in XOR layout (unequal sizes): one hyperplane cannot, two levels can."""
+    g = torch.Generator().manual_seed(seed)
+    centres = torch.tensor([[1.0, 1.0], [-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0]])
+    sizes, labels = [300, 300, 300, 200], [0, 0, 1, 1]
+    x = torch.cat([c + 0.25 * torch.randn(n, 2, generator=g) for c, n in zip(centres, sizes, strict=True)])
+    y = torch.cat([torch.full((n,), lab) for n, lab in zip(sizes, labels, strict=True)])
+    return x, y
+
+
+# ---------------------------------------------------------------------------------- quality
+def test_depth1_opct_separates_an_oblique_hyperplane_where_cart_cannot():
+    x, y = oblique_data()
+    tree = fit_opct(x, y, depth=1, n_trees=3, seed=0)
+    acc = accuracy(tree, x, y)
+    assert (acc >= 0.99).all(), acc
+    cart = DecisionTreeClassifier(max_depth=1, random_state=0).fit(x.numpy(), y.numpy())
+    assert cart.score(x.numpy(), y.numpy()) < 0.85
+    assert cart.score(x.numpy(), y.numpy()) < acc.min() - 0.1
+
+
+def test_xor_like_data_needs_depth_two():
+    x, y = xor_blobs()
+    acc1 = accuracy(fit_opct(x, y, depth=1, n_trees=3, seed=0), x, y)
+    acc2 = accuracy(fit_opct(x, y, depth=2, n_trees=3, seed=0), x, y)
+    assert (acc1 < 0.85).all(), acc1  # the best single hyperplane leaves a blob misclassified
+    assert acc2.max() >= 0.98, acc2
+
+
+def test_regression_leaves_fit_a_step_and_r2_is_high():
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(1200, 3, generator=g)
+    y = torch.where(x[:, 0] - 2 * x[:, 2] > 0.5, 1.5, -0.5)[:, None] + 0.05 * torch.randn(1200, 1, generator=g)
+    tree = fit_opct(x, y, depth=1, task="regression", seed=0)
+    pred = tree(x[None])[0]
+    r2 = 1 - ((pred - y) ** 2).sum() / ((y - y.mean()) ** 2).sum()
+    assert tree.kind == "regression" and tree.leaf_value.shape == (1, 2, 1)
+    assert r2 > 0.95
+
+
+# ---------------------------------------------------------------------------------- contracts
+def test_leaves_hold_the_mean_target_of_the_samples_the_tree_routes_there():
+    x, y = oblique_data(n=800, d=4, seed=1)
+    y = (y + (x[:, 0] > 1).long()) % 3  # three classes
+    tree = fit_opct(x, y, depth=3, n_trees=2, seed=5)
+    leaves = tree.leaf_index(x.expand(2, *x.shape)).numpy()
+    for t in range(2):
+        for leaf in np.unique(leaves[t]):
+            freq = np.bincount(y.numpy()[leaves[t] == leaf], minlength=3) / (leaves[t] == leaf).sum()
+            np.testing.assert_allclose(tree.leaf_value[t, leaf].numpy(), freq, rtol=1e-5, atol=1e-6)
+
+
+def test_pass_through_nodes_have_pass_through_subtrees_with_one_leaf_value():
+    x, y = oblique_data(n=600, d=3, seed=2)
+    tree = fit_opct(x, y, depth=6, n_trees=2, seed=0)
+    w, t, v = tree.weight, tree.threshold, tree.leaf_value
+    n_nodes = w.shape[1]
+    for e in range(2):
+        passes = [(w[e, i] == 0).all() and t[e, i] == 0 for i in range(n_nodes)]
+        assert not all(passes)
+        assert any(passes)  # pure nodes stop long before depth 6
+        for i in range(n_nodes):
+            if passes[i]:
+                # every node below is a pass-through node; every leaf below has the same value
+                stack, leaves = [i], []
+                while stack:
+                    j = stack.pop()
+                    if j >= n_nodes:
+                        leaves.append(j - n_nodes)
+                        continue
+                    assert passes[j]
+                    stack += [2 * j + 1, 2 * j + 2]
+                assert all(torch.equal(v[e, leaves[0]], v[e, leaf]) for leaf in leaves)
+
+
+def test_same_seed_same_tensors_other_seed_other_tree():
+    x, y = oblique_data(n=500, d=4)
+    a = fit_opct(x, y, depth=3, n_trees=2, seed=11)
+    b = fit_opct(x, y, depth=3, n_trees=2, seed=11)
+    c = fit_opct(x, y, depth=3, n_trees=2, seed=12)
+    for name in ("weight", "threshold", "leaf_value"):
+        assert torch.equal(getattr(a, name), getattr(b, name))
+    assert not torch.equal(a.weight, c.weight)
+    assert not torch.equal(a.weight[0], a.weight[1])  # the trees differ by their initialisation
+
+
+def test_batched_trees_equal_trees_fitted_one_at_a_time():
+    """All nodes of all trees share one batch; early stops must not leak between them."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(1500, 4, generator=g)
+    y = ((x[:, 0] + 0.5 * x[:, 1] ** 2 - x[:, 2] * x[:, 3]) > 0.2).long()
+    seeds = tree_seeds(7, 4)
+    batched = fit_opct(x, y, depth=4, n_trees=4, seed=7)
+    for k in range(4):
+        single = fit_opct(x, y, depth=4, seed=[seeds[k]])
+        assert single.ensemble_shape == (1,)
+        for name in ("weight", "threshold", "leaf_value"):
+            assert torch.equal(getattr(single, name)[0], getattr(batched, name)[k]), (k, name)
+
+
+def test_max_iter_one_early_stop_and_hyperparameters_change_the_result():
+    x, y = oblique_data(n=400, d=3)
+    base = fit_opct(x, y, depth=2, seed=0)
+    assert not torch.equal(base.weight, fit_opct(x, y, depth=2, seed=0, max_iter=1).weight)
+    assert not torch.equal(base.weight, fit_opct(x, y, depth=2, seed=0, C=0.01).weight)
+    # no decrease demanded: the depth-2 tree splits every impure node
+    loose = fit_opct(x, y, depth=2, seed=0, min_impurity_decrease=0.0)
+    assert (loose.weight != 0).any(-1).sum() >= (base.weight != 0).any(-1).sum()
+
+
+# ---------------------------------------------------------------------------------- spyct reference
+def spyct_learn_split(x: np.ndarray, y: np.ndarray, init: np.ndarray, hp: dict):
+    """Slow float32 numpy transcription of spyct's ``GradSplitter.learn_split`` (one node).
+
+    Returns the raw-space (weights [D], threshold) of spyct's split ``x·w > t``.
+    """
+    f = np.float32
+    eps, lr, b1, b2, reg, tol = (f(hp[k]) for k in ("eps", "lr", "adam_beta1", "adam_beta2", "C", "tol"))
+    reg = f(1) / reg
+    n, d = x.shape
+    xa = np.hstack([x, np.ones((n, 1), f)]).astype(f)
+    mean = xa.mean(0)
+    std = xa.std(0)
+    std[std < eps] = 1
+    mean[-1] = 0
+    xs = ((xa - mean) / std).astype(f)
+    ym, ysd = y.mean(0), y.std(0)
+    ysd[ysd < eps] = 1
+    ys = ((y - ym) / ysd).astype(f)
+    wb = init.astype(f).copy()
+    wb[-1] = 0
+    wb[-1] = -np.median(xs @ wb)
+    wb /= np.sqrt((wb * wb).sum())
+    m1 = np.zeros(d + 1, f)
+    m2 = np.zeros(d + 1, f)
+    b1t = b2t = f(1)
+    for _ in range(hp["max_iter"]):
+        r = (1 / (1 + np.exp(-(xs @ wb).astype(np.float64)))).astype(f)
+        nl, nr = (1 - r).sum() + eps, r.sum() + eps
+        pr, pl = (r @ ys) / nr, ((1 - r) @ ys) / nl
+        der = 2 * ys @ (pr - pl) - ((pr * pr).sum() - (pl * pl).sum())
+        grad = xs.T @ (der * r * (1 - r))
+        norm = np.sqrt(np.abs(wb)).sum() ** 2 / (d + 1)
+        for i in range(d):
+            if wb[i] != 0:
+                grad[i] -= reg * np.sqrt(norm / abs(wb[i])) * np.sign(wb[i])
+        b1t, b2t = b1t * b1, b2t * b2
+        total = 0.0
+        for c in range(d + 1):
+            m1[c] = b1 * m1[c] + (1 - b1) * grad[c]
+            m2[c] = b2 * m2[c] + (1 - b2) * grad[c] ** 2
+            delta = lr * (m1[c] / (1 - b1t)) / (np.sqrt(m2[c] / (1 - b2t)) + eps)
+            if wb[c] > 0 and wb[c] + delta < 0:
+                delta = -wb[c] - eps
+            elif wb[c] < 0 and wb[c] + delta > 0:
+                delta = -wb[c] + eps
+            total += abs(delta)
+            wb[c] += delta
+        if total / ((d + 1) * lr) < tol:
+            break
+    norm = np.abs(wb[:-1]).sum() + eps
+    wb = np.where(np.abs(wb) < 2 * eps, 0, wb / norm)
+    w = wb[:-1] / std[:-1]
+    return w, float(w @ mean[:-1] - wb[-1])
+
+
+@pytest.mark.parametrize(("task", "max_iter"), [("classification", 15), ("regression", 15), ("classification", 100)])
+def test_root_split_matches_a_slow_transcription_of_spyct(task, max_iter):
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn(300, 3, generator=g) * torch.tensor([1.0, 5.0, 0.2]) + 3.0
+    lin = x[:, 0] - 0.1 * x[:, 1] + 4 * x[:, 2]
+    if task == "classification":
+        y = (lin > lin.median()).long()
+        yv = np.eye(2, dtype=np.float32)[y.numpy()]
+    else:
+        y = torch.stack([lin, torch.tanh(lin - lin.mean())], 1)
+        yv = y.numpy()
+    seed = tree_seeds(0, 1)[0]
+    init = OPCT_DEFAULTS["eps"] * torch.randn(1, 4, generator=torch.Generator().manual_seed(seed))
+    hp = {**OPCT_DEFAULTS, "max_iter": max_iter}
+    w_ref, t_ref = spyct_learn_split(x.numpy(), yv, init[0].numpy(), hp)
+    tree = fit_opct(x, y, depth=1, task=task, seed=[seed], max_iter=max_iter)
+    np.testing.assert_allclose(tree.weight[0, 0].numpy(), w_ref, rtol=2e-3, atol=1e-5)
+    np.testing.assert_allclose(float(tree.threshold[0, 0]), t_ref, rtol=2e-3, atol=1e-4)
+
+
+# ---------------------------------------------------------------------------------- inputs
+def test_class_indices_with_n_classes_and_one_hot_targets_agree():
+    x, y = oblique_data(n=400, d=3)
+    a = fit_opct(x, y, depth=2, seed=0, n_classes=4)
+    assert a.leaf_value.shape == (1, 4, 4) and (a.leaf_value[..., 2:] == 0).all()
+    b = fit_opct(x, torch.nn.functional.one_hot(y, 4).float(), depth=2, seed=0)
+    assert torch.equal(a.weight, b.weight) and torch.equal(a.leaf_value, b.leaf_value)
+    c = fit_opct(x.numpy().astype(np.float64), y.numpy(), depth=2, seed=0, n_classes=4)
+    assert torch.equal(a.weight, c.weight)
+
+
+def test_a_single_class_gives_a_single_leaf_tree():
+    x = torch.randn(50, 3)
+    tree = fit_opct(x, torch.ones(50, dtype=torch.long), depth=3, seed=0, n_classes=2)
+    assert (tree.weight == 0).all() and (tree.threshold == 0).all()
+    assert torch.equal(tree.leaf_value, torch.tensor([0.0, 1.0]).expand(1, 8, 2))
+
+
+@pytest.mark.parametrize(
+    ("obs", "targets", "kwargs", "match"),
+    [
+        (torch.tensor([[0.0, float("nan")], [1.0, 1.0]]), torch.tensor([0, 1]), {}, "NaN or inf"),
+        (torch.tensor([[0.0, float("inf")], [1.0, 1.0]]), torch.tensor([0, 1]), {}, "NaN or inf"),
+        (torch.ones(4, 2), torch.tensor([0.0, 1.0, float("nan"), 2.0]), {"task": "regression"}, "NaN or inf"),
+        (torch.ones(1, 2), torch.tensor([0]), {}, "at least 2 samples"),
+        (torch.ones(4, 2), torch.tensor([0, 1, 0]), {}, "N = 4"),
+        (torch.ones(4), torch.tensor([0, 1, 0, 1]), {}, "2-D"),
+        (torch.ones(4, 2), torch.tensor([0, 1, 0, 1]), {"depth": 0}, "depth"),
+        (torch.ones(4, 2), torch.tensor([0, 1, 0, 1]), {"n_classes": 1}, "n_classes"),
+        (torch.ones(4, 2), torch.tensor([0, -1, 0, 1]), {}, ">= 0"),
+        (torch.ones(4, 2), torch.tensor([0.5, 1, 0, 1]), {}, "integer class indices"),
+        (torch.ones(4, 2), torch.tensor([0, 1, 0, 1]), {"task": "ranking"}, "task"),
+        (torch.ones(4, 2), torch.tensor([0, 1, 0, 1]), {"seed": [1, 2], "n_trees": 3}, "one seed per tree"),
+    ],
+)
+def test_bad_input_fails_early_with_a_clear_message(obs, targets, kwargs, match):
+    kwargs = {"depth": 2, "seed": 0, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        fit_opct(obs, targets, **kwargs)
+
+
+def test_unknown_hyperparameter_is_rejected():
+    with pytest.raises(TypeError, match="unknown OPCT hyperparameter"):
+        fit_opct(torch.randn(10, 2), torch.arange(10) % 2, depth=1, seed=0, learning_rate=0.1)

@@ -1,0 +1,351 @@
+"""OPCT: oblique predictive clustering trees (Stepišnik & Kocev 2021, the ``spyct`` package) in torch.
+
+All nodes of one tree level, of all ``T`` trees, are optimised together as one batched problem:
+samples are grouped by node ("segments"), per-node sums are sparse-matrix products, and every
+node carries its own Adam state and early-stop flag. A node that stops is frozen and its samples
+drop out of the batch, so a node's result never depends on which other nodes share its batch.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from collections.abc import Sequence
+
+import torch
+
+from torchrl_trees.fitting._inputs import (
+    as_observations,
+    as_targets,
+    check_common,
+    tree_seeds,
+)
+from torchrl_trees.modules import ObliqueTree
+
+__all__ = ["OPCT_DEFAULTS", "fit_opct"]
+
+log = logging.getLogger(__name__)
+
+#: spyct's code defaults (``spyct.Model``), which the paper uses unchanged.
+OPCT_DEFAULTS: dict[str, float] = {
+    "max_iter": 100,  # Adam iterations per node at most
+    "lr": 0.1,  # Adam learning rate
+    "C": 10.0,  # L½ penalty strength is 1 / C
+    "tol": 1e-2,  # stop a node when mean |Δw| / lr < tol
+    "eps": 1e-8,  # init scale, Adam eps, denominators, zero-weight cut (2 eps)
+    "adam_beta1": 0.9,
+    "adam_beta2": 0.999,
+    "min_examples_to_split": 2,
+    "min_impurity_decrease": 0.05,  # a child's relative impurity must fall below 1 - this
+}
+
+
+def _check_hyperparameters(hp: dict) -> dict:
+    unknown = set(hp) - set(OPCT_DEFAULTS)
+    if unknown:
+        raise TypeError(
+            f"unknown OPCT hyperparameter(s) {sorted(unknown)}; valid ones: {sorted(OPCT_DEFAULTS)}"
+        )
+    out = {**OPCT_DEFAULTS, **hp}
+    for key in ("max_iter", "min_examples_to_split"):
+        if int(out[key]) != out[key] or out[key] < 1:
+            raise ValueError(f"{key} must be an integer >= 1, got {out[key]!r}")
+        out[key] = int(out[key])
+    for key in ("lr", "C", "eps"):
+        if not out[key] > 0:
+            raise ValueError(f"{key} must be > 0, got {out[key]!r}")
+    for key in ("adam_beta1", "adam_beta2"):
+        if not 0 <= out[key] < 1:
+            raise ValueError(f"{key} must be in [0, 1), got {out[key]!r}")
+    if not out["tol"] >= 0:
+        raise ValueError(f"tol must be >= 0, got {out['tol']!r}")
+    if not 0 <= out["min_impurity_decrease"] <= 1:
+        raise ValueError(f"min_impurity_decrease must be in [0, 1], got {out['min_impurity_decrease']!r}")
+    return out
+
+
+# ---------------------------------------------------------------------------- segment helpers
+def _segment_sum(seg: torch.Tensor, values: torch.Tensor, n_seg: int) -> torch.Tensor:
+    """Per-segment sums of ``values [M, F]`` with segment ids ``seg [M]`` (any order) -> ``[n_seg, F]``."""
+    f = values.shape[1]
+    flat = (seg[:, None] * f + torch.arange(f, device=seg.device)).reshape(-1)
+    out = torch.zeros(n_seg * f, dtype=values.dtype, device=values.device)
+    return out.index_add_(0, flat, values.reshape(-1)).view(n_seg, f)
+
+
+def _segment_stats(seg: torch.Tensor, values: torch.Tensor, n_seg: int, counts: torch.Tensor):
+    """Per-segment mean and population std (two-pass, float64) of ``values [M, F]``."""
+    v = values.double()
+    n = counts.clamp_min(1).double()[:, None]
+    mean = _segment_sum(seg, v, n_seg) / n
+    var = _segment_sum(seg, (v - mean[seg]) ** 2, n_seg) / n
+    return mean, var.sqrt()
+
+
+class _Csr:
+    """The 0/1 segment-membership matrix ``[G, M]`` of samples sorted by segment, for fast sums."""
+
+    def __init__(self, counts: torch.Tensor, dtype: torch.dtype):
+        m = int(counts.sum())
+        self.crow = torch.cat([counts.new_zeros(1), counts.cumsum(0)])
+        self.col = torch.arange(m, device=counts.device)
+        self.shape = (counts.numel(), m)
+        with warnings.catch_warnings():  # torch warns (once) that sparse CSR is in beta
+            warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+            self.ones = self.matrix(torch.ones(m, dtype=dtype, device=counts.device))
+
+    def matrix(self, values: torch.Tensor) -> torch.Tensor:
+        return torch.sparse_csr_tensor(
+            self.crow, self.col, values, size=self.shape, check_invariants=False
+        )
+
+    def sum(self, values: torch.Tensor) -> torch.Tensor:
+        """``[M, F] -> [G, F]``."""
+        return self.ones @ values
+
+    def weighted_sum(self, weight: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+        """``Σ_i weight_i values_i`` per segment: ``[M], [M, F] -> [G, F]``."""
+        return self.matrix(weight) @ values
+
+
+def _rowdot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Row-wise dot product ``[M, F], [M, F] -> [M]``."""
+    return torch.einsum("mf,mf->m", a, b)
+
+
+# ---------------------------------------------------------------------------- one level's splits
+def _median_per_segment(values: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+    """numpy-style median (mean of the two middle values) of each segment of a sorted-by-segment [M]."""
+    seg = torch.repeat_interleave(torch.arange(counts.numel(), device=values.device), counts)
+    order = torch.argsort(values, stable=True)
+    order = order[torch.argsort(seg[order], stable=True)]
+    srt = values[order]
+    start = torch.cat([counts.new_zeros(1), counts.cumsum(0)[:-1]])
+    lo = srt[start + (counts - 1) // 2]
+    hi = srt[start + counts // 2]
+    return (lo + hi) / 2
+
+
+def _optimise_splits(
+    xs: torch.Tensor, ys: torch.Tensor, counts: torch.Tensor, wb: torch.Tensor, hp: dict
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """spyct's GradSplitter for ``G`` nodes at once.
+
+    Args:
+        xs: standardised inputs with a bias column, ``[M, D+1]``, sorted by segment.
+        ys: standardised targets ``[M, K]``, same order.
+        counts: samples per segment ``[G]`` (all >= 1).
+        wb: initial weights and bias ``[G, D+1]`` (already median-centred and L2-normalised).
+
+    Returns:
+        The optimised ``[G, D+1]`` and the number of iterations each node ran ``[G]``.
+    """
+    lr, eps, b1, b2 = hp["lr"], hp["eps"], hp["adam_beta1"], hp["adam_beta2"]
+    reg, tol = 1.0 / hp["C"], hp["tol"]
+    n_seg, d1 = wb.shape
+    wb = wb.clone()
+    m1 = torch.zeros_like(wb)
+    m2 = torch.zeros_like(wb)
+    iters = torch.zeros(n_seg, dtype=torch.long, device=wb.device)
+    running = torch.ones(n_seg, dtype=torch.bool, device=wb.device)
+
+    # working set: samples of the running segments only (rebuilt whenever some segment stops)
+    seg_full = torch.repeat_interleave(torch.arange(n_seg, device=wb.device), counts)
+    run_idx = torch.arange(n_seg, device=wb.device)
+    x_r, y_r, seg_r, cnt_r = xs, ys, seg_full, counts
+    csr = _Csr(cnt_r, xs.dtype)
+    ysum_r = csr.sum(y_r)
+    n_r = cnt_r.to(xs.dtype)
+    b1t = b2t = 1.0
+    for it in range(hp["max_iter"]):
+        b1t *= b1
+        b2t *= b2
+        w = wb[run_idx]
+        right = torch.sigmoid(_rowdot(x_r, w[seg_r]).double()).to(xs.dtype)
+        sums = csr.sum(torch.cat([right[:, None], right[:, None] * y_r], 1))
+        n_right = sums[:, 0] + eps
+        n_left = (n_r - sums[:, 0]) + eps
+        p_right = sums[:, 1:] / n_right[:, None]
+        p_left = (ysum_r - sums[:, 1:]) / n_left[:, None]
+        diff = p_right - p_left
+        sq = (p_right * p_right).sum(-1) - (p_left * p_left).sum(-1)
+        # d score / d right_i, times d right_i / d proj_i (score = Σ_children n_c |p_c|², to maximise)
+        coef = (2.0 * _rowdot(y_r, diff[seg_r]) - sq[seg_r]) * right * (1.0 - right)
+        grad = csr.weighted_sum(coef, x_r)
+        # L½ penalty: score -= reg (Σ_j sqrt|w_j|)² / (D+1); spyct's (sub)gradient, bias excluded
+        absw = w.abs()
+        norm = absw.sqrt().sum(-1, keepdim=True).square() / d1
+        pen = torch.where(absw > 0, (norm / absw.clamp_min(1e-38)).sqrt(), 0.0) * torch.sign(w)
+        pen[:, -1] = 0.0
+        grad = grad - reg * pen
+        # Adam ascent step with spyct's "no sign flip" rule
+        mm1 = b1 * m1[run_idx] + (1 - b1) * grad
+        mm2 = b2 * m2[run_idx] + (1 - b2) * grad * grad
+        delta = lr * (mm1 / (1 - b1t)) / ((mm2 / (1 - b2t)).sqrt() + eps)
+        delta = torch.where((w > 0) & (w + delta < 0), -w - eps, delta)
+        delta = torch.where((w < 0) & (w + delta > 0), -w + eps, delta)
+        wb[run_idx] = w + delta
+        m1[run_idx] = mm1
+        m2[run_idx] = mm2
+        iters[run_idx] = it + 1
+        stop = delta.abs().sum(-1) / (d1 * lr) < tol
+        if bool(stop.all()):
+            break
+        if bool(stop.any()):
+            running[run_idx[stop]] = False
+            keep = ~stop[seg_r]
+            remap = torch.cumsum(~stop, 0) - 1
+            x_r, y_r, seg_r = x_r[keep], y_r[keep], remap[seg_r[keep]]
+            run_idx, cnt_r, n_r, ysum_r = run_idx[~stop], cnt_r[~stop], n_r[~stop], ysum_r[~stop]
+            csr = _Csr(cnt_r, xs.dtype)
+    return wb, iters
+
+
+# ---------------------------------------------------------------------------- the grower
+def fit_opct(
+    observations,
+    targets,
+    *,
+    depth: int,
+    n_trees: int | None = None,
+    task: str = "classification",
+    seed: int | Sequence[int],
+    n_classes: int | None = None,
+    feature_names: Sequence[str] | None = None,
+    action_names: Sequence[str] | None = None,
+    **hyperparameters,
+) -> ObliqueTree:
+    """Fit ``n_trees`` oblique predictive clustering trees (spyct's algorithm) at once.
+
+    Every node standardises its samples, starts from a near-zero random hyperplane through the
+    median, and minimises the variance of the standardised targets in the two *soft* children
+    (sigmoid membership) plus an L½ penalty with Adam; the hard split ``w·x > t`` is then mapped back
+    to raw observations. A node splits only if it has ``min_examples_to_split`` samples, impure
+    targets, two non-empty children and a child whose relative impurity (mean over targets of
+    std(child)/std(node)) is below ``1 - min_impurity_decrease``; otherwise it is a pass-through node.
+    Leaves hold the mean target (class frequencies for classification). The ``n_trees`` trees differ
+    only by their random initialisation; all nodes of a level of all trees are fitted as one batch.
+
+    Args:
+        observations: ``[N, D]`` inputs (tensor or array-like, finite).
+        targets: classification: class indices ``[N]`` (int) or scores / one-hot / probabilities
+            ``[N, K]``; regression: ``[N]`` (then ``K = 1``) or ``[N, K]``.
+        depth: maximum tree depth ``d >= 1`` (the tree has ``2**d - 1`` split slots).
+        n_trees: number of trees ``T`` (default 1, or ``len(seed)`` for a seed sequence).
+        task: ``"classification"`` or ``"regression"``.
+        seed: an int (expanded with :func:`tree_seeds`) or one seed per tree.
+        n_classes: ``K`` for class-index targets (default ``max(targets) + 1``), so that a data set
+            missing a class still gives ``K`` outputs.
+        feature_names, action_names: passed on to the :class:`ObliqueTree`.
+        **hyperparameters: overrides of :data:`OPCT_DEFAULTS` (spyct's names: ``max_iter``, ``lr``,
+            ``C``, ``tol``, ``eps``, ``adam_beta1``, ``adam_beta2``, ``min_examples_to_split``,
+            ``min_impurity_decrease``).
+
+    Returns:
+        An :class:`ObliqueTree` (float32) with ensemble shape ``[T]``: ``weight [T, 2**d-1, D]``,
+        ``threshold [T, 2**d-1]``, ``leaf_value [T, 2**d, K]``.
+
+    Example:
+        >>> x = torch.randn(200, 3)
+        >>> y = (x @ torch.tensor([1.0, -2.0, 0.5]) > 0).long()
+        >>> tree = fit_opct(x, y, depth=1, n_trees=2, seed=0)
+        >>> tree.weight.shape, tree.leaf_value.shape
+        (torch.Size([2, 1, 3]), torch.Size([2, 2, 2]))
+        >>> bool((tree(x.expand(2, -1, -1)).argmax(-1) == y).float().mean() > 0.95)
+        True
+    """
+    hp = _check_hyperparameters(hyperparameters)
+    x = as_observations(observations)
+    n, d_feat = x.shape
+    depth = check_common(n, depth)
+    y, _labels = as_targets(targets, n, task=task, n_classes=n_classes)
+    k_out = y.shape[1]
+    seeds = tree_seeds(seed, n_trees)
+    n_t = len(seeds)
+    eps, max_rel = hp["eps"], 1.0 - hp["min_impurity_decrease"]
+    dev, dt = x.device, x.dtype
+    if task == "classification" and _labels is not None and int(_labels.unique().numel()) == 1:
+        log.warning("fit_opct: the targets hold a single class; every tree is a single leaf")
+
+    gens = [torch.Generator(device=dev).manual_seed(s) for s in seeds]
+    n_nodes = 2**depth - 1
+    weight = torch.zeros(n_t, n_nodes, d_feat, dtype=dt, device=dev)
+    threshold = torch.zeros(n_t, n_nodes, dtype=dt, device=dev)
+
+    # every (tree, sample) pair; its node within the current level
+    tree_of = torch.arange(n_t, device=dev).repeat_interleave(n)
+    sample_of = torch.arange(n, device=dev).repeat(n_t)
+    node = torch.zeros(n_t * n, dtype=torch.long, device=dev)
+    active = torch.ones(n_t, dtype=torch.bool, device=dev)  # per node of the level: may still split
+    value = y.double().mean(0).expand(n_t, 1, k_out)  # per node of the level: its mean target
+    total_iters = 0
+    for level in range(depth):
+        width = 2**level
+        n_seg = n_t * width
+        seg = tree_of * width + node
+        counts = torch.bincount(seg, minlength=n_seg)
+        y_mean, y_std = _segment_stats(seg, y[sample_of], n_seg, counts)
+        impurity = torch.where(y_std < eps, eps, y_std)  # spyct: per-target std, floored at eps
+        cand = active & (counts >= hp["min_examples_to_split"]) & (impurity.mean(-1) > 2 * eps)
+        draws = torch.stack([eps * torch.randn(width, d_feat + 1, generator=g, device=dev) for g in gens])
+        split = torch.zeros(n_seg, dtype=torch.bool, device=dev)
+        go_right = torch.zeros_like(node, dtype=torch.bool)
+        if bool(cand.any()):
+            cand_ids = cand.nonzero().flatten()
+            # candidate samples, sorted by segment (stable: within a node, by tree then sample index)
+            pick = cand[seg].nonzero().flatten()
+            pick = pick[torch.argsort(seg[pick], stable=True)]
+            remap = torch.full((n_seg,), -1, dtype=torch.long, device=dev)
+            remap[cand_ids] = torch.arange(cand_ids.numel(), device=dev)
+            cseg = remap[seg[pick]]
+            ccount = counts[cand_ids]
+            xr, yr = x[sample_of[pick]], y[sample_of[pick]]
+            x_mean, x_std = _segment_stats(cseg, xr, cand_ids.numel(), ccount)
+            x_std = torch.where(x_std < eps, 1.0, x_std)
+            ys_std = torch.where(y_std[cand_ids] < eps, 1.0, y_std[cand_ids])
+            xs = ((xr.double() - x_mean[cseg]) / x_std[cseg]).to(dt)
+            xs = torch.cat([xs, torch.ones_like(xs[:, :1])], 1)
+            ys = ((yr.double() - y_mean[cand_ids][cseg]) / ys_std[cseg]).to(dt)
+            # spyct's init: tiny random weights, bias = -median projection, L2-normalised
+            wb = draws.reshape(n_seg, d_feat + 1)[cand_ids].clone()
+            wb[:, -1] = 0.0
+            wb[:, -1] = -_median_per_segment(_rowdot(xs, wb[cseg]), ccount)
+            wb = wb / wb.norm(dim=-1, keepdim=True)
+            wb, iters = _optimise_splits(xs, ys, ccount, wb, hp)
+            total_iters += int(iters.sum())
+            # weights below 2 eps -> 0, L1-normalise, undo the standardisation
+            wb = torch.where(wb.abs() < 2 * eps, 0.0, wb / (wb[:, :-1].abs().sum(-1, keepdim=True) + eps))
+            w_raw = (wb[:, :-1].double() / x_std).to(dt)
+            t_raw = ((w_raw.double() * x_mean).sum(-1) - wb[:, -1].double()).to(dt)
+            # hard split exactly as ObliqueTree routes: right iff w·x > t
+            right = (xr * w_raw[cseg]).sum(-1) > t_raw[cseg]
+            child = cseg * 2 + right.long()
+            ch_count = torch.bincount(child, minlength=2 * cand_ids.numel())
+            _, ch_std = _segment_stats(child, yr, 2 * cand_ids.numel(), ch_count)
+            ch_imp = torch.where(ch_std < eps, eps, ch_std).view(-1, 2, k_out)
+            rel = (ch_imp / impurity[cand_ids][:, None, :]).mean(-1)  # [Gc, 2]
+            ok = (ch_count.view(-1, 2) > 0).all(-1) & (rel < max_rel).any(-1)
+            split[cand_ids[ok]] = True
+            acc_t, acc_node = cand_ids[ok] // width, cand_ids[ok] % width
+            weight[acc_t, width - 1 + acc_node] = w_raw[ok]
+            threshold[acc_t, width - 1 + acc_node] = t_raw[ok]
+            go_right[pick] = right & ok[cseg]
+        # next level: children of split nodes may split; everything else passes through (left)
+        node = 2 * node + go_right.long()
+        active = split.view(n_t, width).repeat_interleave(2, dim=1).flatten()
+        nxt = n_t * 2 * width
+        seg_next = tree_of * 2 * width + node
+        cnt_next = torch.bincount(seg_next, minlength=nxt)
+        mean_next = _segment_sum(seg_next, y[sample_of].double(), nxt) / cnt_next.clamp_min(1)[:, None]
+        inherited = value.repeat_interleave(2, dim=1).reshape(nxt, k_out)
+        value = torch.where((cnt_next > 0)[:, None], mean_next, inherited).view(n_t, 2 * width, k_out)
+    log.debug("fit_opct: %d trees, depth %d, %d Adam iterations in total", n_t, depth, total_iters)
+    return ObliqueTree(
+        weight,
+        threshold,
+        value.to(dt),
+        kind=task,
+        feature_names=feature_names,
+        action_names=action_names,
+    )
+
