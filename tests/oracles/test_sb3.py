@@ -308,6 +308,47 @@ def test_unknown_or_custom_activation_is_a_clear_error(tmp_path):
     from_sb3(custom, activation="SiLU")  # the override makes it loadable
 
 
+def test_vecnormalize_statistics_follow_sb3_normalize_obs_equation(tmp_path):
+    # SB3 VecNormalize: clip((obs - mean) / sqrt(var + eps), -clip_obs, clip_obs) before the policy.
+    obs, _ = recorded("td3_pendulum")
+    mean, var = np.array([0.1, -0.2, 1.0]), np.array([0.25, 0.5, 4.0])
+    normed = np.clip((obs.astype(np.float64) - mean) / np.sqrt(var + 1e-8), -1.5, 1.5)
+    plain = from_sb3(zip_path("td3_pendulum"))
+    expected = act(plain, normed.astype(np.float32))
+    stats = dict(mean=mean, var=var, clip_obs=1.5)
+    np.savez(tmp_path / "obs_norm.npz", **stats)
+    for spec in (stats, tmp_path / "obs_norm.npz", str(tmp_path / "obs_norm.npz")):
+        actor = from_sb3(zip_path("td3_pendulum"), env="pendulum", obs_normalization=spec)
+        np.testing.assert_allclose(act(actor, obs), expected, atol=1e-6)
+    assert np.abs(expected - act(plain, obs)).max() > 1e-2  # the normalisation matters
+    with pytest.raises(ValueError, match="2 entries, the checkpoint observes 3"):
+        from_sb3(zip_path("td3_pendulum"), obs_normalization=dict(mean=[0, 0], var=[1, 1]))
+    with pytest.raises(ValueError, match="'mean' and 'var'"):
+        from_sb3(zip_path("td3_pendulum"), obs_normalization=dict(mean=[0, 0, 0]))
+    with pytest.raises(ValueError, match="var >= 0"):
+        from_sb3(zip_path("td3_pendulum"), obs_normalization=dict(mean=[0] * 3, var=[-1] * 3))
+
+
+def test_rl_zoo_vecnormalize_file_beside_the_zip_warns(tmp_path, caplog):
+    # RL Zoo layout: <run>/<Env>.zip and <run>/<Env>/vecnormalize.pkl (never opened here)
+    zipped = tmp_path / "Pendulum-v1.zip"
+    zipped.write_bytes(zip_path("td3_pendulum").read_bytes())
+    (tmp_path / "Pendulum-v1").mkdir()
+    (tmp_path / "Pendulum-v1" / "vecnormalize.pkl").write_bytes(b"not opened")
+    with caplog.at_level(logging.WARNING, logger="torchrl_trees.oracles.sb3"):
+        from_sb3(zipped, env="pendulum")
+    assert "obs_normalization" in caplog.text and "vecnormalize.pkl" in caplog.text
+
+
+def test_squash_output_override_only_for_actor_critic_box_policies():
+    with pytest.raises(ValueError, match="squash_output only applies"):
+        from_sb3(zip_path("a2c_cartpole"), squash_output=True)
+    with pytest.raises(ValueError, match="squash_output only applies"):
+        from_sb3(zip_path("td3_pendulum"), squash_output=False)
+    with pytest.raises(ValueError, match="needs a gSDE"):
+        from_sb3(zip_path("ppo_pendulum"), squash_output=True)
+
+
 # ---------------------------------------------------------------- errors
 
 

@@ -22,7 +22,8 @@ spaces the tanh-squashed action rescaled from ``[-1, 1]`` to the bounds (TD3, DD
 Not supported (a clear error says so): image (CNN) policies, custom features extractors, recurrent
 policies (sb3-contrib ``RecurrentPPO``), dict / tuple observations, ``MultiDiscrete`` /
 ``MultiBinary`` actions, and other sb3-contrib policies (QR-DQN, TQC, ...). Observation
-normalisation statistics (RL Zoo's ``vecnormalize.pkl``) are a pickle and are not read.
+normalisation statistics (RL Zoo's ``vecnormalize.pkl``) are a pickle and are not read: pass them
+as ``obs_normalization`` (see :func:`from_sb3`).
 """
 
 from __future__ import annotations
@@ -46,7 +47,16 @@ from torch import nn
 from torchrl_trees.envs.registry import EnvSpec, get_spec
 from torchrl_trees.oracles.actor import ClipAction, GreedyAction, oracle_actor
 
-__all__ = ["SB3Checkpoint", "SB3PolicyNet", "from_sb3", "read_sb3"]
+__all__ = [
+    "SB3Checkpoint",
+    "SB3FormatError",
+    "SB3PolicyNet",
+    "VecNormalizeObs",
+    "build_net",
+    "check_spaces",
+    "from_sb3",
+    "read_sb3",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -190,20 +200,26 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
             "(flat vector) observations are (dict/tuple observations need MultiInputPolicy, "
             "which from_sb3 does not import)"
         )
-    obs_shape = tuple(int(s) for s in obs_space["shape"])
+    obs_shape = _shape(obs_space, path, "observation_space")
     obs_low, obs_high = _bounds(obs_space, obs_shape, path, "observation_space", strict=False)
 
     n_actions = action_low = action_high = None
     if act_space["type"] == "Discrete":
-        n_actions = int(act_space["n"])
-        start = int(act_space.get("start", 0))
+        try:
+            n_actions = int(act_space["n"])
+            start = int(act_space.get("start", 0))
+        except (KeyError, TypeError, ValueError):
+            raise SB3FormatError(
+                f"{str(path)!r}: cannot read the Discrete action space's n / start "
+                f"(found {act_space.get('n')!r}, {act_space.get('start')!r})"
+            ) from None
         if start != 0:
             raise SB3FormatError(
                 f"{str(path)!r}: Discrete action space with start={start} is not supported "
                 "(SB3 itself only predicts actions 0..n-1)"
             )
     elif act_space["type"] == "Box":
-        act_shape = tuple(int(s) for s in act_space["shape"])
+        act_shape = _shape(act_space, path, "action_space")
         if len(act_shape) != 1:
             raise SB3FormatError(
                 f"{str(path)!r}: Box action space of shape {act_shape} is not supported; "
@@ -279,9 +295,16 @@ def _space(data: dict, key: str, path: Path) -> dict[str, Any]:
     match = re.search(r"'([\w.]+)'", entry[":type:"])
     space = {k.lstrip("_"): v for k, v in entry.items() if not k.startswith(":")}
     space["type"] = match.group(1).rsplit(".", 1)[-1] if match else entry[":type:"]
-    if space["type"] in ("Box", "Discrete") and "shape" not in space and "n" not in space:
-        raise SB3FormatError(f"{str(path)!r}: {key} has no readable shape")
     return space
+
+
+def _shape(space: dict, path: Path, key: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(n) for n in space["shape"])
+    except (KeyError, TypeError, ValueError):
+        raise SB3FormatError(
+            f"{str(path)!r}: cannot read the shape of {key} (found {space.get('shape')!r})"
+        ) from None
 
 
 def _parse_array(text: Any) -> np.ndarray | None:
@@ -454,6 +477,66 @@ def _linear(weight: torch.Tensor, bias: torch.Tensor | None) -> nn.Linear:
     return layer
 
 
+class VecNormalizeObs(nn.Module):
+    """SB3 ``VecNormalize``'s observation transform, ``[*B, D] -> [*B, D]``.
+
+    ``clip((x - mean) / sqrt(var + epsilon), -clip_obs, clip_obs)``, computed in float64 as SB3
+    does (its running statistics are float64), returned as float32.
+
+    Example:
+        >>> norm = VecNormalizeObs(mean=[1.0, 0.0], var=[4.0, 1.0])
+        >>> norm(torch.tensor([[3.0, 100.0]]))
+        tensor([[ 1., 10.]])
+    """
+
+    def __init__(self, mean, var, clip_obs: float = 10.0, epsilon: float = 1e-8):
+        super().__init__()
+        mean = torch.as_tensor(np.asarray(mean, dtype=np.float64).ravel())
+        var = torch.as_tensor(np.asarray(var, dtype=np.float64).ravel())
+        if mean.shape != var.shape or (var < 0).any() or not (clip_obs > 0 and epsilon >= 0):
+            raise ValueError(
+                "observation normalisation needs mean and var of the same shape, var >= 0, "
+                f"clip_obs > 0 and epsilon >= 0 (got shapes {tuple(mean.shape)}, "
+                f"{tuple(var.shape)}, clip_obs={clip_obs}, epsilon={epsilon})"
+            )
+        self.register_buffer("mean", mean)
+        self.register_buffer("std", torch.sqrt(var + epsilon))
+        self.clip_obs = float(clip_obs)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        z = (x.to(torch.float64) - self.mean) / self.std
+        return z.clamp(-self.clip_obs, self.clip_obs).to(torch.float32)
+
+
+def _normalization(spec, dim: int) -> VecNormalizeObs | None:
+    """``None``, a mapping or an ``.npz`` path with ``mean``, ``var`` (+ ``clip_obs``, ``epsilon``)."""
+    if spec is None:
+        return None
+    if isinstance(spec, (str, Path)):
+        path = Path(spec)
+        if not path.is_file():
+            raise FileNotFoundError(f"observation normalisation file {str(path)!r} does not exist")
+        with np.load(path, allow_pickle=False) as npz:
+            spec = {k: npz[k] for k in npz.files}
+    if not hasattr(spec, "keys") or not {"mean", "var"} <= set(spec.keys()):
+        raise ValueError(
+            "obs_normalization must be None, or a mapping / .npz file with 'mean' and 'var' "
+            "(optionally 'clip_obs', 'epsilon'): SB3 VecNormalize's obs_rms.mean, obs_rms.var"
+        )
+    unknown = set(spec.keys()) - {"mean", "var", "clip_obs", "epsilon"}
+    if unknown:
+        raise ValueError(f"obs_normalization: unknown entries {sorted(unknown)}")
+    norm = VecNormalizeObs(
+        spec["mean"], spec["var"],
+        clip_obs=float(spec.get("clip_obs", 10.0)), epsilon=float(spec.get("epsilon", 1e-8)),
+    )
+    if norm.mean.numel() != dim:
+        raise ValueError(
+            f"obs_normalization has {norm.mean.numel()} entries, the checkpoint observes {dim}"
+        )
+    return norm
+
+
 class SB3PolicyNet(nn.Module):
     """SB3's deterministic policy as a tensor module: observation ``[*B, *S]`` -> ``[*B, K | A]``.
 
@@ -462,6 +545,7 @@ class SB3PolicyNet(nn.Module):
     (TD3, DDPG, SAC, gSDE with ``squash_output``) the final step is ``tanh`` and SB3's
     ``unscale_action``: ``low + (tanh(y) + 1) / 2 * (high - low)``. Unsquashed Box actions
     (PPO, A2C) are returned raw; the actor's :class:`ClipAction` clips them as SB3 does.
+    ``normalization`` (a :class:`VecNormalizeObs`) is applied to the flattened observation first.
 
     Built by :func:`from_sb3`; use that rather than this class directly.
 
@@ -479,8 +563,10 @@ class SB3PolicyNet(nn.Module):
         squash: bool = False,
         low=None,
         high=None,
+        normalization: nn.Module | None = None,
     ):
         super().__init__()
+        self.normalization = normalization
         self.body = body
         self.observation_shape = tuple(observation_shape)
         self.squash = squash
@@ -497,6 +583,8 @@ class SB3PolicyNet(nn.Module):
             )
         x = observation.to(torch.float32)
         x = x.reshape(*x.shape[: x.ndim - n], -1)
+        if self.normalization is not None:
+            x = self.normalization(x)
         y = self.body(x)
         if self.squash:
             y = self.low + 0.5 * (torch.tanh(y) + 1.0) * (self.high - self.low)
@@ -509,8 +597,17 @@ def build_net(
     activation: str | type[nn.Module] | nn.Module | None = None,
     squash_output: bool | None = None,
     clip_mean: float | None = None,
+    obs_normalization=None,
 ) -> SB3PolicyNet:
-    """Rebuild the deterministic policy network of ``ckpt`` (see :func:`from_sb3` for arguments)."""
+    """Rebuild the deterministic policy network of ``ckpt``: observation ``[*B, *S]`` -> ``[*B, K | A]``.
+
+    See :func:`from_sb3` for the arguments; the result is an :class:`SB3PolicyNet` in eval mode.
+
+    Example:
+        >>> net = build_net(read_sb3("tests/data/td3_pendulum.zip"))  # doctest: +SKIP
+        >>> net(torch.zeros(7, 3)).shape  # doctest: +SKIP
+        torch.Size([7, 1])
+    """
     sd, kw, family = ckpt.state_dict, ckpt.policy_kwargs, ckpt.family
     if activation is not None:
         act, source = _activation(activation), "argument"
@@ -555,8 +652,12 @@ def build_net(
             squash = bool(wanted) and ckpt.use_sde
             if wanted and not ckpt.use_sde:
                 raise ValueError("squash_output=True needs a gSDE (use_sde) policy, as in SB3")
-    if squash_output is not None and family != ACTOR_CRITIC and not squash_output:
-        raise ValueError(f"{family.upper()} policies always squash their actions; drop squash_output")
+    if squash_output is not None and (ckpt.discrete or (family != ACTOR_CRITIC and not squash_output)):
+        raise ValueError(
+            "squash_output only applies to PPO/A2C gSDE policies with Box actions "
+            f"(this is a {family} policy with {'discrete' if ckpt.discrete else 'Box'} actions, "
+            "whose squashing is fixed); leave it None"
+        )
     expected = ckpt.n_actions if ckpt.discrete else ckpt.action_low.shape[0]
     if out != expected:
         raise SB3FormatError(
@@ -564,7 +665,8 @@ def build_net(
         )
     body = nn.Sequential(*layers) if layers else nn.Identity()
     net = SB3PolicyNet(
-        body, ckpt.observation_shape, squash=squash, low=ckpt.action_low, high=ckpt.action_high
+        body, ckpt.observation_shape, squash=squash, low=ckpt.action_low, high=ckpt.action_high,
+        normalization=_normalization(obs_normalization, d),
     )
     return net.eval()
 
@@ -581,6 +683,11 @@ def check_spaces(ckpt: SB3Checkpoint, env: str | EnvSpec) -> None:
     action bounds must agree (the bounds rescale and clip the actions). Observation bounds only
     log a warning when they differ (they do not enter SB3's forward pass, and they differ between
     gym versions of the same task, e.g. LunarLander-v2 / v3).
+
+    Example:
+        >>> check_spaces(read_sb3("tests/data/td3_pendulum.zip"), "acrobot")  # doctest: +SKIP
+        Traceback (most recent call last):
+        ValueError: ...: observation shape (3,) != (6,); is this checkpoint for another environment?
     """
     spec = get_spec(env)
     what = f"{ckpt.path}: checkpoint vs env {spec.name!r} ({spec.gym_id})"
@@ -621,6 +728,17 @@ def check_spaces(ckpt: SB3Checkpoint, env: str | EnvSpec) -> None:
         )
 
 
+def _warn_if_vecnormalize(path: Path) -> None:
+    """RL Zoo keeps ``vecnormalize.pkl`` beside the zip or in a folder named after it."""
+    for candidate in (path.parent / "vecnormalize.pkl", path.with_suffix("") / "vecnormalize.pkl"):
+        if candidate.is_file():
+            logger.warning(
+                "%s: found %s: this model was trained on normalised observations; without "
+                "obs_normalization=... its actions are wrong (see from_sb3's docstring)",
+                path, candidate,
+            )
+
+
 def from_sb3(
     path: str | Path,
     *,
@@ -628,6 +746,7 @@ def from_sb3(
     activation: str | type[nn.Module] | nn.Module | None = None,
     squash_output: bool | None = None,
     clip_mean: float | None = None,
+    obs_normalization=None,
     device: str | torch.device = "cpu",
 ) -> TensorDictModule:
     """Import a Stable-Baselines3 checkpoint as a deterministic TorchRL oracle actor.
@@ -647,6 +766,17 @@ def from_sb3(
         squash_output: override for PPO/A2C gSDE policies trained with ``squash_output=True``
             (read from ``policy_kwargs`` when present).
         clip_mean: override for SAC gSDE's ``clip_mean`` (read from ``policy_kwargs``, else 2.0).
+        obs_normalization: for a model trained inside SB3's ``VecNormalize`` (RL Zoo's
+            ``normalize: true``): a mapping or an ``.npz`` file with ``mean`` and ``var`` (and
+            optionally ``clip_obs``, default 10, and ``epsilon``, default 1e-8), applied as
+            :class:`VecNormalizeObs`. The statistics live in a pickle (``vecnormalize.pkl``) that
+            this module does not open; export them where you trust the file, e.g. with SB3::
+
+                v = VecNormalize.load("vecnormalize.pkl", venv)
+                np.savez("obs_norm.npz", mean=v.obs_rms.mean, var=v.obs_rms.var,
+                         clip_obs=v.clip_obs, epsilon=v.epsilon)
+
+            A ``vecnormalize.pkl`` found beside the zip while this is ``None`` logs a warning.
         device: where the actor's parameters live.
 
     Returns:
@@ -672,7 +802,12 @@ def from_sb3(
     ckpt = read_sb3(path)
     if env is not None:
         check_spaces(ckpt, env)
-    net = build_net(ckpt, activation=activation, squash_output=squash_output, clip_mean=clip_mean)
+    if obs_normalization is None:
+        _warn_if_vecnormalize(ckpt.path)
+    net = build_net(
+        ckpt, activation=activation, squash_output=squash_output, clip_mean=clip_mean,
+        obs_normalization=obs_normalization,
+    )
     net.requires_grad_(False)
     if env is not None:
         actor = oracle_actor(net, env)
@@ -690,6 +825,7 @@ def from_sb3(
             "policy_class": ckpt.policy_class,
             "layers": [str(m) for m in net.body.modules() if m is not net.body],
             "squash": net.squash,
+            "obs_normalization": net.normalization is not None,
         },
         "metadata": {
             "path": str(ckpt.path),
