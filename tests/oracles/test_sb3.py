@@ -264,6 +264,13 @@ def test_asymmetric_action_bounds_follow_sb3_unscale_equation(tmp_path):
         from_sb3(path, env="pendulum")
 
 
+def test_squashed_policy_with_unbounded_actions_is_refused(tmp_path):
+    path = rewrite(zip_path("sac_pendulum"), tmp_path,
+                   data=lambda d: set_box(d, "action_space", "[-inf]", "[inf]"))
+    with pytest.raises(SB3FormatError, match="finite action bounds"):
+        from_sb3(path)
+
+
 def test_ppo_box_actions_are_clipped_gaussian_means():
     obs, _ = recorded("ppo_pendulum")
     mean = np_policy(zip_path("ppo_pendulum"), "actor_critic", "relu", obs * 40)  # push outside

@@ -663,6 +663,11 @@ def build_net(
         raise SB3FormatError(
             f"{ckpt.path}: the policy outputs {out} values but the action space needs {expected}"
         )
+    if squash and not (np.isfinite(ckpt.action_low).all() and np.isfinite(ckpt.action_high).all()):
+        raise SB3FormatError(
+            f"{ckpt.path}: a squashed ({family}) policy needs finite action bounds to rescale "
+            f"its actions, got [{ckpt.action_low.tolist()}, {ckpt.action_high.tolist()}]"
+        )
     body = nn.Sequential(*layers) if layers else nn.Identity()
     net = SB3PolicyNet(
         body, ckpt.observation_shape, squash=squash, low=ckpt.action_low, high=ckpt.action_high,
