@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Sequence
 
 import torch
 from torch import nn
 
 __all__ = ["ObliqueTree"]
+
+# Hard routing computes the projections of every node at once (one batched matmul, then d cheap
+# lookups) while rows * nodes stays small; beyond that, only the first ``_DENSE_LEVELS`` levels are
+# computed densely and the deeper levels gather one weight row per observation and level.
+# Measured by benchmarks/tree_inference.py (dense wins for small batches and shallow trees, the
+# hybrid for large batches of deep trees).
+_DENSE_MAX_ELEMENTS = 1 << 16
+_DENSE_LEVELS = 4
 
 
 class ObliqueTree(nn.Module):
@@ -27,10 +37,13 @@ class ObliqueTree(nn.Module):
         feature_names: optional names of the ``D`` observation features.
         action_names: optional names of the ``K`` outputs (classes or action dimensions).
 
+    The tensors are copied into parameters with ``requires_grad=False``; call
+    ``tree.requires_grad_(True)`` to train them through the soft mode (``forward(x, temperature=τ)``).
+
     Shapes:
         ``forward(x)``: ``x`` is ``[*E, *B, D]`` (the leading dims must equal the ensemble shape
         ``*E``; use ``x.expand(*E, *x.shape)`` to show every tree the same batch) and the output is
-        ``[*E, *B, K]``.
+        ``[*E, *B, K]``. ``x`` is cast to the tree's dtype.
 
     Example:
         >>> w = torch.tensor([[1.0, -1.0]])            # one split: x0 - x1 > 0.5 goes right
@@ -38,6 +51,8 @@ class ObliqueTree(nn.Module):
         >>> tree(torch.tensor([[1.0, 0.0], [0.0, 0.0]]))
         tensor([[1.],
                 [0.]])
+        >>> tree.leaf_index(torch.tensor([[1.0, 0.0], [0.5, 0.0]]))   # 0.5 > 0.5 is false: left
+        tensor([1, 0])
     """
 
     def __init__(
@@ -47,19 +62,23 @@ class ObliqueTree(nn.Module):
         leaf_value: torch.Tensor,
         *,
         kind: str = "classification",
-        feature_names: list[str] | tuple[str, ...] | None = None,
-        action_names: list[str] | tuple[str, ...] | None = None,
+        feature_names: Sequence[str] | None = None,
+        action_names: Sequence[str] | None = None,
     ):
         super().__init__()
         if kind not in ("classification", "regression"):
             raise ValueError(f"kind must be 'classification' or 'regression', got {kind!r}")
+        for name, t in (("weight", weight), ("threshold", threshold), ("leaf_value", leaf_value)):
+            if not isinstance(t, torch.Tensor) or not t.is_floating_point():
+                raise TypeError(f"{name} must be a floating-point torch.Tensor, got {type(t).__name__}"
+                                + (f" of dtype {t.dtype}" if isinstance(t, torch.Tensor) else ""))
         if weight.ndim < 2 or threshold.ndim != weight.ndim - 1 or leaf_value.ndim != weight.ndim:
             raise ValueError(
                 "expected weight [*E, 2**d-1, D], threshold [*E, 2**d-1], leaf_value [*E, 2**d, K]; "
                 f"got {tuple(weight.shape)}, {tuple(threshold.shape)}, {tuple(leaf_value.shape)}"
             )
         n_nodes = weight.shape[-2]
-        depth = round(math.log2(n_nodes + 1))
+        depth = round(math.log2(n_nodes + 1)) if n_nodes > 0 else 0
         if 2**depth - 1 != n_nodes or depth < 1:
             raise ValueError(f"the number of split nodes must be 2**d - 1 with d >= 1, got {n_nodes}")
         ens = weight.shape[:-2]
@@ -68,6 +87,12 @@ class ObliqueTree(nn.Module):
                 f"shapes disagree: weight {tuple(weight.shape)}, threshold {tuple(threshold.shape)}, "
                 f"leaf_value {tuple(leaf_value.shape)} (expected [*E, {n_nodes}], [*E, {2**depth}, K])"
             )
+        if weight.shape[-1] < 1 or leaf_value.shape[-1] < 1:
+            raise ValueError(f"need D >= 1 features and K >= 1 outputs, got D={weight.shape[-1]}, "
+                             f"K={leaf_value.shape[-1]}")
+        if not (weight.dtype == threshold.dtype == leaf_value.dtype):
+            raise TypeError(f"weight, threshold and leaf_value must share a dtype, got {weight.dtype}, "
+                            f"{threshold.dtype}, {leaf_value.dtype}")
         if feature_names is not None and len(feature_names) != weight.shape[-1]:
             raise ValueError(f"{len(feature_names)} feature names for {weight.shape[-1]} features")
         if action_names is not None and len(action_names) != leaf_value.shape[-1]:
@@ -77,8 +102,8 @@ class ObliqueTree(nn.Module):
         self.leaf_value = nn.Parameter(leaf_value.detach().clone(), requires_grad=False)
         self.kind = kind
         self.depth = depth
-        self.feature_names = tuple(feature_names) if feature_names is not None else None
-        self.action_names = tuple(action_names) if action_names is not None else None
+        self.feature_names = tuple(str(n) for n in feature_names) if feature_names is not None else None
+        self.action_names = tuple(str(n) for n in action_names) if action_names is not None else None
 
     # ------------------------------------------------------------------ shapes
     @property
@@ -88,48 +113,324 @@ class ObliqueTree(nn.Module):
 
     @property
     def n_features(self) -> int:
+        """Observation dimension ``D``."""
         return self.weight.shape[-1]
 
     @property
     def n_outputs(self) -> int:
+        """Leaf width ``K`` (number of classes, or action dimension)."""
         return self.leaf_value.shape[-1]
 
-    def _check_input(self, x: torch.Tensor) -> None:
+    @property
+    def n_nodes(self) -> int:
+        """Number of (split or pass-through) nodes ``2**d - 1``."""
+        return self.weight.shape[-2]
+
+    @property
+    def n_leaves(self) -> int:
+        """Number of leaves ``2**d``."""
+        return self.leaf_value.shape[-2]
+
+    def _meta(self) -> dict:
+        return {"kind": self.kind, "feature_names": self.feature_names, "action_names": self.action_names}
+
+    def _flatten_input(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Size]:
+        """``[*E, *B, D] -> ([e, b, D], *B)`` after checking the shape."""
         ens = self.ensemble_shape
-        if x.shape[-1] != self.n_features or tuple(x.shape[: len(ens)]) != tuple(ens):
+        if x.ndim < len(ens) + 1 or x.shape[-1] != self.n_features or x.shape[: len(ens)] != ens:
             raise ValueError(
                 f"expected observations of shape [*E={tuple(ens)}, *B, D={self.n_features}], "
                 f"got {tuple(x.shape)}"
+                + (" (an ensemble tree needs the ensemble dims first; x.expand(*E, *x.shape) "
+                   "shows every tree the same batch)" if len(ens) else "")
             )
-
-    # ------------------------------------------------------------------ routing
-    def leaf_index(self, x: torch.Tensor) -> torch.Tensor:
-        """Index (``0 .. 2**d - 1``) of the leaf each observation reaches: ``[*E, *B, D] -> [*E, *B]``."""
-        self._check_input(x)
-        ens = self.ensemble_shape
-        n_ens = math.prod(ens)
-        n_nodes = self.weight.shape[-2]
         batch = x.shape[len(ens) : -1]
-        xf = x.reshape(n_ens, -1, self.n_features)  # [e, b, D]
-        w = self.weight.reshape(n_ens * n_nodes, self.n_features)
-        t = self.threshold.reshape(n_ens * n_nodes)
-        offset = (torch.arange(n_ens, device=x.device) * n_nodes).unsqueeze(-1)  # [e, 1]
-        node = torch.zeros(xf.shape[:2], dtype=torch.long, device=x.device)
-        for _ in range(self.depth):
-            flat = node + offset
-            proj = (xf * w[flat]).sum(-1)
-            node = 2 * node + 1 + (proj > t[flat]).long()
-        return (node - n_nodes).reshape(*ens, *batch)
+        xf = x.to(self.weight.dtype).reshape(math.prod(ens), -1, self.n_features)
+        return xf, batch
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Leaf values by hard routing: ``[*E, *B, D] -> [*E, *B, K]``."""
-        leaf = self.leaf_index(x)
+    # ------------------------------------------------------------------ hard routing
+    def _route(self, xf: torch.Tensor) -> torch.Tensor:
+        """Leaf index ``[e, b]`` of flattened observations ``[e, b, D]``."""
+        n_ens, n_rows, dim = xf.shape
+        n_nodes, depth = self.n_nodes, self.depth
+        w = self.weight.reshape(n_ens, n_nodes, dim)
+        t = self.threshold.reshape(n_ens, n_nodes)
+        dense_levels = depth if n_ens * n_rows * n_nodes <= _DENSE_MAX_ELEMENTS else min(depth, _DENSE_LEVELS)
+        n_dense = 2**dense_levels - 1
+        # All nodes of the first levels at once: [e, b, n_dense] decisions, then d lookups.
+        proj = torch.bmm(xf, w[:, :n_dense].transpose(1, 2))
+        decision = (proj > t[:, None, :n_dense]).reshape(-1)
+        base = torch.arange(n_ens * n_rows, device=xf.device).reshape(n_ens, n_rows) * n_dense
+        node = torch.zeros(n_ens, n_rows, dtype=torch.long, device=xf.device)
+        for _ in range(dense_levels):
+            node = 2 * node + 1 + decision[base + node].long()
+        if dense_levels < depth:
+            # Deeper levels: gather each observation's node row.
+            w_flat = w.reshape(n_ens * n_nodes, dim)
+            t_flat = t.reshape(n_ens * n_nodes)
+            offset = (torch.arange(n_ens, device=xf.device) * n_nodes).unsqueeze(-1)
+            for _ in range(depth - dense_levels):
+                flat = node + offset
+                proj = torch.einsum("ebd,ebd->eb", xf, w_flat[flat])
+                node = 2 * node + 1 + (proj > t_flat[flat]).long()
+        return node - n_nodes
+
+    def leaf_index(self, x: torch.Tensor) -> torch.Tensor:
+        """Index (``0 .. 2**d - 1``) of the leaf each observation reaches: ``[*E, *B, D] -> [*E, *B]``.
+
+        Example:
+            >>> tree = ObliqueTree(torch.ones(3, 1), torch.tensor([0.0, -1.0, 1.0]), torch.zeros(4, 1))
+            >>> tree.leaf_index(torch.tensor([[-2.0], [-0.5], [0.5], [2.0]]))
+            tensor([0, 1, 2, 3])
+        """
+        xf, batch = self._flatten_input(x)
+        return self._route(xf).reshape((*self.ensemble_shape, *batch))
+
+    def _gather_leaves(self, values: torch.Tensor, leaf: torch.Tensor) -> torch.Tensor:
+        """``values [e, L, *V]`` at ``leaf [e, b]`` -> ``[e, b, *V]``."""
+        n_ens = leaf.shape[0]
+        flat = values.reshape(n_ens * self.n_leaves, *values.shape[2:])
+        offset = (torch.arange(n_ens, device=leaf.device) * self.n_leaves).unsqueeze(-1)
+        return flat[leaf + offset]
+
+    def forward(self, x: torch.Tensor, temperature: float | None = None) -> torch.Tensor:
+        """Leaf values: ``[*E, *B, D] -> [*E, *B, K]``.
+
+        Args:
+            x: observations ``[*E, *B, D]``.
+            temperature: ``None`` (default) for hard routing; a positive float for the soft mode
+                (see :meth:`soft_forward`).
+        """
+        if temperature is not None:
+            return self.soft_forward(x, temperature)
+        xf, batch = self._flatten_input(x)
+        n_ens = xf.shape[0]
+        leaf = self._route(xf)
+        values = self._gather_leaves(self.leaf_value.reshape(n_ens, self.n_leaves, self.n_outputs), leaf)
+        return values.reshape((*self.ensemble_shape, *batch, self.n_outputs))
+
+    def predict_action(self, x: torch.Tensor) -> torch.Tensor:
+        """The action: argmax index ``[*E, *B]`` (int64) for classification, the leaf value
+        ``[*E, *B, K]`` for regression.
+
+        Example:
+            >>> tree = ObliqueTree(torch.ones(1, 1), torch.zeros(1), torch.tensor([[1.0, 0.0], [0.0, 1.0]]))
+            >>> tree.predict_action(torch.tensor([[-1.0], [1.0]]))
+            tensor([0, 1])
+        """
+        if self.kind == "regression":
+            return self(x)
+        xf, batch = self._flatten_input(x)
+        n_ens = xf.shape[0]
+        leaf = self._route(xf)
+        actions = self.leaf_value.reshape(n_ens, self.n_leaves, self.n_outputs).argmax(-1)
+        return self._gather_leaves(actions, leaf).reshape((*self.ensemble_shape, *batch))
+
+    # ------------------------------------------------------------------ soft routing
+    def soft_forward(self, x: torch.Tensor, temperature: float) -> torch.Tensor:
+        """Differentiable soft routing: ``[*E, *B, D] -> [*E, *B, K]``.
+
+        Each node sends ``x`` right with probability ``sigmoid((w·x - t) / temperature)``; a leaf's
+        weight is the product of the probabilities along its path, and the output mixes the leaf
+        values by these weights. Gradients reach ``weight``, ``threshold`` and ``leaf_value`` (once
+        they require grad). As ``temperature -> 0`` the output tends to the hard one for every ``x``
+        not on a hyperplane (where the soft mode splits 50/50 while the hard mode goes left).
+
+        Example:
+            >>> tree = ObliqueTree(torch.ones(1, 1), torch.zeros(1), torch.tensor([[0.0], [1.0]]),
+            ...                    kind="regression")
+            >>> tree(torch.tensor([[0.0], [100.0]]), temperature=1.0)
+            tensor([[0.5000],
+                    [1.0000]])
+        """
+        if not isinstance(temperature, int | float) or not temperature > 0:
+            raise ValueError(f"temperature must be a positive number, got {temperature!r}")
+        xf, batch = self._flatten_input(x)
+        n_ens, n_rows, dim = xf.shape
+        w = self.weight.reshape(n_ens, self.n_nodes, dim)
+        t = self.threshold.reshape(n_ens, 1, self.n_nodes)
+        z = (torch.bmm(xf, w.transpose(1, 2)) - t) / temperature  # [e, b, n]
+        right, left = torch.sigmoid(z), torch.sigmoid(-z)
+        prob = xf.new_ones(n_ens, n_rows, 1)
+        for level in range(self.depth):
+            lo, hi = 2**level - 1, 2 ** (level + 1) - 1
+            prob = torch.stack((prob * left[..., lo:hi], prob * right[..., lo:hi]), dim=-1)
+            prob = prob.reshape(n_ens, n_rows, 2 ** (level + 1))
+        values = self.leaf_value.reshape(n_ens, self.n_leaves, self.n_outputs)
+        out = torch.bmm(prob, values)
+        return out.reshape((*self.ensemble_shape, *batch, self.n_outputs))
+
+    # ------------------------------------------------------------------ ensembles
+    def __getitem__(self, index) -> ObliqueTree:
+        """Select ensemble members: ``tree[e]`` (one tree), ``tree[2:5]`` (a sub-ensemble), ``tree[i, j]``.
+
+        Indices apply to the ensemble dims only (ints, slices, or 1-D index tensors/lists).
+
+        Example:
+            >>> ens = ObliqueTree(torch.randn(4, 3, 2), torch.randn(4, 3), torch.randn(4, 4, 1))
+            >>> ens[1].ensemble_shape, ens[1:3].ensemble_shape
+            (torch.Size([]), torch.Size([2]))
+        """
         ens = self.ensemble_shape
-        n_ens = math.prod(ens)
-        n_leaves = self.leaf_value.shape[-2]
-        values = self.leaf_value.reshape(n_ens * n_leaves, self.n_outputs)
-        offset = torch.arange(n_ens, device=x.device).reshape(*ens, *([1] * (leaf.ndim - len(ens))))
-        return values[leaf + offset * n_leaves]
+        index = index if isinstance(index, tuple) else (index,)
+        if len(ens) == 0:
+            raise IndexError("this is a single tree (no ensemble dimension); there is nothing to select")
+        if len(index) > len(ens):
+            raise IndexError(f"{len(index)} indices for an ensemble of shape {tuple(ens)}")
+        for i in index:
+            if i is Ellipsis or i is None:
+                raise IndexError("Ellipsis/None indices are not supported; index the ensemble dims only")
+        return ObliqueTree(self.weight[index], self.threshold[index], self.leaf_value[index], **self._meta())
+
+    def select(self, index) -> ObliqueTree:
+        """Same as ``tree[index]``: one member (or a sub-ensemble) of an ensemble."""
+        return self[index]
+
+    def __len__(self) -> int:
+        if len(self.ensemble_shape) == 0:
+            raise TypeError("a single ObliqueTree has no len(); it has no ensemble dimension")
+        return self.ensemble_shape[0]
+
+    @staticmethod
+    def stack(trees: Sequence[ObliqueTree]) -> ObliqueTree:
+        """Stack trees of equal depth, ``D``, ``K``, kind, names and ensemble shape into an ensemble.
+
+        The result has ensemble shape ``(len(trees), *E)``. Trees of different depth can be made
+        equal with :meth:`with_depth` first.
+
+        Example:
+            >>> a = ObliqueTree(torch.randn(3, 2), torch.randn(3), torch.randn(4, 1), kind="regression")
+            >>> b = ObliqueTree(torch.randn(1, 2), torch.randn(1), torch.randn(2, 1), kind="regression")
+            >>> ObliqueTree.stack([a, b.with_depth(2)]).ensemble_shape
+            torch.Size([2])
+        """
+        trees = list(trees)
+        if not trees:
+            raise ValueError("stack needs at least one tree")
+        first = trees[0]
+        for i, tr in enumerate(trees):
+            if not isinstance(tr, ObliqueTree):
+                raise TypeError(f"trees[{i}] is a {type(tr).__name__}, not an ObliqueTree")
+            if tr.weight.shape != first.weight.shape or tr.leaf_value.shape != first.leaf_value.shape:
+                hint = " (use tree.with_depth(d) to bring trees to a common depth)" if tr.depth != first.depth else ""
+                raise ValueError(
+                    f"trees[{i}] has weight {tuple(tr.weight.shape)}, leaf_value {tuple(tr.leaf_value.shape)} "
+                    f"but trees[0] has {tuple(first.weight.shape)}, {tuple(first.leaf_value.shape)}{hint}"
+                )
+            if tr._meta() != first._meta():
+                raise ValueError(f"trees[{i}] differs from trees[0] in kind or feature/action names: "
+                                 f"{tr._meta()} vs {first._meta()}")
+            if tr.weight.dtype != first.weight.dtype or tr.weight.device != first.weight.device:
+                raise ValueError(f"trees[{i}] has dtype/device {tr.weight.dtype}/{tr.weight.device}, "
+                                 f"trees[0] {first.weight.dtype}/{first.weight.device}")
+        return ObliqueTree(
+            torch.stack([tr.weight for tr in trees]),
+            torch.stack([tr.threshold for tr in trees]),
+            torch.stack([tr.leaf_value for tr in trees]),
+            **first._meta(),
+        )
+
+    def with_depth(self, depth: int) -> ObliqueTree:
+        """The same function as a complete tree of a larger (or equal) ``depth``.
+
+        The old leaves become pass-through nodes whose subtrees' leaves all carry the old value.
+
+        Example:
+            >>> tree = ObliqueTree(torch.ones(1, 1), torch.zeros(1), torch.tensor([[0.0], [1.0]]))
+            >>> deeper, x = tree.with_depth(3), torch.randn(5, 1)
+            >>> deeper.depth, bool((deeper(x) == tree(x)).all())
+            (3, True)
+        """
+        if not isinstance(depth, int) or depth < self.depth:
+            raise ValueError(f"depth must be an int >= the current depth {self.depth}, got {depth!r}")
+        if depth == self.depth:
+            return ObliqueTree(self.weight, self.threshold, self.leaf_value, **self._meta())
+        ens, dim = self.ensemble_shape, self.n_features
+        extra = 2**depth - 1 - self.n_nodes
+        weight = torch.cat([self.weight, self.weight.new_zeros(*ens, extra, dim)], dim=-2)
+        threshold = torch.cat([self.threshold, self.threshold.new_zeros(*ens, extra)], dim=-1)
+        old_leaf = torch.arange(2**depth, device=self.weight.device) >> (depth - self.depth)
+        leaf_value = self.leaf_value.index_select(-2, old_leaf)
+        return ObliqueTree(weight, threshold, leaf_value, **self._meta())
+
+    # ------------------------------------------------------------------ reading
+    def _reachable(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(real_split [*E, n], reachable_node [*E, n], reachable_leaf [*E, L])`` as bools.
+
+        A node is a real split iff it is reachable and has a non-zero weight; a constant node
+        (``w = 0``) sends everything to one child (right iff ``0 > t``), so only that child is
+        reachable.
+        """
+        n = self.n_nodes
+        ens = self.ensemble_shape
+        reach = torch.zeros(*ens, n + self.n_leaves, dtype=torch.bool, device=self.weight.device)
+        real = (self.weight != 0).any(-1)
+        reach[..., 0] = True
+        goes_right = 0 > self.threshold
+        for i in range(n):
+            r = reach[..., i]
+            reach[..., 2 * i + 1] = r & (real[..., i] | ~goes_right[..., i])
+            reach[..., 2 * i + 2] = r & (real[..., i] | goes_right[..., i])
+        return real & reach[..., :n], reach[..., :n], reach[..., n:]
+
+    def n_parameters(self) -> int | torch.Tensor:
+        """Number of trainable tree parameters, counting only real split nodes and reachable leaves.
+
+        Each real split has ``D + 1`` parameters (weights and threshold); each leaf has one (the
+        action, for classification) or ``K`` (the action vector, for regression). For a complete
+        tree of depth ``d`` with only real splits this is the paper's Table 4 formula
+        ``(2**d - 1) * (D + 1) + 2**d`` (times ``K`` on the leaves for a ``K``-dim regression).
+
+        Returns:
+            an ``int`` for a single tree, an int64 tensor of shape ``[*E]`` for an ensemble.
+
+        Example:
+            >>> tree = ObliqueTree(torch.randn(3, 8), torch.randn(3), torch.randn(4, 4))   # LunarLander, d=2
+            >>> tree.n_parameters()
+            31
+        """
+        real, _, leaves = self._reachable()
+        per_leaf = 1 if self.kind == "classification" else self.n_outputs
+        count = real.sum(-1) * (self.n_features + 1) + leaves.sum(-1) * per_leaf
+        return int(count) if count.ndim == 0 else count
+
+    def to_text(self, precision: int = 4) -> str:
+        """Readable if/else rules (see :func:`torchrl_trees.modules.rules.tree_to_text`)."""
+        from torchrl_trees.modules.rules import tree_to_text
+
+        return tree_to_text(self, precision=precision)
+
+    def to_python(self, name: str = "policy") -> str:
+        """Source of a dependency-free Python function computing the same action
+        (see :func:`torchrl_trees.modules.rules.tree_to_python`)."""
+        from torchrl_trees.modules.rules import tree_to_python
+
+        return tree_to_python(self, name=name)
+
+    # ------------------------------------------------------------------ construction & persistence
+    @classmethod
+    def from_sklearn(cls, estimator, *, depth: int | None = None, n_classes: int | None = None,
+                     feature_names: Sequence[str] | None = None,
+                     action_names: Sequence[str] | None = None) -> ObliqueTree:
+        """Convert a fitted ``DecisionTreeClassifier`` / ``DecisionTreeRegressor`` (see
+        :func:`torchrl_trees.modules.sklearn_import.tree_from_sklearn`)."""
+        from torchrl_trees.modules.sklearn_import import tree_from_sklearn
+
+        return tree_from_sklearn(estimator, depth=depth, n_classes=n_classes,
+                                 feature_names=feature_names, action_names=action_names)
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the tree atomically to ``path`` (see :func:`torchrl_trees.modules.persistence.save_tree`)."""
+        from torchrl_trees.modules.persistence import save_tree
+
+        save_tree(self, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, map_location: str | torch.device = "cpu") -> ObliqueTree:
+        """Read a tree written by :meth:`save` (see :func:`torchrl_trees.modules.persistence.load_tree`)."""
+        from torchrl_trees.modules.persistence import load_tree
+
+        return load_tree(path, map_location=map_location)
 
     def extra_repr(self) -> str:
         ens = f", ensemble={tuple(self.ensemble_shape)}" if self.ensemble_shape else ""
