@@ -79,7 +79,7 @@ def test_matches_plain_gymnasium_loop_with_common_random_numbers(name):
         for e in range(episodes):
             ret, length, obs = reference_episode(name, t, weight, spec.discrete, scale, state=states[e])
             assert result.lengths[t, e].item() == length
-            assert result.returns[t, e].item() == pytest.approx(ret, abs=1e-3)
+            assert result.returns[t, e].item() == pytest.approx(ret, rel=1e-9, abs=1e-9)
             np.testing.assert_allclose(visited[offset : offset + length].numpy(), obs, rtol=0, atol=1e-6)
             assert (result.episode[result.member == t][offset : offset + length] == e).all()
             offset += length

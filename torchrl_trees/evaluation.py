@@ -264,11 +264,9 @@ class _TorchStepper:
         return td["observation"]
 
     def step(self, action, active):
-        td = TensorDict(action=action.to(self.env.device), _step=active.to(self.env.device),
-                        batch_size=[self.n])
-        out = self.env.step(td)["next"]
-        reward = out["reward"][..., 0].to("cpu", torch.float64)
-        return out["observation"], reward, out["done"][..., 0].cpu()
+        device = self.env.device
+        obs, reward, done = self.env.step_tensors(action.to(device), active.to(device))
+        return obs, reward.to("cpu", torch.float64), done.cpu()
 
     def close(self):
         pass

@@ -207,24 +207,40 @@ class BatchedEnv(EnvBase):
         return self._done_td(self._observe(self._state))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action")
+        observation, reward, _ = self.step_tensors(
+            tensordict.get("action"), self._mask(tensordict, "_step")
+        )
+        return self._done_td(observation, reward.to(torch.float32).unsqueeze(-1))
+
+    def step_tensors(
+        self, action: torch.Tensor, active: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Step without tensordicts (the fast path of :func:`torchrl_trees.evaluation.evaluate`).
+
+        Args:
+            action: ``int64 [*B]`` indices or ``float32 [*B, A]``.
+            active: optional ``bool [*B]`` mask; only these envs step (the ``"_step"`` semantics).
+
+        Returns:
+            ``observation float32 [*B, D]``, ``reward float64 [*B]`` (0 where not active) and
+            ``done bool [*B]`` (terminated or truncated). The env's state advances exactly as with
+            :meth:`step`; ``"terminated"``/``"truncated"`` are not returned separately.
+        """
         state, reward, terminated = self._dynamics(self._state, action, self._fresh)
         elapsed = self._elapsed + 1
         truncated = elapsed >= self.max_episode_steps
-        mask = self._mask(tensordict, "_step")
-        if mask is not None:
-            state = torch.where(mask.unsqueeze(-1), state, self._state)
-            reward = torch.where(mask, reward, 0.0)
-            elapsed = torch.where(mask, elapsed, self._elapsed)
-            terminated = torch.where(mask, terminated, self._terminated)
-            truncated = torch.where(mask, truncated, self._truncated)
-            self._fresh = self._fresh & ~mask
+        if active is not None:
+            state = torch.where(active.unsqueeze(-1), state, self._state)
+            reward = torch.where(active, reward, 0.0)
+            elapsed = torch.where(active, elapsed, self._elapsed)
+            terminated = torch.where(active, terminated, self._terminated)
+            truncated = torch.where(active, truncated, self._truncated)
+            self._fresh = self._fresh & ~active
         else:
             self._fresh = torch.zeros_like(self._fresh)
         self._state, self._elapsed = state, elapsed
         self._terminated, self._truncated = terminated, truncated
-        reward = reward.to(torch.float32).unsqueeze(-1)
-        return self._done_td(self._observe(state), reward)
+        return self._observe(state), reward, terminated | truncated
 
     # ---------------------------------------------------------------- subclass API
     def _discrete_action(self, action: torch.Tensor) -> torch.Tensor:
