@@ -87,8 +87,8 @@ class _Csr:
 
     def __init__(self, counts: torch.Tensor, dtype: torch.dtype):
         m = int(counts.sum())
-        self.crow = torch.cat([counts.new_zeros(1), counts.cumsum(0)])
-        self.col = torch.arange(m, device=counts.device)
+        self.crow = torch.cat([counts.new_zeros(1), counts.cumsum(0)]).to(torch.int32)
+        self.col = torch.arange(m, device=counts.device, dtype=torch.int32)
         self.shape = (counts.numel(), m)
         with warnings.catch_warnings():  # torch warns (once) that sparse CSR is in beta
             warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
@@ -100,12 +100,20 @@ class _Csr:
         )
 
     def sum(self, values: torch.Tensor) -> torch.Tensor:
-        """``[M, F] -> [G, F]``."""
+        """``[M, F] -> [G, F]`` (or ``[M] -> [G]``)."""
         return self.ones @ values
 
     def weighted_sum(self, weight: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
         """``Σ_i weight_i values_i`` per segment: ``[M], [M, F] -> [G, F]``."""
         return self.matrix(weight) @ values
+
+
+def _projector(xs: torch.Tensor, seg: torch.Tensor, n_seg: int) -> torch.Tensor:
+    """Block matrix ``P [M, G*(D+1)]`` with ``P @ w.flatten() == (xs * w[seg]).sum(-1)``."""
+    m, d1 = xs.shape
+    crow = torch.arange(0, m * d1 + 1, d1, device=xs.device, dtype=torch.int32)
+    col = (seg[:, None] * d1 + torch.arange(d1, device=xs.device)).reshape(-1).to(torch.int32)
+    return torch.sparse_csr_tensor(crow, col, xs.reshape(-1), size=(m, n_seg * d1), check_invariants=False)
 
 
 def _rowdot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -126,19 +134,72 @@ def _median_per_segment(values: torch.Tensor, counts: torch.Tensor) -> torch.Ten
     return (lo + hi) / 2
 
 
-def _optimise_splits(
-    xs: torch.Tensor, ys: torch.Tensor, counts: torch.Tensor, wb: torch.Tensor, hp: dict
-) -> tuple[torch.Tensor, torch.Tensor]:
+class _Targets:
+    """The standardised targets of the working set, dense ``[M, K]`` or as class labels.
+
+    With labels (one-hot targets), ``ys_ik = (onehot_ik - m_gk) / s_gk`` is never materialised:
+    per-node sums come from per-(node, class) sums and ``ys_i · v_g`` is a table lookup.
+    """
+
+    def __init__(self, seg, counts, ys=None, labels=None, mean=None, std=None):
+        self.seg, self.counts = seg, counts
+        self.ys, self.labels, self.mean, self.std = ys, labels, mean, std
+        g = counts.numel()
+        if labels is None:
+            self.csr = _Csr(counts, ys.dtype)
+            self.total = self.csr.sum(ys)
+        else:
+            k = mean.shape[1]
+            self.k = k
+            self.key = seg * k + labels  # sorted: samples are ordered by (segment, class)
+            self.key_csr = _Csr(torch.bincount(self.key, minlength=g * k), mean.dtype)
+            self.seg_csr = _Csr(counts, mean.dtype)
+            n_k = torch.bincount(self.key, minlength=g * k).view(g, k).to(mean.dtype)
+            self.total = (n_k - mean * counts[:, None].to(mean.dtype)) / std
+
+    def keep(self, keep_sample: torch.Tensor, keep_seg: torch.Tensor) -> _Targets:
+        remap = torch.cumsum(keep_seg, 0) - 1
+        seg = remap[self.seg[keep_sample]]
+        counts = self.counts[keep_seg]
+        if self.labels is None:
+            return _Targets(seg, counts, ys=self.ys[keep_sample])
+        return _Targets(seg, counts, labels=self.labels[keep_sample], mean=self.mean[keep_seg], std=self.std[keep_seg])
+
+    def right_sums(self, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(Σ_i r_i [G], Σ_i r_i ys_i [G, K])``."""
+        if self.labels is None:
+            sums = self.csr.sum(torch.cat([right[:, None], right[:, None] * self.ys], 1))
+            return sums[:, 0], sums[:, 1:]
+        per_class = (self.key_csr.ones @ right).view(-1, self.k)
+        r = per_class.sum(-1)
+        return r, (per_class - self.mean * r[:, None]) / self.std
+
+    def coefficient(self, diff: torch.Tensor, sq: torch.Tensor) -> torch.Tensor:
+        """``2 ys_i · diff_g - sq_g`` per sample ``[M]``."""
+        if self.labels is None:
+            return 2.0 * _rowdot(self.ys, diff[self.seg]) - sq[self.seg]
+        scaled = diff / self.std
+        table = 2.0 * scaled - (2.0 * (self.mean * scaled).sum(-1) + sq)[:, None]
+        return table.reshape(-1)[self.key]
+
+    def sum_weighted(self, weight: torch.Tensor, xs: torch.Tensor) -> torch.Tensor:
+        csr = self.csr if self.labels is None else self.seg_csr
+        return csr.weighted_sum(weight, xs)
+
+
+def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: dict):
     """spyct's GradSplitter for ``G`` nodes at once.
 
     Args:
         xs: standardised inputs with a bias column, ``[M, D+1]``, sorted by segment.
-        ys: standardised targets ``[M, K]``, same order.
-        counts: samples per segment ``[G]`` (all >= 1).
+        targets: the standardised targets of the same samples.
         wb: initial weights and bias ``[G, D+1]`` (already median-centred and L2-normalised).
 
     Returns:
         The optimised ``[G, D+1]`` and the number of iterations each node ran ``[G]``.
+
+    A node that meets the stopping rule is frozen (no more updates of its weights or Adam moments);
+    its samples leave the working set once the frozen share is large enough to be worth a rebuild.
     """
     lr, eps, b1, b2 = hp["lr"], hp["eps"], hp["adam_beta1"], hp["adam_beta2"]
     reg, tol = 1.0 / hp["C"], hp["tol"]
@@ -147,31 +208,29 @@ def _optimise_splits(
     m1 = torch.zeros_like(wb)
     m2 = torch.zeros_like(wb)
     iters = torch.zeros(n_seg, dtype=torch.long, device=wb.device)
-    running = torch.ones(n_seg, dtype=torch.bool, device=wb.device)
 
-    # working set: samples of the running segments only (rebuilt whenever some segment stops)
-    seg_full = torch.repeat_interleave(torch.arange(n_seg, device=wb.device), counts)
-    run_idx = torch.arange(n_seg, device=wb.device)
-    x_r, y_r, seg_r, cnt_r = xs, ys, seg_full, counts
-    csr = _Csr(cnt_r, xs.dtype)
-    ysum_r = csr.sum(y_r)
-    n_r = cnt_r.to(xs.dtype)
+    run_idx = torch.arange(n_seg, device=wb.device)  # working-set segment -> node
+    live = torch.ones(n_seg, dtype=torch.bool, device=wb.device)  # per working-set segment
+    x_r, t_r = xs, targets
+    proj = _projector(x_r, t_r.seg, n_seg)
+    n_r = t_r.counts.to(xs.dtype)
+    dead_samples = 0
     b1t = b2t = 1.0
     for it in range(hp["max_iter"]):
         b1t *= b1
         b2t *= b2
         w = wb[run_idx]
-        right = torch.sigmoid(_rowdot(x_r, w[seg_r]).double()).to(xs.dtype)
-        sums = csr.sum(torch.cat([right[:, None], right[:, None] * y_r], 1))
-        n_right = sums[:, 0] + eps
-        n_left = (n_r - sums[:, 0]) + eps
-        p_right = sums[:, 1:] / n_right[:, None]
-        p_left = (ysum_r - sums[:, 1:]) / n_left[:, None]
+        right = torch.sigmoid((proj @ w.reshape(-1)).double()).to(xs.dtype)
+        r_sum, sr = t_r.right_sums(right)
+        n_right = r_sum + eps
+        n_left = (n_r - r_sum) + eps
+        p_right = sr / n_right[:, None]
+        p_left = (t_r.total - sr) / n_left[:, None]
         diff = p_right - p_left
         sq = (p_right * p_right).sum(-1) - (p_left * p_left).sum(-1)
-        # d score / d right_i, times d right_i / d proj_i (score = Σ_children n_c |p_c|², to maximise)
-        coef = (2.0 * _rowdot(y_r, diff[seg_r]) - sq[seg_r]) * right * (1.0 - right)
-        grad = csr.weighted_sum(coef, x_r)
+        # d score / d right_i times d right_i / d proj_i (score = Σ_children n_c |p_c|², maximised)
+        coef = t_r.coefficient(diff, sq) * (right * (1.0 - right))
+        grad = t_r.sum_weighted(coef, x_r)
         # L½ penalty: score -= reg (Σ_j sqrt|w_j|)² / (D+1); spyct's (sub)gradient, bias excluded
         absw = w.abs()
         norm = absw.sqrt().sum(-1, keepdim=True).square() / d1
@@ -184,20 +243,24 @@ def _optimise_splits(
         delta = lr * (mm1 / (1 - b1t)) / ((mm2 / (1 - b2t)).sqrt() + eps)
         delta = torch.where((w > 0) & (w + delta < 0), -w - eps, delta)
         delta = torch.where((w < 0) & (w + delta > 0), -w + eps, delta)
-        wb[run_idx] = w + delta
-        m1[run_idx] = mm1
-        m2[run_idx] = mm2
-        iters[run_idx] = it + 1
-        stop = delta.abs().sum(-1) / (d1 * lr) < tol
-        if bool(stop.all()):
-            break
+        upd = run_idx[live]
+        wb[upd] = (w + delta)[live]
+        m1[upd] = mm1[live]
+        m2[upd] = mm2[live]
+        iters[upd] = it + 1
+        stop = live & (delta.abs().sum(-1) / (d1 * lr) < tol)
         if bool(stop.any()):
-            running[run_idx[stop]] = False
-            keep = ~stop[seg_r]
-            remap = torch.cumsum(~stop, 0) - 1
-            x_r, y_r, seg_r = x_r[keep], y_r[keep], remap[seg_r[keep]]
-            run_idx, cnt_r, n_r, ysum_r = run_idx[~stop], cnt_r[~stop], n_r[~stop], ysum_r[~stop]
-            csr = _Csr(cnt_r, xs.dtype)
+            live = live & ~stop
+            if not bool(live.any()):
+                break
+            dead_samples += int(t_r.counts[stop].sum())
+            if dead_samples * 4 > x_r.shape[0]:  # rebuild the working set without frozen nodes
+                keep = live[t_r.seg]
+                x_r, t_r = x_r[keep], t_r.keep(keep, live)
+                run_idx, live = run_idx[live], live[live]
+                proj = _projector(x_r, t_r.seg, run_idx.numel())
+                n_r = t_r.counts.to(xs.dtype)
+                dead_samples = 0
     return wb, iters
 
 
@@ -258,13 +321,15 @@ def fit_opct(
     x = as_observations(observations)
     n, d_feat = x.shape
     depth = check_common(n, depth)
-    y, _labels = as_targets(targets, n, task=task, n_classes=n_classes)
+    y, labels = as_targets(targets, n, task=task, n_classes=n_classes)
+    if task == "classification" and labels is None and bool(((y == 0) | (y == 1)).all() and (y.sum(-1) == 1).all()):
+        labels = y.argmax(-1)  # exactly one-hot: same fast path as class indices
     k_out = y.shape[1]
     seeds = tree_seeds(seed, n_trees)
     n_t = len(seeds)
     eps, max_rel = hp["eps"], 1.0 - hp["min_impurity_decrease"]
     dev, dt = x.device, x.dtype
-    if task == "classification" and _labels is not None and int(_labels.unique().numel()) == 1:
+    if task == "classification" and labels is not None and int(labels.unique().numel()) == 1:
         log.warning("fit_opct: the targets hold a single class; every tree is a single leaf")
 
     gens = [torch.Generator(device=dev).manual_seed(s) for s in seeds]
@@ -294,6 +359,8 @@ def fit_opct(
             cand_ids = cand.nonzero().flatten()
             # candidate samples, sorted by segment (stable: within a node, by tree then sample index)
             pick = cand[seg].nonzero().flatten()
+            if labels is not None:  # by class within a node, for the per-(node, class) sums
+                pick = pick[torch.argsort(labels[sample_of[pick]], stable=True)]
             pick = pick[torch.argsort(seg[pick], stable=True)]
             remap = torch.full((n_seg,), -1, dtype=torch.long, device=dev)
             remap[cand_ids] = torch.arange(cand_ids.numel(), device=dev)
@@ -305,13 +372,20 @@ def fit_opct(
             ys_std = torch.where(y_std[cand_ids] < eps, 1.0, y_std[cand_ids])
             xs = ((xr.double() - x_mean[cseg]) / x_std[cseg]).to(dt)
             xs = torch.cat([xs, torch.ones_like(xs[:, :1])], 1)
-            ys = ((yr.double() - y_mean[cand_ids][cseg]) / ys_std[cseg]).to(dt)
+            if labels is None:
+                ys = ((yr.double() - y_mean[cand_ids][cseg]) / ys_std[cseg]).to(dt)
+                tgt = _Targets(cseg, ccount, ys=ys)
+            else:
+                tgt = _Targets(
+                    cseg, ccount, labels=labels[sample_of[pick]],
+                    mean=y_mean[cand_ids].to(dt), std=ys_std.to(dt),
+                )
             # spyct's init: tiny random weights, bias = -median projection, L2-normalised
             wb = draws.reshape(n_seg, d_feat + 1)[cand_ids].clone()
             wb[:, -1] = 0.0
             wb[:, -1] = -_median_per_segment(_rowdot(xs, wb[cseg]), ccount)
             wb = wb / wb.norm(dim=-1, keepdim=True)
-            wb, iters = _optimise_splits(xs, ys, ccount, wb, hp)
+            wb, iters = _optimise_splits(xs, tgt, wb, hp)
             total_iters += int(iters.sum())
             # weights below 2 eps -> 0, L1-normalise, undo the standardisation
             wb = torch.where(wb.abs() < 2 * eps, 0.0, wb / (wb[:, :-1].abs().sum(-1, keepdim=True) + eps))
