@@ -183,17 +183,38 @@ def evaluate(
     t_size = ens or 1
     n = t_size * episodes
 
-    def act(obs: torch.Tensor) -> torch.Tensor:
-        """Policy call on ``obs [N, D]`` -> action ``[N]`` or ``[N, A]``."""
-        shape = (t_size, episodes) if ens is not None else (n,)
-        td = TensorDict(observation=obs.reshape(*shape, obs.shape[-1]), batch_size=shape)
+    rows, cols = (t_size, episodes) if ens is not None else (1, n)
+
+    def call(obs: torch.Tensor) -> torch.Tensor:
+        """Policy on ``obs [rows, c, D]`` -> actions ``[rows, c, *A]``."""
+        c, d = obs.shape[1], obs.shape[-1]
+        shape = (rows, c) if ens is not None else (c,)
+        td = TensorDict(observation=obs.reshape(*shape, d), batch_size=shape)
         action = policy(td)["action"]
         if tuple(action.shape[: len(shape)]) != shape:
             raise ValueError(
                 f"the policy returned actions of shape {tuple(action.shape)} for observations of "
                 f"shape {tuple(td['observation'].shape)}; expected a leading {shape}"
             )
-        return action.reshape(n, *action.shape[len(shape) :])
+        return action.reshape(rows, c, *action.shape[len(shape) :])
+
+    def act(obs: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        """Actions ``[N]`` / ``[N, A]`` for ``obs [N, D]``; only active rows matter.
+
+        Once at most half of some member's envs are still running, the policy sees only the
+        running envs of each member (padded to the same count per member).
+        """
+        obs = obs.reshape(rows, cols, -1)
+        running = active.reshape(rows, cols)
+        width = int(running.sum(1).max())
+        if width == 0 or 2 * width > cols:
+            action = call(obs)
+            return action.reshape(n, *action.shape[2:])
+        idx = torch.argsort((~running).to(torch.int8), dim=1, stable=True)[:, :width]
+        sub = call(obs.gather(1, idx.unsqueeze(-1).expand(-1, -1, obs.shape[-1])))
+        full = sub.new_zeros(rows, cols, *sub.shape[2:])
+        index = idx.reshape(rows, width, *([1] * (sub.ndim - 2))).expand_as(sub)
+        return full.scatter_(1, index, sub).reshape(n, *sub.shape[2:])
 
     if backend == "torch":
         stepper = _TorchStepper(spec.name, n, episodes, seed, device)
@@ -236,7 +257,7 @@ def _rollout(stepper, act, n, spec, record, progress, desc):
             if record:
                 obs_list.append(obs.cpu())
                 active_list.append(active.clone())
-            action = act(obs)
+            action = act(obs, active)
             obs, reward, done = stepper.step(action, active)
             returns += torch.where(active, reward, 0.0)
             lengths += active
@@ -282,7 +303,7 @@ class _GymStepper:
         episode_seeds = np.random.SeedSequence(seed).generate_state(episodes).tolist()
         self.seeds = [int(s) for s in episode_seeds] * (n // episodes)
         if vectorization == "sync":
-            self.envs = [gym.make(spec.gym_id) for _ in range(n)]
+            self.envs = [gym.make(spec.gym_id, disable_env_checker=True) for _ in range(n)]
             self.vec = None
         else:
             from gymnasium.vector import AutoresetMode
@@ -315,16 +336,14 @@ class _GymStepper:
             reward = torch.as_tensor(reward, dtype=torch.float64)
             done = torch.as_tensor(np.logical_or(term, trunc))
             return self.obs, reward, done
-        obs = self.obs.clone()
-        reward = torch.zeros(self.n, dtype=torch.float64)
-        done = torch.zeros(self.n, dtype=torch.bool)
-        for i in active.nonzero().flatten().tolist():
-            o, r, term, trunc, _ = self.envs[i].step(actions[i])
-            obs[i] = torch.from_numpy(np.asarray(o, dtype=np.float32))
-            reward[i] = float(r)
-            done[i] = bool(term or trunc)
-        self.obs = obs
-        return obs, reward, done
+        obs = self.obs.numpy().copy()
+        reward = np.zeros(self.n, dtype=np.float64)
+        done = np.zeros(self.n, dtype=bool)
+        for i in np.flatnonzero(active.numpy()).tolist():
+            obs[i], reward[i], term, trunc, _ = self.envs[i].step(actions[i])
+            done[i] = term or trunc
+        self.obs = torch.from_numpy(obs)
+        return self.obs, torch.from_numpy(reward), torch.from_numpy(done)
 
     def close(self):
         if self.vec is not None:

@@ -242,6 +242,27 @@ def test_partial_reset_and_partial_step_leave_other_envs_alone():
     assert torch.equal(again[[0, 2, 3]], after[[0, 2, 3]]) and not torch.equal(again[1], after[1])
 
 
+@pytest.mark.parametrize("name", ["acrobot", "mountaincar_continuous"])
+def test_step_with_few_active_envs_equals_full_step_on_those(name):
+    # fewer than half active: the env computes the dynamics on the active subset only; the rows
+    # of b (all stepped) are independent, so its active rows are the reference
+    a, b = (make_env(name, batch_size=6, backend="torch", seed=0) for _ in range(2))
+    a.reset()
+    b.reset(TensorDict(state=a.state, batch_size=[6]), set_state=True)
+    active = torch.tensor([False, True, False, False, True, False])
+    torch.manual_seed(0)
+    for _ in range(30):
+        action = a.action_spec.rand()
+        before = a.state
+        obs_a, reward_a, done_a = a.step_tensors(action, active)
+        obs_b, reward_b, done_b = b.step_tensors(action)
+        assert torch.equal(a.state[active], b.state[active])
+        assert torch.equal(a.state[~active], before[~active])
+        assert torch.equal(obs_a[active], obs_b[active])
+        assert torch.equal(reward_a[active], reward_b[active]) and (reward_a[~active] == 0).all()
+        assert torch.equal(done_a[active], done_b[active])
+
+
 def test_rollout_break_when_all_done_uses_partial_steps():
     env = make_env("cartpole", batch_size=6, backend="torch", seed=3)
     td = env.rollout(500, break_when_any_done=False, break_when_all_done=True)

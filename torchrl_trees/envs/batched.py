@@ -56,9 +56,10 @@ class BatchedEnv(EnvBase):
 
     Subclasses set ``name`` (registry key) and ``state_dim`` and implement
     ``_sample_state(shape) -> float64 [*shape, S]``, ``_observe(state) -> float32 [*, D]`` and
-    ``_dynamics(state, action, fresh) -> (next_state, reward float64 [*B], terminated bool [*B])``
-    where ``fresh [*B]`` is ``True`` on the first step after a reset (some gymnasium envs keep a
-    ``float64`` reset state but ``float32`` states afterwards).
+    ``_dynamics(state, action, fresh) -> (next_state, reward float64 [*b], terminated bool [*b])``
+    for any batch ``[*b]`` of states (the env may pass a subset of its envs), where ``fresh [*b]`` is
+    ``True`` on the first step after a reset (some gymnasium envs keep a ``float64`` reset state but
+    ``float32`` states afterwards); actions arrive validated (int64 indices or float32).
 
     Args:
         batch_size: ``()`` or ``(B,)``.
@@ -226,40 +227,56 @@ class BatchedEnv(EnvBase):
             ``done bool [*B]`` (terminated or truncated). The env's state advances exactly as with
             :meth:`step`; ``"terminated"``/``"truncated"`` are not returned separately.
         """
-        state, reward, terminated = self._dynamics(self._state, action, self._fresh)
-        elapsed = self._elapsed + 1
-        truncated = elapsed >= self.max_episode_steps
-        if active is not None:
-            state = torch.where(active.unsqueeze(-1), state, self._state)
-            reward = torch.where(active, reward, 0.0)
-            elapsed = torch.where(active, elapsed, self._elapsed)
-            terminated = torch.where(active, terminated, self._terminated)
-            truncated = torch.where(active, truncated, self._truncated)
+        action = self._check_action(action)
+        n = self._state[..., 0].numel()
+        if active is not None and self.batch_size and int(active.sum()) * 2 < n:
+            # few envs left: compute the dynamics on those only, the others keep everything
+            idx = active.nonzero().squeeze(-1)
+            sub_state, sub_reward, sub_term = self._dynamics(
+                self._state[idx], action[idx], self._fresh[idx]
+            )
+            state = self._state.index_copy(0, idx, sub_state)
+            reward = torch.zeros(n, dtype=sub_reward.dtype, device=self.device)
+            reward = reward.index_copy(0, idx, sub_reward)
+            terminated = self._terminated.index_copy(0, idx, sub_term)
+            elapsed = self._elapsed.index_copy(0, idx, self._elapsed[idx] + 1)
+            truncated = self._truncated.index_copy(
+                0, idx, elapsed[idx] >= self.max_episode_steps
+            )
             self._fresh = self._fresh & ~active
         else:
-            self._fresh = torch.zeros_like(self._fresh)
+            state, reward, terminated = self._dynamics(self._state, action, self._fresh)
+            elapsed = self._elapsed + 1
+            truncated = elapsed >= self.max_episode_steps
+            if active is not None:
+                state = torch.where(active.unsqueeze(-1), state, self._state)
+                reward = torch.where(active, reward, 0.0)
+                elapsed = torch.where(active, elapsed, self._elapsed)
+                terminated = torch.where(active, terminated, self._terminated)
+                truncated = torch.where(active, truncated, self._truncated)
+                self._fresh = self._fresh & ~active
+            else:
+                self._fresh = torch.zeros_like(self._fresh)
         self._state, self._elapsed = state, elapsed
         self._terminated, self._truncated = terminated, truncated
         return self._observe(state), reward, terminated | truncated
 
     # ---------------------------------------------------------------- subclass API
-    def _discrete_action(self, action: torch.Tensor) -> torch.Tensor:
-        """Check a categorical action: ``int64 [*B]`` indices (fails early on one-hot or floats)."""
-        if action.shape != self.batch_size or action.is_floating_point():
-            raise ValueError(
-                f"{self.env_spec.gym_id} expects integer action indices of shape "
-                f"{tuple(self.batch_size)} (categorical encoding), got {action.dtype} "
-                f"{tuple(action.shape)}; pass the index, not a one-hot vector"
-            )
-        return action
-
-    def _continuous_action(self, action: torch.Tensor) -> torch.Tensor:
-        """Check a continuous action ``[*B, A]`` and return it as float32."""
-        shape = (*self.batch_size, self.env_spec.action_dim)
+    def _check_action(self, action: torch.Tensor) -> torch.Tensor:
+        """Validate an action batch: ``int64 [*B]`` indices, or ``[*B, A]`` floats (as float32)."""
+        spec = self.env_spec
+        if spec.discrete:
+            if action.shape != self.batch_size or action.is_floating_point():
+                raise ValueError(
+                    f"{spec.gym_id} expects integer action indices of shape "
+                    f"{tuple(self.batch_size)} (categorical encoding), got {action.dtype} "
+                    f"{tuple(action.shape)}; pass the index, not a one-hot vector"
+                )
+            return action
+        shape = (*self.batch_size, spec.action_dim)
         if action.shape != shape:
             raise ValueError(
-                f"{self.env_spec.gym_id} expects float actions of shape {shape}, "
-                f"got {tuple(action.shape)}"
+                f"{spec.gym_id} expects float actions of shape {shape}, got {tuple(action.shape)}"
             )
         return action.to(torch.float32)
 

@@ -68,7 +68,6 @@ class CartPoleTorchEnv(BatchedEnv):
         return state.to(torch.float32)
 
     def _dynamics(self, state, action, fresh):
-        action = self._discrete_action(action)
         x, x_dot, theta, theta_dot = state.unbind(-1)
         force = torch.where(action == 1, self.force_mag, -self.force_mag).to(state.dtype)
         costheta, sintheta = torch.cos(theta), torch.sin(theta)
@@ -126,7 +125,7 @@ class PendulumTorchEnv(BatchedEnv):
     def _dynamics(self, state, action, fresh):
         th, thdot = state.unbind(-1)
         g, m, l, dt = self.g, self.m, self.l, self.dt  # noqa: E741
-        u32 = self._continuous_action(action)[..., 0].clamp(-self.max_torque, self.max_torque)
+        u32 = action[..., 0].clamp(-self.max_torque, self.max_torque)
         u = u32.to(torch.float64)
         # numpy: 0.001 * (u**2) and 3.0 * u are float32 products (u is np.float32)
         u_cost = f32(f32(torch.tensor(0.001, dtype=torch.float64)) * f32(u * u))
@@ -166,7 +165,6 @@ class MountainCarTorchEnv(BatchedEnv):
         return state.to(torch.float32)
 
     def _dynamics(self, state, action, fresh):
-        action = self._discrete_action(action)
         position, velocity = state.unbind(-1)
         velocity = velocity + (
             (action - 1).to(torch.float64) * self.force + torch.cos(3 * position) * (-self.gravity)
@@ -212,7 +210,7 @@ class MountainCarContinuousTorchEnv(BatchedEnv):
     def _dynamics(self, state, action, fresh):
         d = torch.float64
         position, velocity = state.unbind(-1)
-        a = self._continuous_action(action)[..., 0].to(d)
+        a = action[..., 0].to(d)
         # force = min(max(action[0], -1.0), 1.0): a Python float when clipped, else np.float32
         clipped = (a < self.min_action) | (a > self.max_action)
         force = a.clamp(self.min_action, self.max_action)
@@ -295,7 +293,6 @@ class AcrobotTorchEnv(BatchedEnv):
         return (dtheta1, dtheta2, ddtheta1, ddtheta2)
 
     def _dynamics(self, state, action, fresh):
-        action = self._discrete_action(action)
         torque = torch.tensor(self.AVAIL_TORQUE, dtype=torch.float64, device=state.device)[action]
         y0 = state.unbind(-1)
         dt = self.dt - 0

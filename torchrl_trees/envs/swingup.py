@@ -144,7 +144,6 @@ class CartPoleSwingUpTorchEnv(BatchedEnv):
         return torch.stack(obs, -1).to(torch.float32)
 
     def _dynamics(self, state, action, fresh):
-        action = self._discrete_action(action)
         p = self.params
         x, x_dot, theta, theta_dot = state.unbind(-1)
         forces = torch.tensor(p.forces, dtype=torch.float64, device=state.device)
