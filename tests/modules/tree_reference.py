@@ -8,9 +8,10 @@ import math
 def ref_leaf(weight, threshold, x) -> tuple[int, float]:
     """Leaf index of ``x`` in one tree (right iff w·x > t, breadth-first), and the smallest
     |w·x - t| met on the way at a real (non-zero-weight) split. Exact sums (math.fsum, float64)."""
-    weight = [list(map(float, row)) for row in weight]
-    threshold = list(map(float, threshold))
-    x = list(map(float, x))
+    weight, threshold, x = (v.tolist() if hasattr(v, "tolist") else v for v in (weight, threshold, x))
+    weight = [[float(w) for w in row] for row in weight]
+    threshold = [float(t) for t in threshold]
+    x = [float(v) for v in x]
     n = len(threshold)
 
     def go(node: int, margin: float) -> tuple[int, float]:

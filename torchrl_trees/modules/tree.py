@@ -18,6 +18,7 @@ __all__ = ["ObliqueTree"]
 # hybrid for large batches of deep trees).
 _DENSE_MAX_ELEMENTS = 1 << 16
 _DENSE_LEVELS = 4
+_DENSE_MAX_DEPTH_EXPORT = 6
 
 
 class ObliqueTree(nn.Module):
@@ -155,7 +156,14 @@ class ObliqueTree(nn.Module):
         n_nodes, depth = self.n_nodes, self.depth
         w = self.weight.reshape(n_ens, n_nodes, dim)
         t = self.threshold.reshape(n_ens, n_nodes)
-        dense_levels = depth if n_ens * n_rows * n_nodes <= _DENSE_MAX_ELEMENTS else min(depth, _DENSE_LEVELS)
+        if torch.compiler.is_compiling() or torch.jit.is_tracing():
+            # torch.export / compile / trace: choose by depth only, so that a dynamic batch
+            # dimension needs no shape guard.
+            dense_levels = depth if depth <= _DENSE_MAX_DEPTH_EXPORT else _DENSE_LEVELS
+        elif n_ens * n_rows * n_nodes <= _DENSE_MAX_ELEMENTS:
+            dense_levels = depth
+        else:
+            dense_levels = min(depth, _DENSE_LEVELS)
         n_dense = 2**dense_levels - 1
         # All nodes of the first levels at once: [e, b, n_dense] decisions, then d lookups.
         proj = torch.bmm(xf, w[:, :n_dense].transpose(1, 2))
