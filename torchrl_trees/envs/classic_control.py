@@ -269,56 +269,54 @@ class AcrobotTorchEnv(BatchedEnv):
         return torch.stack(obs, -1).to(torch.float32)
 
     def _dsdt(self, s, a):
+        """Time derivative of the stacked state ``s [4, n]`` under torque ``a [n]``: ``[4, n]``.
+
+        gymnasium's expressions term by term (``sin``/``cos`` of ``theta2`` computed once).
+        """
         m1, m2 = self.LINK_MASS_1, self.LINK_MASS_2
         l1 = self.LINK_LENGTH_1
         lc1, lc2 = self.LINK_COM_POS_1, self.LINK_COM_POS_2
         I1 = I2 = self.LINK_MOI
         g = 9.8
         pi = math.pi
-        cos, sin = torch.cos, torch.sin
-        theta1, theta2, dtheta1, dtheta2 = s
-        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * cos(theta2)) + I1 + I2
-        d2 = m2 * (lc2**2 + l1 * lc2 * cos(theta2)) + I2
-        phi2 = m2 * lc2 * g * cos(theta1 + theta2 - pi / 2.0)
+        theta1, theta2, dtheta1, dtheta2 = s.unbind(0)
+        cos2, sin2 = torch.cos(theta2), torch.sin(theta2)
+        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * cos2) + I1 + I2
+        d2 = m2 * (lc2**2 + l1 * lc2 * cos2) + I2
+        phi2 = m2 * lc2 * g * torch.cos(theta1 + theta2 - pi / 2.0)
         phi1 = (
-            -m2 * l1 * lc2 * dtheta2**2 * sin(theta2)
-            - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * sin(theta2)
-            + (m1 * lc1 + m2 * l1) * g * cos(theta1 - pi / 2)
+            -m2 * l1 * lc2 * dtheta2**2 * sin2
+            - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * sin2
+            + (m1 * lc1 + m2 * l1) * g * torch.cos(theta1 - pi / 2)
             + phi2
         )
-        ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * dtheta1**2 * sin(theta2) - phi2) / (
+        ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * dtheta1**2 * sin2 - phi2) / (
             m2 * lc2**2 + I2 - d2**2 / d1
         )
         ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
-        return (dtheta1, dtheta2, ddtheta1, ddtheta2)
+        return torch.stack((dtheta1, dtheta2, ddtheta1, ddtheta2))
 
     def _dynamics(self, state, action, fresh):
         torque = torch.tensor(self.AVAIL_TORQUE, dtype=torch.float64, device=state.device)[action]
-        y0 = state.unbind(-1)
+        y0 = state.movedim(-1, 0)  # [4, *n]: one op per RK4 update instead of four
         dt = self.dt - 0
         dt2 = dt / 2.0
-
-        def shift(y, k, h):
-            return tuple(yi + h * ki for yi, ki in zip(y, k, strict=True))
-
         k1 = self._dsdt(y0, torque)
-        k2 = self._dsdt(shift(y0, k1, dt2), torque)
-        k3 = self._dsdt(shift(y0, k2, dt2), torque)
-        k4 = self._dsdt(shift(y0, k3, dt), torque)
-        ns = [
-            y + dt / 6.0 * (a + 2 * b + 2 * c + d)
-            for y, a, b, c, d in zip(y0, k1, k2, k3, k4, strict=True)
-        ]
-        for i in (0, 1):  # wrap(x, -pi, pi): subtract / add 2 pi until inside
-            x, diff = ns[i], math.pi - (-math.pi)
-            while bool((x > math.pi).any()):
-                x = torch.where(x > math.pi, x - diff, x)
-            while bool((x < -math.pi).any()):
-                x = torch.where(x < -math.pi, x + diff, x)
-            ns[i] = x
-        ns[2] = ns[2].clamp(-self.MAX_VEL_1, self.MAX_VEL_1)
-        ns[3] = ns[3].clamp(-self.MAX_VEL_2, self.MAX_VEL_2)
-        s = torch.stack(ns, -1)
-        terminated = -torch.cos(ns[0]) - torch.cos(ns[1] + ns[0]) > 1.0
+        k2 = self._dsdt(y0 + dt2 * k1, torque)
+        k3 = self._dsdt(y0 + dt2 * k2, torque)
+        k4 = self._dsdt(y0 + dt * k3, torque)
+        ns = y0 + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        # wrap(x, -pi, pi) of both angles: subtract / add 2 pi until inside
+        angles, diff = ns[:2], math.pi - (-math.pi)
+        while bool((angles > math.pi).any()):
+            angles = torch.where(angles > math.pi, angles - diff, angles)
+        while bool((angles < -math.pi).any()):
+            angles = torch.where(angles < -math.pi, angles + diff, angles)
+        max_vel = torch.tensor((self.MAX_VEL_1, self.MAX_VEL_2), dtype=ns.dtype, device=ns.device)
+        max_vel = max_vel.view(2, *([1] * (ns.ndim - 1)))
+        velocities = torch.minimum(torch.maximum(ns[2:], -max_vel), max_vel)  # bound()
+        s = torch.cat((angles, velocities)).movedim(0, -1).contiguous()
+        theta1, theta2 = angles.unbind(0)
+        terminated = -torch.cos(theta1) - torch.cos(theta2 + theta1) > 1.0
         reward = torch.where(terminated, 0.0, -1.0).to(torch.float64)
         return s, reward, terminated
