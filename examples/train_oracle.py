@@ -41,20 +41,24 @@ def hyperparameters(cfg: DictConfig) -> dict:
     return hp
 
 
-@hydra.main(config_path="../conf", config_name="train_oracle", version_base=None)
-def main(cfg: DictConfig) -> float:
+def run(cfg: DictConfig) -> float:
+    """Train, benchmark and (with ``ship=true``) ship one oracle; return its benchmark mean."""
     torch.set_num_threads(int(cfg.num_threads))
     env, algo = cfg.env.name, cfg.oracle.algorithm
     hp = hyperparameters(cfg)
     out = Path(to_absolute_path(cfg.out or f"runs/oracles/{env}_{algo}_s{cfg.seed}.pt"))
-    tb = None
-    if cfg.logger == "tensorboard":
+    tb, backend = None, cfg.logger.backend
+    exp_name = f"{env}_{algo}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+    if backend == "tensorboard":
         from torchrl.record.loggers import TensorboardLogger
 
-        tb = TensorboardLogger(f"{env}_{algo}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}",
-                               log_dir=to_absolute_path(cfg.log_dir))
-    elif cfg.logger is not None:
-        raise ValueError(f"logger must be 'tensorboard' or null, got {cfg.logger!r}")
+        tb = TensorboardLogger(exp_name, log_dir=to_absolute_path(cfg.log_dir))
+    elif backend == "csv":
+        from torchrl.record.loggers import CSVLogger
+
+        tb = CSVLogger(exp_name, log_dir=to_absolute_path(cfg.log_dir))
+    elif backend is not None:
+        raise ValueError(f"logger.backend must be tensorboard, csv or null, got {backend!r}")
     log.info("training %s on %s: %s", algo, env, hp)
     config = {"algorithm": algo, "env": env, "seed": int(cfg.seed), **hp}
     start = time.perf_counter()
@@ -79,6 +83,8 @@ def main(cfg: DictConfig) -> float:
         return mean
     return res.best_return
 
+
+main = hydra.main(config_path="../conf", config_name="train_oracle", version_base=None)(run)
 
 if __name__ == "__main__":
     main()

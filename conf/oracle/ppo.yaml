@@ -15,4 +15,5 @@ clip_epsilon: 0.2        # PPO ratio clip
 entropy_coeff: 0.01      # entropy bonus weight
 critic_coeff: 0.5        # value-loss weight
 grad_clip: 0.5           # gradient-norm clip
+obs_norm: true           # normalise observations by the random warm-up frames' mean/std (frozen, part of the oracle)
 init_random_frames: 1000 # random frames that give the observation normalisation

@@ -3,6 +3,7 @@ algorithm: sac
 path: null               # oracle checkpoint used by other jobs; null = the shipped zoo checkpoint
 num_envs: 4              # envs stepped together
 frames_per_batch: 100    # frames per collector batch (all envs together)
+obs_norm: true           # normalise observations by the random warm-up frames' mean/std (frozen, part of the oracle)
 init_random_frames: 1000 # uniformly random warm-up frames (also give the observation normalisation)
 utd: 1.0                 # gradient updates per collected frame
 batch_size: 256          # replay minibatch

@@ -67,9 +67,16 @@ def make_training_env(env: str, num_envs: int, seed: int, backend: str = "auto")
     return make_env(env, batch_size=num_envs, backend=backend, seed=seed)
 
 
-def observation_stats(obs: torch.Tensor, min_scale: float = 1e-3) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean and std (clamped to ``min_scale``) over all leading dims of ``obs [..., D]``."""
+def observation_stats(
+    obs: torch.Tensor, min_scale: float = 1e-3, enabled: bool = True
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and std (clamped to ``min_scale``) over all leading dims of ``obs [..., D]``.
+
+    ``enabled=False`` returns the identity normalisation (zeros, ones).
+    """
     flat = obs.reshape(-1, obs.shape[-1]).float()
+    if not enabled:
+        return torch.zeros(flat.shape[-1]), torch.ones(flat.shape[-1])
     return flat.mean(0), flat.std(0).nan_to_num(1.0).clamp_min(min_scale)
 
 

@@ -54,6 +54,7 @@ def train_dqn(
     target_update: int = 500,
     tau: float | None = None,
     grad_clip: float = 10.0,
+    obs_norm: bool = True,
     shaping: str | None = None,
     shaping_scale: float = 1.0,
     eval_interval: int = 5_000,
@@ -81,6 +82,8 @@ def train_dqn(
         target_update: hard target update every this many gradient steps (ignored if ``tau`` is set).
         tau: soft target update rate (``None``: hard updates).
         grad_clip: gradient-norm clip.
+        obs_norm: normalise observations by the mean/std of the random warm-up frames (frozen,
+            part of the oracle); ``False``: identity.
         shaping / shaping_scale: potential-based training-reward shaping (``common.SHAPINGS``).
         eval_interval / eval_episodes / stop_return: periodic greedy evaluation (true reward, unseen
             seeds), and early stop once its mean reaches ``stop_return``.
@@ -104,7 +107,7 @@ def train_dqn(
                           batch_size=batch_size)
     warm = train_env.rollout(max(1, math.ceil(init_random_frames / num_envs)),
                              break_when_any_done=False).reshape(-1)
-    loc, scale = observation_stats(warm["observation"])
+    loc, scale = observation_stats(warm["observation"], enabled=obs_norm)
     shape_reward(warm, shaping, gamma, shaping_scale)
     buffer.extend(warm.select(*_KEYS))
 

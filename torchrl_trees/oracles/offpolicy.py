@@ -87,6 +87,7 @@ def train_offpolicy(
     noise_clip: float = 0.5,
     exploration_sigma: float = 0.1,
     policy_delay: int = 2,
+    obs_norm: bool = True,
     shaping: str | None = None,
     shaping_scale: float = 1.0,
     eval_interval: int = 2_000,
@@ -117,6 +118,8 @@ def train_offpolicy(
         policy_noise / noise_clip / exploration_sigma / policy_delay: TD3's target smoothing noise,
             its clip, the std of the exploration noise (fraction of the action range / 2), and the
             actor update period.
+        obs_norm: normalise observations by the mean/std of the random warm-up frames (frozen,
+            part of the oracle); ``False``: identity.
         shaping / shaping_scale: potential-based training-reward shaping (``common.SHAPINGS``).
         eval_interval / eval_episodes: evaluate the deterministic actor every ``eval_interval`` frames
             on ``eval_episodes`` gymnasium episodes with unseen seeds (true reward).
@@ -144,7 +147,7 @@ def train_offpolicy(
         raise ValueError(f"frames_per_batch={frames_per_batch} must be a multiple of num_envs={num_envs}")
     torch.manual_seed(seed)
     train_env = make_training_env(spec.name, num_envs, seed, backend)
-    action_spec = train_env.full_action_spec[train_env.action_key]
+    action_spec = train_env.full_action_spec_unbatched[train_env.action_key]
     low = torch.as_tensor(spec.action_low, dtype=torch.float32)
     high = torch.as_tensor(spec.action_high, dtype=torch.float32)
     n_act, obs_dim = len(spec.action_low), spec.observation_dim
@@ -154,7 +157,7 @@ def train_offpolicy(
                           batch_size=batch_size)
     warm_steps = max(1, math.ceil(init_random_frames / num_envs))
     warm = train_env.rollout(warm_steps, break_when_any_done=False).reshape(-1)
-    loc, scale = observation_stats(warm["observation"])
+    loc, scale = observation_stats(warm["observation"], enabled=obs_norm)
     shape_reward(warm, shaping, gamma, shaping_scale)
     buffer.extend(warm.select("observation", "action", ("next", "observation"), ("next", "reward"),
                               ("next", "terminated"), ("next", "done")))

@@ -50,6 +50,7 @@ def train_ppo(
     entropy_coeff: float = 0.01,
     critic_coeff: float = 0.5,
     grad_clip: float = 0.5,
+    obs_norm: bool = True,
     shaping: str | None = None,
     shaping_scale: float = 1.0,
     eval_interval: int = 10_000,
@@ -75,6 +76,8 @@ def train_ppo(
         gamma / gae_lambda: discount and GAE lambda.
         clip_epsilon / entropy_coeff / critic_coeff / grad_clip: PPO clip range, entropy bonus,
             value-loss weight, gradient-norm clip.
+        obs_norm: normalise observations by the mean/std of the random warm-up frames (frozen,
+            part of the oracle); ``False``: identity.
         shaping / shaping_scale: potential-based training-reward shaping (``common.SHAPINGS``).
         eval_interval / eval_episodes / stop_return / seed / backend / out_path / tb_logger /
             progress / config: as in :func:`~torchrl_trees.oracles.dqn.train_dqn`.
@@ -89,7 +92,7 @@ def train_ppo(
     torch.manual_seed(seed)
     train_env = make_training_env(spec.name, num_envs, seed, backend)
     warm = train_env.rollout(max(1, math.ceil(init_random_frames / num_envs)), break_when_any_done=False)
-    loc, scale = observation_stats(warm["observation"])
+    loc, scale = observation_stats(warm["observation"], enabled=obs_norm)
 
     net = OracleNet(spec.observation_dim, spec.n_actions, hidden, activation, obs_loc=loc, obs_scale=scale)
     value_net = OracleNet(spec.observation_dim, 1, hidden, activation, obs_loc=loc, obs_scale=scale)

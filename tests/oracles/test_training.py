@@ -1,0 +1,69 @@
+"""Training smoke tests (tiny budgets) for every algorithm, reproducibility, and argument checks."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_trees.oracles import load_checkpoint, load_oracle, train_oracle
+
+TINY = {
+    "ppo": ("cartpole", {"total_frames": 512, "num_envs": 2, "rollout_steps": 128, "epochs": 1,
+                         "minibatches": 2, "init_random_frames": 64}),
+    "dqn": ("cartpole", {"total_frames": 400, "num_envs": 2, "frames_per_batch": 16,
+                         "init_random_frames": 128, "batch_size": 32, "hidden": (16,)}),
+    "sac": ("pendulum", {"total_frames": 300, "num_envs": 2, "frames_per_batch": 50, "utd": 0.2,
+                         "init_random_frames": 100, "batch_size": 32, "hidden": (16,)}),
+    "td3": ("mountaincar_continuous", {"total_frames": 300, "num_envs": 2, "frames_per_batch": 50,
+                                       "utd": 0.2, "init_random_frames": 100, "batch_size": 32,
+                                       "hidden": (16,), "shaping": "mountaincar_energy"}),
+}
+
+
+@pytest.mark.parametrize("algorithm", sorted(TINY))
+def test_tiny_training_writes_a_loadable_best_checkpoint(algorithm, tmp_path):
+    env, hp = TINY[algorithm]
+    out = tmp_path / f"{env}.pt"
+    res = train_oracle(env, algorithm, eval_interval=10**9, eval_episodes=1, out_path=out,
+                       progress=False, seed=3, config={"note": "tiny"}, **hp)
+    assert res.path == out and out.is_file()
+    assert res.frames >= hp["total_frames"] - hp.get("frames_per_batch", 256)
+    assert len(res.history) == 1  # the final evaluation
+    ckpt = load_checkpoint(out)
+    assert ckpt["algorithm"] == algorithm and ckpt["env"] == env
+    assert ckpt["metadata"]["eval_return_mean"] == pytest.approx(res.best_return)
+    assert ckpt["metadata"]["config"] == {"note": "tiny"}
+    actor = load_oracle(out, env=env)
+    obs = torch.zeros(4, ckpt["architecture"]["obs_dim"])
+    assert actor(TensorDict(observation=obs, batch_size=[4]))["action"].shape[0] == 4
+
+
+def test_same_seed_same_oracle(tmp_path):
+    env, hp = TINY["dqn"]
+    states = []
+    for run in range(2):
+        train_oracle(env, "dqn", eval_interval=10**9, eval_episodes=1, out_path=tmp_path / f"{run}.pt",
+                     progress=False, seed=11, **hp)
+        states.append(load_checkpoint(tmp_path / f"{run}.pt")["state_dict"])
+    for key in states[0]:
+        assert torch.equal(states[0][key], states[1][key]), key
+
+
+@pytest.mark.parametrize(
+    "env, algorithm, kwargs, error, match",
+    [
+        ("cartpole", "sac", {}, ValueError, "discrete actions"),
+        ("pendulum", "dqn", {}, ValueError, "continuous actions"),
+        ("pendulum", "a2c", {}, ValueError, "unknown algorithm"),
+        ("cartpole", "ppo", {"learning_rate": 1.0}, TypeError, "conf/oracle/ppo.yaml"),
+    ],
+)
+def test_bad_requests_fail_early(env, algorithm, kwargs, error, match):
+    with pytest.raises(error, match=match):
+        train_oracle(env, algorithm, **kwargs)
+
+
+@pytest.mark.slow
+def test_ppo_learns_cartpole(tmp_path):
+    res = train_oracle("cartpole", "ppo", total_frames=30_720, eval_interval=10_240, eval_episodes=5,
+                       out_path=tmp_path / "c.pt", progress=False, seed=1)
+    assert res.best_return > 150  # a random policy scores ~22
