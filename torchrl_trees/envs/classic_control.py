@@ -28,6 +28,11 @@ import torch
 
 from torchrl_trees.envs.batched import BatchedEnv, f32
 
+
+def _f32(value: float) -> float:
+    """The float32 nearest to ``value``, as a Python float (what numpy makes of a weak scalar)."""
+    return float(torch.tensor(value, dtype=torch.float32))
+
 __all__ = [
     "AcrobotTorchEnv",
     "CartPoleTorchEnv",
@@ -128,7 +133,7 @@ class PendulumTorchEnv(BatchedEnv):
         u32 = action[..., 0].clamp(-self.max_torque, self.max_torque)
         u = u32.to(torch.float64)
         # numpy: 0.001 * (u**2) and 3.0 * u are float32 products (u is np.float32)
-        u_cost = f32(f32(torch.tensor(0.001, dtype=torch.float64)) * f32(u * u))
+        u_cost = f32(_f32(0.001) * f32(u * u))
         costs = _angle_normalize(th) ** 2 + 0.1 * thdot**2 + u_cost
         newthdot = thdot + (3 * g / (2 * l) * torch.sin(th) + f32(3.0 / (m * l**2) * u)) * dt
         newthdot = newthdot.clamp(-self.max_speed, self.max_speed)
@@ -208,29 +213,40 @@ class MountainCarContinuousTorchEnv(BatchedEnv):
         return state.to(torch.float32)
 
     def _dynamics(self, state, action, fresh):
-        d = torch.float64
+        a = action[..., 0].to(torch.float64)
+        if not bool(fresh.any()):
+            return self._update(state, a, float32_state=True)
+        if bool(fresh.all()):
+            return self._update(state, a, float32_state=False)
+        new32, r32, t32 = self._update(state, a, float32_state=True)
+        new64, r64, t64 = self._update(state, a, float32_state=False)
+        return (
+            torch.where(fresh.unsqueeze(-1), new64, new32),
+            torch.where(fresh, r64, r32),
+            torch.where(fresh, t64, t32),
+        )
+
+    def _update(self, state, a, *, float32_state: bool):
+        """gymnasium's step on a float64 reset state, or (``float32_state``) on a float32 state.
+
+        numpy's promotion: a Python float meeting an ``np.float32`` becomes float32 (so constants
+        compare and add as float32 on a float32 state); ``force`` is a Python float when clipped,
+        an ``np.float32`` otherwise.
+        """
+        r = f32 if float32_state else (lambda x: x)
+        c = _f32 if float32_state else (lambda x: x)
         position, velocity = state.unbind(-1)
-        a = action[..., 0].to(d)
-        # force = min(max(action[0], -1.0), 1.0): a Python float when clipped, else np.float32
         clipped = (a < self.min_action) | (a > self.max_action)
         force = a.clamp(self.min_action, self.max_action)
-        power32 = f32(torch.tensor(self.power, dtype=d))
-        # 3 * position: float64 on the (float64) reset state, float32 afterwards
-        cos_term = 0.0025 * torch.cos(torch.where(fresh, 3 * position, f32(3 * position)))
+        cos_term = 0.0025 * torch.cos(r(3 * position))
         inc = torch.where(
-            clipped, force * self.power - cos_term, f32(f32(force * power32) - f32(cos_term))
+            clipped, force * self.power - cos_term, f32(f32(force * _f32(self.power)) - f32(cos_term))
         )
-        # velocity += inc: float64 on the reset state, float32 (inc rounded first) afterwards
-        velocity = torch.where(fresh, velocity + inc, f32(velocity + f32(inc)))
-        vmax = torch.where(fresh, self.max_speed, f32(torch.tensor(self.max_speed, dtype=d)))
-        velocity = torch.minimum(torch.maximum(velocity, -vmax), vmax)
-        position = torch.where(fresh, position + velocity, f32(position + velocity))
-        pmin = torch.where(fresh, self.min_position, f32(torch.tensor(self.min_position, dtype=d)))
-        pmax = torch.where(fresh, self.max_position, f32(torch.tensor(self.max_position, dtype=d)))
-        position = torch.minimum(torch.maximum(position, pmin), pmax)
-        velocity = torch.where((position == pmin) & (velocity < 0), 0.0, velocity)
-        goal = torch.where(fresh, self.goal_position, f32(torch.tensor(self.goal_position, dtype=d)))
-        terminated = (position >= goal) & (velocity >= self.goal_velocity)
+        velocity = r(velocity + r(inc))
+        velocity = velocity.clamp(-c(self.max_speed), c(self.max_speed))
+        position = r(position + velocity).clamp(c(self.min_position), c(self.max_position))
+        velocity = torch.where((position == c(self.min_position)) & (velocity < 0), 0.0, velocity)
+        terminated = (position >= c(self.goal_position)) & (velocity >= self.goal_velocity)
         reward = torch.where(terminated, 100.0, 0.0) - a * a * 0.1
         return torch.stack((f32(position), f32(velocity)), -1), reward, terminated
 
@@ -297,7 +313,7 @@ class AcrobotTorchEnv(BatchedEnv):
         return torch.stack((dtheta1, dtheta2, ddtheta1, ddtheta2))
 
     def _dynamics(self, state, action, fresh):
-        torque = torch.tensor(self.AVAIL_TORQUE, dtype=torch.float64, device=state.device)[action]
+        torque = (action - 1).to(torch.float64)  # AVAIL_TORQUE = [-1.0, 0.0, +1]
         y0 = state.movedim(-1, 0)  # [4, *n]: one op per RK4 update instead of four
         dt = self.dt - 0
         dt2 = dt / 2.0
@@ -312,10 +328,9 @@ class AcrobotTorchEnv(BatchedEnv):
             angles = torch.where(angles > math.pi, angles - diff, angles)
         while bool((angles < -math.pi).any()):
             angles = torch.where(angles < -math.pi, angles + diff, angles)
-        max_vel = torch.tensor((self.MAX_VEL_1, self.MAX_VEL_2), dtype=ns.dtype, device=ns.device)
-        max_vel = max_vel.view(2, *([1] * (ns.ndim - 1)))
-        velocities = torch.minimum(torch.maximum(ns[2:], -max_vel), max_vel)  # bound()
-        s = torch.cat((angles, velocities)).movedim(0, -1).contiguous()
+        dtheta1 = ns[2].clamp(-self.MAX_VEL_1, self.MAX_VEL_1)  # bound()
+        dtheta2 = ns[3].clamp(-self.MAX_VEL_2, self.MAX_VEL_2)
+        s = torch.stack((angles[0], angles[1], dtheta1, dtheta2), -1)
         theta1, theta2 = angles.unbind(0)
         terminated = -torch.cos(theta1) - torch.cos(theta2 + theta1) > 1.0
         reward = torch.where(terminated, 0.0, -1.0).to(torch.float64)

@@ -146,8 +146,7 @@ class CartPoleSwingUpTorchEnv(BatchedEnv):
     def _dynamics(self, state, action, fresh):
         p = self.params
         x, x_dot, theta, theta_dot = state.unbind(-1)
-        forces = torch.tensor(p.forces, dtype=torch.float64, device=state.device)
-        force = forces[action]
+        force = (action - 1).to(torch.float64) * p.force_mag  # forces = (-10, 0, 10)
         sin, cos = torch.sin(theta), torch.cos(theta)
         m_p, l_, b = p.mass_pole, p.pole_length, p.friction
         total = p.mass_cart + p.mass_pole
