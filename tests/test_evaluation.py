@@ -196,3 +196,28 @@ def test_bad_input_fails_early():
 
     with pytest.raises(ValueError, match="1-D ensemble"):
         policy_ensemble_size(TwoD())
+
+
+def test_tree_policy_ensemble_equals_its_members_one_by_one():
+    policy_module = pytest.importorskip("torchrl_trees.modules.policy")
+    from torchrl_trees.modules.tree import ObliqueTree
+
+    g = torch.Generator().manual_seed(4)
+    t_size, depth = 3, 3
+    for name in ("cartpole", "pendulum"):
+        spec = ENVS[name]
+        k = spec.n_actions if spec.discrete else spec.action_dim
+        kind = "classification" if spec.discrete else "regression"
+        w = torch.randn(t_size, 2**depth - 1, spec.observation_dim, generator=g)
+        thr = 0.1 * torch.randn(t_size, 2**depth - 1, generator=g)
+        leaves = 3 * torch.randn(t_size, 2**depth, k, generator=g)
+        action_spec = make_env(name, backend="torch").action_spec
+        ensemble = policy_module.TreePolicy(ObliqueTree(w, thr, leaves, kind=kind), action_spec)
+        assert policy_ensemble_size(ensemble) == t_size
+        result = evaluate(ensemble, name, episodes=4, seed=3)
+        for t in range(t_size):
+            single = policy_module.TreePolicy(ObliqueTree(w[t], thr[t], leaves[t], kind=kind),
+                                              action_spec)
+            alone = evaluate(single, name, episodes=4, seed=3)
+            torch.testing.assert_close(alone.returns[0], result.returns[t])
+            torch.testing.assert_close(alone.member_observations(0), result.member_observations(t))
