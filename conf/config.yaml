@@ -1,0 +1,28 @@
+# Distil a trained oracle into a decision tree: examples/iter.py (this file), eps.py, bb.py.
+#   python examples/iter.py env=pendulum depth=5
+#   python examples/iter.py -m env=cartpole,pendulum depth=1,2,3 seed=0,1
+defaults:
+  - oracle: td3           # conf/oracle/*.yaml; each env/*.yaml selects its shipped oracle's algorithm
+  - env: pendulum         # conf/env/*.yaml: acrobot, cartpole, cartpole_swingup, lunarlander,
+                          #   mountaincar, mountaincar_continuous, pendulum
+  - sampler: iter         # conf/sampler/*.yaml: iter (Algorithm 1), eps, bb
+  - tree: opct            # conf/tree/*.yaml: opct (oblique), cart (axis-parallel)
+  - logger: tensorboard   # conf/logger/*.yaml: tensorboard, csv, none
+  - _self_
+  - experiment: null      # optional presets from conf/experiment/*.yaml, e.g. experiment=quick
+
+depth: 5              # tree depth d (>= 1)
+seed: 0               # same config + seed -> same tree
+eval_episodes: 100    # n_eps: episodes per candidate tree when picking the best
+test_episodes: 100    # fresh episodes (never used for selection) for the final test of the tree
+evaluate_oracle: true # also measure the oracle on the test episodes, for comparison
+progress: true        # progress bar over iterations
+
+hydra:
+  run:
+    dir: outputs/${env.name}/${sampler.name}-${tree.name}-d${depth}-s${seed}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${env.name}/${sampler.name}-${tree.name}-d${depth}-s${seed}
+  job:
+    chdir: false

@@ -1,0 +1,10 @@
+# @package _global_
+# The paper's protocol (its §3.5), spelled out: these are also the defaults.
+sampler:
+  n_base: 20000
+  n_samp: 1000
+  iterations: 10
+tree:
+  n_trees: 10
+eval_episodes: 100
+test_episodes: 100

@@ -1,0 +1,2 @@
+# Plain CSV files in <run dir>/csv
+backend: csv

@@ -1,0 +1,2 @@
+# TensorBoard events in <run dir>/tensorboard (view: tensorboard --logdir outputs)
+backend: tensorboard

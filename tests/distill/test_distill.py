@@ -1,0 +1,102 @@
+"""The distillation loop end to end, with tiny settings (seconds per env)."""
+
+import pytest
+import torch
+
+from torchrl_trees.collectors import label
+from torchrl_trees.distill import derive_seed, distill
+from torchrl_trees.envs import ENVS
+from torchrl_trees.modules import ObliqueTree
+from torchrl_trees.oracles import load_oracle
+
+TINY = dict(depth=2, n_trees=2, n_base=600, n_samp=100, iterations=2, eval_episodes=3,
+            test_episodes=3, progress=False)
+
+
+@pytest.fixture(scope="module")
+def pendulum_oracle():
+    return load_oracle("pendulum")
+
+
+def test_iter_dataset_grows_by_n_samp_with_oracle_labels(pendulum_oracle):
+    result = distill(pendulum_oracle, "pendulum", sampler="iter", **TINY)
+    data = result.dataset
+    assert data.numel() == 600 + 2 * 100
+    counts = torch.bincount(data["iteration"], minlength=3)
+    assert counts.tolist() == [600, 100, 100]
+    torch.testing.assert_close(data["action"], label(pendulum_oracle, data["observation"]))
+    assert [h.dataset_size for h in result.history] == [600, 700, 800]
+    # the returned tree is the best candidate over all iterations, and its selection return says so
+    best = max(max(h.candidate_returns) for h in result.history)
+    assert result.selection_return == pytest.approx(best)
+    assert [h.best_so_far_return for h in result.history] == sorted(h.best_so_far_return for h in result.history)
+    assert isinstance(result.tree, ObliqueTree) and result.tree.ensemble_shape == ()
+    assert result.test_returns.shape == (3,) and result.oracle_returns.shape == (3,)
+    assert result.oracle_queries >= 600 + 2 * 100  # every logged step and every relabelled sample
+    assert set(result.times) == {"fitting", "evaluation", "labelling", "total"}
+
+
+def test_same_seed_same_tree_other_seed_other_data(pendulum_oracle):
+    a = distill(pendulum_oracle, "pendulum", seed=5, **TINY)
+    b = distill(pendulum_oracle, "pendulum", seed=5, **TINY)
+    c = distill(pendulum_oracle, "pendulum", seed=6, **TINY)
+    for name in ("weight", "threshold", "leaf_value"):
+        assert torch.equal(getattr(a.tree, name), getattr(b.tree, name))
+    assert torch.equal(a.test_returns, b.test_returns)
+    assert not torch.equal(a.dataset["observation"], c.dataset["observation"])
+
+
+@pytest.mark.parametrize("sampler", ["eps", "bb"])
+def test_eps_and_bb_are_one_iteration(pendulum_oracle, sampler):
+    result = distill(pendulum_oracle, "pendulum", sampler=sampler, n_samples=800,
+                     **{k: v for k, v in TINY.items() if k not in ("n_base", "n_samp", "iterations")})
+    assert len(result.history) == 1 and result.dataset.numel() == 800
+    assert (result.dataset["iteration"] == 0).all()
+
+
+@pytest.mark.parametrize("name", sorted(ENVS))
+@pytest.mark.parametrize("tree", ["opct", "cart"])
+def test_loop_runs_for_every_env(name, tree):
+    small = dict(TINY, n_base=300, n_samp=50, iterations=1, eval_episodes=2, test_episodes=2)
+    result = distill(load_oracle(name), name, tree=tree, **small)
+    spec = ENVS[name]
+    assert result.tree.n_features == spec.observation_dim
+    assert result.tree.kind == ("classification" if spec.discrete else "regression")
+    assert result.dataset.numel() == 350
+    summary = result.summary()
+    assert summary["env"] == name and summary["tree"] == tree
+    assert summary["n_parameters"] == result.tree.n_parameters()
+
+
+def test_selection_and_test_seeds_are_disjoint():
+    seeds = {derive_seed(0, "select", i) for i in range(11)} | {derive_seed(0, "initial")}
+    assert derive_seed(0, "test") not in seeds
+    assert derive_seed(0, "test") == derive_seed(0, "test") != derive_seed(1, "test")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"sampler": "dagger"}, "valid samplers are: eps, bb, iter"),
+        ({"tree": "xgboost"}, "valid kinds are: opct, cart"),
+        ({"depth": 0}, "depth must be an integer >= 1"),
+        ({"eval_episodes": 0}, "eval_episodes must be"),
+        ({"test_episodes": 0}, "test_episodes must be"),
+        ({"n_samp": 10**6}, "n_samp=1000000 exceeds"),
+        ({"iterations": -1}, "iterations must be"),
+    ],
+)
+def test_bad_arguments_fail_before_any_work(pendulum_oracle, kwargs, match, monkeypatch):
+    import torchrl_trees.distill as d
+
+    def boom(*a, **k):
+        raise AssertionError("work started before the arguments were checked")
+
+    monkeypatch.setattr(d, "EpisodeSampler", boom)
+    with pytest.raises(ValueError, match=match):
+        distill(pendulum_oracle, "pendulum", **kwargs)
+
+
+def test_unknown_env_lists_valid_names(pendulum_oracle):
+    with pytest.raises(KeyError, match="valid names are"):
+        distill(pendulum_oracle, "pendulm")
