@@ -263,6 +263,26 @@ def test_step_with_few_active_envs_equals_full_step_on_those(name):
         assert torch.equal(done_a[active], done_b[active])
 
 
+@pytest.mark.parametrize("name", ["pendulum", "cartpole"])
+def test_auto_reset_rollout_keeps_the_flags_of_the_step_that_ended_an_episode(name):
+    # all envs truncate together (pendulum) or not (cartpole): either way the recorded
+    # done/terminated/truncated must match gymnasium's episode ends, and the env restarts
+    env = make_env(name, batch_size=3, backend="torch", seed=0)
+    torch.manual_seed(0)
+    td = env.rollout(450, break_when_any_done=False)
+    nxt = td["next"]
+    done, term, trunc = (nxt[k].squeeze(-1) for k in ("done", "terminated", "truncated"))
+    assert torch.equal(done, term | trunc) and done.any()
+    for i in range(3):
+        ends = done[i].nonzero().flatten().tolist()
+        starts = [0] + [e + 1 for e in ends]
+        for s_, e in zip(starts, ends, strict=False):
+            assert e - s_ + 1 <= ENVS[name].max_episode_steps
+            assert bool(trunc[i, e]) == (e - s_ + 1 == ENVS[name].max_episode_steps)
+    if name == "pendulum":
+        assert (trunc[:, 199] & trunc[:, 399]).all() and trunc.sum() == 6
+
+
 def test_rollout_break_when_all_done_uses_partial_steps():
     env = make_env("cartpole", batch_size=6, backend="torch", seed=3)
     td = env.rollout(500, break_when_any_done=False, break_when_all_done=True)

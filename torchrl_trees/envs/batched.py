@@ -194,11 +194,13 @@ class BatchedEnv(EnvBase):
             new = self._sample_state(shape)
         mask = self._mask(tensordict, "_reset")
         if mask is None or bool(mask.all()):
+            # new tensors, never in-place: earlier outputs (the "next" flags of the step that
+            # ended the episode) are views of these and must not change
             self._state = new.clone()
-            self._elapsed.zero_()
-            self._fresh.fill_(True)
-            self._terminated.zero_()
-            self._truncated.zero_()
+            self._elapsed = torch.zeros_like(self._elapsed)
+            self._fresh = torch.ones_like(self._fresh)
+            self._terminated = torch.zeros_like(self._terminated)
+            self._truncated = torch.zeros_like(self._truncated)
         else:
             self._state = torch.where(mask.unsqueeze(-1), new, self._state)
             self._elapsed = torch.where(mask, 0, self._elapsed)
