@@ -1,13 +1,26 @@
 """fit_opct against independent references: sklearn CART, a slow numpy transcription of spyct's
 one-node splitter, brute-force leaf statistics, and the batched-vs-one-at-a-time contract."""
 
+import functools
+
 import numpy as np
 import pytest
 import torch
 from sklearn.tree import DecisionTreeClassifier
 
-from torchrl_trees.fitting import OPCT_DEFAULTS, fit_opct, tree_seeds
+from torchrl_trees.fitting import OPCT_DEFAULTS, _kernel, fit_opct, tree_seeds
 from torchrl_trees.modules import ObliqueTree
+
+BACKENDS = [
+    "torch",
+    pytest.param("c", marks=pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")),
+]
+
+
+@pytest.fixture(params=BACKENDS)
+def fit(request):
+    """fit_opct with each backend: the pure-torch path and the compiled node optimiser."""
+    return functools.partial(fit_opct, backend=request.param)
 
 
 def accuracy(tree: ObliqueTree, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -36,9 +49,9 @@ def xor_blobs(seed=0):
 
 
 # ---------------------------------------------------------------------------------- quality
-def test_depth1_opct_separates_an_oblique_hyperplane_where_cart_cannot():
+def test_depth1_opct_separates_an_oblique_hyperplane_where_cart_cannot(fit):
     x, y = oblique_data()
-    tree = fit_opct(x, y, depth=1, n_trees=3, seed=0)
+    tree = fit(x, y, depth=1, n_trees=3, seed=0)
     acc = accuracy(tree, x, y)
     assert (acc >= 0.99).all(), acc
     cart = DecisionTreeClassifier(max_depth=1, random_state=0).fit(x.numpy(), y.numpy())
@@ -46,19 +59,19 @@ def test_depth1_opct_separates_an_oblique_hyperplane_where_cart_cannot():
     assert cart.score(x.numpy(), y.numpy()) < acc.min() - 0.1
 
 
-def test_xor_like_data_needs_depth_two():
+def test_xor_like_data_needs_depth_two(fit):
     x, y = xor_blobs()
-    acc1 = accuracy(fit_opct(x, y, depth=1, n_trees=3, seed=0), x, y)
-    acc2 = accuracy(fit_opct(x, y, depth=2, n_trees=3, seed=0), x, y)
+    acc1 = accuracy(fit(x, y, depth=1, n_trees=3, seed=0), x, y)
+    acc2 = accuracy(fit(x, y, depth=2, n_trees=3, seed=0), x, y)
     assert (acc1 < 0.85).all(), acc1  # the best single hyperplane leaves a blob misclassified
     assert acc2.max() >= 0.98, acc2
 
 
-def test_regression_leaves_fit_a_step_and_r2_is_high():
+def test_regression_leaves_fit_a_step_and_r2_is_high(fit):
     g = torch.Generator().manual_seed(3)
     x = torch.randn(1200, 3, generator=g)
     y = torch.where(x[:, 0] - 2 * x[:, 2] > 0.5, 1.5, -0.5)[:, None] + 0.05 * torch.randn(1200, 1, generator=g)
-    tree = fit_opct(x, y, depth=1, task="regression", seed=0)
+    tree = fit(x, y, depth=1, task="regression", seed=0)
     pred = tree(x[None])[0]
     r2 = 1 - ((pred - y) ** 2).sum() / ((y - y.mean()) ** 2).sum()
     assert tree.kind == "regression" and tree.leaf_value.shape == (1, 2, 1)
@@ -66,10 +79,10 @@ def test_regression_leaves_fit_a_step_and_r2_is_high():
 
 
 # ---------------------------------------------------------------------------------- contracts
-def test_leaves_hold_the_mean_target_of_the_samples_the_tree_routes_there():
+def test_leaves_hold_the_mean_target_of_the_samples_the_tree_routes_there(fit):
     x, y = oblique_data(n=800, d=4, seed=1)
     y = (y + (x[:, 0] > 1).long()) % 3  # three classes
-    tree = fit_opct(x, y, depth=3, n_trees=2, seed=5)
+    tree = fit(x, y, depth=3, n_trees=2, seed=5)
     leaves = tree.leaf_index(x.expand(2, *x.shape)).numpy()
     for t in range(2):
         for leaf in np.unique(leaves[t]):
@@ -77,9 +90,9 @@ def test_leaves_hold_the_mean_target_of_the_samples_the_tree_routes_there():
             np.testing.assert_allclose(tree.leaf_value[t, leaf].numpy(), freq, rtol=1e-5, atol=1e-6)
 
 
-def test_pass_through_nodes_have_pass_through_subtrees_with_one_leaf_value():
+def test_pass_through_nodes_have_pass_through_subtrees_with_one_leaf_value(fit):
     x, y = oblique_data(n=600, d=3, seed=2)
-    tree = fit_opct(x, y, depth=6, n_trees=2, seed=0)
+    tree = fit(x, y, depth=6, n_trees=2, seed=0)
     w, t, v = tree.weight, tree.threshold, tree.leaf_value
     n_nodes = w.shape[1]
     for e in range(2):
@@ -100,38 +113,38 @@ def test_pass_through_nodes_have_pass_through_subtrees_with_one_leaf_value():
                 assert all(torch.equal(v[e, leaves[0]], v[e, leaf]) for leaf in leaves)
 
 
-def test_same_seed_same_tensors_other_seed_other_tree():
+def test_same_seed_same_tensors_other_seed_other_tree(fit):
     x, y = oblique_data(n=500, d=4)
-    a = fit_opct(x, y, depth=3, n_trees=2, seed=11)
-    b = fit_opct(x, y, depth=3, n_trees=2, seed=11)
-    c = fit_opct(x, y, depth=3, n_trees=2, seed=12)
+    a = fit(x, y, depth=3, n_trees=2, seed=11)
+    b = fit(x, y, depth=3, n_trees=2, seed=11)
+    c = fit(x, y, depth=3, n_trees=2, seed=12)
     for name in ("weight", "threshold", "leaf_value"):
         assert torch.equal(getattr(a, name), getattr(b, name))
     assert not torch.equal(a.weight, c.weight)
     assert not torch.equal(a.weight[0], a.weight[1])  # the trees differ by their initialisation
 
 
-def test_batched_trees_equal_trees_fitted_one_at_a_time():
+def test_batched_trees_equal_trees_fitted_one_at_a_time(fit):
     """All nodes of all trees share one batch; early stops must not leak between them."""
     g = torch.Generator().manual_seed(0)
     x = torch.randn(1500, 4, generator=g)
     y = ((x[:, 0] + 0.5 * x[:, 1] ** 2 - x[:, 2] * x[:, 3]) > 0.2).long()
     seeds = tree_seeds(7, 4)
-    batched = fit_opct(x, y, depth=4, n_trees=4, seed=7)
+    batched = fit(x, y, depth=4, n_trees=4, seed=7)
     for k in range(4):
-        single = fit_opct(x, y, depth=4, seed=[seeds[k]])
+        single = fit(x, y, depth=4, seed=[seeds[k]])
         assert single.ensemble_shape == (1,)
         for name in ("weight", "threshold", "leaf_value"):
             assert torch.equal(getattr(single, name)[0], getattr(batched, name)[k]), (k, name)
 
 
-def test_max_iter_one_early_stop_and_hyperparameters_change_the_result():
+def test_max_iter_one_early_stop_and_hyperparameters_change_the_result(fit):
     x, y = oblique_data(n=400, d=3)
-    base = fit_opct(x, y, depth=2, seed=0)
-    assert not torch.equal(base.weight, fit_opct(x, y, depth=2, seed=0, max_iter=1).weight)
-    assert not torch.equal(base.weight, fit_opct(x, y, depth=2, seed=0, C=0.01).weight)
+    base = fit(x, y, depth=2, seed=0)
+    assert not torch.equal(base.weight, fit(x, y, depth=2, seed=0, max_iter=1).weight)
+    assert not torch.equal(base.weight, fit(x, y, depth=2, seed=0, C=0.01).weight)
     # no decrease demanded: the depth-2 tree splits every impure node
-    loose = fit_opct(x, y, depth=2, seed=0, min_impurity_decrease=0.0)
+    loose = fit(x, y, depth=2, seed=0, min_impurity_decrease=0.0)
     assert (loose.weight != 0).any(-1).sum() >= (base.weight != 0).any(-1).sum()
 
 
@@ -192,7 +205,7 @@ def spyct_learn_split(x: np.ndarray, y: np.ndarray, init: np.ndarray, hp: dict):
 
 
 @pytest.mark.parametrize(("task", "max_iter"), [("classification", 15), ("regression", 15), ("classification", 100)])
-def test_root_split_matches_a_slow_transcription_of_spyct(task, max_iter):
+def test_root_split_matches_a_slow_transcription_of_spyct(task, max_iter, fit):
     g = torch.Generator().manual_seed(4)
     x = torch.randn(300, 3, generator=g) * torch.tensor([1.0, 5.0, 0.2]) + 3.0
     lin = x[:, 0] - 0.1 * x[:, 1] + 4 * x[:, 2]
@@ -206,7 +219,7 @@ def test_root_split_matches_a_slow_transcription_of_spyct(task, max_iter):
     init = OPCT_DEFAULTS["eps"] * torch.randn(1, 4, generator=torch.Generator().manual_seed(seed))
     hp = {**OPCT_DEFAULTS, "max_iter": max_iter}
     w_ref, t_ref = spyct_learn_split(x.numpy(), yv, init[0].numpy(), hp)
-    tree = fit_opct(x, y, depth=1, task=task, seed=[seed], max_iter=max_iter)
+    tree = fit(x, y, depth=1, task=task, seed=[seed], max_iter=max_iter)
     np.testing.assert_allclose(tree.weight[0, 0].numpy(), w_ref, rtol=2e-3, atol=1e-5)
     np.testing.assert_allclose(float(tree.threshold[0, 0]), t_ref, rtol=2e-3, atol=1e-4)
 
@@ -255,3 +268,18 @@ def test_bad_input_fails_early_with_a_clear_message(obs, targets, kwargs, match)
 def test_unknown_hyperparameter_is_rejected():
     with pytest.raises(TypeError, match="unknown OPCT hyperparameter"):
         fit_opct(torch.randn(10, 2), torch.arange(10) % 2, depth=1, seed=0, learning_rate=0.1)
+
+
+@pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")
+def test_c_and_torch_backends_grow_the_same_tree_up_to_rounding():
+    x, y = oblique_data(n=1000, d=4, seed=3)
+    a = fit_opct(x, y, depth=3, n_trees=2, seed=0, backend="torch")
+    b = fit_opct(x, y, depth=3, n_trees=2, seed=0, backend="c")
+    torch.testing.assert_close(a.weight, b.weight, rtol=1e-3, atol=1e-4)
+    agree = (a.leaf_index(x.expand(2, *x.shape)) == b.leaf_index(x.expand(2, *x.shape))).double().mean()
+    assert agree > 0.995
+
+
+def test_backend_is_checked():
+    with pytest.raises(ValueError, match="backend"):
+        fit_opct(torch.randn(10, 2), torch.arange(10) % 2, depth=1, seed=0, backend="cuda")

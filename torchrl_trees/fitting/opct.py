@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 import torch
 
+from torchrl_trees.fitting import _kernel
 from torchrl_trees.fitting._inputs import (
     as_observations,
     as_targets,
@@ -265,6 +266,24 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
 
 
 # ---------------------------------------------------------------------------- the grower
+def _use_c_kernel(backend: str, x: torch.Tensor, width: int, k: int) -> bool:
+    if backend not in ("auto", "c", "torch"):
+        raise ValueError(f"backend must be 'auto', 'c' or 'torch', got {backend!r}")
+    if backend == "torch":
+        return False
+    fits = x.device.type == "cpu" and max(width, k) <= _kernel.MAX_WIDTH
+    if backend == "c":
+        if not fits:
+            raise ValueError(
+                f"backend='c' needs CPU tensors and D + 1, K <= {_kernel.MAX_WIDTH}; "
+                f"got device {x.device}, D + 1 = {width}, K = {k} (use backend='torch')"
+            )
+        if _kernel.load() is None:
+            raise RuntimeError("backend='c': the OPCT kernel could not be built (see the log); use backend='torch'")
+        return True
+    return fits and _kernel.load() is not None
+
+
 def fit_opct(
     observations,
     targets,
@@ -276,6 +295,7 @@ def fit_opct(
     n_classes: int | None = None,
     feature_names: Sequence[str] | None = None,
     action_names: Sequence[str] | None = None,
+    backend: str = "auto",
     _info: dict | None = None,
     **hyperparameters,
 ) -> ObliqueTree:
@@ -301,6 +321,10 @@ def fit_opct(
         n_classes: ``K`` for class-index targets (default ``max(targets) + 1``), so that a data set
             missing a class still gives ``K`` outputs.
         feature_names, action_names: passed on to the :class:`ObliqueTree`.
+        backend: ``"c"``: the compiled node optimiser (CPU; built on first use with the system C
+            compiler, see ``torchrl_trees/fitting/_kernel.py``), ``"torch"``: pure torch (any
+            device, ~10x slower on CPU), ``"auto"``: ``"c"`` when it can be used. Both run the same
+            algorithm; their float32 results differ by rounding only.
         **hyperparameters: overrides of :data:`OPCT_DEFAULTS` (spyct's names: ``max_iter``, ``lr``,
             ``C``, ``tol``, ``eps``, ``adam_beta1``, ``adam_beta2``, ``min_examples_to_split``,
             ``min_impurity_decrease``).
@@ -332,6 +356,7 @@ def fit_opct(
     n_t = len(seeds)
     eps, max_rel = hp["eps"], 1.0 - hp["min_impurity_decrease"]
     dev, dt = x.device, x.dtype
+    use_c = _use_c_kernel(backend, x, d_feat + 1, k_out)
     if task == "classification" and labels is not None and int(labels.unique().numel()) == 1:
         log.warning("fit_opct: the targets hold a single class; every tree is a single leaf")
 
@@ -377,18 +402,18 @@ def fit_opct(
             xs = torch.cat([xs, torch.ones_like(xs[:, :1])], 1)
             if labels is None:
                 ys = ((yr.double() - y_mean[cand_ids][cseg]) / ys_std[cseg]).to(dt)
-                tgt = _Targets(cseg, ccount, ys=ys)
+                tgt = dict(ys=ys)
             else:
-                tgt = _Targets(
-                    cseg, ccount, labels=labels[sample_of[pick]],
-                    mean=y_mean[cand_ids].to(dt), std=ys_std.to(dt),
-                )
+                tgt = dict(labels=labels[sample_of[pick]], mean=y_mean[cand_ids].to(dt), std=ys_std.to(dt))
             # spyct's init: tiny random weights, bias = -median projection, L2-normalised
             wb = draws.reshape(n_seg, d_feat + 1)[cand_ids].clone()
             wb[:, -1] = 0.0
             wb[:, -1] = -_median_per_segment(_rowdot(xs, wb[cseg]), ccount)
             wb = wb / wb.norm(dim=-1, keepdim=True)
-            wb, iters = _optimise_splits(xs, tgt, wb, hp)
+            if use_c:
+                wb, iters = _kernel.optimise(xs, ccount, wb, hp, **tgt)
+            else:
+                wb, iters = _optimise_splits(xs, _Targets(cseg, ccount, **tgt), wb, hp)
             total_iters += int(iters.sum())
             max_iters = max(max_iters, int(iters.max()))
             # weights below 2 eps -> 0, L1-normalise, undo the standardisation

@@ -1,0 +1,165 @@
+/* spyct's GradSplitter (one OPCT node split, Adam on the soft-split variance objective) for many
+ * nodes at once; each node runs independently in its own aligned buffers, so a node's result never
+ * depends on the other nodes of the call (or on threading). Built and loaded by _kernel.py. */
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define ALIGN 64
+
+static float *alloc_f(int64_t n) {
+    size_t bytes = (size_t)((n > 0 ? n : 1) * sizeof(float));
+    bytes = (bytes + ALIGN - 1) / ALIGN * ALIGN;
+    return (float *)aligned_alloc(ALIGN, bytes);
+}
+
+/*
+ * xs:      [M, d1] row-major standardised inputs (last column = 1), nodes are contiguous row ranges
+ * ys:      [M, k] standardised targets (dense path) or NULL
+ * labels:  [M] class ids (label path) or NULL; then lmean/lstd [G, k] give ys = (onehot - mean) / std
+ * offsets: [G + 1] first row of each node
+ * wb:      [G, d1] in: initial weights, out: optimised weights
+ * iters:   [G] out: iterations run
+ */
+void opct_optimise(const float *xs, const float *ys, const int64_t *labels, const float *lmean,
+                   const float *lstd, const int64_t *offsets, float *wb, int64_t *iters, int64_t n_seg,
+                   int64_t d1, int64_t k, int64_t max_iter, double lr_, double reg_, double tol_,
+                   double eps_, double b1_, double b2_, int n_threads) {
+    const float lr = (float)lr_, reg = (float)reg_, tol = (float)tol_, eps = (float)eps_;
+    const float b1 = (float)b1_, b2 = (float)b2_;
+#pragma omp parallel for schedule(dynamic, 1) num_threads(n_threads)
+    for (int64_t g = 0; g < n_seg; ++g) {
+        const int64_t base = offsets[g], n = offsets[g + 1] - offsets[g];
+        float *xt = alloc_f(d1 * n); /* feature-major copy: xt[d * n + i] */
+        float *yt = alloc_f(k * n);  /* target-major copy (dense path) */
+        float *r = alloc_f(n);
+        float *tab = alloc_f(n); /* per-sample 2 ys·diff - sq (recomputed each iteration) */
+        int32_t *cls = labels ? (int32_t *)aligned_alloc(ALIGN, ((size_t)(n > 0 ? n : 1) * 4 + ALIGN - 1) / ALIGN * ALIGN) : NULL;
+        float w[64], m1[64], m2[64], delta[64];
+        double acc[64], total[64], sr[64];
+        float diff[64], table[64];
+        for (int64_t i = 0; i < n; ++i)
+            for (int64_t d = 0; d < d1; ++d) xt[d * n + i] = xs[(base + i) * d1 + d];
+        if (labels) {
+            for (int64_t i = 0; i < n; ++i) cls[i] = (int32_t)labels[base + i];
+        } else {
+            for (int64_t i = 0; i < n; ++i)
+                for (int64_t c = 0; c < k; ++c) yt[c * n + i] = ys[(base + i) * k + c];
+        }
+        const float *mean = labels ? lmean + g * k : NULL, *sd = labels ? lstd + g * k : NULL;
+        /* Σ_i ys_i */
+        for (int64_t c = 0; c < k; ++c) total[c] = 0.0;
+        if (labels) {
+            for (int64_t i = 0; i < n; ++i) total[cls[i]] += 1.0;
+            for (int64_t c = 0; c < k; ++c) total[c] = (total[c] - (double)mean[c] * n) / sd[c];
+        } else {
+            for (int64_t c = 0; c < k; ++c) {
+                double s = 0.0;
+                for (int64_t i = 0; i < n; ++i) s += yt[c * n + i];
+                total[c] = s;
+            }
+        }
+        for (int64_t d = 0; d < d1; ++d) {
+            w[d] = wb[g * d1 + d];
+            m1[d] = m2[d] = 0.0f;
+        }
+        float b1t = 1.0f, b2t = 1.0f;
+        int64_t it = 0;
+        while (it < max_iter) {
+            ++it;
+            b1t *= b1;
+            b2t *= b2;
+            /* pass 1: soft right membership and its sums (loops over samples vectorise) */
+            for (int64_t i = 0; i < n; ++i) r[i] = 0.0f;
+            for (int64_t d = 0; d < d1; ++d) {
+                const float wd = w[d];
+                const float *xd = xt + d * n;
+                for (int64_t i = 0; i < n; ++i) r[i] += wd * xd[i];
+            }
+            for (int64_t i = 0; i < n; ++i) {
+                const float p = fminf(fmaxf(r[i], -80.0f), 80.0f);
+                r[i] = 1.0f / (1.0f + expf(-p));
+            }
+            float rsum_f = 0.0f;
+            for (int64_t i = 0; i < n; ++i) rsum_f += r[i];
+            const double rsum = rsum_f;
+            if (labels) {
+                for (int64_t c = 0; c < k; ++c) {
+                    float s = 0.0f;
+                    for (int64_t i = 0; i < n; ++i) s += cls[i] == c ? r[i] : 0.0f;
+                    sr[c] = ((double)s - (double)mean[c] * rsum) / sd[c];
+                }
+            } else {
+                for (int64_t c = 0; c < k; ++c) {
+                    float s = 0.0f;
+                    const float *yc = yt + c * n;
+                    for (int64_t i = 0; i < n; ++i) s += r[i] * yc[i];
+                    sr[c] = s;
+                }
+            }
+            const double n_right = rsum + eps, n_left = (n - rsum) + eps;
+            double sq = 0.0, md = 0.0;
+            for (int64_t c = 0; c < k; ++c) {
+                const double pr = sr[c] / n_right, pl = (total[c] - sr[c]) / n_left;
+                diff[c] = (float)(pr - pl);
+                sq += pr * pr - pl * pl;
+                if (labels) md += (double)mean[c] * diff[c] / sd[c];
+            }
+            /* pass 2: d score / d proj_i and the gradient Σ_i coef_i xs_i */
+            if (labels) {
+                for (int64_t c = 0; c < k; ++c) table[c] = (float)(2.0 * diff[c] / sd[c] - 2.0 * md - sq);
+                if (k == 2) {
+                    const float t0 = table[0], t1 = table[1];
+                    for (int64_t i = 0; i < n; ++i) tab[i] = cls[i] ? t1 : t0;
+                } else {
+                    for (int64_t i = 0; i < n; ++i) tab[i] = table[cls[i]];
+                }
+            } else {
+                for (int64_t i = 0; i < n; ++i) tab[i] = (float)(-sq);
+                for (int64_t c = 0; c < k; ++c) {
+                    const float two_diff = 2.0f * diff[c];
+                    const float *yc = yt + c * n;
+                    for (int64_t i = 0; i < n; ++i) tab[i] += two_diff * yc[i];
+                }
+            }
+            for (int64_t i = 0; i < n; ++i) tab[i] *= r[i] * (1.0f - r[i]);
+            for (int64_t d = 0; d < d1; ++d) {
+                float s = 0.0f;
+                const float *xd = xt + d * n;
+                for (int64_t i = 0; i < n; ++i) s += tab[i] * xd[i];
+                acc[d] = s;
+            }
+            /* L½ penalty (spyct's subgradient; bias excluded), Adam ascent, no sign flips */
+            float sqrt_sum = 0.0f;
+            for (int64_t d = 0; d < d1; ++d) sqrt_sum += sqrtf(fabsf(w[d]));
+            const float norm = sqrt_sum * sqrt_sum / (float)d1;
+            float step = 0.0f;
+            for (int64_t d = 0; d < d1; ++d) {
+                float gd = (float)acc[d];
+                if (d < d1 - 1 && w[d] != 0.0f) {
+                    const float pen = sqrtf(norm / fabsf(w[d]));
+                    gd -= w[d] > 0.0f ? reg * pen : -reg * pen;
+                }
+                m1[d] = b1 * m1[d] + (1.0f - b1) * gd;
+                m2[d] = b2 * m2[d] + (1.0f - b2) * gd * gd;
+                float dl = lr * (m1[d] / (1.0f - b1t)) / (sqrtf(m2[d] / (1.0f - b2t)) + eps);
+                if (w[d] > 0.0f && w[d] + dl < 0.0f)
+                    dl = -w[d] - eps;
+                else if (w[d] < 0.0f && w[d] + dl > 0.0f)
+                    dl = -w[d] + eps;
+                delta[d] = dl;
+                step += fabsf(dl);
+            }
+            for (int64_t d = 0; d < d1; ++d) w[d] += delta[d];
+            if (step / ((float)d1 * lr) < tol) break;
+        }
+        for (int64_t d = 0; d < d1; ++d) wb[g * d1 + d] = w[d];
+        iters[g] = it;
+        free(xt);
+        free(yt);
+        free(r);
+        free(tab);
+        free(cls);
+    }
+}
