@@ -4,7 +4,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_trees.oracles import load_checkpoint, load_oracle, train_oracle
+from torchrl_trees.oracles import episode_returns, load_checkpoint, load_oracle, train_oracle
 
 TINY = {
     "ppo": ("cartpole", {"total_frames": 512, "num_envs": 2, "rollout_steps": 128, "epochs": 1,
@@ -67,3 +67,30 @@ def test_ppo_learns_cartpole(tmp_path):
     res = train_oracle("cartpole", "ppo", total_frames=30_720, eval_interval=10_240, eval_episodes=5,
                        out_path=tmp_path / "c.pt", progress=False, seed=1)
     assert res.best_return > 150  # a random policy scores ~22
+
+
+def test_benchmark_then_ship_only_above_the_minimum(tmp_path, monkeypatch):
+    from torchrl_trees.oracles import (
+        OracleNet,
+        benchmark_checkpoint,
+        save_checkpoint,
+        ship_checkpoint,
+    )
+    from torchrl_trees.oracles import train as train_mod
+
+    torch.manual_seed(0)
+    path = save_checkpoint(tmp_path / "c.pt", OracleNet(4, 2, hidden=(4,)), env="cartpole",
+                           algorithm="ppo", metadata={"wall_time_s": 1.0})
+    monkeypatch.setattr(train_mod, "zoo_path", lambda env: tmp_path / "zoo" / f"{env}.pt")
+    (tmp_path / "zoo").mkdir()
+    with pytest.raises(ValueError, match="not benchmarked"):
+        ship_checkpoint(path)
+    meta = benchmark_checkpoint(path, episodes=3, seed=99, wall_time_s=5.0)
+    expected = episode_returns(load_oracle(path), "cartpole", 3, seed=99)
+    assert meta["benchmark_return_mean"] == pytest.approx(float(expected.mean()))
+    assert meta["wall_time_s"] == 5.0 and meta["wall_time_to_best_s"] == 1.0
+    assert load_checkpoint(path)["metadata"]["benchmark_episodes"] == 3
+    with pytest.raises(ValueError, match="below the minimum 495"):  # a random net does not balance
+        ship_checkpoint(path)
+    assert not (tmp_path / "zoo" / "cartpole.pt").exists()
+    assert ship_checkpoint(path, force=True).read_bytes() == path.read_bytes()

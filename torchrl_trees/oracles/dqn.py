@@ -125,6 +125,7 @@ def train_dqn(
     keeper = BestActorKeeper(spec.name, "dqn", net, out_path, episodes=eval_episodes, seed=seed,
                              stop_return=stop_return, tb_logger=tb_logger, config=config)
     collector = Collector(train_env, policy, frames_per_batch=frames_per_batch,
+                          auto_register_policy_transforms=False,
                           total_frames=max(total_frames - warm.numel(), frames_per_batch))
     frames, next_eval, credit = warm.numel(), eval_interval, 0.0
     bar = tqdm(total=total_frames, initial=frames, disable=not progress, desc=f"{spec.name} dqn")

@@ -197,6 +197,7 @@ def train_offpolicy(
     keeper = BestActorKeeper(spec.name, algorithm, net, out_path, episodes=eval_episodes, seed=seed,
                              stop_return=stop_return, tb_logger=tb_logger, config=config)
     collector = Collector(train_env, policy, frames_per_batch=frames_per_batch,
+                          auto_register_policy_transforms=False,
                           total_frames=max(total_frames - warm.numel(), frames_per_batch))
     frames, n_updates, next_eval, update_credit = warm.numel(), 0, eval_interval, 0.0
     bar = tqdm(total=total_frames, initial=frames, disable=not progress, desc=f"{spec.name} {algorithm}")

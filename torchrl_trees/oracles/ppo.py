@@ -115,6 +115,7 @@ def train_ppo(
     keeper = BestActorKeeper(spec.name, "ppo", net, out_path, episodes=eval_episodes, seed=seed,
                              stop_return=stop_return, tb_logger=tb_logger, config=config)
     collector = Collector(train_env, actor, frames_per_batch=frames_per_batch,
+                          auto_register_policy_transforms=False,
                           total_frames=n_batches * frames_per_batch)
     frames, next_eval = 0, eval_interval
     bar = tqdm(total=n_batches * frames_per_batch, disable=not progress, desc=f"{spec.name} ppo")

@@ -75,8 +75,9 @@ def benchmark_checkpoint(path, *, episodes: int = 100, seed: int = BENCHMARK_SEE
                          wall_time_s: float | None = None) -> dict:
     """Evaluate a checkpoint on ``episodes`` unseen-seed episodes and store the figures in it.
 
-    Writes ``benchmark_return_mean/std``, ``benchmark_episodes``, ``benchmark_seed`` (and
-    ``wall_time_s`` if given) into the checkpoint's metadata, atomically. Returns the metadata.
+    Writes ``benchmark_return_mean/std``, ``benchmark_episodes``, ``benchmark_seed`` (and, if given,
+    ``wall_time_s`` = the whole training run, keeping the time to the best checkpoint as
+    ``wall_time_to_best_s``) into the checkpoint's metadata, atomically. Returns the metadata.
     """
     ckpt = load_checkpoint(path)
     actor = load_oracle(path)
@@ -84,7 +85,8 @@ def benchmark_checkpoint(path, *, episodes: int = 100, seed: int = BENCHMARK_SEE
     meta = dict(ckpt["metadata"])
     meta.update(benchmark_return_mean=float(returns.mean()), benchmark_return_std=float(returns.std()),
                 benchmark_episodes=int(episodes), benchmark_seed=int(seed))
-    if wall_time_s is not None:
+    if wall_time_s is not None:  # the whole run's wall time; the keeper recorded the time to the best
+        meta.setdefault("wall_time_to_best_s", meta.get("wall_time_s"))
         meta["wall_time_s"] = float(wall_time_s)
     ckpt["metadata"] = meta
     assert ckpt["format"] == FORMAT
