@@ -339,6 +339,8 @@ class _GymStepper:
         obs = self.obs.numpy().copy()
         reward = np.zeros(self.n, dtype=np.float64)
         done = np.zeros(self.n, dtype=bool)
+        if self.spec.discrete:
+            actions = actions.tolist()  # Python ints: gymnasium's Discrete.contains is fastest on them
         for i in np.flatnonzero(active.numpy()).tolist():
             obs[i], reward[i], term, trunc, _ = self.envs[i].step(actions[i])
             done[i] = term or trunc
