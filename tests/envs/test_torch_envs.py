@@ -3,9 +3,12 @@
 Tolerance: none. Observations (float32) must be bit-identical, rewards equal to gymnasium's float64
 reward rounded to float32, flags equal. The torch envs compute in the same precision and order of
 operations as gymnasium; the only possible difference is a last-bit (float64) difference between
-torch's vectorised and numpy's ``sin``/``cos``, which cannot reach float32 resolution except in the
-chaotic Acrobot: there the observations get ``atol = 1e-5`` and only the first 100 steps of random
-torques are compared (the issue's rule).
+torch's vectorised and numpy's/libm's ``sin``/``cos``, which does not reach float32 resolution
+except in the chaotic systems: Acrobot (first 100 steps of random torques compared, the issue's
+rule) and CartPole-SwingUp with a spinning pole (first 300 steps; in a sweep of 64 random-action
+episodes of 1000 steps, one differed by one float32 ulp at step 855 and diverged after). Those two
+get ``atol = 1e-5`` so that another CPU's last bits cannot fail them; the others stay exact (a
+sweep of 64 full random episodes each was bit-identical).
 """
 
 import math
@@ -150,8 +153,9 @@ def test_acrobot_zero_torque_truncates_at_500():
 
 
 def test_swingup_random_and_off_the_track():
-    compare("cartpole_swingup", range(4), random_actions("cartpole_swingup", 4, 300, 5), 300)
-    episodes = compare("cartpole_swingup", range(2), lambda obs, t, i: np.int64(2), 1000)
+    rand = random_actions("cartpole_swingup", 4, 300, 5)
+    compare("cartpole_swingup", range(4), rand, 300, obs_atol=1e-5)
+    episodes = compare("cartpole_swingup", range(2), lambda obs, t, i: np.int64(2), 1000, obs_atol=1e-5)
     assert outcome(episodes)["terminated"] == 2
 
 
