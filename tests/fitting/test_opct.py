@@ -283,3 +283,19 @@ def test_c_and_torch_backends_grow_the_same_tree_up_to_rounding():
 def test_backend_is_checked():
     with pytest.raises(ValueError, match="backend"):
         fit_opct(torch.randn(10, 2), torch.arange(10) % 2, depth=1, seed=0, backend="cuda")
+
+
+@pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")
+@pytest.mark.parametrize("n", [1, 2, 3, 10, 11, 1000, 1001])
+@pytest.mark.parametrize("ties", [False, True])
+def test_c_init_centres_on_numpys_median(n, ties):
+    """The kernel's quickselect median (odd / even / tied projections) against np.median."""
+    x = np.random.default_rng(n).normal(size=(n, 2)).astype(np.float32)
+    if ties:
+        x = np.round(x)
+    w0 = torch.tensor([[0.3e-8, -0.7e-8, 0.0]])
+    hp = {**OPCT_DEFAULTS, "max_iter": 0}  # initialisation only
+    k = torch.tensor([[0.0]])
+    wb, *_ = _kernel.optimise(torch.from_numpy(x), torch.tensor([n]), w0, hp, mean=k, std=k + 1, ys=torch.zeros(n, 1))
+    ref = np.array([0.3e-8, -0.7e-8, -np.median(x @ w0[0, :2].numpy())], np.float32)
+    np.testing.assert_allclose(wb[0].numpy(), ref / np.linalg.norm(ref), rtol=1e-5, atol=1e-7)

@@ -59,7 +59,7 @@ def load() -> ctypes.CDLL | None:
     lib = ctypes.CDLL(str(lib_path))
     fn = lib.opct_optimise
     p, i64, dbl = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
-    fn.argtypes = [p, p, p, p, p, p, p, p, i64, i64, i64, i64, dbl, dbl, dbl, dbl, dbl, dbl, ctypes.c_int]
+    fn.argtypes = [p, p, p, p, p, p, p, p, p, p, i64, i64, i64, i64, dbl, dbl, dbl, dbl, dbl, dbl, ctypes.c_int, ctypes.c_int]
     fn.restype = None
     return lib
 
@@ -69,38 +69,51 @@ def _ptr(t: torch.Tensor | None) -> int | None:
 
 
 def optimise(
-    xs: torch.Tensor,
+    x: torch.Tensor,
     counts: torch.Tensor,
     wb: torch.Tensor,
     hp: dict,
     *,
+    mean: torch.Tensor,
+    std: torch.Tensor,
     ys: torch.Tensor | None = None,
     labels: torch.Tensor | None = None,
-    mean: torch.Tensor | None = None,
-    std: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Run the compiled optimiser: same contract as ``opct._optimise_splits``."""
+    init: bool = True,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Optimise the splits of ``G`` nodes whose samples are contiguous row ranges.
+
+    Args:
+        x: raw inputs ``[M, D]`` sorted by node; each node standardises its own.
+        counts: samples per node ``[G]``.
+        wb: ``[G, D+1]`` initial weights; with ``init=True`` the raw ``N(0, eps)`` draws, and each
+            node sets its bias to minus the median projection and L2-normalises (spyct's init).
+        mean, std: ``[G, K]`` target standardisation of each node (std already 1 where ~0).
+        ys: raw targets ``[M, K]`` (dense path), or
+        labels: class ids ``[M]`` (one-hot targets).
+
+    Returns:
+        ``(wb [G, D+1], iterations [G], x_mean [G, D] float64, x_std [G, D] float64)``.
+    """
     lib = load()
     assert lib is not None
-    xs = xs.contiguous().float()
+    x = x.detach().float().contiguous()
     wb = wb.detach().float().clone().contiguous()
     n_seg, d1 = wb.shape
-    k = (mean.shape[1] if labels is not None else ys.shape[1])
+    k = mean.shape[1]
     offsets = torch.cat([counts.new_zeros(1), counts.cumsum(0)]).to(torch.int64).contiguous()
     iters = torch.zeros(n_seg, dtype=torch.int64)
-    keep = [xs, offsets]
+    x_mean = torch.zeros(n_seg, d1 - 1, dtype=torch.float64)
+    x_std = torch.ones(n_seg, d1 - 1, dtype=torch.float64)
+    mean, std = mean.float().contiguous(), std.float().contiguous()
     if labels is not None:
         labels = labels.to(torch.int64).contiguous()
-        mean, std = mean.float().contiguous(), std.float().contiguous()
-        keep += [labels, mean, std]
     else:
-        ys = ys.float().contiguous()
-        keep.append(ys)
+        ys = ys.detach().float().contiguous()
     lib.opct_optimise(
-        _ptr(xs), _ptr(ys if labels is None else None), _ptr(labels), _ptr(mean), _ptr(std),
-        _ptr(offsets), _ptr(wb), _ptr(iters), n_seg, d1, k, int(hp["max_iter"]), float(hp["lr"]),
-        1.0 / float(hp["C"]), float(hp["tol"]), float(hp["eps"]), float(hp["adam_beta1"]),
-        float(hp["adam_beta2"]), int(torch.get_num_threads()),
+        _ptr(x), _ptr(x_mean), _ptr(x_std), _ptr(ys if labels is None else None), _ptr(labels),
+        _ptr(mean), _ptr(std), _ptr(offsets), _ptr(wb), _ptr(iters), n_seg, d1, k,
+        int(hp["max_iter"]), float(hp["lr"]), 1.0 / float(hp["C"]), float(hp["tol"]),
+        float(hp["eps"]), float(hp["adam_beta1"]), float(hp["adam_beta2"]), int(init),
+        int(torch.get_num_threads()),
     )
-    del keep
-    return wb, iters
+    return wb, iters, x_mean, x_std

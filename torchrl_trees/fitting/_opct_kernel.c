@@ -8,6 +8,35 @@
 
 #define ALIGN 64
 
+/* k-th smallest of a[0..n) (reorders a): Hoare quickselect, median-of-three pivots */
+static float select_kth(float *a, int64_t n, int64_t k) {
+    int64_t lo = 0, hi = n - 1;
+    while (hi > lo) {
+        const int64_t mid = lo + (hi - lo) / 2;
+        float x = a[lo], y = a[mid], z = a[hi];
+        const float pivot = x < y ? (y < z ? y : (x < z ? z : x)) : (x < z ? x : (y < z ? z : y));
+        int64_t i = lo, j = hi;
+        while (i <= j) {
+            while (a[i] < pivot) ++i;
+            while (a[j] > pivot) --j;
+            if (i <= j) {
+                const float t = a[i];
+                a[i] = a[j];
+                a[j] = t;
+                ++i;
+                --j;
+            }
+        }
+        if (k <= j)
+            hi = j;
+        else if (k >= i)
+            lo = i;
+        else
+            return a[k];
+    }
+    return a[k];
+}
+
 static float *alloc_f(int64_t n) {
     size_t bytes = (size_t)((n > 0 ? n : 1) * sizeof(float));
     bytes = (bytes + ALIGN - 1) / ALIGN * ALIGN;
@@ -15,17 +44,22 @@ static float *alloc_f(int64_t n) {
 }
 
 /*
- * xs:      [M, d1] row-major standardised inputs (last column = 1), nodes are contiguous row ranges
- * ys:      [M, k] standardised targets (dense path) or NULL
- * labels:  [M] class ids (label path) or NULL; then lmean/lstd [G, k] give ys = (onehot - mean) / std
+ * x:       [M, d1 - 1] row-major raw inputs, nodes are contiguous row ranges; each node standardises
+ *          them (mean 0, population std 1, std < 1e-8 -> 1) and appends the bias column
+ * xmean, xstd: [G, d1 - 1] out: the standardisation of each node (float64)
+ * ys:      [M, k] raw targets (dense path) or NULL; standardised with tmean/tstd [G, k]
+ * labels:  [M] class ids (label path) or NULL; then ys = (onehot - tmean) / tstd
  * offsets: [G + 1] first row of each node
- * wb:      [G, d1] in: initial weights, out: optimised weights
+ * wb:      [G, d1] in: initial weights (init = 1: the raw N(0, eps) draws; the node then sets
+ *          the bias to minus the median projection and L2-normalises, as spyct does), out: optimised
+ *          weights
  * iters:   [G] out: iterations run
  */
-void opct_optimise(const float *xs, const float *ys, const int64_t *labels, const float *lmean,
-                   const float *lstd, const int64_t *offsets, float *wb, int64_t *iters, int64_t n_seg,
+void opct_optimise(const float *x, double *xmean, double *xstd, const float *ys, const int64_t *labels,
+                   const float *lmean, const float *lstd, const int64_t *offsets, float *wb,
+                   int64_t *iters, int64_t n_seg,
                    int64_t d1, int64_t k, int64_t max_iter, double lr_, double reg_, double tol_,
-                   double eps_, double b1_, double b2_, int n_threads) {
+                   double eps_, double b1_, double b2_, int init, int n_threads) {
     const float lr = (float)lr_, reg = (float)reg_, tol = (float)tol_, eps = (float)eps_;
     const float b1 = (float)b1_, b2 = (float)b2_;
 #pragma omp parallel for schedule(dynamic, 1) num_threads(n_threads)
@@ -39,13 +73,30 @@ void opct_optimise(const float *xs, const float *ys, const int64_t *labels, cons
         float w[64], m1[64], m2[64], delta[64];
         double acc[64], total[64], sr[64];
         float diff[64], table[64];
-        for (int64_t i = 0; i < n; ++i)
-            for (int64_t d = 0; d < d1; ++d) xt[d * n + i] = xs[(base + i) * d1 + d];
+        const int64_t dx = d1 - 1;
+        for (int64_t d = 0; d < dx; ++d) {
+            double mu = 0.0, var = 0.0;
+            for (int64_t i = 0; i < n; ++i) mu += x[(base + i) * dx + d];
+            mu /= (double)(n > 0 ? n : 1);
+            for (int64_t i = 0; i < n; ++i) {
+                const double v = x[(base + i) * dx + d] - mu;
+                var += v * v;
+            }
+            double sdv = sqrt(var / (double)(n > 0 ? n : 1));
+            if (sdv < 1e-8) sdv = 1.0;
+            xmean[g * dx + d] = mu;
+            xstd[g * dx + d] = sdv;
+            const float muf = (float)mu, sdf = (float)sdv;
+            for (int64_t i = 0; i < n; ++i) xt[d * n + i] = (x[(base + i) * dx + d] - muf) / sdf;
+        }
+        for (int64_t i = 0; i < n; ++i) xt[dx * n + i] = 1.0f;
         if (labels) {
             for (int64_t i = 0; i < n; ++i) cls[i] = (int32_t)labels[base + i];
         } else {
-            for (int64_t i = 0; i < n; ++i)
-                for (int64_t c = 0; c < k; ++c) yt[c * n + i] = ys[(base + i) * k + c];
+            for (int64_t c = 0; c < k; ++c) {
+                const float mu = lmean[g * k + c], sdf = lstd[g * k + c];
+                for (int64_t i = 0; i < n; ++i) yt[c * n + i] = (ys[(base + i) * k + c] - mu) / sdf;
+            }
         }
         const float *mean = labels ? lmean + g * k : NULL, *sd = labels ? lstd + g * k : NULL;
         /* Σ_i ys_i */
@@ -63,6 +114,26 @@ void opct_optimise(const float *xs, const float *ys, const int64_t *labels, cons
         for (int64_t d = 0; d < d1; ++d) {
             w[d] = wb[g * d1 + d];
             m1[d] = m2[d] = 0.0f;
+        }
+        if (init && n > 0) { /* bias = -median projection (numpy's median), then L2-normalise */
+            w[d1 - 1] = 0.0f;
+            for (int64_t i = 0; i < n; ++i) r[i] = 0.0f;
+            for (int64_t d = 0; d < d1 - 1; ++d) {
+                const float wd = w[d];
+                const float *xd = xt + d * n;
+                for (int64_t i = 0; i < n; ++i) r[i] += wd * xd[i];
+            }
+            const float lo_med = select_kth(r, n, (n - 1) / 2);
+            float hi_med = lo_med;
+            if (n % 2 == 0) { /* the next larger value: the minimum of the upper part */
+                hi_med = r[n / 2];
+                for (int64_t i = n / 2 + 1; i < n; ++i) hi_med = r[i] < hi_med ? r[i] : hi_med;
+            }
+            w[d1 - 1] = -(lo_med + hi_med) / 2.0f;
+            float nrm = 0.0f;
+            for (int64_t d = 0; d < d1; ++d) nrm += w[d] * w[d];
+            nrm = sqrtf(nrm);
+            for (int64_t d = 0; d < d1; ++d) w[d] /= nrm;
         }
         float b1t = 1.0f, b2t = 1.0f;
         int64_t it = 0;

@@ -83,6 +83,35 @@ def _segment_stats(seg: torch.Tensor, values: torch.Tensor, n_seg: int, counts: 
     return mean, var.sqrt()
 
 
+def _class_frequencies(key: torch.Tensor, n_seg: int, k: int, counts: torch.Tensor) -> torch.Tensor:
+    """Class frequencies per segment from ``key = segment * K + class`` -> ``[n_seg, K]`` float64."""
+    n_k = torch.bincount(key, minlength=n_seg * k).view(n_seg, k).double()
+    return n_k / counts.clamp_min(1).double()[:, None]
+
+
+def _sorted_stats(csr, seg: torch.Tensor, values: torch.Tensor, counts: torch.Tensor):
+    """Per-segment mean and population std (two-pass) of ``values [M, F]`` sorted by segment."""
+    n = counts.clamp_min(1).to(values.dtype)[:, None]
+    mean = csr.sum(values) / n
+    var = csr.sum((values - mean[seg]) ** 2) / n
+    return mean, var.sqrt()
+
+
+def _stable_partition(order, counts, right, counts_next):
+    """Re-sort ``order`` (sorted by segment ``s``) by child ``2 s + right``, stably, in O(M)."""
+    seg_start = (torch.cumsum(counts, 0) - counts).repeat_interleave(counts)
+    is_r = right.long()
+    is_l = 1 - is_r
+    before_l = torch.cumsum(is_l, 0) - is_l  # lefts before position i
+    before_r = torch.cumsum(is_r, 0) - is_r
+    rank = torch.where(right, before_r - before_r[seg_start], before_l - before_l[seg_start])
+    seg = torch.repeat_interleave(torch.arange(counts.numel(), device=order.device), counts)
+    start_next = torch.cumsum(counts_next, 0) - counts_next
+    out = torch.empty_like(order)
+    out[start_next[2 * seg + is_r] + rank] = order
+    return out
+
+
 class _Csr:
     """The 0/1 segment-membership matrix ``[G, M]`` of samples sorted by segment, for fast sums."""
 
@@ -265,6 +294,26 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
     return wb, iters
 
 
+def _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std, yr=None, labels=None):
+    """The pure-torch counterpart of ``_kernel.optimise`` (same arguments and results)."""
+    x_mean, x_std = _sorted_stats(_Csr(ccount, torch.float64), cseg, xr.double(), ccount)
+    x_std = torch.where(x_std < 1e-8, 1.0, x_std)
+    xs = (xr - x_mean.to(xr.dtype)[cseg]) / x_std.to(xr.dtype)[cseg]
+    xs = torch.cat([xs, torch.ones_like(xs[:, :1])], 1)
+    wb = wb.clone()
+    wb[:, -1] = -_median_per_segment(_rowdot(xs, wb[cseg]), ccount)
+    wb = wb / wb.norm(dim=-1, keepdim=True)
+    if labels is None:
+        targets = _Targets(cseg, ccount, ys=(yr - ys_mean[cseg]) / ys_std[cseg])
+    else:  # the per-(node, class) sums want samples ordered by (node, class)
+        o = torch.argsort(labels, stable=True)
+        o = o[torch.argsort(cseg[o], stable=True)]
+        xs, cseg = xs[o], cseg[o]
+        targets = _Targets(cseg, ccount, labels=labels[o], mean=ys_mean, std=ys_std)
+    wb, iters = _optimise_splits(xs, targets, wb, hp)
+    return wb, iters, x_mean, x_std
+
+
 # ---------------------------------------------------------------------------- the grower
 def _use_c_kernel(backend: str, x: torch.Tensor, width: int, k: int) -> bool:
     if backend not in ("auto", "c", "torch"):
@@ -364,56 +413,53 @@ def fit_opct(
     n_nodes = 2**depth - 1
     weight = torch.zeros(n_t, n_nodes, d_feat, dtype=dt, device=dev)
     threshold = torch.zeros(n_t, n_nodes, dtype=dt, device=dev)
+    yd = y.double()
 
-    # every (tree, sample) pair; its node within the current level
-    tree_of = torch.arange(n_t, device=dev).repeat_interleave(n)
-    sample_of = torch.arange(n, device=dev).repeat(n_t)
-    node = torch.zeros(n_t * n, dtype=torch.long, device=dev)
+    # every (tree, sample) pair m = tree * N + sample, kept sorted by its node ("segment")
+    # within the level, and stable (by m) within a node
+    order = torch.arange(n_t * n, device=dev)
+    counts = torch.full((n_t,), n, dtype=torch.long, device=dev)
     active = torch.ones(n_t, dtype=torch.bool, device=dev)  # per node of the level: may still split
-    value = y.double().mean(0).expand(n_t, 1, k_out)  # per node of the level: its mean target
+    value = yd.mean(0).expand(n_t, 1, k_out)  # per node of the level: its mean target
     total_iters = max_iters = 0
     for level in range(depth):
         width = 2**level
         n_seg = n_t * width
-        seg = tree_of * width + node
-        counts = torch.bincount(seg, minlength=n_seg)
-        y_mean, y_std = _segment_stats(seg, y[sample_of], n_seg, counts)
+        seg = torch.repeat_interleave(torch.arange(n_seg, device=dev), counts)  # of order[i]
+        smp = order % n
+        if labels is not None:
+            cls = labels[smp]
+            y_mean = _class_frequencies(seg * k_out + cls, n_seg, k_out, counts)
+            y_std = (y_mean * (1 - y_mean)).sqrt()
+        else:
+            y_mean, y_std = _sorted_stats(_Csr(counts, torch.float64), seg, yd[smp], counts)
         impurity = torch.where(y_std < eps, eps, y_std)  # spyct: per-target std, floored at eps
         cand = active & (counts >= hp["min_examples_to_split"]) & (impurity.mean(-1) > 2 * eps)
         draws = torch.stack([eps * torch.randn(width, d_feat + 1, generator=g, device=dev) for g in gens])
         split = torch.zeros(n_seg, dtype=torch.bool, device=dev)
-        go_right = torch.zeros_like(node, dtype=torch.bool)
+        right_all = torch.zeros(order.shape, dtype=torch.bool, device=dev)
         if bool(cand.any()):
             cand_ids = cand.nonzero().flatten()
-            # candidate samples, sorted by segment (stable: within a node, by tree then sample index)
-            pick = cand[seg].nonzero().flatten()
-            if labels is not None:  # by class within a node, for the per-(node, class) sums
-                pick = pick[torch.argsort(labels[sample_of[pick]], stable=True)]
-            pick = pick[torch.argsort(seg[pick], stable=True)]
+            n_c = cand_ids.numel()
+            pos = cand[seg].nonzero().flatten()  # candidate samples, still sorted by node
             remap = torch.full((n_seg,), -1, dtype=torch.long, device=dev)
-            remap[cand_ids] = torch.arange(cand_ids.numel(), device=dev)
-            cseg = remap[seg[pick]]
+            remap[cand_ids] = torch.arange(n_c, device=dev)
+            cseg = remap[seg[pos]]
             ccount = counts[cand_ids]
-            xr, yr = x[sample_of[pick]], y[sample_of[pick]]
-            x_mean, x_std = _segment_stats(cseg, xr, cand_ids.numel(), ccount)
-            x_std = torch.where(x_std < eps, 1.0, x_std)
-            ys_std = torch.where(y_std[cand_ids] < eps, 1.0, y_std[cand_ids])
-            xs = ((xr.double() - x_mean[cseg]) / x_std[cseg]).to(dt)
-            xs = torch.cat([xs, torch.ones_like(xs[:, :1])], 1)
-            if labels is None:
-                ys = ((yr.double() - y_mean[cand_ids][cseg]) / ys_std[cseg]).to(dt)
-                tgt = dict(ys=ys)
-            else:
-                tgt = dict(labels=labels[sample_of[pick]], mean=y_mean[cand_ids].to(dt), std=ys_std.to(dt))
+            smp_c = smp[pos]
+            xr = x[smp_c]
+            ys_std = torch.where(y_std[cand_ids] < eps, 1.0, y_std[cand_ids]).to(dt)
+            ys_mean = y_mean[cand_ids].to(dt)
             # spyct's init: tiny random weights, bias = -median projection, L2-normalised
             wb = draws.reshape(n_seg, d_feat + 1)[cand_ids].clone()
             wb[:, -1] = 0.0
-            wb[:, -1] = -_median_per_segment(_rowdot(xs, wb[cseg]), ccount)
-            wb = wb / wb.norm(dim=-1, keepdim=True)
             if use_c:
-                wb, iters = _kernel.optimise(xs, ccount, wb, hp, **tgt)
+                tgt = dict(labels=cls[pos]) if labels is not None else dict(ys=y[smp_c])
+                wb, iters, x_mean, x_std = _kernel.optimise(xr, ccount, wb, hp, mean=ys_mean, std=ys_std, **tgt)
             else:
-                wb, iters = _optimise_splits(xs, _Targets(cseg, ccount, **tgt), wb, hp)
+                wb, iters, x_mean, x_std = _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std,
+                                                              y[smp_c] if labels is None else None,
+                                                              cls[pos] if labels is not None else None)
             total_iters += int(iters.sum())
             max_iters = max(max_iters, int(iters.max()))
             # weights below 2 eps -> 0, L1-normalise, undo the standardisation
@@ -423,8 +469,12 @@ def fit_opct(
             # hard split exactly as ObliqueTree routes: right iff w·x > t
             right = (xr * w_raw[cseg]).sum(-1) > t_raw[cseg]
             child = cseg * 2 + right.long()
-            ch_count = torch.bincount(child, minlength=2 * cand_ids.numel())
-            _, ch_std = _segment_stats(child, yr, 2 * cand_ids.numel(), ch_count)
+            ch_count = torch.bincount(child, minlength=2 * n_c)
+            if labels is not None:
+                p_child = _class_frequencies(child * k_out + cls[pos], 2 * n_c, k_out, ch_count)
+                ch_std = (p_child * (1 - p_child)).sqrt()
+            else:
+                _, ch_std = _segment_stats(child, yd[smp_c], 2 * n_c, ch_count)
             ch_imp = torch.where(ch_std < eps, eps, ch_std).view(-1, 2, k_out)
             rel = (ch_imp / impurity[cand_ids][:, None, :]).mean(-1)  # [Gc, 2]
             ok = (ch_count.view(-1, 2) > 0).all(-1) & (rel < max_rel).any(-1)
@@ -432,16 +482,21 @@ def fit_opct(
             acc_t, acc_node = cand_ids[ok] // width, cand_ids[ok] % width
             weight[acc_t, width - 1 + acc_node] = w_raw[ok]
             threshold[acc_t, width - 1 + acc_node] = t_raw[ok]
-            go_right[pick] = right & ok[cseg]
+            right_all[pos] = right & ok[cseg]
         # next level: children of split nodes may split; everything else passes through (left)
-        node = 2 * node + go_right.long()
-        active = split.view(n_t, width).repeat_interleave(2, dim=1).flatten()
-        nxt = n_t * 2 * width
-        seg_next = tree_of * 2 * width + node
-        cnt_next = torch.bincount(seg_next, minlength=nxt)
-        mean_next = _segment_sum(seg_next, y[sample_of].double(), nxt) / cnt_next.clamp_min(1)[:, None]
+        new_seg = 2 * seg + right_all.long()
+        nxt = 2 * n_seg
+        cnt_next = torch.bincount(new_seg, minlength=nxt)
+        if labels is not None:
+            mean_next = _class_frequencies(new_seg * k_out + cls, nxt, k_out, cnt_next)
+        else:
+            mean_next = _segment_sum(new_seg, yd[smp], nxt) / cnt_next.clamp_min(1)[:, None]
         inherited = value.repeat_interleave(2, dim=1).reshape(nxt, k_out)
         value = torch.where((cnt_next > 0)[:, None], mean_next, inherited).view(n_t, 2 * width, k_out)
+        if level + 1 < depth:
+            order = _stable_partition(order, counts, right_all, cnt_next)
+        counts = cnt_next
+        active = split.repeat_interleave(2)
     log.debug("fit_opct: %d trees, depth %d, %d Adam iterations in total", n_t, depth, total_iters)
     info["n_iter"] = max_iters
     return ObliqueTree(
