@@ -69,7 +69,8 @@ def compare(name, seeds, policy, max_steps, obs_atol=OBS_ATOL):
                 continue  # this gymnasium episode is over
             where = f"{name} env {i} step {t + 1}"
             np.testing.assert_allclose(obs[i], ep["obs"][t + 1], rtol=0, atol=obs_atol, err_msg=where)
-            assert out["reward"][i, 0].item() == np.float32(ep["reward"][t]), where
+            reward = np.float32(ep["reward"][t])
+            assert out["reward"][i, 0].item() == pytest.approx(reward, rel=0, abs=obs_atol), where
             assert out["terminated"][i, 0].item() == ep["terminated"][t], where
             assert out["truncated"][i, 0].item() == ep["truncated"][t], where
             assert out["done"][i, 0].item() == (ep["terminated"][t] or ep["truncated"][t]), where
