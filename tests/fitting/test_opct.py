@@ -297,5 +297,7 @@ def test_c_init_centres_on_numpys_median(n, ties):
     hp = {**OPCT_DEFAULTS, "max_iter": 0}  # initialisation only
     k = torch.tensor([[0.0]])
     wb, *_ = _kernel.optimise(torch.from_numpy(x), torch.tensor([n]), w0, hp, mean=k, std=k + 1, ys=torch.zeros(n, 1))
-    ref = np.array([0.3e-8, -0.7e-8, -np.median(x @ w0[0, :2].numpy())], np.float32)
+    sd = x.std(0)
+    xs = (x - x.mean(0)) / np.where(sd < 1e-8, 1, sd)  # the node standardises first
+    ref = np.array([0.3e-8, -0.7e-8, -np.median(xs @ w0[0, :2].numpy())], np.float32)
     np.testing.assert_allclose(wb[0].numpy(), ref / np.linalg.norm(ref), rtol=1e-5, atol=1e-7)
