@@ -218,9 +218,7 @@ def evaluate(
 
     if backend == "torch":
         stepper = _TorchStepper(spec.name, n, episodes, seed, device)
-    else:
-        if spec.name == "cartpole_swingup":
-            import torchrl_trees.envs  # noqa: F401  (registers CartPoleSwingUp-v1)
+    else:  # (importing torchrl_trees.envs registered CartPoleSwingUp-v1 with gymnasium)
         stepper = _GymStepper(spec, n, episodes, seed, vectorization)
     try:
         returns, lengths, visited = _rollout(

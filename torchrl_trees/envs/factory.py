@@ -73,6 +73,11 @@ def make_env(
     Discrete actions are categorical (an integer index per env, spec
     :class:`~torchrl.data.Categorical`); continuous actions are float vectors with bounds.
 
+    The torch backend (every env but LunarLander) is a :class:`~torchrl_trees.envs.BatchedEnv`:
+    trajectories equal gymnasium's (see ``tests/envs/test_torch_envs.py``), ``"_step"``/``"_reset"``
+    masks step/reset subsets, ``reset(TensorDict(state=...), set_state=True)`` starts from given
+    physical states and ``step_tensors(action, active)`` steps without tensordicts.
+
     Example:
         >>> from torchrl_trees.envs import make_env
         >>> env = make_env("pendulum", backend="gym", seed=0)
