@@ -43,6 +43,91 @@ static float *alloc_f(int64_t n) {
     return (float *)aligned_alloc(ALIGN, bytes);
 }
 
+/* pass 1 of an iteration: r_i = sigmoid(w · x_i), returns Σ r_i and (c1 != NULL) Σ c1_i r_i */
+static inline __attribute__((always_inline)) float pass1(int64_t n, const int64_t D1, const float *w,
+                                                         const float *xt, const float *c1, float *r,
+                                                         float *s1_out) {
+    float rs = 0.0f, s1 = 0.0f;
+    for (int64_t i = 0; i < n; ++i) {
+        float p = 0.0f;
+        for (int64_t d = 0; d < D1; ++d) p += w[d] * xt[d * n + i];
+        p = fminf(fmaxf(p, -80.0f), 80.0f);
+        const float ri = 1.0f / (1.0f + expf(-p));
+        r[i] = ri;
+        rs += ri;
+        if (c1) s1 += c1[i] * ri;
+    }
+    *s1_out = s1;
+    return rs;
+}
+
+/* pass 2: grad_d = Σ_i coef_i x_id with coef_i = (t0 + c1_i (t1 - t0)) r_i (1 - r_i) when c1 != NULL
+ * (two classes), else coef_i = tab_i r_i (1 - r_i) */
+static inline __attribute__((always_inline)) void pass2(int64_t n, const int64_t D1, const float *xt,
+                                                        const float *r, const float *c1, float t0,
+                                                        float t1, const float *tab, double *acc) {
+    float g[64];
+    for (int64_t d = 0; d < D1; ++d) g[d] = 0.0f;
+    const float dt = t1 - t0;
+    for (int64_t i = 0; i < n; ++i) {
+        const float base = c1 ? t0 + c1[i] * dt : tab[i];
+        const float c = base * r[i] * (1.0f - r[i]);
+        for (int64_t d = 0; d < D1; ++d) g[d] += c * xt[d * n + i];
+    }
+    for (int64_t d = 0; d < D1; ++d) acc[d] = g[d];
+}
+
+#define SPECIALISE(D)                                                                              \
+    static float pass1_##D(int64_t n, const float *w, const float *xt, const float *c1, float *r,   \
+                           float *s1) {                                                            \
+        return pass1(n, D, w, xt, c1, r, s1);                                                      \
+    }                                                                                              \
+    static void pass2_##D(int64_t n, const float *xt, const float *r, const float *c1, float t0,    \
+                          float t1, const float *tab, double *acc) {                               \
+        pass2(n, D, xt, r, c1, t0, t1, tab, acc);                                                  \
+    }
+SPECIALISE(2)
+SPECIALISE(3)
+SPECIALISE(4)
+SPECIALISE(5)
+SPECIALISE(6)
+SPECIALISE(7)
+SPECIALISE(8)
+SPECIALISE(9)
+SPECIALISE(10)
+
+static float run_pass1(int64_t n, int64_t d1, const float *w, const float *xt, const float *c1,
+                       float *r, float *s1) {
+    switch (d1) {
+        case 2: return pass1_2(n, w, xt, c1, r, s1);
+        case 3: return pass1_3(n, w, xt, c1, r, s1);
+        case 4: return pass1_4(n, w, xt, c1, r, s1);
+        case 5: return pass1_5(n, w, xt, c1, r, s1);
+        case 6: return pass1_6(n, w, xt, c1, r, s1);
+        case 7: return pass1_7(n, w, xt, c1, r, s1);
+        case 8: return pass1_8(n, w, xt, c1, r, s1);
+        case 9: return pass1_9(n, w, xt, c1, r, s1);
+        case 10: return pass1_10(n, w, xt, c1, r, s1);
+        default: return pass1(n, d1, w, xt, c1, r, s1);
+    }
+}
+
+static void run_pass2(int64_t n, int64_t d1, const float *xt, const float *r, const float *c1, float t0,
+                      float t1, const float *tab, double *acc) {
+    switch (d1) {
+        case 2: pass2_2(n, xt, r, c1, t0, t1, tab, acc); break;
+        case 3: pass2_3(n, xt, r, c1, t0, t1, tab, acc); break;
+        case 4: pass2_4(n, xt, r, c1, t0, t1, tab, acc); break;
+        case 5: pass2_5(n, xt, r, c1, t0, t1, tab, acc); break;
+        case 6: pass2_6(n, xt, r, c1, t0, t1, tab, acc); break;
+        case 7: pass2_7(n, xt, r, c1, t0, t1, tab, acc); break;
+        case 8: pass2_8(n, xt, r, c1, t0, t1, tab, acc); break;
+        case 9: pass2_9(n, xt, r, c1, t0, t1, tab, acc); break;
+        case 10: pass2_10(n, xt, r, c1, t0, t1, tab, acc); break;
+        default: pass2(n, d1, xt, r, c1, t0, t1, tab, acc);
+    }
+}
+
 /*
  * x:       [M, d1 - 1] row-major raw inputs, nodes are contiguous row ranges; each node standardises
  *          them (mean 0, population std 1, std < 1e-8 -> 1) and appends the bias column
@@ -70,6 +155,7 @@ void opct_optimise(const float *x, double *xmean, double *xstd, const float *ys,
         float *r = alloc_f(n);
         float *tab = alloc_f(n); /* per-sample 2 ys·diff - sq (recomputed each iteration) */
         int32_t *cls = labels ? (int32_t *)aligned_alloc(ALIGN, ((size_t)(n > 0 ? n : 1) * 4 + ALIGN - 1) / ALIGN * ALIGN) : NULL;
+        float *c1 = (labels && k == 2) ? alloc_f(n) : NULL; /* 1.0f for class 1, two-class nodes */
         float w[64], m1[64], m2[64], delta[64];
         double acc[64], total[64], sr[64];
         float diff[64], table[64];
@@ -92,6 +178,8 @@ void opct_optimise(const float *x, double *xmean, double *xstd, const float *ys,
         for (int64_t i = 0; i < n; ++i) xt[dx * n + i] = 1.0f;
         if (labels) {
             for (int64_t i = 0; i < n; ++i) cls[i] = (int32_t)labels[base + i];
+            if (c1)
+                for (int64_t i = 0; i < n; ++i) c1[i] = cls[i] == 1 ? 1.0f : 0.0f;
         } else {
             for (int64_t c = 0; c < k; ++c) {
                 const float mu = lmean[g * k + c], sdf = lstd[g * k + c];
@@ -141,21 +229,13 @@ void opct_optimise(const float *x, double *xmean, double *xstd, const float *ys,
             ++it;
             b1t *= b1;
             b2t *= b2;
-            /* pass 1: soft right membership and its sums (loops over samples vectorise) */
-            for (int64_t i = 0; i < n; ++i) r[i] = 0.0f;
-            for (int64_t d = 0; d < d1; ++d) {
-                const float wd = w[d];
-                const float *xd = xt + d * n;
-                for (int64_t i = 0; i < n; ++i) r[i] += wd * xd[i];
-            }
-            for (int64_t i = 0; i < n; ++i) {
-                const float p = fminf(fmaxf(r[i], -80.0f), 80.0f);
-                r[i] = 1.0f / (1.0f + expf(-p));
-            }
-            float rsum_f = 0.0f;
-            for (int64_t i = 0; i < n; ++i) rsum_f += r[i];
-            const double rsum = rsum_f;
-            if (labels) {
+            /* pass 1: soft right membership and its sums (fused, vectorised over samples) */
+            float s1 = 0.0f;
+            const double rsum = run_pass1(n, d1, w, xt, c1, r, &s1);
+            if (c1) {
+                sr[1] = ((double)s1 - (double)mean[1] * rsum) / sd[1];
+                sr[0] = ((rsum - (double)s1) - (double)mean[0] * rsum) / sd[0];
+            } else if (labels) {
                 for (int64_t c = 0; c < k; ++c) {
                     float s = 0.0f;
                     for (int64_t i = 0; i < n; ++i) s += cls[i] == c ? r[i] : 0.0f;
@@ -177,15 +257,11 @@ void opct_optimise(const float *x, double *xmean, double *xstd, const float *ys,
                 sq += pr * pr - pl * pl;
                 if (labels) md += (double)mean[c] * diff[c] / sd[c];
             }
-            /* pass 2: d score / d proj_i and the gradient Σ_i coef_i xs_i */
+            /* pass 2: d score / d proj_i and the gradient Σ_i coef_i xs_i (fused) */
             if (labels) {
                 for (int64_t c = 0; c < k; ++c) table[c] = (float)(2.0 * diff[c] / sd[c] - 2.0 * md - sq);
-                if (k == 2) {
-                    const float t0 = table[0], t1 = table[1];
-                    for (int64_t i = 0; i < n; ++i) tab[i] = cls[i] ? t1 : t0;
-                } else {
+                if (!c1)
                     for (int64_t i = 0; i < n; ++i) tab[i] = table[cls[i]];
-                }
             } else {
                 for (int64_t i = 0; i < n; ++i) tab[i] = (float)(-sq);
                 for (int64_t c = 0; c < k; ++c) {
@@ -194,13 +270,7 @@ void opct_optimise(const float *x, double *xmean, double *xstd, const float *ys,
                     for (int64_t i = 0; i < n; ++i) tab[i] += two_diff * yc[i];
                 }
             }
-            for (int64_t i = 0; i < n; ++i) tab[i] *= r[i] * (1.0f - r[i]);
-            for (int64_t d = 0; d < d1; ++d) {
-                float s = 0.0f;
-                const float *xd = xt + d * n;
-                for (int64_t i = 0; i < n; ++i) s += tab[i] * xd[i];
-                acc[d] = s;
-            }
+            run_pass2(n, d1, xt, r, c1, table[0], k > 1 ? table[1] : 0.0f, tab, acc);
             /* L½ penalty (spyct's subgradient; bias excluded), Adam ascent, no sign flips */
             float sqrt_sum = 0.0f;
             for (int64_t d = 0; d < d1; ++d) sqrt_sum += sqrtf(fabsf(w[d]));
@@ -232,5 +302,6 @@ void opct_optimise(const float *x, double *xmean, double *xstd, const float *ys,
         free(r);
         free(tab);
         free(cls);
+        free(c1);
     }
 }

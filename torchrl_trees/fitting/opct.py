@@ -483,18 +483,24 @@ def fit_opct(
             weight[acc_t, width - 1 + acc_node] = w_raw[ok]
             threshold[acc_t, width - 1 + acc_node] = t_raw[ok]
             right_all[pos] = right & ok[cseg]
-        # next level: children of split nodes may split; everything else passes through (left)
-        new_seg = 2 * seg + right_all.long()
+        # next level: children of split nodes may split; everything else passes through (left).
+        # Samples of nodes that did not split leave the working set: their subtree's leaves
+        # inherit the node's value (all its samples would reach its leftmost leaf anyway).
+        keep = split[seg]
+        new_seg = (2 * seg + right_all.long())[keep]
         nxt = 2 * n_seg
         cnt_next = torch.bincount(new_seg, minlength=nxt)
         if labels is not None:
-            mean_next = _class_frequencies(new_seg * k_out + cls, nxt, k_out, cnt_next)
+            mean_next = _class_frequencies(new_seg * k_out + cls[keep], nxt, k_out, cnt_next)
         else:
-            mean_next = _segment_sum(new_seg, yd[smp], nxt) / cnt_next.clamp_min(1)[:, None]
+            mean_next = _segment_sum(new_seg, yd[smp[keep]], nxt) / cnt_next.clamp_min(1)[:, None]
         inherited = value.repeat_interleave(2, dim=1).reshape(nxt, k_out)
         value = torch.where((cnt_next > 0)[:, None], mean_next, inherited).view(n_t, 2 * width, k_out)
         if level + 1 < depth:
-            order = _stable_partition(order, counts, right_all, cnt_next)
+            if not bool(split.any()):
+                value = value.repeat_interleave(2 ** (depth - level - 1), dim=1)
+                break
+            order = _stable_partition(order[keep], counts * split, right_all[keep], cnt_next)
         counts = cnt_next
         active = split.repeat_interleave(2)
     log.debug("fit_opct: %d trees, depth %d, %d Adam iterations in total", n_t, depth, total_iters)
