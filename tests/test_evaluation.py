@@ -108,7 +108,7 @@ def test_lunarlander_async_agrees_with_sync():
     weight = torch.randn(2, 8, 4, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
     policy = ensemble_policy(weight, True)
     sync = evaluate(policy, "lunarlander", episodes=2, seed=1)
-    asyn = evaluate(policy, "lunarlander", episodes=2, seed=1, vectorization="async")
+    asyn = evaluate(policy, "lunarlander", episodes=2, seed=1, vectorization="async", num_workers=2)
     torch.testing.assert_close(asyn.returns, sync.returns)
     torch.testing.assert_close(asyn.observations, sync.observations)
 

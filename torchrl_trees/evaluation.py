@@ -8,16 +8,17 @@ when the last one finishes, so there is no "first ``E`` episodes to finish" bias
 episodes.
 
 Environments with a pure-torch implementation (:data:`torchrl_trees.envs.factory.TORCH_ENVS`) are
-stepped as one batched TorchRL env with a ``"_step"`` mask; the others (LunarLander) as ``T × E``
-gymnasium envs of which only the unfinished ones are stepped (``vectorization="sync"``), or as a
-gymnasium ``AsyncVectorEnv`` with same-step autoreset whose finished sub-envs are masked out
-(``vectorization="async"``). A gymnasium vector env with autoreset disabled cannot be used: it refuses
-to step a finished sub-env.
+stepped as one batched env (``step_tensors`` with an active mask); the others (LunarLander) as
+``T × E`` gymnasium envs of which only the unfinished ones are stepped, in this process or in worker
+processes (:class:`~torchrl_trees.envs.gym_pool.GymEnvPool`). A gymnasium vector env does not fit:
+with autoreset disabled it refuses to step a finished sub-env, with autoreset it keeps simulating
+episodes nobody uses.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,7 @@ from tqdm.auto import tqdm
 
 from torchrl_trees.envs import get_spec, make_env
 from torchrl_trees.envs.factory import TORCH_ENVS
+from torchrl_trees.envs.gym_pool import GymEnvPool
 
 __all__ = ["EvaluationResult", "evaluate", "policy_ensemble_size"]
 
@@ -131,6 +133,7 @@ def evaluate(
     record_observations: bool = True,
     backend: str = "auto",
     vectorization: str = "sync",
+    num_workers: int | None = None,
     device: str | torch.device = "cpu",
     progress: bool = True,
 ) -> EvaluationResult:
@@ -151,8 +154,11 @@ def evaluate(
             ``s = numpy.random.SeedSequence(seed).generate_state(E)``.
         record_observations: also return the visited observations (see :class:`EvaluationResult`).
         backend: ``"auto"`` (torch where it exists), ``"torch"`` or ``"gym"``.
-        vectorization: for the gym backend, ``"sync"`` (only unfinished envs are stepped, in this
-            process) or ``"async"`` (a gymnasium ``AsyncVectorEnv``, one process per env).
+        vectorization: for the gym backend, ``"sync"`` (in this process) or ``"async"``
+            (``num_workers`` worker processes, default one per CPU core, each stepping a chunk of
+            the envs; needs a ``__main__`` guard in scripts). Either way only unfinished envs step
+            (:class:`~torchrl_trees.envs.gym_pool.GymEnvPool`).
+        num_workers: worker processes for ``vectorization="async"``.
         device: device of the torch env and of the observations handed to the policy.
         progress: show a tqdm bar (it appears only if the evaluation takes more than 2 s).
 
@@ -219,7 +225,7 @@ def evaluate(
     if backend == "torch":
         stepper = _TorchStepper(spec.name, n, episodes, seed, device)
     else:  # (importing torchrl_trees.envs registered CartPoleSwingUp-v1 with gymnasium)
-        stepper = _GymStepper(spec, n, episodes, seed, vectorization)
+        stepper = _GymStepper(spec, n, episodes, seed, vectorization, num_workers)
     try:
         returns, lengths, visited = _rollout(
             stepper, act, n, spec, record_observations, progress, f"evaluate {spec.name}"
@@ -294,60 +300,24 @@ class _TorchStepper:
 class _GymStepper:
     """``n = T × E`` gymnasium envs; env ``t·E + e`` is seeded with the ``e``-th episode seed."""
 
-    def __init__(self, spec, n, episodes, seed, vectorization):
-        import gymnasium as gym
-
-        self.spec, self.n, self.vectorization = spec, n, vectorization
+    def __init__(self, spec, n, episodes, seed, vectorization, num_workers):
+        self.spec, self.n = spec, n
         episode_seeds = np.random.SeedSequence(seed).generate_state(episodes).tolist()
-        self.seeds = [int(s) for s in episode_seeds] * (n // episodes)
-        if vectorization == "sync":
-            self.envs = [gym.make(spec.gym_id, disable_env_checker=True) for _ in range(n)]
-            self.vec = None
-        else:
-            from gymnasium.vector import AutoresetMode
-
-            self.envs = None
-            self.vec = gym.make_vec(
-                spec.gym_id, num_envs=n, vectorization_mode="async",
-                vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
-            )
+        workers = 0 if vectorization == "sync" else num_workers or min(os.cpu_count() or 1, n)
+        self.pool = GymEnvPool(spec.gym_id, [int(s) for s in episode_seeds] * (n // episodes),
+                               num_workers=workers)
 
     def reset(self):
-        if self.vec is not None:
-            obs, _ = self.vec.reset(seed=self.seeds)
-        else:
-            obs = np.stack([env.reset(seed=s)[0] for env, s in zip(self.envs, self.seeds, strict=True)])
-        self.obs = torch.as_tensor(obs, dtype=torch.float32)
-        return self.obs
-
-    def _np_action(self, action):
-        action = action.detach().cpu()
-        if self.spec.discrete:
-            return action.to(torch.int64).numpy()
-        return action.to(torch.float32).numpy()
+        return torch.from_numpy(self.pool.reset())
 
     def step(self, action, active):
-        actions = self._np_action(action)
-        if self.vec is not None:
-            obs, reward, term, trunc, _ = self.vec.step(actions)
-            self.obs = torch.as_tensor(obs, dtype=torch.float32)
-            reward = torch.as_tensor(reward, dtype=torch.float64)
-            done = torch.as_tensor(np.logical_or(term, trunc))
-            return self.obs, reward, done
-        obs = self.obs.numpy().copy()
-        reward = np.zeros(self.n, dtype=np.float64)
-        done = np.zeros(self.n, dtype=bool)
+        action = action.detach().cpu()
         if self.spec.discrete:
-            actions = actions.tolist()  # Python ints: gymnasium's Discrete.contains is fastest on them
-        for i in np.flatnonzero(active.numpy()).tolist():
-            obs[i], reward[i], term, trunc, _ = self.envs[i].step(actions[i])
-            done[i] = term or trunc
-        self.obs = torch.from_numpy(obs)
-        return self.obs, torch.from_numpy(reward), torch.from_numpy(done)
+            actions = action.to(torch.int64).tolist()  # Python ints: cheapest Discrete.contains
+        else:
+            actions = action.to(torch.float32).numpy()
+        obs, reward, done = self.pool.step(actions, active.numpy())
+        return torch.from_numpy(obs), torch.from_numpy(reward), torch.from_numpy(done)
 
     def close(self):
-        if self.vec is not None:
-            self.vec.close()
-        else:
-            for env in self.envs:
-                env.close()
+        self.pool.close()

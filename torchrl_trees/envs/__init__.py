@@ -1,19 +1,16 @@
 """Environments: the registry of the paper's seven tasks, CartPole-SwingUp, the batched pure-torch
-envs (:class:`BatchedEnv` subclasses, in ``TORCH_ENVS``) and ``make_env``."""
+envs (:class:`BatchedEnv` subclasses, in ``TORCH_ENVS``) and ``make_env``.
+
+Importing this package is light (gymnasium and the registry); the torch/TorchRL parts load on first
+use of their names, so that worker processes (:class:`~torchrl_trees.envs.gym_pool.GymEnvPool`) start
+quickly.
+"""
+
+import importlib
 
 import gymnasium as gym
 
-from torchrl_trees.envs.batched import BatchedEnv
-from torchrl_trees.envs.classic_control import (
-    AcrobotTorchEnv,
-    CartPoleTorchEnv,
-    MountainCarContinuousTorchEnv,
-    MountainCarTorchEnv,
-    PendulumTorchEnv,
-)
-from torchrl_trees.envs.factory import BACKENDS, TORCH_ENVS, make_env
 from torchrl_trees.envs.registry import ENVS, EnvSpec, get_spec
-from torchrl_trees.envs.swingup import CartPoleSwingUpEnv, CartPoleSwingUpTorchEnv
 
 if "CartPoleSwingUp-v1" not in gym.registry:
     gym.register(
@@ -22,6 +19,39 @@ if "CartPoleSwingUp-v1" not in gym.registry:
         max_episode_steps=1000,
         reward_threshold=840.0,
     )
+
+_LAZY = {
+    "BACKENDS": "factory",
+    "TORCH_ENVS": "factory",
+    "make_env": "factory",
+    "BatchedEnv": "batched",
+    "AcrobotTorchEnv": "classic_control",
+    "CartPoleTorchEnv": "classic_control",
+    "MountainCarContinuousTorchEnv": "classic_control",
+    "MountainCarTorchEnv": "classic_control",
+    "PendulumTorchEnv": "classic_control",
+    "CartPoleSwingUpEnv": "swingup",
+    "CartPoleSwingUpTorchEnv": "swingup",
+    "GymEnvPool": "gym_pool",
+}
+
+
+_SUBMODULES = ("batched", "classic_control", "factory", "gym_pool", "registry", "swingup")
+
+
+def __getattr__(name: str):
+    if name in _SUBMODULES:
+        return importlib.import_module(f"{__name__}.{name}")
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted([*globals(), *_LAZY])
+
 
 __all__ = [
     "BACKENDS",
@@ -33,6 +63,7 @@ __all__ = [
     "CartPoleSwingUpTorchEnv",
     "CartPoleTorchEnv",
     "EnvSpec",
+    "GymEnvPool",
     "MountainCarContinuousTorchEnv",
     "MountainCarTorchEnv",
     "PendulumTorchEnv",
