@@ -1,6 +1,8 @@
 """Hard routing against the slow recursive reference (hypothesis): random trees of depth 1..10, D in
-1..12, ensembles, and inputs on hyperplanes, through both routing paths (dense matmul, per-level gather)."""
+1..12, ensembles, and inputs on hyperplanes, through all routing paths (Python walk, path matrix, dense walk,
+per-level gather)."""
 
+import contextlib
 from unittest import mock
 
 import pytest
@@ -13,6 +15,22 @@ import torchrl_trees.modules.tree as tree_module
 from torchrl_trees.modules import ObliqueTree
 
 ENSEMBLES = [(), (1,), (3,), (2, 2)]
+
+
+@contextlib.contextmanager
+def force_path(path):
+    """Make ObliqueTree use one routing implementation whatever the batch size."""
+    big = 1 << 62
+    settings_ = {
+        "python": {"_PYTHON_WALK_MAX_ROWS": big},
+        "path_matrix": {"_PYTHON_WALK_MAX_ROWS": 0, "_PATH_MATRIX_MAX_ROWS": big, "_PATH_MATRIX_MAX_DEPTH": 99},
+        "dense": {"_PYTHON_WALK_MAX_ROWS": 0, "_PATH_MATRIX_MAX_ROWS": 0, "_DENSE_MAX_ELEMENTS": big},
+        "gather": {"_PYTHON_WALK_MAX_ROWS": 0, "_PATH_MATRIX_MAX_ROWS": 0, "_DENSE_MAX_ELEMENTS": 0},
+    }[path]
+    with contextlib.ExitStack() as stack:
+        for name, value in settings_.items():
+            stack.enter_context(mock.patch.object(tree_module, name, value))
+        yield
 
 
 def random_tree(g, ens, depth, dim, k, integer, kind="classification"):
@@ -65,17 +83,17 @@ def check_against_reference(tree, x, integer):
     ens=st.sampled_from(ENSEMBLES),
     batch=st.sampled_from([(), (1,), (7,), (3, 4)]),
     integer=st.booleans(),
-    dense=st.booleans(),
+    path=st.sampled_from(["python", "path_matrix", "dense", "gather"]),
     seed=st.integers(0, 2**31 - 1),
 )
-def test_hard_routing_matches_slow_walk(depth, dim, ens, batch, integer, dense, seed):
+def test_hard_routing_matches_slow_walk(depth, dim, ens, batch, integer, path, seed):
     g = torch.Generator().manual_seed(seed)
     tree = random_tree(g, ens, depth, dim, 3, integer)
     if integer:
         x = torch.randint(-2, 3, (*ens, *batch, dim), generator=g).float()
     else:
         x = torch.randn(*ens, *batch, dim, generator=g)
-    with mock.patch.object(tree_module, "_DENSE_MAX_ELEMENTS", 1 << 62 if dense else 0):
+    with force_path(path):
         checked = check_against_reference(tree, x, integer)
     assert checked > 0 or not integer
 
@@ -96,11 +114,15 @@ def test_large_batches_use_both_paths_consistently():
     g = torch.Generator().manual_seed(0)
     tree = random_tree(g, (2,), 10, 8, 2, integer=True)
     x = torch.randint(-2, 3, (2, 5000, 8), generator=g).float()
-    with mock.patch.object(tree_module, "_DENSE_MAX_ELEMENTS", 1 << 62):
+    with force_path("dense"):
         dense = tree.leaf_index(x)
-    with mock.patch.object(tree_module, "_DENSE_MAX_ELEMENTS", 0):
+    with force_path("gather"):
         gathered = tree.leaf_index(x)
-    assert torch.equal(dense, gathered)
+    with force_path("path_matrix"):
+        path = tree.leaf_index(x[:, :300])
+    with force_path("python"):
+        walked = tree.leaf_index(x[:, :300])
+    assert torch.equal(dense, gathered) and torch.equal(path, dense[:, :300]) and torch.equal(walked, path)
     for e in range(2):
         for i in range(0, 5000, 250):
             assert int(dense[e, i]) == ref_leaf(tree.weight[e], tree.threshold[e], x[e, i])[0]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Sequence
@@ -11,14 +12,32 @@ from torch import nn
 
 __all__ = ["ObliqueTree"]
 
-# Hard routing computes the projections of every node at once (one batched matmul, then d cheap
-# lookups) while rows * nodes stays small; beyond that, only the first ``_DENSE_LEVELS`` levels are
-# computed densely and the deeper levels gather one weight row per observation and level.
-# Measured by benchmarks/tree_inference.py (dense wins for small batches and shallow trees, the
-# hybrid for large batches of deep trees).
+# Hard routing, by size (measured by benchmarks/tree_inference.py, whose columns force each path):
+# a few rows walk a Python list of all-node decisions; up to 16 rows of shallow trees take the
+# walk-free path matrix; while rows * nodes stays small every node's projection comes from one
+# batched matmul followed by d lookups ("dense"); beyond that only the first ``_DENSE_LEVELS`` levels
+# are dense and the deeper ones gather one weight row per observation and level ("gather").
 _DENSE_MAX_ELEMENTS = 1 << 16
 _DENSE_LEVELS = 4
 _DENSE_MAX_DEPTH_EXPORT = 6
+# At most this many rows (all trees together): decisions as a Python list, walked in Python.
+_PYTHON_WALK_MAX_ROWS = 4
+# Batches of at most this many rows of trees up to this depth use the walk-free path matrix.
+_PATH_MATRIX_MAX_ROWS = 16
+_PATH_MATRIX_MAX_DEPTH = 8
+
+
+@functools.lru_cache(maxsize=64)
+def _path_matrix(depth: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """``A [2**d - 1, 2**d]``: -1 where the leaf lies in the node's left subtree, +1 right, else 0."""
+    a = torch.zeros(2**depth - 1, 2**depth, dtype=dtype)
+    for node in range(2**depth - 1):
+        level = (node + 1).bit_length() - 1
+        span = 2 ** (depth - level)
+        lo = (node - (2**level - 1)) * span
+        a[node, lo : lo + span // 2] = -1
+        a[node, lo + span // 2 : lo + span] = 1
+    return a.to(device)
 
 
 class ObliqueTree(nn.Module):
@@ -160,6 +179,24 @@ class ObliqueTree(nn.Module):
             # torch.export / compile / trace: choose by depth only, so that a dynamic batch
             # dimension needs no shape guard.
             dense_levels = depth if depth <= _DENSE_MAX_DEPTH_EXPORT else _DENSE_LEVELS
+        elif n_ens * n_rows <= _PYTHON_WALK_MAX_ROWS:
+            # A handful of observations (a single env's step): all decisions by one matmul, then
+            # d steps of a plain Python walk, far cheaper than d rounds of tensor ops.
+            decision = (torch.bmm(xf, w.transpose(1, 2)) > t.unsqueeze(1)).reshape(-1, n_nodes)
+            leaves = []
+            for row in decision.tolist():
+                node = 0
+                while node < n_nodes:
+                    node = 2 * node + 1 + row[node]
+                leaves.append(node - n_nodes)
+            return torch.tensor(leaves, dtype=torch.long, device=xf.device).reshape(n_ens, n_rows)
+        elif n_ens * n_rows <= _PATH_MATRIX_MAX_ROWS and depth <= _PATH_MATRIX_MAX_DEPTH:
+            # Tiny batches: no walk at all. With s = ±1 the decisions (right/left) of all nodes,
+            # s @ A (A[node, leaf] = ±1 if the leaf is in the node's right/left subtree) scores d
+            # for the leaf every decision agrees with and at most d - 2 for any other leaf.
+            proj = torch.bmm(xf, w.transpose(1, 2))
+            signs = torch.where(proj > t.unsqueeze(1), 1.0, -1.0).to(xf.dtype)
+            return torch.matmul(signs, _path_matrix(depth, xf.dtype, xf.device)).argmax(-1)
         elif n_ens * n_rows * n_nodes <= _DENSE_MAX_ELEMENTS:
             dense_levels = depth
         else:
@@ -172,16 +209,21 @@ class ObliqueTree(nn.Module):
         node = torch.zeros(n_ens, n_rows, dtype=torch.long, device=xf.device)
         for _ in range(dense_levels):
             node = 2 * node + 1 + decision[base + node].long()
-        if dense_levels < depth:
-            # Deeper levels: gather each observation's node row.
-            w_flat = w.reshape(n_ens * n_nodes, dim)
-            t_flat = t.reshape(n_ens * n_nodes)
-            offset = (torch.arange(n_ens, device=xf.device) * n_nodes).unsqueeze(-1)
-            for _ in range(depth - dense_levels):
-                flat = node + offset
-                proj = torch.einsum("ebd,ebd->eb", xf, w_flat[flat])
-                node = 2 * node + 1 + (proj > t_flat[flat]).long()
-        return node - n_nodes
+        if dense_levels == depth:
+            return node - n_nodes
+        # Deeper levels: gather each observation's node row [w, -t] and test [w, -t]·[x, 1] > 0
+        # (for a one-hot w this is x_f - t > 0, exactly x_f > t in floating point).
+        w_aug = torch.cat([w, -t.unsqueeze(-1)], dim=-1).reshape(n_ens * n_nodes, dim + 1)
+        x_aug = torch.cat([xf, xf.new_ones(n_ens, n_rows, 1)], dim=-1).reshape(n_ens * n_rows, dim + 1)
+        node = node.reshape(-1)
+        offset = None
+        if n_ens > 1:
+            offset = (torch.arange(n_ens, device=xf.device) * n_nodes).repeat_interleave(n_rows)
+        for _ in range(depth - dense_levels):
+            index = node if offset is None else node + offset
+            right = w_aug.index_select(0, index).mul_(x_aug).sum(-1) > 0
+            node = node * 2 + 1 + right
+        return (node - n_nodes).reshape(n_ens, n_rows)
 
     def leaf_index(self, x: torch.Tensor) -> torch.Tensor:
         """Index (``0 .. 2**d - 1``) of the leaf each observation reaches: ``[*E, *B, D] -> [*E, *B]``.
