@@ -3,3 +3,7 @@ defaults:
   - config
   - override sampler: bb
   - _self_
+
+hydra:
+  job:
+    name: bb

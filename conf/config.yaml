@@ -25,4 +25,9 @@ hydra:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${env.name}/${sampler.name}-${tree.name}-d${depth}-s${seed}
   job:
+    name: iter           # names the log file in the run dir
     chdir: false
+  job_logging:             # the console shows warnings, the progress bar and the result line;
+    handlers:              # everything at INFO goes to the run dir's <script>.log
+      console:
+        level: WARNING

@@ -3,3 +3,7 @@ defaults:
   - config
   - override sampler: eps
   - _self_
+
+hydra:
+  job:
+    name: eps

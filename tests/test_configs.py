@@ -25,17 +25,17 @@ def test_groups_are_complete():
     assert {"paper", "quick"} <= set(options("experiment"))
 
 
-@pytest.mark.parametrize("primary", ["config", "eps", "bb"])
-def test_every_combination_composes(primary):
+def test_every_combination_composes():
     with initialize_config_dir(str(CONF), version_base=None):
-        for env, sampler, tree, logger_ in itertools.product(
-            options("env"), options("sampler"), options("tree"), options("logger")
-        ):
-            cfg = compose(primary, overrides=[f"env={env}", f"sampler={sampler}", f"tree={tree}",
-                                              f"logger={logger_}"])
+        for env, sampler, tree in itertools.product(options("env"), options("sampler"), options("tree")):
+            cfg = compose("config", overrides=[f"env={env}", f"sampler={sampler}", f"tree={tree}"])
             kwargs = distill_kwargs(cfg)
             assert kwargs["env"] == env and kwargs["sampler"] == sampler and kwargs["tree"] == tree
             assert cfg.oracle.algorithm in {"ppo", "dqn", "td3", "sac"}
+        for primary, logger_ in itertools.product(["config", "eps", "bb"], options("logger")):
+            cfg = compose(primary, overrides=[f"logger={logger_}"])
+            assert cfg.logger.backend == (None if logger_ == "none" else logger_)
+            distill_kwargs(cfg)
 
 
 def test_primary_configs_pick_their_sampler():

@@ -295,6 +295,7 @@ def distill(
         evaluation = evaluate(
             TreePolicy(candidates, action_spec), spec.name, episodes=eval_episodes,
             seed=derive_seed(seed, "select", i), record_observations=sampler == "iter",
+            progress=False,
         )
         eval_time = time.perf_counter() - t0
         returns = evaluation.returns.double().mean(-1)  # [T]
@@ -325,7 +326,7 @@ def distill(
             "time/fit": fit_time, "time/eval": eval_time, "time/label": label_time,
         }, step=i)
         if hasattr(bar, "set_postfix"):
-            bar.set_postfix(best=f"{record.best_so_far_return:.1f}", data=record.dataset_size)
+            bar.set_postfix(best=f"{record.best_so_far_return:.1f}", data=str(record.dataset_size))
         logger.info("iteration %d: best %.2f, best so far %.2f, dataset %d",
                     i, record.best_return, record.best_so_far_return, record.dataset_size)
     if iter_sampler is not None:
@@ -336,11 +337,11 @@ def distill(
     t0 = time.perf_counter()
     test_seed = derive_seed(seed, "test")
     test = evaluate(TreePolicy(best_tree, action_spec), spec.name, episodes=test_episodes,
-                    seed=test_seed, record_observations=False)
+                    seed=test_seed, record_observations=False, progress=progress)
     oracle_returns = None
     if evaluate_oracle:
         oracle_returns = evaluate(oracle, spec.name, episodes=test_episodes, seed=test_seed,
-                                  record_observations=False).returns.reshape(-1)
+                                  record_observations=False, progress=progress).returns.reshape(-1)
     times["evaluation"] += time.perf_counter() - t0
     times["total"] = time.perf_counter() - start
     result = DistillResult(

@@ -115,7 +115,7 @@ class BoundingBoxSampler(SamplerBase):
         bound_samples: int | None = None,
         iqr_factor: float = 1.5,
         seed: int = 0,
-        num_envs: int = 10,
+        num_envs: int | None = None,
         batch_size: int | None = None,
         iteration: int = 0,
         replay_buffer: ReplayBuffer | None = None,

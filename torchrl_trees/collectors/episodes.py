@@ -30,7 +30,8 @@ class EpisodeSampler(SamplerBase):
         oracle: deterministic actor, ``"observation"`` -> ``"action"``.
         env_name: short environment name (see :data:`torchrl_trees.envs.ENVS`).
         n_samples: number of samples to log (``n_s``; ITER's ``n_b``).
-        num_envs: environments stepped together.
+        num_envs: environments stepped together (default: enough for the budget to be spent in one
+            step-limit's worth of steps, at most 256).
         seed: seed of the environments (initial states).
         iteration: value of the ``"iteration"`` entry of the samples.
         replay_buffer: optional buffer the samples are written to.
@@ -53,7 +54,7 @@ class EpisodeSampler(SamplerBase):
         env_name: str,
         *,
         n_samples: int,
-        num_envs: int = 10,
+        num_envs: int | None = None,
         seed: int = 0,
         iteration: int = 0,
         replay_buffer: ReplayBuffer | None = None,
@@ -62,6 +63,8 @@ class EpisodeSampler(SamplerBase):
         self.spec = get_spec(env_name)
         if n_samples < 1:
             raise ValueError(f"n_samples must be >= 1, got {n_samples}")
+        if num_envs is None:
+            num_envs = min(256, math.ceil(n_samples / self.spec.max_episode_steps))
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.n_samples = int(n_samples)
