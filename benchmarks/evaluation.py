@@ -31,7 +31,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from torchrl_trees.envs import ENVS, make_env
+from torchrl_trees.envs import ENVS, TORCH_ENVS, make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.modules.tree import ObliqueTree
 
@@ -168,6 +168,8 @@ def main():
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--b-episodes", type=int, default=5, help="episodes per tree timed for (b)")
     parser.add_argument("--c-episodes", type=int, default=1, help="episodes per tree timed for (c)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count(),
+                        help="worker processes for the extra (a, async) run of gym-backed envs")
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"cores: {os.cpu_count()}, torch threads: {torch.get_num_threads()}, "
@@ -203,7 +205,15 @@ def main():
               f"(b') {steps_n / t_n:,.0f}  (c) {steps_c / t_c:,.0f};  timed: (b) {t_b:.1f}s "
               f"(b') {t_n:.1f}s (c) {t_c:.1f}s;  mean return (b) {ret_b:.1f} (b') {ret_n:.1f} "
               f"(c) {ret_c:.1f}", flush=True)
+        if name not in TORCH_ENVS and args.workers > 1:
+            t0 = time.perf_counter()
+            evaluate(policy, name, episodes=args.episodes, seed=0, vectorization="async",
+                     num_workers=args.workers, progress=False)
+            t_async = time.perf_counter() - t0
+            print(f"{'':<12} (a) async with {args.workers} workers: {t_async:.2f}s "
+                  f"(startup included), (b)/(a async) {scaled_b / t_async:.1f}x, "
+                  f"(b')/(a async) {scaled_n / t_async:.1f}x", flush=True)
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # guard: the async run spawns worker processes
     main()
