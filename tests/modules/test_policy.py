@@ -87,7 +87,9 @@ def test_ensemble_tree_t_acts_on_row_t():
     ens = ObliqueTree(torch.randn(3, 7, 4, generator=g), torch.randn(3, 7, generator=g),
                       torch.randn(3, 8, 2, generator=g))
     obs = torch.randn(3, 5, 4, generator=g)
-    out = TreePolicy(ens, Categorical(2))(TensorDict(observation=obs, batch_size=[3, 5]))
+    policy = TreePolicy(ens, Categorical(2))
+    assert policy.ensemble_shape == (3,) and policy.tree is not None
+    out = policy(TensorDict(observation=obs, batch_size=[3, 5]))
     for t in range(3):
         for i in range(5):
             leaf, _ = ref_leaf(ens.weight[t], ens.threshold[t], obs[t, i].tolist())

@@ -129,3 +129,8 @@ class TreePolicy(TensorDictModule):
     def tree(self) -> ObliqueTree:
         """The wrapped :class:`ObliqueTree`."""
         return self.module.tree
+
+    @property
+    def ensemble_shape(self) -> torch.Size:
+        """The tree's ensemble shape ``*E`` (observations must be ``[*E, *B, D]``)."""
+        return self.module.tree.ensemble_shape
