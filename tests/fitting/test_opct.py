@@ -301,3 +301,17 @@ def test_c_init_centres_on_numpys_median(n, ties):
     xs = (x - x.mean(0)) / np.where(sd < 1e-8, 1, sd)  # the node standardises first
     ref = np.array([0.3e-8, -0.7e-8, -np.median(xs @ w0[0, :2].numpy())], np.float32)
     np.testing.assert_allclose(wb[0].numpy(), ref / np.linalg.norm(ref), rtol=1e-5, atol=1e-7)
+
+
+def test_stable_partition_equals_a_stable_sort_by_child():
+    from torchrl_trees.fitting.opct import _stable_partition
+
+    g = torch.Generator().manual_seed(0)
+    counts = torch.tensor([3, 0, 5, 1, 0, 4])
+    order = torch.randperm(13, generator=g)
+    right = torch.rand(13, generator=g) > 0.5
+    seg = torch.repeat_interleave(torch.arange(6), counts)
+    child = 2 * seg + right.long()
+    expected = order[torch.argsort(child, stable=True)]
+    got = _stable_partition(order, counts, right, torch.bincount(child, minlength=12))
+    assert torch.equal(got, expected)

@@ -1,9 +1,15 @@
 """OPCT: oblique predictive clustering trees (Stepišnik & Kocev 2021, the ``spyct`` package) in torch.
 
-All nodes of one tree level, of all ``T`` trees, are optimised together as one batched problem:
-samples are grouped by node ("segments"), per-node sums are sparse-matrix products, and every
-node carries its own Adam state and early-stop flag. A node that stops is frozen and its samples
-drop out of the batch, so a node's result never depends on which other nodes share its batch.
+All nodes of one tree level, of all ``T`` trees, are optimised together as one batched problem.
+The (tree, sample) pairs stay sorted by node ("segment") from level to level (a stable O(M)
+partition), so every node's samples are one contiguous range. Two interchangeable node optimisers:
+
+- ``backend="c"`` (default on CPU when a C compiler exists): ``_opct_kernel.c`` runs spyct's whole
+  Adam loop for each node in its own aligned buffers (OpenMP over nodes, vectorised over samples).
+- ``backend="torch"`` (any device): per-node sums are sparse-matrix products and every node has
+  its own Adam state and early-stop flag; a stopped node is frozen and later leaves the batch.
+
+Either way a node's result never depends on which other nodes (or trees) share its batch.
 """
 
 from __future__ import annotations
@@ -97,19 +103,26 @@ def _sorted_stats(csr, seg: torch.Tensor, values: torch.Tensor, counts: torch.Te
     return mean, var.sqrt()
 
 
+def _take(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``t[idx]`` along dim 0 (``index_select`` is several times faster than ``t[idx]`` on CPU)."""
+    return t.index_select(0, idx)
+
+
 def _stable_partition(order, counts, right, counts_next):
-    """Re-sort ``order`` (sorted by segment ``s``) by child ``2 s + right``, stably, in O(M)."""
-    seg_start = (torch.cumsum(counts, 0) - counts).repeat_interleave(counts)
+    """Re-sort ``order`` (sorted by segment ``s``, ``counts [G]`` samples each) by child
+    ``2 s + right``, stably (lefts keep their order, then rights), in O(M)."""
     is_r = right.long()
-    is_l = 1 - is_r
-    before_l = torch.cumsum(is_l, 0) - is_l  # lefts before position i
-    before_r = torch.cumsum(is_r, 0) - is_r
-    rank = torch.where(right, before_r - before_r[seg_start], before_l - before_l[seg_start])
-    seg = torch.repeat_interleave(torch.arange(counts.numel(), device=order.device), counts)
+    before_r = torch.cumsum(is_r, 0) - is_r  # rights before position i
+    before_l = torch.arange(order.numel(), device=order.device) - before_r  # lefts before i
+    nz = (counts > 0).nonzero().flatten()
+    cnt = _take(counts, nz)
+    start = torch.cumsum(cnt, 0) - cnt  # first position of each non-empty segment
     start_next = torch.cumsum(counts_next, 0) - counts_next
-    out = torch.empty_like(order)
-    out[start_next[2 * seg + is_r] + rank] = order
-    return out
+    base_l = _take(start_next, 2 * nz) - _take(before_l, start)
+    base_r = _take(start_next, 2 * nz + 1) - _take(before_r, start)
+    seg = torch.repeat_interleave(torch.arange(nz.numel(), device=order.device), cnt)
+    dest = torch.where(right, _take(base_r, seg) + before_r, _take(base_l, seg) + before_l)
+    return torch.empty_like(order).index_copy_(0, dest, order)
 
 
 class _Csr:
@@ -426,13 +439,13 @@ def fit_opct(
         width = 2**level
         n_seg = n_t * width
         seg = torch.repeat_interleave(torch.arange(n_seg, device=dev), counts)  # of order[i]
-        smp = order % n
+        smp = order.remainder(n) if n_t > 1 else order
         if labels is not None:
-            cls = labels[smp]
+            cls = _take(labels, smp)
             y_mean = _class_frequencies(seg * k_out + cls, n_seg, k_out, counts)
             y_std = (y_mean * (1 - y_mean)).sqrt()
         else:
-            y_mean, y_std = _sorted_stats(_Csr(counts, torch.float64), seg, yd[smp], counts)
+            y_mean, y_std = _sorted_stats(_Csr(counts, torch.float64), seg, _take(yd, smp), counts)
         impurity = torch.where(y_std < eps, eps, y_std)  # spyct: per-target std, floored at eps
         cand = active & (counts >= hp["min_examples_to_split"]) & (impurity.mean(-1) > 2 * eps)
         draws = torch.stack([eps * torch.randn(width, d_feat + 1, generator=g, device=dev) for g in gens])
@@ -441,25 +454,26 @@ def fit_opct(
         if bool(cand.any()):
             cand_ids = cand.nonzero().flatten()
             n_c = cand_ids.numel()
-            pos = cand[seg].nonzero().flatten()  # candidate samples, still sorted by node
+            pos = _take(cand, seg).nonzero().flatten()  # candidate samples, still sorted by node
             remap = torch.full((n_seg,), -1, dtype=torch.long, device=dev)
             remap[cand_ids] = torch.arange(n_c, device=dev)
-            cseg = remap[seg[pos]]
+            cseg = _take(remap, _take(seg, pos))
             ccount = counts[cand_ids]
-            smp_c = smp[pos]
-            xr = x[smp_c]
+            smp_c = _take(smp, pos)
+            xr = _take(x, smp_c)
+            cls_c = _take(cls, pos) if labels is not None else None
             ys_std = torch.where(y_std[cand_ids] < eps, 1.0, y_std[cand_ids]).to(dt)
             ys_mean = y_mean[cand_ids].to(dt)
             # spyct's init: tiny random weights, bias = -median projection, L2-normalised
             wb = draws.reshape(n_seg, d_feat + 1)[cand_ids].clone()
             wb[:, -1] = 0.0
             if use_c:
-                tgt = dict(labels=cls[pos]) if labels is not None else dict(ys=y[smp_c])
+                tgt = dict(labels=cls_c) if labels is not None else dict(ys=_take(y, smp_c))
                 wb, iters, x_mean, x_std = _kernel.optimise(xr, ccount, wb, hp, mean=ys_mean, std=ys_std, **tgt)
             else:
                 wb, iters, x_mean, x_std = _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std,
-                                                              y[smp_c] if labels is None else None,
-                                                              cls[pos] if labels is not None else None)
+                                                              _take(y, smp_c) if labels is None else None,
+                                                              cls_c)
             total_iters += int(iters.sum())
             max_iters = max(max_iters, int(iters.max()))
             # weights below 2 eps -> 0, L1-normalise, undo the standardisation
@@ -467,14 +481,14 @@ def fit_opct(
             w_raw = (wb[:, :-1].double() / x_std).to(dt)
             t_raw = ((w_raw.double() * x_mean).sum(-1) - wb[:, -1].double()).to(dt)
             # hard split exactly as ObliqueTree routes: right iff w·x > t
-            right = (xr * w_raw[cseg]).sum(-1) > t_raw[cseg]
+            right = (xr * _take(w_raw, cseg)).sum(-1) > _take(t_raw, cseg)
             child = cseg * 2 + right.long()
             ch_count = torch.bincount(child, minlength=2 * n_c)
             if labels is not None:
-                p_child = _class_frequencies(child * k_out + cls[pos], 2 * n_c, k_out, ch_count)
+                p_child = _class_frequencies(child * k_out + cls_c, 2 * n_c, k_out, ch_count)
                 ch_std = (p_child * (1 - p_child)).sqrt()
             else:
-                _, ch_std = _segment_stats(child, yd[smp_c], 2 * n_c, ch_count)
+                _, ch_std = _segment_stats(child, _take(yd, smp_c), 2 * n_c, ch_count)
             ch_imp = torch.where(ch_std < eps, eps, ch_std).view(-1, 2, k_out)
             rel = (ch_imp / impurity[cand_ids][:, None, :]).mean(-1)  # [Gc, 2]
             ok = (ch_count.view(-1, 2) > 0).all(-1) & (rel < max_rel).any(-1)
@@ -482,25 +496,25 @@ def fit_opct(
             acc_t, acc_node = cand_ids[ok] // width, cand_ids[ok] % width
             weight[acc_t, width - 1 + acc_node] = w_raw[ok]
             threshold[acc_t, width - 1 + acc_node] = t_raw[ok]
-            right_all[pos] = right & ok[cseg]
+            right_all.index_copy_(0, pos, right & _take(ok, cseg))
         # next level: children of split nodes may split; everything else passes through (left).
         # Samples of nodes that did not split leave the working set: their subtree's leaves
         # inherit the node's value (all its samples would reach its leftmost leaf anyway).
-        keep = split[seg]
-        new_seg = (2 * seg + right_all.long())[keep]
+        keep = _take(split, seg).nonzero().flatten()
+        new_seg = _take(2 * seg + right_all.long(), keep)
         nxt = 2 * n_seg
         cnt_next = torch.bincount(new_seg, minlength=nxt)
         if labels is not None:
-            mean_next = _class_frequencies(new_seg * k_out + cls[keep], nxt, k_out, cnt_next)
+            mean_next = _class_frequencies(new_seg * k_out + _take(cls, keep), nxt, k_out, cnt_next)
         else:
-            mean_next = _segment_sum(new_seg, yd[smp[keep]], nxt) / cnt_next.clamp_min(1)[:, None]
+            mean_next = _segment_sum(new_seg, _take(yd, _take(smp, keep)), nxt) / cnt_next.clamp_min(1)[:, None]
         inherited = value.repeat_interleave(2, dim=1).reshape(nxt, k_out)
         value = torch.where((cnt_next > 0)[:, None], mean_next, inherited).view(n_t, 2 * width, k_out)
         if level + 1 < depth:
             if not bool(split.any()):
                 value = value.repeat_interleave(2 ** (depth - level - 1), dim=1)
                 break
-            order = _stable_partition(order[keep], counts * split, right_all[keep], cnt_next)
+            order = _stable_partition(_take(order, keep), counts * split, _take(right_all, keep), cnt_next)
         counts = cnt_next
         active = split.repeat_interleave(2)
     log.debug("fit_opct: %d trees, depth %d, %d Adam iterations in total", n_t, depth, total_iters)
