@@ -30,7 +30,9 @@ def test_select_and_stack_round_trip():
     assert sub.ensemble_shape == (2,) and torch.equal(sub(x[1:3]), out[1:3])
     nested = ObliqueTree.stack([ens, ens])
     assert nested.ensemble_shape == (2, 4) and torch.equal(nested[1, 2].threshold, trees[2].threshold)
-    assert len(ens) == 4
+    assert len(ens) == 4 and bool(ens) and bool(trees[0])  # truth tests never call len()
+    with pytest.raises(TypeError, match="no len"):
+        len(trees[0])
 
 
 def test_stack_and_select_errors():

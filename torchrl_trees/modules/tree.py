@@ -336,6 +336,10 @@ class ObliqueTree(nn.Module):
         """Same as ``tree[index]``: one member (or a sub-ensemble) of an ensemble."""
         return self[index]
 
+    def __bool__(self) -> bool:
+        # defined so that truth tests never fall back to __len__ (which a single tree lacks)
+        return True
+
     def __len__(self) -> int:
         if len(self.ensemble_shape) == 0:
             raise TypeError("a single ObliqueTree has no len(); it has no ensemble dimension")
@@ -417,10 +421,11 @@ class ObliqueTree(nn.Module):
         real = (self.weight != 0).any(-1)
         reach[..., 0] = True
         goes_right = 0 > self.threshold
-        for i in range(n):
-            r = reach[..., i]
-            reach[..., 2 * i + 1] = r & (real[..., i] | ~goes_right[..., i])
-            reach[..., 2 * i + 2] = r & (real[..., i] | goes_right[..., i])
+        for level in range(self.depth):  # children of nodes lo..hi-1 are 2lo+1, 2lo+2, ..., 2hi
+            lo, hi = 2**level - 1, 2 ** (level + 1) - 1
+            r, split, right = reach[..., lo:hi], real[..., lo:hi], goes_right[..., lo:hi]
+            reach[..., 2 * lo + 1 : 2 * hi + 1 : 2] = r & (split | ~right)
+            reach[..., 2 * lo + 2 : 2 * hi + 1 : 2] = r & (split | right)
         return real & reach[..., :n], reach[..., :n], reach[..., n:]
 
     def n_parameters(self) -> int | torch.Tensor:
