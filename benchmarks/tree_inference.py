@@ -6,7 +6,8 @@ and converted with ``ObliqueTree.from_sklearn``; both predict the action for bat
 two routing paths the tree chooses between (all nodes by one matmul, "dense"; the first 4 levels
 dense and one gathered weight row per observation beyond, "gather"), the walk-free path matrix
 ("path") and the Python walk over all-node decisions ("python") used for tiny batches, each
-forced, on the same inputs (nan: skipped where hopeless).
+forced, on the same inputs (nan: skipped where hopeless). A second table times an ensemble of 10
+trees, each on its own observations, in one call against a loop over the single trees.
 
 Run:  .venv/bin/python benchmarks/tree_inference.py [--threads 1] [--min-time 0.2]
 Both sides run single-threaded by default (sklearn's tree predict is single-threaded).
@@ -96,6 +97,31 @@ def main() -> None:
             sk = throughput(clf.predict, xn, batch, args.min_time)
             print(f"{depth:>5} {batch:>7} {auto:>12.3g} {python:>10.3g} {path:>10.3g} {dense:>10.3g} {gather:>10.3g} "
                   f"{sk:>10.3g} {auto / sk:>6.2f}x")
+
+    # An iteration's T candidate trees act on their own N observations in one call ([T, N, D]),
+    # against a Python loop over the T single trees.
+    print()
+    print("ensemble of T trees, each on its own N observations: one call vs a loop over tree[t]")
+    header = f"{'depth':>5} {'T':>3} {'N':>6} {'ensemble':>10} {'loop':>10} {'ratio':>7}"
+    print(header)
+    print("-" * len(header))
+    n_trees = 10
+    for depth in (2, 5, 10):
+        g = torch.Generator().manual_seed(depth)
+        n = 2**depth - 1
+        ens = ObliqueTree(torch.randn(n_trees, n, dim, generator=g), torch.randn(n_trees, n, generator=g),
+                          torch.randn(n_trees, 2**depth, 3, generator=g))
+        members = [ens[t] for t in range(n_trees)]
+        for n_obs in (10, 1_000):
+            x = torch.randn(n_trees, n_obs, dim, generator=g)
+            with torch.inference_mode():
+                def loop(x, members=members):
+                    return torch.stack([m.predict_action(x[t]) for t, m in enumerate(members)])
+
+                assert torch.equal(loop(x), ens.predict_action(x))
+                one = throughput(ens.predict_action, x, n_trees * n_obs, args.min_time)
+                many = throughput(loop, x, n_trees * n_obs, args.min_time)
+            print(f"{depth:>5} {n_trees:>3} {n_obs:>6} {one:>10.3g} {many:>10.3g} {one / many:>6.2f}x")
 
 
 if __name__ == "__main__":
