@@ -30,6 +30,9 @@ def test_round_trip(tmp_path):
     x = torch.randn(2, 10, 3)
     assert torch.equal(loaded(x), tree(x))
     assert os.listdir(path.parent) == ["tree.pt"]  # no temporary files left behind
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's private 0600
 
 
 def test_the_file_holds_only_plain_data(tmp_path):

@@ -75,3 +75,8 @@ def test_ensembles_must_be_split_first():
         ens.to_text()
     with pytest.raises(ValueError, match="identifier"):
         ens[0].to_python("not valid")
+
+
+def test_odd_feature_names_cannot_break_the_generated_code():
+    tree = ObliqueTree(torch.ones(1, 2), torch.zeros(1), torch.eye(2), feature_names=['a"""b', "c\\nd\n"])
+    assert compile_policy(tree)([1.0, 0.0]) == 1
