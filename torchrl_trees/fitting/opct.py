@@ -433,24 +433,32 @@ def fit_opct(
     order = torch.arange(n_t * n, device=dev)
     counts = torch.full((n_t,), n, dtype=torch.long, device=dev)
     active = torch.ones(n_t, dtype=torch.bool, device=dev)  # per node of the level: may still split
-    value = yd.mean(0).expand(n_t, 1, k_out)  # per node of the level: its mean target
+    # per node of the level: mean and population std of its targets (carried from the parent's
+    # child statistics; the root's from the data)
+    if labels is not None:
+        p0 = torch.bincount(labels, minlength=k_out).double() / n
+        node_mean, node_std = p0.expand(n_t, k_out), (p0 * (1 - p0)).sqrt().expand(n_t, k_out)
+    else:
+        mu0 = yd.mean(0)
+        node_mean, node_std = mu0.expand(n_t, k_out), ((yd - mu0) ** 2).mean(0).sqrt().expand(n_t, k_out)
+    value = node_mean.view(n_t, 1, k_out)  # per node of the level: its mean target
     total_iters = max_iters = 0
     for level in range(depth):
         width = 2**level
         n_seg = n_t * width
         seg = torch.repeat_interleave(torch.arange(n_seg, device=dev), counts)  # of order[i]
         smp = order.remainder(n) if n_t > 1 else order
-        if labels is not None:
-            cls = _take(labels, smp)
-            y_mean = _class_frequencies(seg * k_out + cls, n_seg, k_out, counts)
-            y_std = (y_mean * (1 - y_mean)).sqrt()
-        else:
-            y_mean, y_std = _sorted_stats(_Csr(counts, torch.float64), seg, _take(yd, smp), counts)
+        cls = _take(labels, smp) if labels is not None else None
+        y_mean, y_std = node_mean, node_std
         impurity = torch.where(y_std < eps, eps, y_std)  # spyct: per-target std, floored at eps
         cand = active & (counts >= hp["min_examples_to_split"]) & (impurity.mean(-1) > 2 * eps)
         draws = torch.stack([eps * torch.randn(width, d_feat + 1, generator=g, device=dev) for g in gens])
         split = torch.zeros(n_seg, dtype=torch.bool, device=dev)
         right_all = torch.zeros(order.shape, dtype=torch.bool, device=dev)
+        nxt = 2 * n_seg
+        cnt_next = torch.zeros(nxt, dtype=torch.long, device=dev)
+        node_mean = torch.zeros(nxt, k_out, dtype=torch.float64, device=dev)
+        node_std = torch.zeros(nxt, k_out, dtype=torch.float64, device=dev)
         if bool(cand.any()):
             cand_ids = cand.nonzero().flatten()
             n_c = cand_ids.numel()
@@ -485,10 +493,10 @@ def fit_opct(
             child = cseg * 2 + right.long()
             ch_count = torch.bincount(child, minlength=2 * n_c)
             if labels is not None:
-                p_child = _class_frequencies(child * k_out + cls_c, 2 * n_c, k_out, ch_count)
-                ch_std = (p_child * (1 - p_child)).sqrt()
+                ch_mean = _class_frequencies(child * k_out + cls_c, 2 * n_c, k_out, ch_count)
+                ch_std = (ch_mean * (1 - ch_mean)).sqrt()
             else:
-                _, ch_std = _segment_stats(child, _take(yd, smp_c), 2 * n_c, ch_count)
+                ch_mean, ch_std = _segment_stats(child, _take(yd, smp_c), 2 * n_c, ch_count)
             ch_imp = torch.where(ch_std < eps, eps, ch_std).view(-1, 2, k_out)
             rel = (ch_imp / impurity[cand_ids][:, None, :]).mean(-1)  # [Gc, 2]
             ok = (ch_count.view(-1, 2) > 0).all(-1) & (rel < max_rel).any(-1)
@@ -497,23 +505,22 @@ def fit_opct(
             weight[acc_t, width - 1 + acc_node] = w_raw[ok]
             threshold[acc_t, width - 1 + acc_node] = t_raw[ok]
             right_all.index_copy_(0, pos, right & _take(ok, cseg))
+            # the accepted nodes' children: counts and target statistics for the next level
+            ok2 = ok.repeat_interleave(2)
+            kids = (2 * cand_ids[:, None] + torch.arange(2, device=dev)).flatten()[ok2]
+            cnt_next[kids] = ch_count[ok2]
+            node_mean[kids] = ch_mean[ok2]
+            node_std[kids] = ch_std[ok2]
         # next level: children of split nodes may split; everything else passes through (left).
         # Samples of nodes that did not split leave the working set: their subtree's leaves
         # inherit the node's value (all its samples would reach its leftmost leaf anyway).
-        keep = _take(split, seg).nonzero().flatten()
-        new_seg = _take(2 * seg + right_all.long(), keep)
-        nxt = 2 * n_seg
-        cnt_next = torch.bincount(new_seg, minlength=nxt)
-        if labels is not None:
-            mean_next = _class_frequencies(new_seg * k_out + _take(cls, keep), nxt, k_out, cnt_next)
-        else:
-            mean_next = _segment_sum(new_seg, _take(yd, _take(smp, keep)), nxt) / cnt_next.clamp_min(1)[:, None]
         inherited = value.repeat_interleave(2, dim=1).reshape(nxt, k_out)
-        value = torch.where((cnt_next > 0)[:, None], mean_next, inherited).view(n_t, 2 * width, k_out)
+        value = torch.where((cnt_next > 0)[:, None], node_mean, inherited).view(n_t, 2 * width, k_out)
         if level + 1 < depth:
             if not bool(split.any()):
                 value = value.repeat_interleave(2 ** (depth - level - 1), dim=1)
                 break
+            keep = _take(split, seg).nonzero().flatten()
             order = _stable_partition(_take(order, keep), counts * split, _take(right_all, keep), cnt_next)
         counts = cnt_next
         active = split.repeat_interleave(2)
