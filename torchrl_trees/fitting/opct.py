@@ -358,6 +358,7 @@ def fit_opct(
     feature_names: Sequence[str] | None = None,
     action_names: Sequence[str] | None = None,
     backend: str = "auto",
+    num_threads: int | None = 1,
     _info: dict | None = None,
     **hyperparameters,
 ) -> ObliqueTree:
@@ -383,6 +384,9 @@ def fit_opct(
         n_classes: ``K`` for class-index targets (default ``max(targets) + 1``), so that a data set
             missing a class still gives ``K`` outputs.
         feature_names, action_names: passed on to the :class:`ObliqueTree`.
+        num_threads: torch intra-op threads (and kernel threads) during the fit, restored
+            afterwards; ``None`` keeps the current setting. The default 1 is deliberate: the fit is
+            many medium-sized ops, and on this 2-core machine two threads made it 5x slower.
         backend: ``"c"``: the compiled node optimiser (CPU; built on first use with the system C
             compiler, see ``torchrl_trees/fitting/_kernel.py``), ``"torch"``: pure torch (any
             device, ~10x slower on CPU), ``"auto"``: ``"c"`` when it can be used. Both run the same
@@ -405,8 +409,26 @@ def fit_opct(
         >>> (tree(x.expand(2, -1, -1)).argmax(-1) == y).float().mean(-1)
         tensor([0.6620, 0.9420])
     """
+    if num_threads is not None and (not isinstance(num_threads, int) or num_threads < 1):
+        raise ValueError(f"num_threads must be an int >= 1 or None, got {num_threads!r}")
+    before = torch.get_num_threads()
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
+    try:
+        return _fit_opct(
+            observations, targets, depth=depth, n_trees=n_trees, task=task, seed=seed,
+            n_classes=n_classes, feature_names=feature_names, action_names=action_names,
+            backend=backend, info={} if _info is None else _info, hyperparameters=hyperparameters,
+        )
+    finally:
+        torch.set_num_threads(before)
+
+
+def _fit_opct(
+    observations, targets, *, depth, n_trees, task, seed, n_classes, feature_names, action_names,
+    backend, info, hyperparameters,
+) -> ObliqueTree:
     hp = _check_hyperparameters(hyperparameters)
-    info = {} if _info is None else _info  # private: the estimators read n_iter from it
     x = as_observations(observations)
     n, d_feat = x.shape
     depth = check_common(n, depth)
