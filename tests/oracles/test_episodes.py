@@ -92,6 +92,14 @@ def test_energy_shaping_matches_the_potential_equation():
     e0 = -1 + 10 * (0.9 * phi(-0.49, 0.01) - phi(-0.5, 0.0))
     e1 = -1 + 10 * (0.9 * 0.0 - phi(0.3, 0.02))  # terminal next state: potential 0
     torch.testing.assert_close(td["next", "reward"].squeeze(-1), torch.tensor([e0, e1]))
-    assert set(SHAPINGS) == {"mountaincar_energy"}
+    assert set(SHAPINGS) == {"mountaincar_energy", "swingup_energy"}
     with pytest.raises(ValueError, match="unknown shaping"):
         shape_reward(td, "nope", gamma=0.9)
+
+
+def test_swingup_shaping_potential_peaks_upright_at_rest():
+    # obs (x, x_dot, cos, sin, theta_dot): energy / (m g l) = cos + (2/3)(l/g) theta_dot^2, l=0.6
+    phi = SHAPINGS["swingup_energy"]
+    obs = torch.tensor([[0, 0, 1.0, 0, 0.0], [0, 0, -1.0, 0, 0.0], [0, 0, 1.0, 0, 3.0]])
+    expected = torch.tensor([0.0, -2.0, -(2 / 3) * (0.6 / 9.82) * 9.0])
+    torch.testing.assert_close(phi(obs), expected)

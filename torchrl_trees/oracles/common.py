@@ -35,9 +35,19 @@ def _mountaincar_potential(obs: torch.Tensor) -> torch.Tensor:
     return (0.5 * vel.square() + (0.0025 / 3) * torch.sin(3 * pos)) / 0.00167
 
 
+def _swingup_potential(obs: torch.Tensor) -> torch.Tensor:
+    # Minus the distance of the pole's energy from the upright-at-rest energy. For the rod of
+    # CartPole-SwingUp (half-length l = 0.6, inertia 4/3 m l^2 about the pivot), energy / (m g l) is
+    # cos(theta) + (2/3)(l/g) theta_dot^2; upright at rest is 1. Spinning (too much energy) and
+    # hanging (too little) both sit below the potential of a controlled swing-up.
+    cos, theta_dot = obs[..., 2], obs[..., 4]
+    energy = cos + (2.0 / 3.0) * (0.6 / 9.82) * theta_dot.square()
+    return -(energy - 1.0).abs()
+
+
 # name -> potential phi(obs); training reward r + gamma * phi(s') - phi(s) (potential-based shaping,
 # which leaves the optimal policy unchanged). Evaluation always uses the true env reward.
-SHAPINGS = {"mountaincar_energy": _mountaincar_potential}
+SHAPINGS = {"mountaincar_energy": _mountaincar_potential, "swingup_energy": _swingup_potential}
 
 
 def shape_reward(data: TensorDictBase, shaping: str | None, gamma: float, scale: float = 1.0) -> None:
