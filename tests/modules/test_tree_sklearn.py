@@ -45,6 +45,8 @@ def test_classifier_matches_predict(depth):
     clf = DecisionTreeClassifier(max_depth=depth, min_samples_leaf=1 + 4 * (depth % 3), random_state=0).fit(x, y)
     tree = ObliqueTree.from_sklearn(clf)
     assert tree.depth == max(1, clf.get_depth()) and tree.n_outputs == 5
+    if depth >= 5:  # sklearn stopped some branches early: the tree is not complete
+        assert clf.get_n_leaves() < 2 ** clf.get_depth()
     xe = eval_points(clf, d, rng)
     np.testing.assert_array_equal(tree.predict_action(torch.from_numpy(xe)).numpy(), clf.predict(xe))
 
@@ -58,6 +60,8 @@ def test_regressor_matches_predict(depth):
     reg = DecisionTreeRegressor(max_depth=depth, min_impurity_decrease=1e-3 * (depth % 3), random_state=0)
     reg.fit(x, targets)
     tree = ObliqueTree.from_sklearn(reg)
+    if depth >= 5:
+        assert reg.get_n_leaves() < 2 ** reg.get_depth()
     xe = eval_points(reg, d, rng)
     out = tree(torch.from_numpy(xe)).numpy()
     expected = reg.predict(xe).astype(np.float32).reshape(len(xe), -1)

@@ -34,7 +34,8 @@ def tree_from_sklearn(
     the float32 input with a float64 threshold); the tree sends ``w·x > t`` right, so each threshold
     is rounded *down* to float32, which gives the same decision for every float32 input. Leaves above
     the full depth become pass-through nodes (``w = 0, t = 0``) whose subtree leaves repeat the
-    value, so trees sklearn stopped early convert too. The result is float32.
+    value, so trees sklearn stopped early convert too. The result is float32. (NaN inputs always go
+    left in an ``ObliqueTree``; sklearn's own missing-value routing is not reproduced.)
 
     Args:
         estimator: a fitted single-output classifier or (multi-output) regressor tree.
