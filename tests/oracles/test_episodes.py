@@ -92,7 +92,7 @@ def test_energy_shaping_matches_the_potential_equation():
     e0 = -1 + 10 * (0.9 * phi(-0.49, 0.01) - phi(-0.5, 0.0))
     e1 = -1 + 10 * (0.9 * 0.0 - phi(0.3, 0.02))  # terminal next state: potential 0
     torch.testing.assert_close(td["next", "reward"].squeeze(-1), torch.tensor([e0, e1]))
-    assert set(SHAPINGS) == {"mountaincar_energy", "swingup_energy"}
+    assert set(SHAPINGS) == {"mountaincar_energy", "swingup_energy", "acrobot_height"}
     with pytest.raises(ValueError, match="unknown shaping"):
         shape_reward(td, "nope", gamma=0.9)
 
@@ -103,3 +103,10 @@ def test_swingup_shaping_potential_peaks_upright_at_rest():
     obs = torch.tensor([[0, 0, 1.0, 0, 0.0], [0, 0, -1.0, 0, 0.0], [0, 0, 1.0, 0, 3.0]])
     expected = torch.tensor([0.0, -2.0, -(2 / 3) * (0.6 / 9.82) * 9.0])
     torch.testing.assert_close(phi(obs), expected)
+
+
+def test_acrobot_potential_is_the_tip_height():
+    phi = SHAPINGS["acrobot_height"]
+    t1, t2 = torch.tensor([0.0, math.pi, 0.3]), torch.tensor([0.0, 0.0, -1.1])
+    obs = torch.stack([t1.cos(), t1.sin(), t2.cos(), t2.sin(), t1 * 0, t1 * 0], -1)
+    torch.testing.assert_close(phi(obs), -t1.cos() - (t1 + t2).cos())

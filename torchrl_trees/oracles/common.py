@@ -45,9 +45,17 @@ def _swingup_potential(obs: torch.Tensor) -> torch.Tensor:
     return -(energy - 1.0).abs()
 
 
+def _acrobot_potential(obs: torch.Tensor) -> torch.Tensor:
+    # Height of the tip above the pivot in link lengths, -cos(t1) - cos(t1 + t2), in [-2, 2]; the
+    # episode ends when it exceeds 1.
+    c1, s1, c2, s2 = obs[..., 0], obs[..., 1], obs[..., 2], obs[..., 3]
+    return -c1 - (c1 * c2 - s1 * s2)
+
+
 # name -> potential phi(obs); training reward r + gamma * phi(s') - phi(s) (potential-based shaping,
 # which leaves the optimal policy unchanged). Evaluation always uses the true env reward.
-SHAPINGS = {"mountaincar_energy": _mountaincar_potential, "swingup_energy": _swingup_potential}
+SHAPINGS = {"mountaincar_energy": _mountaincar_potential, "swingup_energy": _swingup_potential,
+            "acrobot_height": _acrobot_potential}
 
 
 def shape_reward(data: TensorDictBase, shaping: str | None, gamma: float, scale: float = 1.0) -> None:
