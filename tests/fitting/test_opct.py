@@ -204,7 +204,10 @@ def spyct_learn_split(x: np.ndarray, y: np.ndarray, init: np.ndarray, hp: dict):
     return w, float(w @ mean[:-1] - wb[-1])
 
 
-@pytest.mark.parametrize(("task", "max_iter"), [("classification", 15), ("regression", 15), ("classification", 100)])
+@pytest.mark.parametrize(
+    ("task", "max_iter"),
+    [("classification", 15), ("regression", 15), ("regression-1", 15), ("classification", 100)],
+)
 def test_root_split_matches_a_slow_transcription_of_spyct(task, max_iter, fit):
     g = torch.Generator().manual_seed(4)
     x = torch.randn(300, 3, generator=g) * torch.tensor([1.0, 5.0, 0.2]) + 3.0
@@ -212,8 +215,11 @@ def test_root_split_matches_a_slow_transcription_of_spyct(task, max_iter, fit):
     if task == "classification":
         y = (lin > lin.median()).long()
         yv = np.eye(2, dtype=np.float32)[y.numpy()]
-    else:
+    elif task == "regression":
         y = torch.stack([lin, torch.tanh(lin - lin.mean())], 1)
+        yv = y.numpy()
+    else:  # one target: the kernel's fused single-target path
+        y, task = torch.tanh(lin - lin.mean())[:, None], "regression"
         yv = y.numpy()
     seed = tree_seeds(0, 1)[0]
     init = OPCT_DEFAULTS["eps"] * torch.randn(1, 4, generator=torch.Generator().manual_seed(seed))
@@ -315,3 +321,13 @@ def test_stable_partition_equals_a_stable_sort_by_child():
     expected = order[torch.argsort(child, stable=True)]
     got = _stable_partition(order, counts, right, torch.bincount(child, minlength=12))
     assert torch.equal(got, expected)
+
+
+def test_num_threads_is_restored_and_checked():
+    before = torch.get_num_threads()
+    x, y = oblique_data(n=200, d=3)
+    fit_opct(x, y, depth=1, seed=0, num_threads=1)
+    assert torch.get_num_threads() == before
+    with pytest.raises(ValueError, match="num_threads"):
+        fit_opct(x, y, depth=1, seed=0, num_threads=0)
+    assert torch.get_num_threads() == before

@@ -231,8 +231,12 @@ void opct_optimise(const float *x, double *xmean, double *xstd, const float *ys,
             b2t *= b2;
             /* pass 1: soft right membership and its sums (fused, vectorised over samples) */
             float s1 = 0.0f;
-            const double rsum = run_pass1(n, d1, w, xt, c1, r, &s1);
-            if (c1) {
+            /* two classes: c1 = class-1 indicator; one dense target: c1 = the target itself */
+            const float *fused = c1 ? c1 : ((!labels && k == 1) ? yt : NULL);
+            const double rsum = run_pass1(n, d1, w, xt, fused, r, &s1);
+            if (fused && !labels) {
+                sr[0] = s1;
+            } else if (c1) {
                 sr[1] = ((double)s1 - (double)mean[1] * rsum) / sd[1];
                 sr[0] = ((rsum - (double)s1) - (double)mean[0] * rsum) / sd[0];
             } else if (labels) {
@@ -262,6 +266,9 @@ void opct_optimise(const float *x, double *xmean, double *xstd, const float *ys,
                 for (int64_t c = 0; c < k; ++c) table[c] = (float)(2.0 * diff[c] / sd[c] - 2.0 * md - sq);
                 if (!c1)
                     for (int64_t i = 0; i < n; ++i) tab[i] = table[cls[i]];
+            } else if (fused) { /* coef_i = 2 diff y_i - sq = t0 + y_i (t1 - t0) */
+                table[0] = (float)(-sq);
+                table[1] = (float)(2.0 * diff[0] - sq);
             } else {
                 for (int64_t i = 0; i < n; ++i) tab[i] = (float)(-sq);
                 for (int64_t c = 0; c < k; ++c) {
@@ -270,7 +277,7 @@ void opct_optimise(const float *x, double *xmean, double *xstd, const float *ys,
                     for (int64_t i = 0; i < n; ++i) tab[i] += two_diff * yc[i];
                 }
             }
-            run_pass2(n, d1, xt, r, c1, table[0], k > 1 ? table[1] : 0.0f, tab, acc);
+            run_pass2(n, d1, xt, r, fused, table[0], (fused || k > 1) ? table[1] : 0.0f, tab, acc);
             /* L½ penalty (spyct's subgradient; bias excluded), Adam ascent, no sign flips */
             float sqrt_sum = 0.0f;
             for (int64_t d = 0; d < d1; ++d) sqrt_sum += sqrtf(fabsf(w[d]));

@@ -1,0 +1,182 @@
+"""OPCT fit time and training score: torch batched grower vs scikit-learn CART, same data, same run.
+
+Data: 30,000 labelled observations of (a) CartPole-v1 (4 features, 2 classes) and (b) Pendulum-v1
+(3 features, 1 continuous action): the shipped oracle (``torchrl_trees.oracles.load_oracle``) is
+rolled out in gymnasium with 20 % random actions (so that the data covers more than the perfect
+trajectory) and labels every visited state. ``--synthetic`` (or no shipped oracle) uses a fixed
+hand-written controller instead (CartPole: a linear LQR-like rule; Pendulum: energy-shaping
+swing-up + PD balance).
+
+Run: ``.venv/bin/python benchmarks/opct_fit.py [--repeats 3] [--depths 1 3 5 10] [--quick]``.
+Prints one row per (env, depth, n_trees, fitter): median wall-clock and CPU fit time, training
+accuracy / R² (best and mean over the T trees), and the ratio of the spyct time (T trees one after
+another, the medians quoted in issue 4, measured on this machine) to our wall-clock time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import statistics
+import time
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from torchrl_trees.fitting import fit_cart, fit_opct
+
+# spyct (spyct-tstepi, one tree, 30k CartPole / Pendulum oracle samples) medians quoted in issue 4
+SPYCT_MS = {
+    "cartpole": {1: 83, 3: 243, 5: 367, 10: 559},
+    "pendulum": {1: 70, 3: 191, 5: 318, 10: 719},
+}
+
+
+def cartpole_controller(obs: np.ndarray) -> np.ndarray:
+    """LQR-like linear rule: push right iff k·[x, v, θ, ω] > 0."""
+    k = np.array([0.5, 1.0, 18.0, 3.0])
+    return (obs @ k > 0).astype(np.int64)
+
+
+def pendulum_controller(obs: np.ndarray) -> np.ndarray:
+    """Energy-shaping swing-up far from upright, PD balance near it; torque in [-2, 2]."""
+    cos, sin, omega = obs[..., 0], obs[..., 1], obs[..., 2]
+    theta = np.arctan2(sin, cos)
+    energy = 0.5 * omega**2 + 10.0 * (cos - 1.0)  # 0 at the upright rest point (g = 10, m = l = 1)
+    swing = -1.5 * energy * np.sign(omega * cos + 1e-9)
+    balance = -10.0 * theta - 2.0 * omega
+    u = np.where(cos > 0.85, balance, swing)
+    return np.clip(u, -2.0, 2.0)[..., None].astype(np.float32)
+
+
+def collect(env_id: str, controller, n: int, seed: int, explore: float = 0.2):
+    """Roll ``controller`` out in gymnasium (with ``explore`` random actions); label every state."""
+    env = gym.make(env_id)
+    rng = np.random.default_rng(seed)
+    env.action_space.seed(seed)
+    obs, _ = env.reset(seed=seed)
+    xs = []
+    while len(xs) < n:
+        xs.append(obs)
+        act = controller(obs[None])[0]
+        if rng.random() < explore:
+            act = env.action_space.sample()
+        obs, _, term, trunc, _ = env.step(act)
+        if term or trunc:
+            obs, _ = env.reset()
+    x = np.asarray(xs, dtype=np.float32)
+    return x, controller(x)
+
+
+def oracle_controller(name: str):
+    """The shipped oracle as ``numpy obs [B, D] -> action``, or None when there is none."""
+    try:
+        load_oracle = importlib.import_module("torchrl_trees.oracles").load_oracle
+        actor = load_oracle(name)
+    except Exception as err:  # no oracle layer / checkpoint yet: the synthetic controller
+        warnings.warn(f"load_oracle({name!r}) failed ({err}); using the synthetic controller", stacklevel=1)
+        return None
+    from tensordict import TensorDict
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            o = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+            return actor(TensorDict({"observation": o}, batch_size=[len(o)]))["action"].numpy()
+
+    return act
+
+
+def score(tree, x: torch.Tensor, y: torch.Tensor, task: str) -> list[float]:
+    """Training accuracy (classification) or R² (regression) of each tree of the ensemble."""
+    t = tree.weight.shape[0]
+    out = tree(x.expand(t, *x.shape))
+    if task == "classification":
+        return (out.argmax(-1) == y).double().mean(-1).tolist()
+    yy = y.reshape(len(y), -1).double()
+    ss_res = ((out.double() - yy) ** 2).sum((-2, -1))
+    ss_tot = ((yy - yy.mean(0)) ** 2).sum()
+    return (1 - ss_res / ss_tot).tolist()
+
+
+def timed(fn, repeats: int):
+    """Median wall-clock and median process-CPU seconds of ``repeats`` calls, and the last result.
+
+    On a shared machine the wall clock includes waiting for a core; CPU time does not.
+    """
+    walls, cpus, result = [], [], None
+    for _ in range(repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
+        result = fn()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return (statistics.median(walls), statistics.median(cpus)), result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--n", type=int, default=30_000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--depths", type=int, nargs="+", default=[1, 3, 5, 10])
+    parser.add_argument("--trees", type=int, nargs="+", default=[1, 10])
+    parser.add_argument("--envs", nargs="+", default=["cartpole", "pendulum"])
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
+    parser.add_argument("--synthetic", action="store_true", help="label with the hand-written controllers")
+    parser.add_argument("--backend", default="auto", choices=["auto", "c", "torch"], help="fit_opct backend")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+
+    setups = {
+        "cartpole": ("CartPole-v1", cartpole_controller, "classification"),
+        "pendulum": ("Pendulum-v1", pendulum_controller, "regression"),
+    }
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"torch {torch.__version__}, threads={torch.get_num_threads()}, cores={os.cpu_count()}, "
+        f"load average {load:.1f}, N={args.n}, repeats={args.repeats}, backend={args.backend}"
+    )
+    warm = (torch.randn(50, 3), torch.arange(50) % 2)
+    fit_opct(*warm, depth=1, seed=0, backend=args.backend)  # builds the kernel once
+    fit_cart(*warm, depth=1, seed=0)
+    print(
+        f"{'env':9} {'depth':>5} {'T':>3} {'fitter':7} {'wall ms':>8} {'cpu ms':>7} {'score (best/mean)':>18} "
+        f"{'spyct T x ms':>13} {'ratio':>6}"
+    )
+    for env_name in args.envs:
+        env_id, controller, task = setups[env_name]
+        oracle = None if args.synthetic else oracle_controller(env_name)
+        source = "shipped oracle" if oracle is not None else "synthetic controller"
+        x_np, y_np = collect(env_id, oracle or controller, args.n, seed=0)
+        x = torch.as_tensor(x_np)
+        y = torch.as_tensor(y_np)
+        print(f"# {env_name}: {env_id}, labels from the {source}, x {tuple(x.shape)}, y {tuple(y.shape)}")
+        for depth in args.depths:
+            for n_trees in args.trees:
+                t_opct, tree = timed(
+                    lambda x=x, y=y, task=task, d=depth, t=n_trees: fit_opct(
+                        x, y, depth=d, n_trees=t, task=task, seed=0, backend=args.backend
+                    ),
+                    args.repeats,
+                )
+                s = score(tree, x, y, task)
+                spyct = n_trees * SPYCT_MS[env_name][depth] if depth in SPYCT_MS[env_name] else float("nan")
+                print(
+                    f"{env_name:9} {depth:5d} {n_trees:3d} {'opct':7} {1e3 * t_opct[0]:8.1f} {1e3 * t_opct[1]:7.1f} "
+                    f"{max(s):8.4f}/{statistics.mean(s):.4f} {spyct:13.0f} {spyct / (1e3 * t_opct[0]):5.1f}x"
+                )
+            t_cart, cart = timed(
+                lambda x=x, y=y, task=task, d=depth: fit_cart(x, y, depth=d, task=task, seed=0),
+                args.repeats,
+            )
+            s = score(cart, x, y, task)
+            print(
+                f"{env_name:9} {depth:5d} {1:3d} {'cart':7} {1e3 * t_cart[0]:8.1f} {1e3 * t_cart[1]:7.1f} "
+                f"{max(s):8.4f}/{statistics.mean(s):.4f}"
+            )
+
+
+if __name__ == "__main__":
+    main()
