@@ -510,7 +510,8 @@ def _fit_opct(
             wb = torch.where(wb.abs() < 2 * eps, 0.0, wb / (wb[:, :-1].abs().sum(-1, keepdim=True) + eps))
             w_raw = (wb[:, :-1].double() / x_std).to(dt)
             t_raw = ((w_raw.double() * x_mean).sum(-1) - wb[:, -1].double()).to(dt)
-            # hard split exactly as ObliqueTree routes: right iff w·x > t
+            # hard split with the ObliqueTree rule, right iff w·x > t (its batched routing may round
+            # differently for a sample within float32 rounding of the hyperplane)
             right = (xr * _take(w_raw, cseg)).sum(-1) > _take(t_raw, cseg)
             child = cseg * 2 + right.long()
             ch_count = torch.bincount(child, minlength=2 * n_c)
