@@ -10,7 +10,9 @@ swing-up + PD balance).
 Run: ``.venv/bin/python benchmarks/opct_fit.py [--repeats 3] [--depths 1 3 5 10] [--quick]``.
 Prints one row per (env, depth, n_trees, fitter): median wall-clock and CPU fit time, training
 accuracy / R² (best and mean over the T trees), and the ratio of the spyct time (T trees one after
-another, the medians quoted in issue 4, measured on this machine) to our wall-clock time.
+another, the medians quoted in issue 4, measured on this machine) to our wall-clock time. A
+``torch`` row times the pure-torch backend (one run) against the default compiled kernel, and
+``cart`` rows time scikit-learn's CART on the same data.
 """
 
 from __future__ import annotations
@@ -125,6 +127,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     parser.add_argument("--synthetic", action="store_true", help="label with the hand-written controllers")
     parser.add_argument("--backend", default="auto", choices=["auto", "c", "torch"], help="fit_opct backend")
+    parser.add_argument(
+        "--no-torch-row", action="store_true",
+        help="skip the extra row timing fit_opct(backend='torch') for the largest T (1 repeat)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
@@ -166,6 +172,19 @@ def main() -> None:
                 print(
                     f"{env_name:9} {depth:5d} {n_trees:3d} {'opct':7} {1e3 * t_opct[0]:8.1f} {1e3 * t_opct[1]:7.1f} "
                     f"{max(s):8.4f}/{statistics.mean(s):.4f} {spyct:13.0f} {spyct / (1e3 * t_opct[0]):5.1f}x"
+                )
+            if not args.no_torch_row and args.backend != "torch":
+                t_max = max(args.trees)
+                t_torch, tree = timed(
+                    lambda x=x, y=y, task=task, d=depth, t=t_max: fit_opct(
+                        x, y, depth=d, n_trees=t, task=task, seed=0, backend="torch"
+                    ),
+                    1,
+                )
+                s = score(tree, x, y, task)
+                print(
+                    f"{env_name:9} {depth:5d} {t_max:3d} {'torch':7} {1e3 * t_torch[0]:8.1f} {1e3 * t_torch[1]:7.1f} "
+                    f"{max(s):8.4f}/{statistics.mean(s):.4f}   (fit_opct backend='torch', 1 run)"
                 )
             t_cart, cart = timed(
                 lambda x=x, y=y, task=task, d=depth: fit_cart(x, y, depth=d, task=task, seed=0),
