@@ -26,6 +26,12 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
 
+bench: $(STAMP)
+	$(PY) benchmarks/tree_inference.py
+	$(PY) benchmarks/opct_fit.py
+	$(PY) benchmarks/evaluation.py
+	$(PY) benchmarks/oracles.py
+
 lint: $(STAMP)
 	$(PY) -m ruff check .
 
