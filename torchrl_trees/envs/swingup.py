@@ -46,6 +46,21 @@ class SwingUpParams:
     forces = (-10.0, 0.0, 10.0)
 
 
+def accelerations(p: SwingUpParams, x_dot, theta_dot, sin, cos, force):
+    """``(x_acc, theta_acc)`` of the swing-up equations; works on floats and on tensors alike."""
+    m_p, l_, b = p.mass_pole, p.pole_length, p.friction
+    total = p.mass_cart + p.mass_pole
+    x_acc = (
+        -2 * m_p * l_ * theta_dot**2 * sin + 3 * m_p * p.gravity * sin * cos + 4 * force - 4 * b * x_dot
+    ) / (4 * total - 3 * m_p * cos**2)
+    theta_acc = (
+        -3 * m_p * l_ * theta_dot**2 * sin * cos
+        + 6 * total * p.gravity * sin
+        + 6 * (force - b * x_dot) * cos
+    ) / (4 * l_ * total - 3 * m_p * l_ * cos**2)
+    return x_acc, theta_acc
+
+
 class CartPoleSwingUpEnv(gym.Env):
     """Swing a pole up from hanging and balance it (see the module docstring for the equations).
 
@@ -93,20 +108,7 @@ class CartPoleSwingUpEnv(gym.Env):
         p = self.params
         x, x_dot, theta, theta_dot = (float(v) for v in self.state)
         force = p.forces[int(action)]
-        sin, cos = math.sin(theta), math.cos(theta)
-        m_p, l_, b = p.mass_pole, p.pole_length, p.friction
-        total = p.mass_cart + p.mass_pole
-        x_acc = (
-            -2 * m_p * l_ * theta_dot**2 * sin
-            + 3 * m_p * p.gravity * sin * cos
-            + 4 * force
-            - 4 * b * x_dot
-        ) / (4 * total - 3 * m_p * cos**2)
-        theta_acc = (
-            -3 * m_p * l_ * theta_dot**2 * sin * cos
-            + 6 * total * p.gravity * sin
-            + 6 * (force - b * x_dot) * cos
-        ) / (4 * l_ * total - 3 * m_p * l_ * cos**2)
+        x_acc, theta_acc = accelerations(p, x_dot, theta_dot, math.sin(theta), math.cos(theta), force)
         x = x + p.dt * x_dot
         theta = theta + p.dt * theta_dot
         x_dot = x_dot + p.dt * x_acc
@@ -147,20 +149,7 @@ class CartPoleSwingUpTorchEnv(BatchedEnv):
         p = self.params
         x, x_dot, theta, theta_dot = state.unbind(-1)
         force = (action - 1).to(torch.float64) * p.force_mag  # forces = (-10, 0, 10)
-        sin, cos = torch.sin(theta), torch.cos(theta)
-        m_p, l_, b = p.mass_pole, p.pole_length, p.friction
-        total = p.mass_cart + p.mass_pole
-        x_acc = (
-            -2 * m_p * l_ * theta_dot**2 * sin
-            + 3 * m_p * p.gravity * sin * cos
-            + 4 * force
-            - 4 * b * x_dot
-        ) / (4 * total - 3 * m_p * cos**2)
-        theta_acc = (
-            -3 * m_p * l_ * theta_dot**2 * sin * cos
-            + 6 * total * p.gravity * sin
-            + 6 * (force - b * x_dot) * cos
-        ) / (4 * l_ * total - 3 * m_p * l_ * cos**2)
+        x_acc, theta_acc = accelerations(p, x_dot, theta_dot, torch.sin(theta), torch.cos(theta), force)
         x = x + p.dt * x_dot
         theta = theta + p.dt * theta_dot
         x_dot = x_dot + p.dt * x_acc
