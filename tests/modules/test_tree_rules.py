@@ -56,7 +56,7 @@ def test_to_text_reads_like_rules():
     tree = ObliqueTree(w, t, torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.0, 1.0], [1.0, 0.0]]),
                        feature_names=["pos", "vel", "angle"], action_names=["left", "right"])
     assert tree.to_text(precision=3) == (
-        "if 0.123*pos - 2*angle <= 0.5:\n"
+        "if 0.0617*pos - angle <= 0.25:\n"  # scaled so the largest |w| is 1
         "    action = 0 (left)\n"  # node 1 is a pass-through: not shown
         "else:\n"
         "    if vel <= -1.25:\n"
@@ -66,7 +66,37 @@ def test_to_text_reads_like_rules():
     )
     reg = ObliqueTree(torch.tensor([[-1.0]]), torch.tensor([0.0]), torch.tensor([[0.25], [-2.0]]),
                       kind="regression")
-    assert reg.to_text() == "if -x[0] <= 0:\n    action = [0.25]\nelse:\n    action = [-2]"
+    assert reg.to_text() == "if x[0] >= 0:\n    action = [0.25]\nelse:\n    action = [-2]"
+
+
+def rules_as_function(text: str, names):
+    """Execute the printed rules themselves (not to_python) as Python: strip the leaf annotations."""
+    import re
+
+    body = re.sub(r"action = (\d+) \(.*\)$", r"action = \1", text, flags=re.M)
+    body = re.sub(r"  # .*$", "", body, flags=re.M)
+    src = f"def f({', '.join(names)}):\n" + "\n".join("    " + ln for ln in body.splitlines())
+    src += "\n    return action"
+    scope = {}
+    exec(src, scope)
+    return scope["f"]
+
+
+@pytest.mark.parametrize("kind", ["classification", "regression"])
+def test_printed_rules_compute_the_trees_action(kind):
+    g = torch.Generator().manual_seed(3)
+    w = torch.randn(15, 3, generator=g) * (torch.rand(15, 3, generator=g) > 0.4)
+    tree = ObliqueTree(w, torch.randn(15, generator=g), torch.randn(16, 2 if kind == "classification" else 1,
+                       generator=g), kind=kind, feature_names=["a", "b", "c"],
+                       action_names=["l", "r"] if kind == "classification" else ["u"])
+    f = rules_as_function(tree.to_text(precision=12), ["a", "b", "c"])
+    x = torch.randn(3000, 3, generator=g)
+    expected = tree.predict_action(x)
+    got = [f(*row) for row in x.tolist()]
+    if kind == "classification":
+        assert got == expected.tolist()
+    else:
+        torch.testing.assert_close(torch.tensor(got).reshape(-1), expected.reshape(-1), rtol=1e-9, atol=1e-9)
 
 
 def test_ensembles_must_be_split_first():

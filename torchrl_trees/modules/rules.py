@@ -44,9 +44,10 @@ def _walk(tree: ObliqueTree):
 def tree_to_text(tree: ObliqueTree, precision: int = 4) -> str:
     """Indented if/else rules of a single tree, with feature names and rounded weights.
 
-    Each split reads ``if w·x <= t:`` (left branch) ``else:`` (right branch); weights and thresholds
-    are shown with ``precision`` significant digits, zero weights are omitted and pass-through nodes
-    do not appear. Leaves read ``action = a (name)`` (classification) or ``action = [v, ...]``.
+    Each split reads ``if w·x <= t:`` (left branch) ``else:`` (right branch), scaled so that the
+    largest ``|w_i|`` is 1 (a one-feature split reads ``x_i <= t`` or ``x_i >= t``); weights and
+    thresholds are shown with ``precision`` significant digits, zero weights are omitted and
+    pass-through nodes do not appear. Leaves read ``action = a (name)`` (classification) or ``action = [v, ...]``.
 
     Example:
         >>> import torch
@@ -54,7 +55,7 @@ def tree_to_text(tree: ObliqueTree, precision: int = 4) -> str:
         ...                    torch.tensor([[1.0, 0.0], [0.0, 1.0]]),
         ...                    feature_names=["position", "velocity"], action_names=["left", "right"])
         >>> print(tree.to_text())
-        if 0.5*position - 2*velocity <= 0.1:
+        if 0.25*position - velocity <= 0.05:
             action = 0 (left)
         else:
             action = 1 (right)
@@ -69,17 +70,24 @@ def tree_to_text(tree: ObliqueTree, precision: int = 4) -> str:
     fmt = f"{{:.{precision}g}}"
 
     def hyperplane(node: int) -> str:
+        # Divide by the largest |w| (a positive factor keeps the inequality): the dominant feature reads
+        # with coefficient 1, and a one-feature split reads as a plain comparison of that feature.
+        scale = max(abs(w) for w in weight[node])
+        w_node = [w / scale for w in weight[node]]
+        t_node = threshold[node] / scale
+        used = [j for j, w in enumerate(w_node) if w != 0]
+        if len(used) == 1 and w_node[used[0]] < 0:  # -x <= t  <=>  x >= -t
+            return f"{names[used[0]]} >= {fmt.format(-t_node + 0.0)}"
         parts = []
-        for j, w in enumerate(weight[node]):
-            if w == 0:
-                continue
+        for j in used:
+            w = w_node[j]
             mag = fmt.format(abs(w))
             term = names[j] if mag == "1" else f"{mag}*{names[j]}"
             if not parts:
                 parts.append(f"-{term}" if w < 0 else term)
             else:
                 parts.append(f"- {term}" if w < 0 else f"+ {term}")
-        return f"{' '.join(parts)} <= {fmt.format(threshold[node])}"
+        return f"{' '.join(parts)} <= {fmt.format(t_node + 0.0)}"
 
     def leaf(index: int) -> str:
         if tree.kind == "classification":
