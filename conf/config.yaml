@@ -17,6 +17,7 @@ eval_episodes: 100    # n_eps: episodes per candidate tree when picking the best
 test_episodes: 100    # fresh episodes (never used for selection) for the final test of the tree
 evaluate_oracle: true # also measure the oracle on the test episodes, for comparison
 progress: true        # progress bar over iterations
+num_threads: 1        # torch threads during the run: the work is many small ops, fastest on one thread
 
 hydra:
   run:

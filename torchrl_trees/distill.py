@@ -23,6 +23,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
+from torchrl_trees._threads import torch_threads
 from torchrl_trees.collectors import (
     SAMPLERS,
     BoundingBoxSampler,
@@ -193,6 +194,7 @@ def distill(
     tree_kwargs: dict[str, Any] | None = None,
     logger_=None,
     progress: bool = True,
+    num_threads: int | None = 1,
 ) -> DistillResult:
     """Distil ``oracle`` into an oblique (OPCT) or axis-parallel (CART) tree of depth ``depth``.
 
@@ -216,6 +218,8 @@ def distill(
         tree_kwargs: extra hyperparameters for the fitter (e.g. OPCT's ``C``, ``max_iter``).
         logger_: an optional ``torchrl.record.loggers`` logger for per-iteration scalars.
         progress: show a progress bar over iterations.
+        num_threads: torch intra-op threads during the run (restored afterwards; ``None``: leave
+            as is). The work is many small tensor ops, for which one thread is fastest.
 
     Returns:
         A :class:`DistillResult`.
@@ -225,6 +229,20 @@ def distill(
         >>> result = distill(load_oracle("pendulum"), "pendulum", depth=5)   # doctest: +SKIP
         >>> print(result.tree.to_text())                                      # doctest: +SKIP
     """
+    with torch_threads(num_threads):
+        return _distill(
+            oracle, env, sampler=sampler, tree=tree, depth=depth, n_trees=n_trees, n_base=n_base,
+            n_samp=n_samp, iterations=iterations, n_samples=n_samples, eval_episodes=eval_episodes,
+            test_episodes=test_episodes, only_disagreements=only_disagreements,
+            bb_iqr_factor=bb_iqr_factor, evaluate_oracle=evaluate_oracle, seed=seed,
+            tree_kwargs=tree_kwargs, logger_=logger_, progress=progress,
+        )
+
+
+def _distill(
+    oracle, env, *, sampler, tree, depth, n_trees, n_base, n_samp, iterations, n_samples, eval_episodes,
+    test_episodes, only_disagreements, bb_iqr_factor, evaluate_oracle, seed, tree_kwargs, logger_, progress,
+) -> DistillResult:
     spec = get_spec(env)
     if sampler not in SAMPLERS:
         raise ValueError(f"unknown sampler {sampler!r}; valid samplers are: {', '.join(SAMPLERS)}")

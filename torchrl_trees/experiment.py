@@ -51,6 +51,7 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "seed": cfg.seed,
         "tree_kwargs": OmegaConf.to_container(cfg.tree.params, resolve=True) or {},
         "progress": cfg.progress,
+        "num_threads": cfg.get("num_threads", 1),
     }
     for key, arg in _SAMPLER_KEYS[sampler].items():
         if key in cfg.sampler:

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 
 import torch
 
+from torchrl_trees._threads import torch_threads
 from torchrl_trees.fitting import _kernel
 from torchrl_trees.fitting._inputs import (
     as_observations,
@@ -409,19 +410,12 @@ def fit_opct(
         >>> (tree(x.expand(2, -1, -1)).argmax(-1) == y).float().mean(-1)
         tensor([0.6620, 0.9420])
     """
-    if num_threads is not None and (not isinstance(num_threads, int) or num_threads < 1):
-        raise ValueError(f"num_threads must be an int >= 1 or None, got {num_threads!r}")
-    before = torch.get_num_threads()
-    if num_threads is not None:
-        torch.set_num_threads(num_threads)
-    try:
+    with torch_threads(num_threads):
         return _fit_opct(
             observations, targets, depth=depth, n_trees=n_trees, task=task, seed=seed,
             n_classes=n_classes, feature_names=feature_names, action_names=action_names,
             backend=backend, info={} if _info is None else _info, hyperparameters=hyperparameters,
         )
-    finally:
-        torch.set_num_threads(before)
 
 
 def _fit_opct(

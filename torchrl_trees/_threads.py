@@ -1,0 +1,34 @@
+"""Scoped torch intra-op thread count."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import torch
+
+__all__ = ["torch_threads"]
+
+
+@contextlib.contextmanager
+def torch_threads(num_threads: int | None) -> Iterator[None]:
+    """Run the block with ``torch.set_num_threads(num_threads)``, restoring the count afterwards.
+
+    ``None`` leaves the count alone. The library's hot paths (tree fitting, batched rollouts) are many
+    small tensor ops, for which one thread is fastest: on a busy 2-core machine a batched evaluation
+    took 3.9 s with 2 threads and 0.17 s with 1.
+
+    >>> with torch_threads(1):
+    ...     torch.get_num_threads()
+    1
+    """
+    if num_threads is not None and (isinstance(num_threads, bool) or not isinstance(num_threads, int)
+                                    or num_threads < 1):
+        raise ValueError(f"num_threads must be an int >= 1 or None, got {num_threads!r}")
+    before = torch.get_num_threads()
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
