@@ -3,7 +3,7 @@ defaults:
   - override /oracle@_global_.oracle: ppo
 name: cartpole_swingup
 train:                   # budget and evaluation, for whichever algorithm
-  total_frames: 3000000  # env frames
+  total_frames: 6000000  # env frames (the lr anneals over them; the run stops earlier at stop_return)
   eval_interval: 65536   # frames between evaluations of the greedy actor
   eval_episodes: 20      # episodes per evaluation (seeds unseen by training)
   stop_return: 875.0     # stop early once an evaluation mean reaches this (null = never)
