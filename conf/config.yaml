@@ -15,6 +15,8 @@ depth: 5              # tree depth d (>= 1)
 seed: 0               # same config + seed -> same tree
 eval_episodes: 100    # n_eps: episodes per candidate tree when picking the best
 test_episodes: 100    # fresh episodes (never used for selection) for the final test of the tree
+final_episodes: 100   # re-select among each iteration's best tree on fresh episodes (0: the paper's
+                      #   running max over all candidates, which favours the luckiest candidate)
 evaluate_oracle: true # also measure the oracle on the test episodes, for comparison
 progress: true        # progress bar over iterations
 num_threads: 1        # torch threads during the run: the work is many small ops, fastest on one thread

@@ -49,6 +49,7 @@ def test_defaults_are_the_paper_protocol():
     with initialize_config_dir(str(CONF), version_base=None):
         k = distill_kwargs(compose("config"))
         paper = distill_kwargs(compose("config", overrides=["experiment=paper"]))
+    assert paper.pop("final_episodes") == 0 and k.pop("final_episodes") == 100  # our one addition
     assert k == paper
     assert (k["n_base"], k["n_samp"], k["iterations"], k["n_trees"]) == (20000, 1000, 10, 10)
     assert (k["eval_episodes"], k["test_episodes"], k["depth"]) == (100, 100, 5)

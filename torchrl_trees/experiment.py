@@ -47,6 +47,7 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "n_trees": cfg.tree.n_trees,
         "eval_episodes": cfg.eval_episodes,
         "test_episodes": cfg.test_episodes,
+        "final_episodes": cfg.final_episodes,
         "evaluate_oracle": cfg.evaluate_oracle,
         "seed": cfg.seed,
         "tree_kwargs": OmegaConf.to_container(cfg.tree.params, resolve=True) or {},

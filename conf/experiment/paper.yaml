@@ -1,5 +1,5 @@
 # @package _global_
-# The paper's protocol (its §3.5), spelled out: these are also the defaults.
+# The paper's protocol (its §3.5) exactly: the defaults, without our final re-selection step.
 sampler:
   n_base: 20000
   n_samp: 1000
@@ -8,3 +8,4 @@ tree:
   n_trees: 10
 eval_episodes: 100
 test_episodes: 100
+final_episodes: 0

@@ -11,5 +11,6 @@ tree:
   n_trees: 2
 eval_episodes: 4
 test_episodes: 4
+final_episodes: 4
 evaluate_oracle: false
 progress: false

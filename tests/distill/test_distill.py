@@ -4,13 +4,15 @@ import pytest
 import torch
 
 from torchrl_trees.collectors import label
-from torchrl_trees.distill import derive_seed, distill
-from torchrl_trees.envs import ENVS
-from torchrl_trees.modules import ObliqueTree
+from torchrl_trees.distill import _fit, derive_seed, distill
+from torchrl_trees.envs import ENVS, make_env
+from torchrl_trees.evaluation import evaluate
+from torchrl_trees.fitting import fit_opct
+from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.oracles import load_oracle
 
 TINY = dict(depth=2, n_trees=2, n_base=600, n_samp=100, iterations=2, eval_episodes=3,
-            test_episodes=3, progress=False)
+            test_episodes=3, final_episodes=0, progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -34,6 +36,28 @@ def test_iter_dataset_grows_by_n_samp_with_oracle_labels(pendulum_oracle):
     assert result.test_returns.shape == (3,) and result.oracle_returns.shape == (3,)
     assert result.oracle_queries >= 600 + 2 * 100  # every logged step and every relabelled sample
     assert set(result.times) == {"fitting", "evaluation", "labelling", "total"}
+
+
+def test_final_reselection_picks_the_best_iteration_winner_on_fresh_episodes(pendulum_oracle):
+
+    plain = distill(pendulum_oracle, "pendulum", seed=2, **TINY)
+    result = distill(pendulum_oracle, "pendulum", seed=2, **dict(TINY, final_episodes=5))
+    # same iterations (the re-selection comes after them), possibly another returned tree
+    assert [h.candidate_returns for h in plain.history] == [h.candidate_returns for h in result.history]
+    # the returned tree is the best, on 5 fresh episodes, of the trees that won an iteration:
+    # rebuild those winners by refitting each iteration's dataset with its seed
+    spec = make_env("pendulum").action_spec
+    returns = {}
+    for i in range(3):
+        data = result.dataset[result.dataset["iteration"] <= i]
+        trees = _fit(fit_opct, data, ENVS["pendulum"], depth=2, n_trees=2, seed=derive_seed(2, "fit", i))
+        j = max(range(2), key=lambda t: result.history[i].candidate_returns[t])
+        r = evaluate(TreePolicy(trees[j], spec), "pendulum", episodes=5, seed=derive_seed(2, "final"),
+                     record_observations=False, progress=False)
+        returns[i] = (float(r.returns.double().mean()), trees[j])
+    i_best = max(returns, key=lambda i: returns[i][0])
+    assert result.selection_return == pytest.approx(returns[i_best][0])
+    assert torch.equal(result.tree.weight, returns[i_best][1].weight)
 
 
 def test_same_seed_same_tree_other_seed_other_data(pendulum_oracle):
