@@ -51,6 +51,23 @@ def test_multirun_sweep(tmp_path):
     assert got == {("cartpole", 1), ("cartpole", 2), ("mountaincar", 1), ("mountaincar", 2)}
 
 
+def test_an_sb3_checkpoint_is_the_oracle(tmp_path):
+    data = Path(os.environ.get("TORCHRL_TREES_SB3_DATA", ROOT.parent / "shared" / "data" / "sb3"))
+    run_dir = tmp_path / "run"
+    proc = run_script("iter.py", "experiment=quick", "env=cartpole", "depth=1", "oracle=sb3",
+                      f"oracle.path={data / 'cp_ppo.zip'}", "evaluate_oracle=true",
+                      f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["config"]["oracle"]["algorithm"] == "sb3"
+    assert summary["oracle_return"] == 500.0  # the paper's CartPole PPO balances every test episode
+    # an SB3 model of another env is refused before any work
+    proc = run_script("iter.py", "experiment=quick", "env=pendulum", "oracle=sb3",
+                      f"oracle.path={data / 'cp_ppo.zip'}", f"hydra.run.dir={tmp_path / 'bad'}", cwd=tmp_path)
+    assert proc.returncode != 0 and "pendulum" in proc.stderr
+    assert not (tmp_path / "bad" / "summary.json").exists()
+
+
 def test_bad_config_fails_with_a_clear_message(tmp_path):
     proc = run_script("iter.py", "experiment=quick", "depth=0", f"hydra.run.dir={tmp_path}", cwd=tmp_path)
     assert proc.returncode != 0 and "depth must be an integer >= 1" in proc.stderr

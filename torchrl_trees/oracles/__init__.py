@@ -1,7 +1,8 @@
 """Oracles: deterministic TorchRL actors that label observations for the trees.
 
 ``load_oracle("pendulum")`` returns the shipped actor of an environment (``torchrl_trees/oracles/zoo/``);
-``train_oracle`` trains new ones (PPO, DQN, TD3, SAC with TorchRL), ``episode_returns`` measures them.
+``train_oracle`` trains new ones (PPO, DQN, TD3, SAC with TorchRL), ``episode_returns`` measures them,
+``from_sb3("model.zip", env=...)`` imports a Stable-Baselines3 / RL Zoo checkpoint.
 """
 
 from torchrl_trees.oracles.actor import ClipAction, GreedyAction, oracle_actor
@@ -14,6 +15,7 @@ from torchrl_trees.oracles.checkpoint import (
 )
 from torchrl_trees.oracles.episodes import episode_returns
 from torchrl_trees.oracles.networks import OracleNet
+from torchrl_trees.oracles.sb3 import from_sb3
 from torchrl_trees.oracles.train import (
     ALGORITHMS,
     MIN_RETURNS,
@@ -31,6 +33,7 @@ __all__ = [
     "OracleNet",
     "benchmark_checkpoint",
     "episode_returns",
+    "from_sb3",
     "load_checkpoint",
     "load_oracle",
     "oracle_actor",
