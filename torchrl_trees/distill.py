@@ -13,7 +13,6 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -23,6 +22,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
+from torchrl_trees._io import atomic_write
 from torchrl_trees._threads import torch_threads
 from torchrl_trees.collectors import (
     SAMPLERS,
@@ -36,7 +36,7 @@ from torchrl_trees.evaluation import evaluate
 from torchrl_trees.fitting import fit_cart, fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 
-__all__ = ["TREE_KINDS", "DistillResult", "IterationRecord", "derive_seed", "distill"]
+__all__ = ["TREE_KINDS", "DistillResult", "IterationRecord", "check_positive", "derive_seed", "distill"]
 
 logger = logging.getLogger(__name__)
 
@@ -133,25 +133,14 @@ class DistillResult:
             "summary": directory / "summary.json",
         }
         self.tree.save(paths["tree"])
-        _atomic_write_text(paths["rules"], self.tree.to_text() + "\n")
-        _atomic_write_text(paths["summary"], json.dumps(self.summary(), indent=2) + "\n")
+        rules, summary = self.tree.to_text() + "\n", json.dumps(self.summary(), indent=2) + "\n"
+        atomic_write(paths["rules"], lambda f: f.write(rules), binary=False)
+        atomic_write(paths["summary"], lambda f: f.write(summary), binary=False)
         return paths
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _check_positive(**values: int) -> None:
+def check_positive(**values: int) -> None:
+    """Raise ``ValueError`` naming the first value that is not an integer >= 1."""
     for name, value in values.items():
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -255,11 +244,11 @@ def _distill(
         raise ValueError(f"unknown sampler {sampler!r}; valid samplers are: {', '.join(SAMPLERS)}")
     if tree not in TREE_KINDS:
         raise ValueError(f"unknown tree kind {tree!r}; valid kinds are: {', '.join(TREE_KINDS)}")
-    _check_positive(depth=depth, n_trees=n_trees, eval_episodes=eval_episodes, test_episodes=test_episodes)
+    check_positive(depth=depth, n_trees=n_trees, eval_episodes=eval_episodes, test_episodes=test_episodes)
     if not isinstance(final_episodes, int) or isinstance(final_episodes, bool) or final_episodes < 0:
         raise ValueError(f"final_episodes must be an integer >= 0, got {final_episodes!r}")
     if sampler == "iter":
-        _check_positive(n_base=n_base, n_samp=n_samp)
+        check_positive(n_base=n_base, n_samp=n_samp)
         if not isinstance(iterations, int) or iterations < 0:
             raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
         available = eval_episodes * spec.max_episode_steps
@@ -270,7 +259,7 @@ def _distill(
                 "lower n_samp or raise eval_episodes"
             )
     else:
-        _check_positive(n_samples=n_samples)
+        check_positive(n_samples=n_samples)
         iterations = 0
     fit = TREE_KINDS[tree]
     tree_kwargs = dict(tree_kwargs or {})

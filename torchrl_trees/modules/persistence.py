@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import os
 import pickle
-import tempfile
 import zipfile
 from pathlib import Path
 
 import torch
 
+from torchrl_trees._io import atomic_write
 from torchrl_trees.modules.tree import ObliqueTree
 
 __all__ = ["FORMAT", "VERSION", "load_tree", "save_tree"]
@@ -46,21 +46,7 @@ def save_tree(tree: ObliqueTree, path: str | os.PathLike) -> None:
         "threshold": tree.threshold.detach().cpu().clone(),
         "leaf_value": tree.leaf_value.detach().cpu().clone(),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda f: torch.save(payload, f))
 
 
 def _names(value, what: str, path) -> list[str] | None:

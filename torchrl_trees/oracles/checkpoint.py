@@ -14,12 +14,12 @@ The shipped ones live in ``torchrl_trees/oracles/zoo/<env>.pt``.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule
 
+from torchrl_trees._io import atomic_write
 from torchrl_trees.envs.registry import ENVS, get_spec
 from torchrl_trees.oracles.actor import oracle_actor
 from torchrl_trees.oracles.networks import OracleNet
@@ -61,17 +61,7 @@ def save_checkpoint(
         "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
         "metadata": _plain(dict(metadata)),
     }
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda f: torch.save(payload, f))
 
 
 def _plain(value):

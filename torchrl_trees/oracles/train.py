@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import logging
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import torch
 
+from torchrl_trees._io import atomic_write
 from torchrl_trees.envs.registry import get_spec
 from torchrl_trees.oracles.checkpoint import FORMAT, load_checkpoint, load_oracle, zoo_path
 from torchrl_trees.oracles.common import BENCHMARK_SEED, TrainResult
@@ -91,11 +89,7 @@ def benchmark_checkpoint(path, *, episodes: int = 100, seed: int = BENCHMARK_SEE
     ckpt["metadata"] = meta
     assert ckpt["format"] == FORMAT
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "wb") as f:
-        torch.save(ckpt, f)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: torch.save(ckpt, f))
     return meta
 
 
@@ -111,10 +105,5 @@ def ship_checkpoint(path, *, force: bool = False) -> Path:
     minimum = MIN_RETURNS[ckpt["env"]]
     if mean < minimum and not force:
         raise ValueError(f"{ckpt['env']}: benchmark return {mean:.1f} is below the minimum {minimum}")
-    dest = zoo_path(ckpt["env"])
-    fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.name}.", suffix=".tmp")
-    os.close(fd)
-    shutil.copyfile(path, tmp)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, dest)
-    return dest
+    data = Path(path).read_bytes()
+    return atomic_write(zoo_path(ckpt["env"]), lambda f: f.write(data))
