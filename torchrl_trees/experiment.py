@@ -13,7 +13,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_trees.distill import TREE_KINDS, DistillResult, distill
+from torchrl_trees.distill import TREE_KINDS, DistillResult, check_positive, distill
 from torchrl_trees.envs import get_spec
 
 __all__ = ["distill_kwargs", "load_oracle_from_config", "make_logger", "one_line", "run"]
@@ -57,10 +57,7 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
     for key, arg in _SAMPLER_KEYS[sampler].items():
         if key in cfg.sampler:
             kwargs[arg] = cfg.sampler[key]
-    for name in ("depth", "n_trees", "eval_episodes", "test_episodes"):
-        value = kwargs[name]
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    check_positive(**{name: kwargs[name] for name in ("depth", "n_trees", "eval_episodes", "test_episodes")})
     return kwargs
 
 
