@@ -142,7 +142,24 @@ class PendulumTorchEnv(BatchedEnv):
         return torch.stack((newth, newthdot), -1), -costs, terminated
 
 
-class MountainCarTorchEnv(BatchedEnv):
+class _MountainCarTrack(BatchedEnv):
+    """What both MountainCar tasks share: the track, the reset law, observation = state."""
+
+    state_dim = 2
+    min_position = -1.2
+    max_position = 0.6
+    max_speed = 0.07
+    goal_velocity = 0
+
+    def _sample_state(self, shape):
+        pos = self._uniform(shape, -0.6, -0.4)
+        return torch.stack((pos, torch.zeros_like(pos)), -1)
+
+    def _observe(self, state):
+        return state.to(torch.float32)
+
+
+class MountainCarTorchEnv(_MountainCarTrack):
     """``MountainCar-v0``: state = obs ``(position, velocity)``, 3 actions, reward -1 per step.
 
     Reset position uniform in ``[-0.6, -0.4]``, velocity 0; terminated at ``position >= 0.5``;
@@ -153,21 +170,9 @@ class MountainCarTorchEnv(BatchedEnv):
     """
 
     name = "mountaincar"
-    state_dim = 2
-    min_position = -1.2
-    max_position = 0.6
-    max_speed = 0.07
     goal_position = 0.5
-    goal_velocity = 0
     force = 0.001
     gravity = 0.0025
-
-    def _sample_state(self, shape):
-        pos = self._uniform(shape, -0.6, -0.4)
-        return torch.stack((pos, torch.zeros_like(pos)), -1)
-
-    def _observe(self, state):
-        return state.to(torch.float32)
 
     def _dynamics(self, state, action, fresh):
         position, velocity = state.unbind(-1)
@@ -181,7 +186,7 @@ class MountainCarTorchEnv(BatchedEnv):
         return torch.stack((position, velocity), -1), torch.full_like(position, -1.0), terminated
 
 
-class MountainCarContinuousTorchEnv(BatchedEnv):
+class MountainCarContinuousTorchEnv(_MountainCarTrack):
     """``MountainCarContinuous-v0``: obs ``(position, velocity)``, force in ``[-1, 1]``.
 
     Reward ``100`` on reaching ``position >= 0.45`` minus ``0.1 a²`` per step; truncated after 999
@@ -195,22 +200,10 @@ class MountainCarContinuousTorchEnv(BatchedEnv):
     """
 
     name = "mountaincar_continuous"
-    state_dim = 2
     min_action = -1.0
     max_action = 1.0
-    min_position = -1.2
-    max_position = 0.6
-    max_speed = 0.07
     goal_position = 0.45
-    goal_velocity = 0
     power = 0.0015
-
-    def _sample_state(self, shape):
-        pos = self._uniform(shape, -0.6, -0.4)
-        return torch.stack((pos, torch.zeros_like(pos)), -1)
-
-    def _observe(self, state):
-        return state.to(torch.float32)
 
     def _dynamics(self, state, action, fresh):
         a = action[..., 0].to(torch.float64)
