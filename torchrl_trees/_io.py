@@ -6,9 +6,9 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
-__all__ = ["atomic_write"]
+__all__ = ["atomic_write", "safe_torch_load"]
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO], None], *, binary: bool = True) -> Path:
@@ -38,3 +38,39 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO], None], *, binary
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def safe_torch_load(path: str | os.PathLike, *, what: str, map_location: Any = "cpu") -> Any:
+    """``torch.load(path, weights_only=True)``, with one clear ``ValueError`` for any unreadable file.
+
+    ``what`` names the expected content in the message (``"ObliqueTree file"``). Never suggests
+    unsafe loading: a file holding objects other than tensors and plain containers is refused.
+
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "notes.pt"
+    >>> _ = p.write_text("not a torch file")
+    >>> safe_torch_load(p, what="tree file")
+    Traceback (most recent call last):
+    ...
+    ValueError: ...notes.pt is not a readable tree file: it is not a torch.save file ...
+    """
+    import pickle
+    import zipfile
+
+    import torch
+
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # torch raises many types for foreign files (KeyError, RuntimeError, ...)
+        if not zipfile.is_zipfile(path):
+            reason = "it is not a torch.save file (those are zip archives); is it the right file?"
+        elif isinstance(err, pickle.UnpicklingError) and "eights only" in str(err):
+            reason = ("it holds Python objects other than tensors and plain containers, which are never "
+                      "unpickled (that could run arbitrary code)")
+        else:  # first line only: torch's longer messages can advise unsafe loading
+            reason = f"{type(err).__name__}: {_first_line(err)}"
+        raise ValueError(f"{path} is not a readable {what}: {reason}") from err
+
+
+def _first_line(err: BaseException) -> str:
+    return str(err).strip().splitlines()[0] if str(err).strip() else ""

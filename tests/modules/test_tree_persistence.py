@@ -56,12 +56,22 @@ def test_loading_never_unpickles_objects(tmp_path):
 
 
 @pytest.mark.filterwarnings("ignore:Detected pickle protocol")
-@pytest.mark.parametrize("content", [b"", b"garbage bytes", pickle.dumps({"a": 1})])
+@pytest.mark.parametrize("content", [b"", b"garbage bytes", pickle.dumps({"a": 1}), b"w:\n  - 1.0\n",
+                                     "a text file: ä\n".encode(), bytes(range(256)) * 4])
 def test_corrupt_files_give_a_clear_error(tmp_path, content):
     path = tmp_path / "bad.pt"
     path.write_bytes(content)
-    with pytest.raises(ValueError, match="not a readable ObliqueTree file"):
+    with pytest.raises(ValueError, match="not a readable ObliqueTree file") as err:
         ObliqueTree.load(path)
+    assert "weights_only" not in str(err.value) and "Re-running" not in str(err.value)
+
+
+def test_a_foreign_torch_file_with_objects_is_refused_without_suggesting_unsafe_loading(tmp_path):
+    path = tmp_path / "model.pt"
+    torch.save({"net": torch.nn.Linear(2, 2)}, path)  # a whole pickled module, as people often save
+    with pytest.raises(ValueError, match="never unpickled") as err:
+        ObliqueTree.load(path)
+    assert "weights_only" not in str(err.value)
 
 
 def test_truncated_file(tmp_path):

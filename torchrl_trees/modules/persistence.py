@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import os
-import pickle
-import zipfile
 from pathlib import Path
 
 import torch
 
-from torchrl_trees._io import atomic_write
+from torchrl_trees._io import atomic_write, safe_torch_load
 from torchrl_trees.modules.tree import ObliqueTree
 
 __all__ = ["FORMAT", "VERSION", "load_tree", "save_tree"]
@@ -70,13 +68,8 @@ def load_tree(path: str | os.PathLike, map_location: str | torch.device = "cpu")
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no tree file at {path}")
-    try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as err:
-        raise ValueError(
-            f"{path} is not a readable ObliqueTree file (corrupt, truncated, or not written by "
-            f"ObliqueTree.save): {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
-        ) from err
+    payload = safe_torch_load(path, what="ObliqueTree file",
+                              map_location=map_location)
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ValueError(f"{path} is a torch file but not an ObliqueTree file (no format={FORMAT!r} "
                          "marker); was it written by ObliqueTree.save?")
