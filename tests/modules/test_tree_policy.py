@@ -114,3 +114,19 @@ def test_bad_specs_fail_early():
         TreePolicy(cls, Categorical(3))
     with pytest.raises(ValueError, match="1 values but the action spec has 2"):
         TreePolicy(reg, Bounded(low=-1.0, high=1.0, shape=(2,)))
+
+
+@pytest.mark.parametrize("name", ["cartpole", "pendulum"])
+def test_a_tree_for_another_observation_size_is_refused_when_the_policy_is_built(name):
+    env = make_env(name)
+    d = env.observation_spec["observation"].shape[-1]
+    kind = "classification" if name == "cartpole" else "regression"
+    k = 2 if name == "cartpole" else 1
+    wrong = ObliqueTree(torch.ones(1, d + 1), torch.zeros(1), torch.ones(2, k), kind=kind)
+    with pytest.raises(ValueError, match=f"reads {d + 1} features but the env's 'observation' has {d}"):
+        TreePolicy(wrong, env)
+    with pytest.raises(ValueError, match="reads"):
+        TreePolicy(wrong, env.action_spec, observation_spec=env.observation_spec)
+    right = ObliqueTree(torch.ones(1, d), torch.zeros(1), torch.ones(2, k), kind=kind)
+    rollout = env.rollout(5, policy=TreePolicy(right, env))  # built from the env: both specs checked
+    assert rollout["observation"].shape[-1] == d

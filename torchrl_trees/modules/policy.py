@@ -14,6 +14,7 @@ from torchrl.data import (
     OneHot,
     Unbounded,
 )
+from torchrl.envs import EnvBase
 
 from torchrl_trees.modules.tree import ObliqueTree
 
@@ -98,6 +99,18 @@ class TreeAction(nn.Module):
         return value.to(self.dtype)
 
 
+def _check_observation_size(tree: ObliqueTree, spec, key) -> None:
+    if isinstance(spec, Composite):
+        if key not in spec.keys(True):
+            raise ValueError(f"the observation spec has no {key!r} entry (it has {list(spec.keys(True))}); "
+                             "pass observation_key=... to TreePolicy")
+        spec = spec[key]
+    size = spec.shape[-1] if len(spec.shape) else 1
+    if size != tree.n_features:
+        raise ValueError(f"the tree reads {tree.n_features} features but the env's {key!r} has "
+                         f"{size} (spec shape {tuple(spec.shape)}); was the tree fitted for another env?")
+
+
 class TreePolicy(TensorDictModule):
     """An :class:`ObliqueTree` as a TorchRL policy: reads ``"observation"``, writes ``"action"``.
 
@@ -109,7 +122,11 @@ class TreePolicy(TensorDictModule):
 
     Args:
         tree: the tree (or ensemble).
-        action_spec: a TorchRL spec, e.g. ``make_env("cartpole").action_spec``.
+        action_spec: a TorchRL spec, e.g. ``make_env("cartpole").action_spec``, or the env itself
+            (then ``observation_spec`` is taken from it too).
+        observation_spec: optional; the env's observation spec (a ``Composite`` holding
+            ``observation_key``, or the entry itself). When given, a tree whose number of features
+            differs from the observation size is refused here, not at the first step.
         observation_key / action_key: the tensordict keys (default ``"observation"``/``"action"``).
 
     Example:
@@ -122,8 +139,15 @@ class TreePolicy(TensorDictModule):
         tensor([2., 2., 2., 2.])
     """
 
-    def __init__(self, tree: ObliqueTree, action_spec, *, observation_key="observation", action_key="action"):
-        super().__init__(TreeAction(tree, action_spec), in_keys=[observation_key], out_keys=[action_key])
+    def __init__(self, tree: ObliqueTree, action_spec, *, observation_spec=None,
+                 observation_key="observation", action_key="action"):
+        if isinstance(action_spec, EnvBase):
+            env = action_spec
+            action_spec, observation_spec = env.action_spec, observation_spec or env.observation_spec
+        module = TreeAction(tree, action_spec)
+        if observation_spec is not None:
+            _check_observation_size(tree, observation_spec, observation_key)
+        super().__init__(module, in_keys=[observation_key], out_keys=[action_key])
 
     @property
     def tree(self) -> ObliqueTree:
