@@ -14,9 +14,9 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from pinned_cases import CASES  # noqa: E402
+from pinned_cases import CASES
 
-from torchrl_trees._io import atomic_write  # noqa: E402
+from torchrl_trees._io import atomic_write
 
 OUT = Path(__file__).resolve().parents[1] / "tests" / "data" / "pinned_trees.pt"
 
