@@ -450,15 +450,46 @@ class ObliqueTree(nn.Module):
         return int(count) if count.ndim == 0 else count
 
     def to_text(self, precision: int = 4) -> str:
-        """Readable if/else rules (see :func:`torchrl_trees.modules.rules.tree_to_text`)."""
-        from torchrl_trees.modules.rules import tree_to_text
+        """Indented if/else rules of a single tree, with feature names and rounded weights.
+
+        Each split reads ``if w·x <= t:`` (left branch) ``else:`` (right branch), scaled so that the
+        largest ``|w_i|`` is 1 (a one-feature split reads ``x_i <= t`` or ``x_i >= t``); weights and
+        thresholds are shown with ``precision`` significant digits, zero weights are omitted and
+        pass-through nodes do not appear. Leaves read ``action = a (name)`` (classification) or ``action = [v, ...]``.
+
+        Example:
+            >>> import torch
+            >>> tree = ObliqueTree(torch.tensor([[0.5, -2.0]]), torch.tensor([0.1]),
+            ...                    torch.tensor([[1.0, 0.0], [0.0, 1.0]]),
+            ...                    feature_names=["position", "velocity"], action_names=["left", "right"])
+            >>> print(tree.to_text())
+            if 0.25*position - velocity <= 0.05:
+                action = 0 (left)
+            else:
+                action = 1 (right)
+        """
+        from torchrl_trees.modules._rules import tree_to_text
 
         return tree_to_text(self, precision=precision)
 
     def to_python(self, name: str = "policy") -> str:
-        """Source of a dependency-free Python function computing the same action
-        (see :func:`torchrl_trees.modules.rules.tree_to_python`)."""
-        from torchrl_trees.modules.rules import tree_to_python
+        """Source code of a dependency-free function ``name(x) -> action`` computing the tree's action.
+
+        ``x`` is any sequence of ``D`` numbers. The function returns the action index (an ``int``) of a
+        classification tree, or the list of ``K`` floats of a regression tree. Weights and thresholds
+        are written exactly (``repr`` of the float32 values); the arithmetic is Python's float64, so an
+        observation within float32 rounding of a hyperplane may go the other way than in the float32
+        tensor forward pass (axis-parallel splits, whose weights are 1, always agree).
+
+        Example:
+            >>> import torch
+            >>> tree = ObliqueTree(torch.tensor([[0.5, -2.0]]), torch.tensor([0.1]), torch.eye(2))
+            >>> namespace = {}
+            >>> exec(tree.to_python("act"), namespace)
+            >>> namespace["act"]([1.0, 0.0]), namespace["act"]([0.0, 1.0])
+            (1, 0)
+        """
+        from torchrl_trees.modules._rules import tree_to_python
 
         return tree_to_python(self, name=name)
 
@@ -467,23 +498,74 @@ class ObliqueTree(nn.Module):
     def from_sklearn(cls, estimator, *, depth: int | None = None, n_classes: int | None = None,
                      feature_names: Sequence[str] | None = None,
                      action_names: Sequence[str] | None = None) -> ObliqueTree:
-        """Convert a fitted ``DecisionTreeClassifier`` / ``DecisionTreeRegressor`` (see
-        :func:`torchrl_trees.modules.sklearn_import.tree_from_sklearn`)."""
-        from torchrl_trees.modules.sklearn_import import tree_from_sklearn
+        """Convert a fitted ``DecisionTreeClassifier`` or ``DecisionTreeRegressor`` to an ``ObliqueTree``.
+
+        Axis-parallel splits become one-hot weights. scikit-learn sends ``x[f] <= t`` left (comparing
+        the float32 input with a float64 threshold); the tree sends ``w·x > t`` right, so each threshold
+        is rounded *down* to float32, which gives the same decision for every float32 input. Leaves above
+        the full depth become pass-through nodes (``w = 0, t = 0``) whose subtree leaves repeat the
+        value, so trees sklearn stopped early convert too. The result is float32. (NaN inputs always go
+        left in an ``ObliqueTree``; sklearn's own missing-value routing is not reproduced.)
+
+        Args:
+            estimator: a fitted single-output classifier or (multi-output) regressor tree.
+            depth: depth of the result (default: the sklearn tree's depth, at least 1).
+            n_classes: classification only, width ``K`` of the leaf scores. With non-negative integer
+                ``classes_`` (actions), class ``c`` goes to column ``c`` so that the argmax *is* the
+                action even if some actions never occurred in the training data; the default is
+                ``max(classes_) + 1``. Other class labels map to columns ``0 .. len(classes_) - 1``
+                (and become the default ``action_names``).
+            feature_names: names of the ``D`` features (default: the estimator's ``feature_names_in_``).
+            action_names: names of the ``K`` outputs.
+
+        Returns:
+            An ``ObliqueTree`` with ``kind="classification"`` (leaf values are class probabilities) or
+            ``kind="regression"`` (leaf values are the predicted vector, ``K = n_outputs``).
+
+        Example:
+            >>> import numpy as np
+            >>> from sklearn.tree import DecisionTreeClassifier
+            >>> X = np.random.default_rng(0).normal(size=(200, 3)).astype(np.float32)
+            >>> clf = DecisionTreeClassifier(max_depth=3).fit(X, (X[:, 0] > 0).astype(int))
+            >>> tree = ObliqueTree.from_sklearn(clf)
+            >>> bool((tree.predict_action(torch.from_numpy(X)).numpy() == clf.predict(X)).all())
+            True
+        """
+        from torchrl_trees.modules._sklearn_import import tree_from_sklearn
 
         return tree_from_sklearn(estimator, depth=depth, n_classes=n_classes,
                                  feature_names=feature_names, action_names=action_names)
 
     def save(self, path: str | os.PathLike) -> None:
-        """Write the tree atomically to ``path`` (see :func:`torchrl_trees.modules.persistence.save_tree`)."""
-        from torchrl_trees.modules.persistence import save_tree
+        """Write the tree to ``path`` (a ``torch.save`` file holding only tensors, strings and ints).
+
+        The file is written to a temporary name in the same folder and renamed into place, so a killed
+        process never leaves a half-written tree.
+
+        Example:
+            >>> import tempfile, os
+            >>> tree = ObliqueTree(torch.randn(3, 2), torch.randn(3), torch.randn(4, 2))
+            >>> path = os.path.join(tempfile.mkdtemp(), "tree.pt")
+            >>> tree.save(path)
+            >>> bool((ObliqueTree.load(path).weight == tree.weight).all())
+            True
+        """
+        from torchrl_trees.modules._persistence import save_tree
 
         save_tree(self, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: str | torch.device = "cpu") -> ObliqueTree:
-        """Read a tree written by :meth:`save` (see :func:`torchrl_trees.modules.persistence.load_tree`)."""
-        from torchrl_trees.modules.persistence import load_tree
+        """Read a tree written by :meth:`save`.
+
+        Loading uses ``torch.load(..., weights_only=True)``: no arbitrary object is ever unpickled.
+
+        Raises:
+            FileNotFoundError: ``path`` does not exist.
+            ValueError: the file is corrupt, not a ``torch.save`` file, or not an ObliqueTree file
+                (or from a newer, unknown format version).
+        """
+        from torchrl_trees.modules._persistence import load_tree
 
         return load_tree(path, map_location=map_location)
 

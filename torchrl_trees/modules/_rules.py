@@ -42,24 +42,7 @@ def _walk(tree: ObliqueTree):
 
 
 def tree_to_text(tree: ObliqueTree, precision: int = 4) -> str:
-    """Indented if/else rules of a single tree, with feature names and rounded weights.
-
-    Each split reads ``if w·x <= t:`` (left branch) ``else:`` (right branch), scaled so that the
-    largest ``|w_i|`` is 1 (a one-feature split reads ``x_i <= t`` or ``x_i >= t``); weights and
-    thresholds are shown with ``precision`` significant digits, zero weights are omitted and
-    pass-through nodes do not appear. Leaves read ``action = a (name)`` (classification) or ``action = [v, ...]``.
-
-    Example:
-        >>> import torch
-        >>> tree = ObliqueTree(torch.tensor([[0.5, -2.0]]), torch.tensor([0.1]),
-        ...                    torch.tensor([[1.0, 0.0], [0.0, 1.0]]),
-        ...                    feature_names=["position", "velocity"], action_names=["left", "right"])
-        >>> print(tree.to_text())
-        if 0.25*position - velocity <= 0.05:
-            action = 0 (left)
-        else:
-            action = 1 (right)
-    """
+    """The implementation of :meth:`ObliqueTree.to_text`."""
     _single(tree, "to_text")
     if not isinstance(precision, int) or precision < 1:
         raise ValueError(f"precision must be a positive int, got {precision!r}")
@@ -110,22 +93,7 @@ def tree_to_text(tree: ObliqueTree, precision: int = 4) -> str:
 
 
 def tree_to_python(tree: ObliqueTree, name: str = "policy") -> str:
-    """Source code of a dependency-free function ``name(x) -> action`` computing the tree's action.
-
-    ``x`` is any sequence of ``D`` numbers. The function returns the action index (an ``int``) of a
-    classification tree, or the list of ``K`` floats of a regression tree. Weights and thresholds
-    are written exactly (``repr`` of the float32 values); the arithmetic is Python's float64, so an
-    observation within float32 rounding of a hyperplane may go the other way than in the float32
-    tensor forward pass (axis-parallel splits, whose weights are 1, always agree).
-
-    Example:
-        >>> import torch
-        >>> tree = ObliqueTree(torch.tensor([[0.5, -2.0]]), torch.tensor([0.1]), torch.eye(2))
-        >>> namespace = {}
-        >>> exec(tree.to_python("act"), namespace)
-        >>> namespace["act"]([1.0, 0.0]), namespace["act"]([0.0, 1.0])
-        (1, 0)
-    """
+    """The implementation of :meth:`ObliqueTree.to_python`."""
     _single(tree, "to_python")
     if not name.isidentifier():
         raise ValueError(f"name must be a Python identifier, got {name!r}")

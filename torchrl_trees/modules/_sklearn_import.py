@@ -28,39 +28,7 @@ def tree_from_sklearn(
     feature_names: Sequence[str] | None = None,
     action_names: Sequence[str] | None = None,
 ) -> ObliqueTree:
-    """Convert a fitted ``DecisionTreeClassifier`` or ``DecisionTreeRegressor`` to an ``ObliqueTree``.
-
-    Axis-parallel splits become one-hot weights. scikit-learn sends ``x[f] <= t`` left (comparing
-    the float32 input with a float64 threshold); the tree sends ``w·x > t`` right, so each threshold
-    is rounded *down* to float32, which gives the same decision for every float32 input. Leaves above
-    the full depth become pass-through nodes (``w = 0, t = 0``) whose subtree leaves repeat the
-    value, so trees sklearn stopped early convert too. The result is float32. (NaN inputs always go
-    left in an ``ObliqueTree``; sklearn's own missing-value routing is not reproduced.)
-
-    Args:
-        estimator: a fitted single-output classifier or (multi-output) regressor tree.
-        depth: depth of the result (default: the sklearn tree's depth, at least 1).
-        n_classes: classification only, width ``K`` of the leaf scores. With non-negative integer
-            ``classes_`` (actions), class ``c`` goes to column ``c`` so that the argmax *is* the
-            action even if some actions never occurred in the training data; the default is
-            ``max(classes_) + 1``. Other class labels map to columns ``0 .. len(classes_) - 1``
-            (and become the default ``action_names``).
-        feature_names: names of the ``D`` features (default: the estimator's ``feature_names_in_``).
-        action_names: names of the ``K`` outputs.
-
-    Returns:
-        An ``ObliqueTree`` with ``kind="classification"`` (leaf values are class probabilities) or
-        ``kind="regression"`` (leaf values are the predicted vector, ``K = n_outputs``).
-
-    Example:
-        >>> import numpy as np
-        >>> from sklearn.tree import DecisionTreeClassifier
-        >>> X = np.random.default_rng(0).normal(size=(200, 3)).astype(np.float32)
-        >>> clf = DecisionTreeClassifier(max_depth=3).fit(X, (X[:, 0] > 0).astype(int))
-        >>> tree = tree_from_sklearn(clf)
-        >>> bool((tree.predict_action(torch.from_numpy(X)).numpy() == clf.predict(X)).all())
-        True
-    """
+    """The implementation of :meth:`ObliqueTree.from_sklearn`."""
     from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
 
     if not isinstance(estimator, DecisionTreeClassifier | DecisionTreeRegressor):

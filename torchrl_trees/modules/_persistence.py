@@ -17,19 +17,7 @@ VERSION = 1
 
 
 def save_tree(tree: ObliqueTree, path: str | os.PathLike) -> None:
-    """Write ``tree`` to ``path`` (a ``torch.save`` file holding only tensors, strings and ints).
-
-    The file is written to a temporary name in the same folder and renamed into place, so a killed
-    process never leaves a half-written tree.
-
-    Example:
-        >>> import tempfile, os
-        >>> tree = ObliqueTree(torch.randn(3, 2), torch.randn(3), torch.randn(4, 2))
-        >>> path = os.path.join(tempfile.mkdtemp(), "tree.pt")
-        >>> save_tree(tree, path)
-        >>> bool((load_tree(path).weight == tree.weight).all())
-        True
-    """
+    """The implementation of :meth:`ObliqueTree.save`."""
     if not isinstance(tree, ObliqueTree):
         raise TypeError(f"save_tree expects an ObliqueTree, got {type(tree).__name__}")
     path = Path(path)
@@ -56,15 +44,7 @@ def _names(value, what: str, path) -> list[str] | None:
 
 
 def load_tree(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> ObliqueTree:
-    """Read a tree written by :func:`save_tree` / :meth:`ObliqueTree.save`.
-
-    Loading uses ``torch.load(..., weights_only=True)``: no arbitrary object is ever unpickled.
-
-    Raises:
-        FileNotFoundError: ``path`` does not exist.
-        ValueError: the file is corrupt, not a ``torch.save`` file, or not an ObliqueTree file
-            (or from a newer, unknown format version).
-    """
+    """The implementation of :meth:`ObliqueTree.load`."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no tree file at {path}")
