@@ -1,6 +1,6 @@
 """Distillation results: test return of the returned tree per (env, sampler, tree, depth), over seeds.
 
-    python benchmarks/distill_results.py                       # the issue's table (see RUNS)
+    python benchmarks/distill_results.py                       # the default table (see RUNS)
     python benchmarks/distill_results.py --runs pendulum:iter:opct:5 --seeds 0 1 2
 
 Every run uses the paper's protocol (the defaults of ``distill``); the test return is measured on 100

@@ -19,7 +19,7 @@ Usage (never install SB3 into the project's venv)::
     python3 -m venv /tmp/sb3venv
     /tmp/sb3venv/bin/pip install torch==2.13.0 stable-baselines3
     /tmp/sb3venv/bin/python scripts/make_sb3_fixture.py --out tests/data \
-        --paper-dir ../shared/data/sb3
+        --paper-dir DIR_WITH_THE_PAPERS_SB3_ZIPS   # cp_ppo.zip, mc_dqn.zip, ab_dqn.zip
 """
 
 from __future__ import annotations
@@ -160,7 +160,8 @@ def _sb3_vec(env_id: str):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("tests/data"))
-    parser.add_argument("--paper-dir", type=Path, default=Path("../shared/data/sb3"))
+    parser.add_argument("--paper-dir", type=Path, required=True,
+                        help="folder with the paper's SB3 checkpoints (cp_ppo.zip, mc_dqn.zip, ab_dqn.zip)")
     parser.add_argument("--steps", type=int, default=3000, help="training steps per tiny fixture")
     parser.add_argument("--episodes", type=int, default=100, help="SB3 evaluation episodes")
     parser.add_argument("--skip-tiny", action="store_true")

@@ -15,8 +15,8 @@ def torch_threads(num_threads: int | None) -> Iterator[None]:
     """Run the block with ``torch.set_num_threads(num_threads)``, restoring the count afterwards.
 
     ``None`` leaves the count alone. The library's hot paths (tree fitting, batched rollouts) are many
-    small tensor ops, for which one thread is fastest: on a busy 2-core machine a batched evaluation
-    took 3.9 s with 2 threads and 0.17 s with 1.
+    small tensor ops, for which one thread is fastest: on a 2-core CPU under load a batched evaluation took 3.9 s
+    with 2 threads and 0.17 s with 1.
 
     >>> with torch_threads(1):
     ...     torch.get_num_threads()
