@@ -1,10 +1,30 @@
 """Training smoke tests (tiny budgets) for every algorithm, reproducibility, and argument checks."""
 
+import importlib.util
+import sys
+from pathlib import Path
+
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 from torchrl_trees.oracles import episode_returns, load_checkpoint, load_oracle, train_oracle
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _script():
+    sys.path.insert(0, str(ROOT / "examples"))
+    spec = importlib.util.spec_from_file_location("train_oracle_script", ROOT / "examples" / "train_oracle.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _compose(overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        return compose(config_name="train_oracle", overrides=overrides)
 
 TINY = {
     "ppo": ("cartpole", {"total_frames": 512, "num_envs": 2, "rollout_steps": 128, "epochs": 1,
@@ -94,3 +114,54 @@ def test_benchmark_then_ship_only_above_the_minimum(tmp_path, monkeypatch):
         ship_checkpoint(path)
     assert not (tmp_path / "zoo" / "cartpole.pt").exists()
     assert ship_checkpoint(path, force=True).read_bytes() == path.read_bytes()
+
+
+# --- Fixed seeds keep giving the same oracle -------------------------------------------------------
+# tests/data/pinned_oracles.pt holds the weights these tiny runs gave; regenerate (only when a change
+# of the trained weights is intended) with `python tests/oracles/test_training.py`.
+
+PINNED_PATH = ROOT / "tests" / "data" / "pinned_oracles.pt"
+PIN_COMMON = ["logger=none", "progress=false", "benchmark_episodes=0", "seed=3",
+              "env.train.eval_interval=1000000", "env.train.eval_episodes=1"]
+PIN_CASES = {
+    "ppo_cartpole": ["env=cartpole", "oracle=ppo", "env.train.total_frames=2048", "oracle.num_envs=4",
+                     "oracle.rollout_steps=128", "oracle.epochs=2", "oracle.minibatches=4",
+                     "oracle.init_random_frames=64", "oracle.hidden=[16,16]"],
+    "dqn_cartpole": ["env=cartpole", "oracle=dqn", "env.train.total_frames=600", "oracle.num_envs=2",
+                     "oracle.init_random_frames=128", "oracle.batch_size=32", "oracle.hidden=[16]",
+                     "oracle.target_update=10"],
+    "td3_mountaincar_continuous": ["env=mountaincar_continuous", "oracle=td3",
+                                   "env.train.total_frames=400", "oracle.num_envs=2",
+                                   "oracle.frames_per_batch=50", "oracle.utd=0.5",
+                                   "oracle.init_random_frames=100", "oracle.batch_size=32",
+                                   "oracle.hidden=[16]"],
+    "sac_pendulum": ["env=pendulum", "oracle=sac", "env.train.total_frames=400", "oracle.num_envs=2",
+                     "oracle.frames_per_batch=50", "oracle.utd=0.5", "oracle.init_random_frames=100",
+                     "oracle.batch_size=32", "oracle.hidden=[16]"],
+}
+
+
+def _pinned_run(name, directory) -> dict:
+    path = Path(directory) / f"{name}.pt"
+    _script().main(_compose([*PIN_COMMON, *PIN_CASES[name], f"out={path}"]))
+    return load_checkpoint(path)["state_dict"]
+
+
+@pytest.mark.parametrize("name", sorted(PIN_CASES))
+def test_same_config_and_seed_give_the_pinned_weights(name, tmp_path):
+    pinned = torch.load(PINNED_PATH, weights_only=True)
+    assert set(pinned) == set(PIN_CASES)
+    got = _pinned_run(name, tmp_path)
+    assert set(got) == set(pinned[name])
+    for key, expected in pinned[name].items():
+        # identical code gives identical floats; the tolerance only absorbs library-level rounding
+        torch.testing.assert_close(got[key], expected, rtol=1e-5, atol=1e-6, msg=f"{name}.{key}")
+
+
+if __name__ == "__main__":  # regenerate tests/data/pinned_oracles.pt
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        pins = {name: _pinned_run(name, tmp) for name in PIN_CASES}
+    torch.save(pins, PINNED_PATH)
+    print(f"wrote {PINNED_PATH}")
