@@ -7,6 +7,11 @@
 
 Every option is documented in conf/train_oracle.yaml, conf/oracle/<algo>.yaml and conf/env/<env>.yaml
 (``--cfg job`` prints the composed config).
+
+One loop serves PPO, DQN, TD3 and SAC: random warm-up frames (the frozen observation normalisation,
+and the first replay data), a collector, one update per batch, and an evaluation every
+``eval_interval`` frames that checkpoints the best deterministic oracle. The builders are in
+train_oracle_utils.py, the training-only reward shaping in train_oracle_shaping.py.
 """
 
 from __future__ import annotations
@@ -18,73 +23,169 @@ from pathlib import Path
 import hydra
 import torch
 from hydra.utils import to_absolute_path
-from omegaconf import DictConfig, OmegaConf
-
-from torchrl_trees.oracles.train import (
-    MIN_RETURNS,
+from omegaconf import DictConfig
+from torchrl.collectors import Collector
+from tqdm.auto import tqdm
+from train_oracle_shaping import shape_reward
+from train_oracle_utils import (
+    REPLAY_KEYS,
+    CheckpointKeeper,
     benchmark_checkpoint,
+    hyperparameters,
+    make_learner,
+    make_logger,
+    make_train_env,
+    observation_stats,
     ship_checkpoint,
-    train_oracle,
+    warm_up,
 )
+
+from torchrl_trees.envs import get_spec
+from torchrl_trees.oracles import MIN_RETURNS
 
 log = logging.getLogger("train_oracle")
 
 
-def hyperparameters(cfg: DictConfig) -> dict:
-    """oracle/<algo>.yaml < env.train < env.<algo>, as plain values (``algorithm``/``path`` dropped)."""
-    algo = cfg.oracle.algorithm
-    hp = OmegaConf.to_container(cfg.oracle, resolve=True)
-    hp.pop("algorithm"), hp.pop("path", None)
-    for key in ("train", algo):
-        if cfg.env.get(key) is not None:
-            hp.update(OmegaConf.to_container(cfg.env[key], resolve=True))
-    return hp
+def ppo_update(learner, data, hp: dict, batch: int) -> dict:
+    """PPO on one collected batch ``[num_envs, T]``: ``epochs`` passes of ``minibatches`` steps."""
+    (optimizer,) = learner.optimizers.values()
+    if hp["anneal_lr"]:
+        n_batches = learner.total_frames // learner.frames_per_batch
+        for group in optimizer.param_groups:
+            group["lr"] = hp["lr"] * (1 - batch / n_batches)
+    size = learner.frames_per_batch // hp["minibatches"]
+    for _ in range(hp["epochs"]):
+        with torch.no_grad():
+            learner.advantage(data)  # recomputed each epoch, with the current value net
+        flat = data.reshape(-1)
+        perm = torch.randperm(flat.numel())
+        for j in range(hp["minibatches"]):
+            out = learner.loss(flat[perm[j * size:(j + 1) * size]])
+            loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(learner.loss.parameters(), hp["grad_clip"])
+            optimizer.step()
+    return {"loss": loss.item()}
 
 
-def run(cfg: DictConfig) -> float:
+def dqn_step(learner, sample, hp: dict, step: int) -> dict:
+    (optimizer,) = learner.optimizers.values()
+    loss = learner.loss(sample)["loss"]
+    optimizer.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(learner.loss.parameters(), hp["grad_clip"])
+    optimizer.step()
+    return {"loss": loss.item()}
+
+
+def sac_step(learner, sample, hp: dict, step: int) -> dict:
+    out = learner.loss(sample)
+    loss = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+    for optimizer in learner.optimizers.values():
+        optimizer.zero_grad()
+    loss.backward()
+    for optimizer in learner.optimizers.values():
+        optimizer.step()
+    return {"loss_actor": out["loss_actor"].item(), "loss_qvalue": out["loss_qvalue"].item()}
+
+
+def td3_step(learner, sample, hp: dict, step: int) -> dict:
+    opt = learner.optimizers
+    q_loss, _ = learner.loss.value_loss(sample)
+    opt["critic"].zero_grad()
+    q_loss.backward()
+    opt["critic"].step()
+    if step % hp["policy_delay"] == 0:  # the actor (and, through SoftUpdate, the targets) lag
+        a_loss, _ = learner.loss.actor_loss(sample)
+        opt["actor"].zero_grad()
+        a_loss.backward()
+        opt["actor"].step()
+    return {"loss_qvalue": q_loss.item()}
+
+
+GRADIENT_STEPS = {"dqn": dqn_step, "sac": sac_step, "td3": td3_step}
+
+
+@hydra.main(config_path="../conf", config_name="train_oracle", version_base=None)
+def main(cfg: DictConfig) -> float:
     """Train, benchmark and (with ``ship=true``) ship one oracle; return its benchmark mean."""
     torch.set_num_threads(int(cfg.num_threads))
-    env, algo = cfg.env.name, cfg.oracle.algorithm
+    spec, algo, seed = get_spec(cfg.env.name), cfg.oracle.algorithm, int(cfg.seed)
     hp = hyperparameters(cfg)
-    out = Path(to_absolute_path(cfg.out or f"runs/oracles/{env}_{algo}_s{cfg.seed}.pt"))
-    tb, backend = None, cfg.logger.backend
-    exp_name = f"{env}_{algo}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
-    if backend == "tensorboard":
-        from torchrl.record.loggers import TensorboardLogger
-
-        tb = TensorboardLogger(exp_name, log_dir=to_absolute_path(cfg.log_dir))
-    elif backend == "csv":
-        from torchrl.record.loggers import CSVLogger
-
-        tb = CSVLogger(exp_name, log_dir=to_absolute_path(cfg.log_dir))
-    elif backend is not None:
-        raise ValueError(f"logger.backend must be tensorboard, csv or null, got {backend!r}")
-    log.info("training %s on %s: %s", algo, env, hp)
-    config = {"algorithm": algo, "env": env, "seed": int(cfg.seed), **hp}
+    out = Path(to_absolute_path(cfg.out or f"runs/oracles/{spec.name}_{algo}_s{seed}.pt"))
+    logger = make_logger(cfg.logger.backend, f"{spec.name}_{algo}_s{seed}_{time.strftime('%Y%m%d-%H%M%S')}",
+                         to_absolute_path(cfg.log_dir))
+    log.info("training %s on %s: %s", algo, spec.name, hp)
     start = time.perf_counter()
-    res = train_oracle(env, algo, seed=int(cfg.seed), out_path=out, tb_logger=tb,
-                       progress=bool(cfg.progress), config=config, **hp)
+
+    # Random warm-up frames give the frozen observation normalisation (and the first replay data).
+    torch.manual_seed(seed)
+    train_env = make_train_env(spec.name, hp["num_envs"], seed, cfg.backend)
+    warm = warm_up(train_env, hp["init_random_frames"])
+    loc, scale = observation_stats(warm["observation"], enabled=hp["obs_norm"])
+    shape_reward(warm, hp["shaping"], hp["gamma"], hp["shaping_scale"])
+    learner = make_learner(algo, spec, train_env, warm, loc, scale, hp)
+
+    keeper = CheckpointKeeper(learner.net, spec.name, algo, out, episodes=hp["eval_episodes"], seed=seed,
+                              stop_return=hp["stop_return"], logger=logger,
+                              config={"algorithm": algo, "env": spec.name, "seed": seed, **hp})
+    collector = Collector(train_env, learner.policy, frames_per_batch=learner.frames_per_batch,
+                          auto_register_policy_transforms=False,
+                          total_frames=max(learner.total_frames - learner.start_frames,
+                                           learner.frames_per_batch))
+    frames, next_eval, total = learner.start_frames, hp["eval_interval"], learner.total_frames
+    update_credit, n_updates = 0.0, 0
+    bar = tqdm(total=total, initial=frames, disable=not cfg.progress, desc=f"{spec.name} {algo}")
+    for batch, data in enumerate(collector):
+        frames += data.numel()
+        bar.update(data.numel())
+        shape_reward(data, hp["shaping"], hp["gamma"], hp["shaping_scale"])
+        metrics = {"train/reward_mean": float(data["next", "reward"].mean())}
+        if algo == "ppo":
+            metrics.update(ppo_update(learner, data, hp, batch))
+        else:  # off-policy: into the replay buffer, then `utd` gradient steps per collected frame
+            data = data.reshape(-1)
+            if learner.exploration is not None:
+                learner.exploration.step(data.numel())
+            learner.buffer.extend(data.select(*REPLAY_KEYS))
+            update_credit += hp["utd"] * data.numel()
+            while update_credit >= 1:
+                update_credit -= 1
+                n_updates += 1
+                metrics.update(GRADIENT_STEPS[algo](learner, learner.buffer.sample(), hp, n_updates))
+                learner.target_updater.step()
+        collector.update_policy_weights_()
+        if logger is not None:
+            for key, value in metrics.items():
+                logger.log_scalar(key if "/" in key else f"train/{key}", value, step=frames)
+        stop = False
+        if frames >= next_eval or frames >= total:
+            next_eval += hp["eval_interval"]
+            stop = keeper.evaluate(frames)
+            bar.set_postfix(best=f"{keeper.best:.1f}")
+        if stop or frames >= total:
+            break
+    collector.shutdown()
+    bar.close()
     wall = time.perf_counter() - start
     log.info("best eval return %.1f after %d frames, %.0f s; checkpoint %s",
-             res.best_return, res.frames, wall, res.path)
-    if res.path is None:
-        return res.best_return
-    if cfg.benchmark_episodes:
-        meta = benchmark_checkpoint(res.path, episodes=int(cfg.benchmark_episodes), wall_time_s=wall)
-        mean, std = meta["benchmark_return_mean"], meta["benchmark_return_std"]
-        ok = mean >= MIN_RETURNS[env]
-        log.info("benchmark over %d unseen episodes: %.1f ± %.1f (minimum %.1f: %s)",
-                 cfg.benchmark_episodes, mean, std, MIN_RETURNS[env], "PASS" if ok else "FAIL")
-        if cfg.ship:
-            if ok:
-                log.info("shipped to %s", ship_checkpoint(res.path))
-            else:
-                log.warning("not shipped: below the minimum")
-        return mean
-    return res.best_return
+             keeper.best, frames, wall, keeper.best_path)
 
+    # The final benchmark: fresh seeds, never used in training or in the evaluations above.
+    if keeper.best_path is None or not cfg.benchmark_episodes:
+        return keeper.best
+    meta = benchmark_checkpoint(keeper.best_path, episodes=int(cfg.benchmark_episodes), wall_time_s=wall)
+    mean, std, minimum = meta["benchmark_return_mean"], meta["benchmark_return_std"], MIN_RETURNS[spec.name]
+    log.info("benchmark over %d unseen episodes: %.1f ± %.1f (minimum %.1f: %s)",
+             cfg.benchmark_episodes, mean, std, minimum, "PASS" if mean >= minimum else "FAIL")
+    if cfg.ship:
+        if mean >= minimum:
+            log.info("shipped to %s", ship_checkpoint(keeper.best_path))
+        else:
+            log.warning("not shipped: below the minimum")
+    return mean
 
-main = hydra.main(config_path="../conf", config_name="train_oracle", version_base=None)(run)
 
 if __name__ == "__main__":
     main()

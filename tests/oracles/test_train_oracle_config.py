@@ -1,28 +1,24 @@
-"""The train_oracle config tree composes for every env and algorithm, and every key reaches a trainer."""
+"""The train_oracle config tree composes for every env and algorithm into valid training options.
 
-import importlib.util
-import inspect
+(tests/oracles/test_training.py runs the script: every option reaches the training code.)
+"""
+
+import sys
 from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
 
 from torchrl_trees.envs import ENVS
-from torchrl_trees.oracles import load_checkpoint
-from torchrl_trees.oracles.dqn import train_dqn
-from torchrl_trees.oracles.offpolicy import train_offpolicy
-from torchrl_trees.oracles.ppo import train_ppo
 
 ROOT = Path(__file__).resolve().parents[2]
 CONF = ROOT / "conf"
-TRAINERS = {"ppo": train_ppo, "dqn": train_dqn, "sac": train_offpolicy, "td3": train_offpolicy}
+if str(ROOT / "examples") not in sys.path:
+    sys.path.insert(0, str(ROOT / "examples"))
 
+from train_oracle_utils import ALGORITHMS, TRAIN_DEFAULTS, hyperparameters  # noqa: E402
 
-def _script():
-    spec = importlib.util.spec_from_file_location("train_oracle_script", ROOT / "examples" / "train_oracle.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+DISCRETE, CONTINUOUS = ("ppo", "dqn"), ("td3", "sac")
 
 
 def _compose(overrides):
@@ -30,8 +26,15 @@ def _compose(overrides):
         return compose(config_name="train_oracle", overrides=overrides)
 
 
-def _accepted(algorithm):
-    return set(inspect.signature(TRAINERS[algorithm]).parameters) - {"env", "algorithm"}
+def _options(algo):
+    """What an algorithm accepts: its conf/oracle/<algo>.yaml (minus the keys other jobs use) + env.train."""
+    cfg = _compose([f"oracle={algo}", "env=cartpole" if algo in DISCRETE else "env=pendulum"])
+    return set(cfg.oracle) - {"algorithm", "path"} | set(TRAIN_DEFAULTS)
+
+
+def test_every_algorithm_has_its_config():
+    assert set(ALGORITHMS) == set(DISCRETE + CONTINUOUS)
+    assert {p.stem for p in (CONF / "oracle").glob("*.yaml")} == set(ALGORITHMS) | {"sb3"}
 
 
 @pytest.mark.parametrize("name", sorted(ENVS))
@@ -39,42 +42,39 @@ def test_every_env_composes_with_its_default_algorithm(name):
     cfg = _compose([f"env={name}"])
     assert cfg.env.name == name
     algo = cfg.oracle.algorithm
-    assert algo in (("ppo", "dqn") if ENVS[name].discrete else ("td3", "sac"))
+    assert algo in (DISCRETE if ENVS[name].discrete else CONTINUOUS)
     assert cfg.oracle.path is None
-    hp = _script().hyperparameters(cfg)
-    assert set(hp) <= _accepted(algo), set(hp) - _accepted(algo)
+    hp = hyperparameters(cfg)
+    assert set(hp) == _options(algo)
+    assert hp["total_frames"] > 0 and hp["eval_interval"] > 0
 
 
-@pytest.mark.parametrize("algo", sorted(TRAINERS))
+@pytest.mark.parametrize("algo", ALGORITHMS)
 def test_every_algorithm_composes_with_every_compatible_env(algo):
-    script = _script()
     for name, spec in ENVS.items():
-        if spec.discrete != (algo in ("ppo", "dqn")):
+        overrides = [f"env={name}", f"oracle={algo}"]
+        if spec.discrete != (algo in DISCRETE):
+            with pytest.raises(ValueError, match="actions: use oracle="):
+                hyperparameters(_compose(overrides))
             continue
-        cfg = _compose([f"env={name}", f"oracle={algo}"])
+        cfg = _compose(overrides)
         assert cfg.oracle.algorithm == algo
-        hp = script.hyperparameters(cfg)
-        assert set(hp) <= _accepted(algo), (name, set(hp) - _accepted(algo))
+        assert set(hyperparameters(cfg)) == _options(algo), name
 
 
 def test_precedence_oracle_then_env_then_command_line():
-    script = _script()
-    cfg = _compose(["env=acrobot", "oracle=dqn"])
-    hp = script.hyperparameters(cfg)
+    hp = hyperparameters(_compose(["env=acrobot", "oracle=dqn"]))
     assert hp["lr"] == 6.3e-4  # env.dqn beats conf/oracle/dqn.yaml
     assert hp["total_frames"] == 100000  # env.dqn beats env.train
-    cfg = _compose(["env=acrobot", "oracle=dqn", "env.dqn.lr=0.01"])
-    assert script.hyperparameters(cfg)["lr"] == 0.01
+    assert hp["shaping"] is None and hp["shaping_scale"] == 5.0  # env.dqn, then env.train
+    assert hp["eval_episodes"] == 50 and hp["hidden"] == (256, 256)
+    assert hyperparameters(_compose(["env=acrobot", "oracle=dqn", "env.dqn.lr=0.01"]))["lr"] == 0.01
+    assert hyperparameters(_compose(["env=cartpole", "oracle.lr=0.02"]))["lr"] == 0.02
+    assert hyperparameters(_compose(["env=cartpole"]))["shaping_scale"] == 1.0  # the default
 
 
-def test_script_trains_benchmarks_and_writes_the_checkpoint(tmp_path):
-    out = tmp_path / "cartpole.pt"
-    cfg = _compose([
-        "env=cartpole", "logger=none", "progress=false", f"out={out}", "benchmark_episodes=2",
-        "env.train.total_frames=256", "env.train.eval_interval=256", "env.train.eval_episodes=1",
-        "oracle.num_envs=2", "oracle.rollout_steps=128", "oracle.epochs=1",
-    ])
-    mean = _script().run(cfg)
-    meta = load_checkpoint(out)["metadata"]
-    assert meta["benchmark_episodes"] == 2 and meta["benchmark_return_mean"] == pytest.approx(mean)
-    assert meta["config"]["total_frames"] == 256 and meta["config"]["algorithm"] == "ppo"
+def test_the_run_options_compose():
+    cfg = _compose(["env=cartpole", "backend=gym", "logger=csv", "ship=true", "seed=4"])
+    assert (cfg.backend, cfg.logger.backend, cfg.ship, cfg.seed) == ("gym", "csv", True, 4)
+    for logger in ("none", "tensorboard"):
+        assert _compose([f"logger={logger}"]).logger.backend == (None if logger == "none" else logger)

@@ -1,12 +1,14 @@
 """Oracles: deterministic TorchRL actors that label observations for the trees.
 
-``load_oracle("pendulum")`` returns the shipped actor of an environment (``torchrl_trees/oracles/zoo/``);
-``train_oracle`` trains new ones (PPO, DQN, TD3, SAC with TorchRL), ``episode_returns`` measures them,
-``from_sb3("model.zip", env=...)`` imports a Stable-Baselines3 / RL Zoo checkpoint.
+``load_oracle("pendulum")`` returns the shipped actor of an environment (``torchrl_trees/oracles/zoo/``,
+each meeting ``MIN_RETURNS``); ``from_sb3("model.zip", env=...)`` imports a Stable-Baselines3 / RL Zoo
+checkpoint. New oracles are trained (PPO, DQN, TD3, SAC with TorchRL) by examples/train_oracle.py.
 """
 
 from torchrl_trees.oracles.actor import ClipAction, GreedyAction, oracle_actor
 from torchrl_trees.oracles.checkpoint import (
+    BENCHMARK_SEED,
+    MIN_RETURNS,
     ZOO_DIR,
     load_checkpoint,
     load_oracle,
@@ -16,29 +18,19 @@ from torchrl_trees.oracles.checkpoint import (
 from torchrl_trees.oracles.episodes import episode_returns
 from torchrl_trees.oracles.networks import OracleNet
 from torchrl_trees.oracles.sb3 import from_sb3
-from torchrl_trees.oracles.train import (
-    ALGORITHMS,
-    MIN_RETURNS,
-    benchmark_checkpoint,
-    ship_checkpoint,
-    train_oracle,
-)
 
 __all__ = [
-    "ALGORITHMS",
+    "BENCHMARK_SEED",
     "MIN_RETURNS",
     "ZOO_DIR",
     "ClipAction",
     "GreedyAction",
     "OracleNet",
-    "benchmark_checkpoint",
     "episode_returns",
     "from_sb3",
     "load_checkpoint",
     "load_oracle",
     "oracle_actor",
     "save_checkpoint",
-    "ship_checkpoint",
-    "train_oracle",
     "zoo_path",
 ]

@@ -24,11 +24,27 @@ from torchrl_trees.envs.registry import ENVS, get_spec
 from torchrl_trees.oracles.actor import oracle_actor
 from torchrl_trees.oracles.networks import OracleNet
 
-__all__ = ["ZOO_DIR", "load_checkpoint", "load_oracle", "save_checkpoint", "zoo_path"]
+__all__ = ["BENCHMARK_SEED", "MIN_RETURNS", "ZOO_DIR", "load_checkpoint", "load_oracle", "save_checkpoint",
+           "zoo_path"]
 
 FORMAT = "torchrl_trees.oracle"
 VERSION = 1
 ZOO_DIR = Path(__file__).resolve().parent / "zoo"
+
+# The minimum mean return over 100 unseen-seed episodes a shipped oracle must reach: the level of the
+# paper's own oracles measured with gymnasium 1.4, or of an SB3 TD3 for pendulum.
+MIN_RETURNS = {
+    "acrobot": -75.0,
+    "cartpole": 495.0,
+    "cartpole_swingup": 850.0,
+    "lunarlander": 240.0,
+    "mountaincar": -106.0,
+    "mountaincar_continuous": 92.0,
+    "pendulum": -155.0,
+}
+# The seed of the shipped oracles' benchmark episodes (examples/train_oracle.py, benchmarks/oracles.py);
+# training never uses it.
+BENCHMARK_SEED = 1_000_000
 
 
 def zoo_path(env: str) -> Path:
