@@ -1,0 +1,198 @@
+"""Bring your own oracle: Stable-Baselines3 / RL Zoo ``.zip`` checkpoints as TorchRL actors.
+
+:func:`from_sb3` turns an SB3 checkpoint into the same deterministic actor as the project's own
+oracles (:func:`torchrl_trees.oracles.actor.oracle_actor`), **without Stable-Baselines3 installed and
+without unpickling anything**:
+
+- the network is rebuilt from the tensor names and shapes in the zip's ``policy.pth``, read with
+  ``torch.load(..., weights_only=True)``;
+- the spaces come from the readable fields (``shape``/``_shape``, ``low``, ``high``, ``n``) that SB3
+  writes beside each pickled blob in the zip's JSON ``data`` file (SB3 1.x with gym spaces and
+  SB3 2.x with gymnasium spaces);
+- the activation and the few other constructor arguments that change the deterministic action
+  (``squash_output``, ``clip_mean``) come from the readable part of ``policy_kwargs``, SB3's
+  defaults otherwise, and can be overridden by arguments.
+
+Supported: PPO / A2C ``MlpPolicy`` (discrete or Box actions, separate or SB3 1.x shared layers, any
+``net_arch``, gSDE), DQN, TD3 / DDPG and SAC (gSDE included). The actor computes what SB3's
+``policy.predict(obs, deterministic=True)`` returns: the greedy action for discrete spaces; for Box
+spaces the tanh-squashed action rescaled from ``[-1, 1]`` to the bounds (TD3, DDPG, SAC, gSDE with
+``squash_output``) or the Gaussian mean clipped to the bounds (PPO, A2C).
+
+Not supported (a clear error says so): image (CNN) policies, custom features extractors, recurrent
+policies (sb3-contrib ``RecurrentPPO``), dict / tuple observations, ``MultiDiscrete`` /
+``MultiBinary`` actions, and other sb3-contrib policies (QR-DQN, TQC, ...). Observation
+normalisation statistics (RL Zoo's ``vecnormalize.pkl``) are a pickle and are not read: pass them
+as ``obs_normalization`` (see :func:`from_sb3`).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from torchrl_trees.envs.registry import EnvSpec, get_spec
+from torchrl_trees.oracles.actor import ClipAction, GreedyAction, oracle_actor
+from torchrl_trees.oracles.sb3._archive import SB3Checkpoint, SB3FormatError, read_sb3
+from torchrl_trees.oracles.sb3._networks import build_net
+from torchrl_trees.oracles.sb3._normalization import warn_if_vecnormalize
+
+# read_sb3 (what a checkpoint holds), check_spaces and build_net are importable from here too, for
+# inspecting a checkpoint; the interface is from_sb3.
+__all__ = ["SB3FormatError", "from_sb3"]
+
+logger = logging.getLogger(__name__)
+
+
+def check_spaces(ckpt: SB3Checkpoint, env: str | EnvSpec) -> None:
+    """Fail if ``ckpt``'s spaces do not match the environment ``env``'s.
+
+    Observation and action shapes, discrete vs. continuous, the number of actions and the Box
+    action bounds must agree (the bounds rescale and clip the actions). Observation bounds only
+    log a warning when they differ (they do not enter SB3's forward pass, and they differ between
+    gym versions of the same task, e.g. LunarLander-v2 / v3).
+
+    Example:
+        >>> check_spaces(read_sb3("tests/data/td3_pendulum.zip"), "acrobot")  # doctest: +SKIP
+        Traceback (most recent call last):
+        ValueError: ...: observation shape (3,) != (6,); is this checkpoint for another environment?
+    """
+    spec = get_spec(env)
+    what = f"{ckpt.path}: checkpoint vs env {spec.name!r} ({spec.gym_id})"
+    if ckpt.observation_shape != (spec.observation_dim,):
+        raise ValueError(
+            f"{what}: observation shape {ckpt.observation_shape} != ({spec.observation_dim},); "
+            "is this checkpoint for another environment?"
+        )
+    if ckpt.discrete != spec.discrete:
+        kinds = ("continuous (Box)", "discrete")
+        raise ValueError(
+            f"{what}: the checkpoint has {kinds[ckpt.discrete]} actions, the env "
+            f"{kinds[spec.discrete]} ones"
+        )
+    if ckpt.discrete and ckpt.n_actions != spec.n_actions:
+        raise ValueError(f"{what}: {ckpt.n_actions} actions != {spec.n_actions}")
+    if not ckpt.discrete:
+        low, high = np.asarray(spec.action_low), np.asarray(spec.action_high)
+        if ckpt.action_low.shape != low.shape or not (
+            np.allclose(ckpt.action_low, low, rtol=1e-6, atol=1e-6)
+            and np.allclose(ckpt.action_high, high, rtol=1e-6, atol=1e-6)
+        ):
+            raise ValueError(
+                f"{what}: action bounds [{ckpt.action_low.tolist()}, {ckpt.action_high.tolist()}]"
+                f" != [{low.tolist()}, {high.tolist()}]"
+            )
+    env_low, env_high = np.asarray(spec.observation_low), np.asarray(spec.observation_high)
+    finite = np.isfinite(ckpt.observation_low) & np.isfinite(env_low)
+    finite_h = np.isfinite(ckpt.observation_high) & np.isfinite(env_high)
+    if not (
+        np.allclose(ckpt.observation_low[finite], env_low[finite], rtol=1e-5, atol=1e-6)
+        and np.allclose(ckpt.observation_high[finite_h], env_high[finite_h], rtol=1e-5, atol=1e-6)
+    ):
+        logger.warning(
+            "%s: observation bounds differ (checkpoint [%s, %s], env [%s, %s]); using it anyway",
+            what, ckpt.observation_low.tolist(), ckpt.observation_high.tolist(),
+            env_low.tolist(), env_high.tolist(),
+        )
+
+
+def from_sb3(
+    path: str | Path,
+    *,
+    env: str | EnvSpec | None = None,
+    activation: str | type[nn.Module] | nn.Module | None = None,
+    squash_output: bool | None = None,
+    clip_mean: float | None = None,
+    obs_normalization=None,
+    device: str | torch.device = "cpu",
+) -> TensorDictModule:
+    """Import a Stable-Baselines3 checkpoint as a deterministic TorchRL oracle actor.
+
+    Nothing is unpickled and SB3 need not be installed (see the module docstring).
+
+    Args:
+        path: the SB3 ``.zip`` (PPO, A2C, DQN, TD3, DDPG or SAC with an MLP policy).
+        env: short name of the environment (a key of :data:`torchrl_trees.envs.ENVS`) or its
+            :class:`EnvSpec`. The checkpoint's spaces are checked against it and the actor
+            follows its action encoding (:func:`oracle_actor`). ``None``: no env check; the
+            actor uses the checkpoint's own spaces.
+        activation: override for the hidden-layer activation (a ``torch.nn`` activation name such
+            as ``"ReLU"``, a class, or a module). By default the checkpoint's readable
+            ``policy_kwargs["activation_fn"]``, else SB3's default (Tanh for PPO/A2C, ReLU for
+            DQN/TD3/SAC). Needed only for a checkpoint saved with a custom activation.
+        squash_output: override for PPO/A2C gSDE policies trained with ``squash_output=True``
+            (read from ``policy_kwargs`` when present).
+        clip_mean: override for SAC gSDE's ``clip_mean`` (read from ``policy_kwargs``, else 2.0).
+        obs_normalization: for a model trained inside SB3's ``VecNormalize`` (RL Zoo's
+            ``normalize: true``): a mapping or an ``.npz`` file with ``mean`` and ``var`` (and
+            optionally ``clip_obs``, default 10, and ``epsilon``, default 1e-8), applied as
+            ``VecNormalizeObs``. The statistics live in a pickle (``vecnormalize.pkl``) that
+            this module does not open; export them where you trust the file, e.g. with SB3::
+
+                v = VecNormalize.load("vecnormalize.pkl", venv)
+                np.savez("obs_norm.npz", mean=v.obs_rms.mean, var=v.obs_rms.var,
+                         clip_obs=v.clip_obs, epsilon=v.epsilon)
+
+            A ``vecnormalize.pkl`` found beside the zip while this is ``None`` logs a warning.
+        device: where the actor's parameters live.
+
+    Returns:
+        A ``TensorDictModule`` in eval mode reading ``"observation"`` ``[*B, D]`` and writing
+        ``"action"``: an ``int64`` index ``[*B]`` for discrete actions (argmax of logits or
+        Q-values) or a float32 action ``[*B, A]`` rescaled and clipped to the bounds, i.e. what
+        SB3's ``policy.predict(obs, deterministic=True)`` returns. The parameters are frozen
+        (``requires_grad=False``); ``actor.oracle_info`` holds ``env``, ``algorithm``
+        (``"sb3-ppo"``, ...), ``architecture`` and ``metadata`` like :func:`load_oracle`'s.
+
+    Raises:
+        FileNotFoundError, SB3FormatError (a ``ValueError``): not an SB3 checkpoint, or an
+        unsupported policy (CNN, recurrent, dict observations, ...).
+        ValueError: the checkpoint's spaces do not match ``env``'s.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> actor = from_sb3("../shared/data/sb3/cp_ppo.zip", env="cartpole")  # doctest: +SKIP
+        >>> td = TensorDict(observation=torch.zeros(5, 4), batch_size=[5])  # doctest: +SKIP
+        >>> actor(td)["action"]  # doctest: +SKIP
+        tensor([1, 1, 1, 1, 1])
+    """
+    ckpt = read_sb3(path)
+    if env is not None:
+        check_spaces(ckpt, env)
+    if obs_normalization is None:
+        warn_if_vecnormalize(ckpt.path)
+    net = build_net(
+        ckpt, activation=activation, squash_output=squash_output, clip_mean=clip_mean,
+        obs_normalization=obs_normalization,
+    )
+    net.requires_grad_(False)
+    if env is not None:
+        actor = oracle_actor(net, env)
+    else:
+        head = GreedyAction() if ckpt.discrete else ClipAction(ckpt.action_low, ckpt.action_high)
+        actor = TensorDictModule(
+            nn.Sequential(net, head), in_keys=["observation"], out_keys=["action"]
+        ).eval()
+    actor = actor.to(device)
+    actor.oracle_info = {
+        "env": None if env is None else get_spec(env).name,
+        "algorithm": f"sb3-{ckpt.algorithm}",
+        "architecture": {
+            "family": ckpt.family,
+            "policy_class": ckpt.policy_class,
+            "layers": [str(m) for m in net.body.modules() if m is not net.body],
+            "squash": net.squash,
+            "obs_normalization": net.normalization is not None,
+        },
+        "metadata": {
+            "path": str(ckpt.path),
+            "sb3_version": ckpt.sb3_version,
+            "num_parameters": sum(p.numel() for p in net.parameters()),
+        },
+    }
+    return actor
