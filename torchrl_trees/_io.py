@@ -40,7 +40,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO], None], *, binary
     return path
 
 
-def safe_torch_load(path: str | os.PathLike, *, what: str, map_location: Any = "cpu") -> Any:
+def safe_torch_load(path: str | os.PathLike | IO[bytes], *, what: str, map_location: Any = "cpu") -> Any:
     """``torch.load(path, weights_only=True)``, with one clear ``ValueError`` for any unreadable file.
 
     ``what`` names the expected content in the message (``"ObliqueTree file"``). Never suggests

@@ -2,6 +2,7 @@
 
 import os
 import pickle
+from unittest import mock
 
 import pytest
 import torch
@@ -61,8 +62,9 @@ def test_truncated_and_garbage_files_give_clear_errors(tmp_path):
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(os.urandom(256))
     for p in (trunc, garbage):
-        with pytest.raises(ValueError, match="not a readable oracle checkpoint"):
+        with pytest.raises(ValueError, match="not a readable oracle checkpoint") as err:
             load_oracle(p)
+        assert "weights_only" not in str(err.value)  # never advise unsafe loading
 
 
 def test_pickled_objects_are_never_unpickled(tmp_path):
@@ -75,6 +77,12 @@ def test_pickled_objects_are_never_unpickled(tmp_path):
         pickle.dump({"format": "torchrl_trees.oracle", "payload": Evil()}, f)
     with pytest.raises(ValueError, match="not a readable oracle checkpoint"):
         load_checkpoint(p)
+    q = tmp_path / "evil_zip.pt"
+    torch.save({"format": "torchrl_trees.oracle", "payload": Evil()}, q)  # a real torch.save file
+    with mock.patch("os.system") as system, pytest.raises(ValueError, match="never unpickled") as err:
+        load_checkpoint(q)
+    system.assert_not_called()
+    assert "weights_only" not in str(err.value)
 
 
 def test_other_torch_files_and_missing_files(tmp_path):

@@ -379,8 +379,9 @@ def test_not_an_sb3_checkpoint(tmp_path):
 def test_policy_pth_with_pickled_objects_is_refused(tmp_path):
     path = rewrite(zip_path("td3_pendulum"), tmp_path,
                    tensors=lambda sd: {**sd, "evil": Fraction(1, 3)})
-    with pytest.raises(SB3FormatError, match="weights_only"):
+    with pytest.raises(SB3FormatError, match="never unpickled") as err:
         from_sb3(path)
+    assert "weights_only" not in str(err.value)  # never advise unsafe loading
 
 
 @pytest.mark.parametrize(

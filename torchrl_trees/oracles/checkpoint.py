@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModule
 
-from torchrl_trees._io import atomic_write
+from torchrl_trees._io import atomic_write, safe_torch_load
 from torchrl_trees.envs.registry import ENVS, get_spec
 from torchrl_trees.oracles.actor import oracle_actor
 from torchrl_trees.oracles.networks import OracleNet
@@ -102,13 +102,8 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"oracle checkpoint {str(path)!r} does not exist")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # truncated, not a torch file, or unsafe pickled objects
-        raise ValueError(
-            f"{str(path)!r} is not a readable oracle checkpoint ({type(err).__name__}: {err}); "
-            "re-create it with examples/train_oracle.py or save_checkpoint()"
-        ) from err
+    ckpt = safe_torch_load(path, what="oracle checkpoint (re-create it with examples/train_oracle.py "
+                                      "or save_checkpoint())")
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise ValueError(
             f"{str(path)!r} is a torch file but not a torchrl_trees oracle checkpoint "

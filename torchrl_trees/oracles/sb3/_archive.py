@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchrl_trees._io import safe_torch_load
+
 __all__ = ["ACTOR_CRITIC", "DQN", "SAC", "TD3", "SB3Checkpoint", "SB3FormatError", "read_sb3"]
 
 logger = logging.getLogger(__name__)
@@ -125,14 +127,10 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
                 "it does not look like a Stable-Baselines3 checkpoint"
             ) from None
         try:
-            state_dict = torch.load(
-                io.BytesIO(archive.read("policy.pth")), map_location="cpu", weights_only=True
-            )
-        except Exception as err:
-            raise SB3FormatError(
-                f"{str(path)!r}: 'policy.pth' cannot be loaded as plain tensors "
-                f"(torch.load weights_only=True failed: {err})"
-            ) from None
+            state_dict = safe_torch_load(io.BytesIO(archive.read("policy.pth")),
+                                         what="set of plain tensors ('policy.pth' of an SB3 zip)")
+        except ValueError as err:
+            raise SB3FormatError(f"{str(path)!r}: {err}") from None
         version = (
             archive.read("_stable_baselines3_version").decode().strip()
             if "_stable_baselines3_version" in names
