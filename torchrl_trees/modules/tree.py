@@ -455,6 +455,12 @@ class ObliqueTree(nn.Module):
 
         return tree_to_text(self, precision=precision)
 
+    def to_dot(self, precision: int = 4) -> str:
+        """Graphviz DOT text of the tree (see :func:`torchrl_trees.modules._dot.tree_to_dot`)."""
+        from torchrl_trees.modules._dot import tree_to_dot
+
+        return tree_to_dot(self, precision=precision)
+
     def to_python(self, name: str = "policy") -> str:
         """Source of a dependency-free Python function computing the same action
         (see :func:`torchrl_trees.modules.rules.tree_to_python`)."""

@@ -1,0 +1,178 @@
+"""A tree's visible structure (real splits and reachable leaves), its rules as labels, and Graphviz text.
+
+The drawing in :mod:`torchrl_trees.explain` and :meth:`ObliqueTree.to_dot` read the tree through
+:func:`visible_nodes`: pass-through nodes (``w = 0``) are skipped, as in :meth:`ObliqueTree.to_text`,
+and :func:`split_rule` / :func:`leaf_label` word a split and a leaf exactly as ``to_text`` does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from torchrl_trees.modules.tree import ObliqueTree
+
+__all__ = ["VisibleNode", "leaf_label", "split_rule", "tree_to_dot", "visible_nodes"]
+
+
+@dataclass(frozen=True)
+class VisibleNode:
+    """One real split or reachable leaf of a tree, as it appears in the rules.
+
+    Attributes:
+        index: ``k`` for split node ``k`` (``0 .. 2**d - 2``), ``2**d - 1 + j`` for leaf ``j`` (the
+            node numbering of a complete tree in which the leaves follow the split nodes).
+        is_leaf: whether this is a leaf.
+        parent: index of the visible split above it (``None`` for the top).
+        branch: ``"left"`` (the parent's rule holds, ``w·x <= t``) or ``"right"``; ``None`` at the top.
+        level: depth among visible nodes (0 for the top).
+    """
+
+    index: int
+    is_leaf: bool
+    parent: int | None
+    branch: str | None
+    level: int
+
+    def leaf(self, n_nodes: int) -> int:
+        """The leaf number ``j`` of a leaf (``index - n_nodes``)."""
+        return self.index - n_nodes
+
+
+def _single(tree: ObliqueTree, what: str) -> None:
+    if not isinstance(tree, ObliqueTree):
+        raise TypeError(f"{what} expects an ObliqueTree, got {type(tree).__name__}")
+    if len(tree.ensemble_shape):
+        raise ValueError(f"{what} needs a single tree; this is an ensemble of shape "
+                         f"{tuple(tree.ensemble_shape)}: select one member with tree[e]")
+
+
+def visible_nodes(tree: ObliqueTree) -> list[VisibleNode]:
+    """The real splits and reachable leaves of a single tree, in if/else (pre-order) order.
+
+    A constant node (``w = 0``) sends everything to one child (right iff ``0 > t``); it is not
+    listed, and that child takes its place.
+
+    Example:
+        >>> import torch
+        >>> tree = ObliqueTree(torch.tensor([[1.0], [0.0], [2.0]]), torch.zeros(3), torch.randn(4, 1))
+        >>> [(v.index, v.is_leaf, v.parent, v.branch) for v in visible_nodes(tree)]
+        [(0, False, None, None), (3, True, 0, 'left'), (2, False, 0, 'right'), (5, True, 2, 'left'), (6, True, 2, 'right')]
+    """
+    _single(tree, "visible_nodes")
+    weight = tree.weight.detach().cpu().tolist()
+    threshold = tree.threshold.detach().cpu().tolist()
+    n = tree.n_nodes
+    out: list[VisibleNode] = []
+
+    def visit(node: int, parent: int | None, branch: str | None, level: int) -> None:
+        if node >= n:
+            out.append(VisibleNode(node, True, parent, branch, level))
+            return
+        if not any(weight[node]):
+            visit(2 * node + (2 if 0 > threshold[node] else 1), parent, branch, level)
+            return
+        out.append(VisibleNode(node, False, parent, branch, level))
+        visit(2 * node + 1, node, "left", level + 1)
+        visit(2 * node + 2, node, "right", level + 1)
+
+    visit(0, None, None, 0)
+    return out
+
+
+def _fmt(precision: int):
+    return f"{{:.{precision}g}}".format
+
+
+def split_rule(tree: ObliqueTree, node: int, precision: int = 4) -> str:
+    """The rule of split ``node`` as :meth:`ObliqueTree.to_text` words it (``w·x <= t``, largest ``|w_i|`` = 1).
+
+    Example:
+        >>> import torch
+        >>> tree = ObliqueTree(torch.tensor([[0.5, -2.0]]), torch.tensor([0.1]), torch.eye(2),
+        ...                    feature_names=["position", "velocity"])
+        >>> split_rule(tree, 0)
+        '0.25*position - velocity <= 0.05'
+    """
+    _single(tree, "split_rule")
+    names = tree.feature_names or tuple(f"x[{j}]" for j in range(tree.n_features))
+    weight = tree.weight[node].detach().cpu().tolist()
+    scale = max(abs(w) for w in weight)
+    if scale == 0:
+        raise ValueError(f"node {node} is a pass-through node (w = 0); it has no rule")
+    fmt = _fmt(precision)
+    w_node = [w / scale for w in weight]
+    t_node = float(tree.threshold[node]) / scale
+    used = [j for j, w in enumerate(w_node) if w != 0]
+    if len(used) == 1 and w_node[used[0]] < 0:  # -x <= t  <=>  x >= -t
+        return f"{names[used[0]]} >= {fmt(-t_node + 0.0)}"
+    parts = []
+    for j in used:
+        mag = fmt(abs(w_node[j]))
+        term = names[j] if mag == "1" else f"{mag}*{names[j]}"
+        sign = "-" if w_node[j] < 0 else "+"
+        parts.append((f"-{term}" if sign == "-" else term) if not parts else f"{sign} {term}")
+    return f"{' '.join(parts)} <= {fmt(t_node + 0.0)}"
+
+
+def leaf_label(tree: ObliqueTree, leaf: int, precision: int = 4) -> str:
+    """The action of leaf ``leaf`` as ``to_text`` words it (``action = 2 (accelerate right)``).
+
+    Example:
+        >>> import torch
+        >>> tree = ObliqueTree(torch.ones(1, 1), torch.zeros(1), torch.tensor([[0.25], [1.5]]),
+        ...                    kind="regression", action_names=["torque"])
+        >>> leaf_label(tree, 1)
+        'action = [1.5]  # torque'
+    """
+    _single(tree, "leaf_label")
+    value = tree.leaf_value[leaf].detach().cpu()
+    if tree.kind == "classification":
+        a = int(value.argmax())
+        return f"action = {a}" + (f" ({tree.action_names[a]})" if tree.action_names else "")
+    fmt = _fmt(precision)
+    names = f"  # {', '.join(tree.action_names)}" if tree.action_names else ""
+    return f"action = [{', '.join(fmt(v) for v in value.tolist())}]{names}"
+
+
+def _quote(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+
+
+def tree_to_dot(tree: ObliqueTree, precision: int = 4, name: str = "tree") -> str:
+    """Graphviz DOT text of a single tree: one line per real split and per reachable leaf, one per edge.
+
+    Splits are boxes labelled with their rule (as in :meth:`ObliqueTree.to_text`), leaves are
+    rounded, filled boxes labelled with their action; the edge to the left child is labelled
+    ``yes`` (the rule holds), the one to the right child ``no``. Render with Graphviz
+    (``dot -Tpng tree.dot -o tree.png``) or any DOT viewer; nothing here needs Graphviz installed.
+
+    Example:
+        >>> import torch
+        >>> tree = ObliqueTree(torch.tensor([[0.5, -2.0]]), torch.tensor([0.1]), torch.eye(2),
+        ...                    feature_names=["position", "velocity"], action_names=["left", "right"])
+        >>> print(tree.to_dot(), end="")
+        digraph tree {
+          node [shape=box, fontname="Helvetica", fontsize=10];
+          n0 [label="#0\\n0.25*position - velocity <= 0.05"];
+          n1 [label="leaf 0\\naction = 0 (left)", style="rounded,filled", fillcolor="#dde8f5"];
+          n2 [label="leaf 1\\naction = 1 (right)", style="rounded,filled", fillcolor="#dde8f5"];
+          n0 -> n1 [label="yes"];
+          n0 -> n2 [label="no"];
+        }
+    """
+    _single(tree, "to_dot")
+    if not name.isidentifier():
+        raise ValueError(f"name must be an identifier (a DOT graph id), got {name!r}")
+    nodes = visible_nodes(tree)
+    lines = [f"digraph {name} {{", '  node [shape=box, fontname="Helvetica", fontsize=10];']
+    for v in nodes:
+        if v.is_leaf:
+            label = f"leaf {v.leaf(tree.n_nodes)}\n{leaf_label(tree, v.leaf(tree.n_nodes), precision)}"
+            lines.append(f'  n{v.index} [label={_quote(label)}, style="rounded,filled", fillcolor="#dde8f5"];')
+        else:
+            lines.append(f"  n{v.index} [label={_quote(f'#{v.index}' + chr(10) + split_rule(tree, v.index, precision))}];")
+    for v in nodes:
+        if v.parent is not None:
+            lines.append(f'  n{v.parent} -> n{v.index} [label="{"yes" if v.branch == "left" else "no"}"];')
+    lines.append("}")
+    return "\n".join(lines) + "\n"
