@@ -1,0 +1,57 @@
+"""Shared figure conventions: Agg figures without pyplot, action colours, axis labels with units, PNG writing."""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+from matplotlib.colors import ListedColormap
+from matplotlib.figure import Figure
+
+from torchrl_trees._io import atomic_write
+from torchrl_trees.envs import EnvSpec
+
+# Colour-blind friendly (Okabe-Ito) colours for discrete actions.
+ACTION_COLORS = ("#0072B2", "#F0E442", "#D55E00", "#009E73", "#CC79A7", "#56B4E9", "#E69F00", "#000000")
+CONTINUOUS_CMAP = "coolwarm"
+
+# Units of the observations, from the gymnasium documentation of each environment.
+_UNITS = {
+    "cartpole": {"x": "m", "x_dot": "m/s", "theta": "rad", "theta_dot": "rad/s"},
+    "cartpole_swingup": {"x": "m", "x_dot": "m/s", "theta": "rad", "theta_dot": "rad/s"},
+    "pendulum": {"theta": "rad", "theta_dot": "rad/s"},
+    "acrobot": {"theta1": "rad", "theta2": "rad", "theta1_dot": "rad/s", "theta2_dot": "rad/s"},
+    "mountaincar": {"position": "m"},
+    "mountaincar_continuous": {"position": "m"},
+    "lunarlander": {"angle": "rad"},
+}
+
+
+def figure(width: float, height: float) -> Figure:
+    """A matplotlib ``Figure`` (Agg canvas, no pyplot state), ``width × height`` inches."""
+    return Figure(figsize=(width, height), layout="constrained")
+
+
+def axis_label(spec: EnvSpec, name: str) -> str:
+    """``name`` with its unit where known: ``"theta_dot [rad/s]"``."""
+    unit = _UNITS.get(spec.name, {}).get(name)
+    return f"{name} [{unit}]" if unit else name
+
+
+def action_cmap(n_actions: int) -> ListedColormap:
+    """One colour per discrete action."""
+    if n_actions > len(ACTION_COLORS):
+        raise ValueError(f"at most {len(ACTION_COLORS)} discrete actions can be coloured, got {n_actions}")
+    return ListedColormap(ACTION_COLORS[:n_actions])
+
+
+def save_png(fig: Figure, path: str | os.PathLike, dpi: int) -> Path:
+    """Write ``fig`` as a small PNG atomically (a 256-colour palette: 2-4x smaller than RGBA)."""
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    buffer.seek(0)
+    image = Image.open(buffer).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    return atomic_write(path, lambda f: image.save(f, format="PNG", optimize=True))

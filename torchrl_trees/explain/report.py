@@ -1,0 +1,353 @@
+"""``explain_run``: every explanation of one finished run, written to ``<run dir>/explain/``.
+
+The PNGs, ``explain.md`` (which embeds them, one line of reading each), ``tree.dot`` and
+``timings.json`` go to ``<run dir>/explain/``; the same figures go to TensorBoard
+(``<run dir>/tensorboard``, tags ``explain/...``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from torchrl_trees._io import atomic_write
+from torchrl_trees._threads import torch_threads
+from torchrl_trees.evaluation import evaluate
+from torchrl_trees.explain._style import save_png
+from torchrl_trees.explain.distance import plot_distances, split_nodes
+from torchrl_trees.explain.drawing import plot_tree
+from torchrl_trees.explain.importance import (
+    disagreement,
+    feature_importance,
+    node_disagreement,
+    plot_importance,
+)
+from torchrl_trees.explain.routing import visit_counts
+from torchrl_trees.explain.run import ExplainRun, load_run
+from torchrl_trees.explain.sensitivity import plot_sensitivity, sensitivity
+from torchrl_trees.explain.surface import (
+    choose_slice,
+    decision_grid,
+    plot_decision_surfaces,
+    plot_disagreement_map,
+    policy_actions,
+)
+from torchrl_trees.modules._dot import leaf_label, split_rule, visible_nodes
+
+__all__ = ["ExplainResult", "explain_run"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class ExplainResult:
+    """What :func:`explain_run` wrote.
+
+    Attributes:
+        run_dir: the run directory.
+        out_dir: ``run_dir / "explain"``.
+        figures: ``{name: PNG path}``.
+        markdown: the path of ``explain.md``.
+        timings: seconds spent per step (``evaluation`` and one entry per figure).
+    """
+
+    run_dir: Path
+    out_dir: Path
+    figures: dict[str, Path] = field(default_factory=dict)
+    markdown: Path | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _check(name: str, value, low: int) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+def explain_run(
+    run_dir: str | os.PathLike,
+    *,
+    episodes: int | None = None,
+    resolution: int = 200,
+    features: list[str] | None = None,
+    episode: int | None = None,
+    max_distance_nodes: int = 7,
+    sensitivity_step: int = 10,
+    threshold_mode: str = "shift",
+    tensorboard: bool = True,
+    dpi: int = 100,
+    progress: bool = True,
+    num_threads: int | None = 1,
+) -> ExplainResult:
+    """Explain the tree of a finished run: decision surfaces, the tree drawn, hyperplane distances,
+    sensitivity, compactness, disagreement with the oracle and feature importance.
+
+    Args:
+        run_dir: a run directory (``tree.pt`` + ``summary.json``).
+        episodes: test episodes to run tree and oracle on (default: the run's ``test_episodes``,
+            with the run's test seed, so the returns match ``summary.json``).
+        resolution: grid points per axis of the decision surfaces.
+        features: the two axes of the decision-surface slice (see
+            :func:`~torchrl_trees.explain.surface.choose_slice`; default: chosen from the root).
+        episode: the test episode of the distance plot (default: the one with the median return).
+        max_distance_nodes: at most this many split nodes (breadth-first) get a distance panel.
+        sensitivity_step: step of the sensitivity grid in percent (``-100 .. +200``).
+        threshold_mode: ``"shift"`` (the paper's ``t + c·w̄``) or ``"scale"``.
+        tensorboard: also log the figures to ``<run_dir>/tensorboard``.
+        dpi: PNG resolution.
+        progress: progress bars on the rollouts.
+        num_threads: torch intra-op threads while explaining (restored afterwards; ``None``: leave
+            as is). The rollouts are many small tensor ops, for which one thread is fastest.
+
+    Returns:
+        An :class:`ExplainResult`.
+
+    Example:
+        >>> result = explain_run("outputs/mountaincar/iter-opct-d1-s0/2025-01-01_00-00-00")  # doctest: +SKIP
+        >>> sorted(result.figures)                                                            # doctest: +SKIP
+        ['decision_surface', 'disagreement', 'distance', 'importance', 'sensitivity', 'tree']
+    """
+    with torch_threads(num_threads):
+        return _explain(run_dir, episodes=episodes, resolution=resolution, features=features,
+                        episode=episode, max_distance_nodes=max_distance_nodes,
+                        sensitivity_step=sensitivity_step, threshold_mode=threshold_mode,
+                        tensorboard=tensorboard, dpi=dpi, progress=progress)
+
+
+def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_nodes, sensitivity_step,
+             threshold_mode, tensorboard, dpi, progress) -> ExplainResult:
+    _check("resolution", resolution, 2)
+    _check("max_distance_nodes", max_distance_nodes, 1)
+    _check("dpi", dpi, 10)
+    if episodes is not None:
+        _check("episodes", episodes, 1)
+    run = load_run(run_dir)
+    episodes = episodes or run.test_episodes
+    if episode is not None and not (isinstance(episode, int) and 0 <= episode < episodes):
+        raise ValueError(f"episode must be an int in 0..{episodes - 1}, got {episode!r}")
+    if threshold_mode not in ("shift", "scale"):
+        raise ValueError(f"threshold_mode must be 'shift' or 'scale', got {threshold_mode!r}")
+    out = run.run_dir / "explain"
+    out.mkdir(parents=True, exist_ok=True)
+    result = ExplainResult(run_dir=run.run_dir, out_dir=out)
+    figures: dict = {}
+
+    @contextmanager
+    def timed(name: str):
+        t0 = time.perf_counter()
+        yield
+        result.timings[name] = time.perf_counter() - t0
+
+    def emit(name: str, fig) -> None:
+        result.figures[name] = save_png(fig, out / f"{name}.png", dpi)
+        figures[name] = fig
+
+    tree, spec = run.tree, run.spec
+    with timed("evaluation"):
+        tree_eval = evaluate(run.tree_policy(), spec.name, episodes=episodes, seed=run.test_seed,
+                             record_observations=True, progress=progress)
+        oracle_eval = evaluate(run.oracle, spec.name, episodes=episodes, seed=run.test_seed,
+                               record_observations=True, progress=progress)
+    visited, oracle_visited = tree_eval.observations, oracle_eval.observations
+    r_tree, r_oracle = float(tree_eval.mean_return[0]), float(oracle_eval.mean_return[0])
+    algorithm = getattr(run.oracle, "oracle_info", {}).get("algorithm", "oracle").upper()
+    tree_name = f"tree (depth {tree.depth})"
+    notes: dict[str, str] = {}
+
+    with timed("decision_surface"):
+        slice_ = choose_slice(tree, spec, torch.cat([visited, oracle_visited]), features)
+        oracle_grid = decision_grid(run.oracle, slice_, resolution)
+        tree_grid = decision_grid(run.tree_policy(), slice_, resolution)
+        emit("decision_surface", plot_decision_surfaces(spec, slice_, [
+            (f"oracle ({algorithm}): mean return {r_oracle:.1f}", oracle_grid, oracle_visited),
+            (f"{tree_name}: mean return {r_tree:.1f}", tree_grid, visited),
+        ]))
+
+    with timed("tree"):
+        visits = visit_counts(tree, visited)
+        emit("tree", plot_tree(tree, spec, visits, f"{spec.name}: {tree_name}, {tree.n_parameters()} "
+                               f"parameters, mean return {r_tree:.1f}\nvisits: the tree's states in "
+                               f"{episodes} test episodes"))
+        dot = tree.to_dot()
+        atomic_write(out / "tree.dot", lambda f: f.write(dot), binary=False)
+
+    with timed("distance"):
+        order = torch.argsort(tree_eval.returns[0])
+        chosen = int(order[episodes // 2]) if episode is None else episode
+        steps = visited[tree_eval.episode == chosen]
+        actions = policy_actions(run.tree_policy(), steps)
+        ret = float(tree_eval.returns[0, chosen])
+        label = "median-return" if episode is None else "chosen"
+        emit("distance", plot_distances(
+            tree, spec, steps, actions, f"{spec.name}: distance to the hyperplanes, {label} test episode "
+            f"{chosen} (return {ret:.1f})", max_nodes=max_distance_nodes))
+        notes["distance"] = f"test episode {chosen} (return {ret:.1f}, {steps.shape[0]} steps)"
+
+    real = split_nodes(tree)
+    if real:
+        with timed("sensitivity"):
+            panels = [("all split nodes together" if len(real) > 1 else "the split node",
+                       sensitivity(tree, spec.name, episodes=episodes, seed=run.test_seed, nodes=real,
+                                   step_percent=sensitivity_step, threshold_mode=threshold_mode,
+                                   progress=progress))]
+            if len(real) > 1:
+                panels.append((f"root node #{real[0]} alone",
+                               sensitivity(tree, spec.name, episodes=episodes, seed=run.test_seed,
+                                           nodes=[real[0]], step_percent=sensitivity_step,
+                                           threshold_mode=threshold_mode, progress=progress)))
+            emit("sensitivity", plot_sensitivity(
+                spec, panels, f"{spec.name}: sensitivity of the mean return over {episodes} test "
+                f"episodes\n({len(panels[0][1].labels) * panels[0][1].changes.numel()} variants per "
+                "panel, one batched rollout each)"))
+    else:
+        panels = []
+
+    with timed("disagreement"):
+        tree_actions = policy_actions(run.tree_policy(), visited)
+        oracle_actions = policy_actions(run.oracle, visited)
+        disagree = disagreement(spec, tree_actions, oracle_actions)
+        node_visits, node_rate = node_disagreement(tree, visited, disagree)
+        share = float(disagree.float().mean())
+        emit("disagreement", plot_disagreement_map(
+            spec, slice_, oracle_grid, tree_grid, visited, disagree,
+            f"{spec.name}: tree and oracle disagree on {share:.1%} of the tree's visited states"))
+
+    with timed("importance"):
+        importance = feature_importance(tree, visited)
+        if real:
+            emit("importance", plot_importance(
+                tree, spec, importance, real, f"{spec.name}: feature importance per split node\n"
+                "|w_i| · std(x_i) over the visited states reaching the node"))
+
+    if tensorboard:
+        with timed("tensorboard"):
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(log_dir=str(run.run_dir / "tensorboard"))
+            for name, fig in figures.items():
+                writer.add_figure(f"explain/{name}", fig, close=False)
+            writer.close()
+
+    timings = {k: round(v, 3) for k, v in result.timings.items()}
+    atomic_write(out / "timings.json", lambda f: f.write(json.dumps(timings, indent=2) + "\n"), binary=False)
+    text = _markdown(run, episodes, r_tree, r_oracle, algorithm, slice_, result, notes, panels, share,
+                     node_visits, node_rate, importance, real, timings)
+    result.markdown = atomic_write(out / "explain.md", lambda f: f.write(text), binary=False)
+    logger.info("explained %s in %.1f s: %s", run.run_dir, sum(result.timings.values()), out)
+    return result
+
+
+def _markdown(run: ExplainRun, episodes, r_tree, r_oracle, algorithm, slice_, result, notes, panels,
+              share, node_visits, node_rate, importance, real, timings) -> str:
+    tree, spec, s = run.tree, run.spec, run.summary
+    names = spec.observation_names
+    oracle_params = sum(p.numel() for p in run.oracle.parameters())
+    lines = [
+        f"# {spec.name}: {s.get('sampler', '?').upper()}+{s.get('tree', '?').upper()} tree of depth "
+        f"{tree.depth}, seed {s['seed']}",
+        "",
+        f"Tree: mean return **{r_tree:.2f}** over {episodes} test episodes; oracle ({algorithm}) "
+        f"**{r_oracle:.2f}** on the same episodes; solved at {spec.reward_threshold:g}.",
+        "",
+        "## Decision surfaces",
+        "",
+        "![decision surfaces](decision_surface.png)",
+        "",
+        "Colour: the action each agent takes at that state; black dots: the states it visited in the "
+        "test episodes" + (f" ({slice_.caption}; the dots are projected onto the slice)." if slice_.held
+                           else "."),
+        "",
+        "## The tree",
+        "",
+        "![the tree](tree.png)",
+        "",
+        "Each split sends a state down the `yes` branch when its rule holds; the counts are the "
+        f"tree's visited states over the {episodes} test episodes (edge width: their share). "
+        "Graphviz text: [tree.dot](tree.dot).",
+        "",
+        "## Distance to the hyperplanes",
+        "",
+        "![distance to the hyperplanes](distance.png)",
+        "",
+        f"Signed distance (w·x − t)/‖w‖ of every step of {notes['distance']} to each node's hyperplane "
+        "(> 0: goes right); big dots where the node is on the path: distances settling at 0 mark an "
+        "equilibrium node, repeated far crossings a swing-up node.",
+        "",
+    ]
+    if panels:
+        lines += [
+            "## Sensitivity",
+            "",
+            "![sensitivity](sensitivity.png)",
+            "",
+            "Mean return when one weight is scaled by (1 + c), or the threshold is "
+            + ("shifted by c·w̄ (w̄: the node's mean |w_i|)" if panels[0][1].threshold_mode == "shift"
+               else "scaled by (1 + c)")
+            + "; a flat curve means the rule does not depend on that parameter, a steep drop "
+            "left of 0 that the feature is needed.",
+            "",
+        ]
+    lines += [
+        "## Compactness",
+        "",
+        "| model | parameters |",
+        "|---|---|",
+        f"| oracle ({algorithm}, actor network) | {oracle_params:,} |",
+        f"| tree (depth {tree.depth}, D = {tree.n_features}) | {tree.n_parameters():,} |",
+        "",
+        "The tree as code (`tree.to_python()`):",
+        "",
+        "```python",
+        tree.to_python().rstrip(),
+        "```",
+        "",
+        "## Where tree and oracle disagree",
+        "",
+        "![disagreement](disagreement.png)",
+        "",
+        f"Shaded: grid states where the actions differ; dots: the tree's visited states (red: the oracle "
+        f"would act differently{'' if spec.discrete else ', by more than 10 % of the action range'}); "
+        f"{share:.1%} of them disagree.",
+        "",
+        "| node | rule / action | visits | disagreement |",
+        "|---|---|---|---|",
+    ]
+    n = tree.n_nodes
+    for v in visible_nodes(tree):
+        if int(node_visits[v.index]) == 0:
+            continue
+        what = leaf_label(tree, v.leaf(n), 3) if v.is_leaf else split_rule(tree, v.index, 3)
+        name = f"leaf {v.leaf(n)}" if v.is_leaf else f"#{v.index}"
+        lines.append(f"| {name} | `{what}` | {int(node_visits[v.index])} | {float(node_rate[v.index]):.1%} |")
+    if real:
+        lines += [
+            "",
+            "## Feature importance",
+            "",
+            "![feature importance](importance.png)",
+            "",
+            "Share of each feature in moving w·x at a node (|w_i| times the spread of x_i over the "
+            "visited states reaching the node), per split node.",
+            "",
+            "| node | " + " | ".join(names) + " |",
+            "|---|" + "---|" * len(names),
+        ]
+        for k in real:
+            row = importance[k]
+            lines.append(f"| #{k} | " + " | ".join("–" if x != x else f"{float(x):.2f}" for x in row) + " |")
+    lines += [
+        "",
+        "## Cost",
+        "",
+        "| step | seconds |",
+        "|---|---|",
+        *[f"| {k} | {v:.2f} |" for k, v in timings.items()],
+        "",
+    ]
+    return "\n".join(lines)
