@@ -67,7 +67,7 @@ def perturbed_trees(tree: ObliqueTree, changes: torch.Tensor, nodes: list[int],
         ...                    feature_names=["a", "b"])
         >>> variants, labels = perturbed_trees(tree, torch.tensor([-1.0, 0.0, 1.0]), [0])
         >>> labels, variants.weight[:3, 0, 0].tolist(), variants.threshold[3:].squeeze(-1).tolist()
-        (['a', 'threshold'], [0.0, 2.0, 4.0], [-1.0, 1.0, 3.0])
+        (['a', 'threshold'], [0.0, 2.0, 4.0], [0.0, 1.0, 2.0])
     """
     if threshold_mode not in THRESHOLD_MODES:
         raise ValueError(f"threshold_mode must be one of {THRESHOLD_MODES}, got {threshold_mode!r}")
@@ -113,7 +113,7 @@ def sensitivity(tree: ObliqueTree, env: str, *, episodes: int, seed: int, nodes:
         >>> tree = ObliqueTree(torch.tensor([[0.0, 0.0, 1.0, 0.0]]), torch.zeros(1), torch.eye(2))
         >>> result = sensitivity(tree, "cartpole", episodes=3, seed=0, step_percent=50, progress=False)
         >>> result.labels, result.returns.shape
-        (['theta', 'threshold'], torch.Size([2, 7]))
+        (['x[2]', 'threshold'], torch.Size([2, 7]))
     """
     if len(tree.ensemble_shape):
         raise ValueError("sensitivity needs a single tree; select one member with tree[e]")

@@ -289,7 +289,7 @@ def plot_disagreement_map(spec: EnvSpec, slice_: DecisionSlice, oracle: Decision
     else:
         diff = (oracle.actions - tree.actions).abs().amax(-1)
         image = axis.imshow(diff.numpy(), origin="lower", extent=extent, aspect="auto", cmap="Greys",
-                            vmin=0, vmax=1.25 * (spec.action_high[0] - spec.action_low[0]),
+                            vmin=0, vmax=spec.action_high[0] - spec.action_low[0],
                             interpolation="nearest")
         label = f"|oracle − tree| ({spec.action_names[0]})"
     _trajectories(axis, slice_, visited[~disagree], c="tab:green", alpha=0.3)
