@@ -472,6 +472,12 @@ class ObliqueTree(nn.Module):
 
         return tree_to_text(self, precision=precision)
 
+    def to_dot(self, precision: int = 4) -> str:
+        """Graphviz DOT text of the tree (see :func:`torchrl_trees.modules._dot.tree_to_dot`)."""
+        from torchrl_trees.modules._dot import tree_to_dot
+
+        return tree_to_dot(self, precision=precision)
+
     def to_python(self, name: str = "policy") -> str:
         """Source code of a dependency-free function ``name(x) -> action`` computing the tree's action.
 
