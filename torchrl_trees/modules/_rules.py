@@ -1,10 +1,19 @@
-"""Reading a tree: if/else rules as text, and the tree as a dependency-free Python function."""
+"""Reading a tree: its visible structure (real splits, reachable leaves), each rule worded once, and
+the tree as if/else text, Graphviz DOT and a dependency-free Python function.
+
+Pass-through nodes (``w = 0``) never appear: the child they send everything to takes their place.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from torchrl_trees.modules.tree import ObliqueTree
 
-__all__ = ["tree_to_python", "tree_to_text"]
+__all__ = [
+    "VisibleNode", "leaf_label", "split_rule", "tree_to_dot", "tree_to_python", "tree_to_text",
+    "visible_nodes",
+]
 
 
 def _single(tree: ObliqueTree, what: str) -> None:
@@ -15,30 +24,160 @@ def _single(tree: ObliqueTree, what: str) -> None:
                          f"{tuple(tree.ensemble_shape)}: select one member with tree[e]")
 
 
-def _walk(tree: ObliqueTree):
-    """Yield ``(kind, level, payload)`` in the order of an if/else listing of the reachable tree.
+@dataclass(frozen=True)
+class VisibleNode:
+    """One real split or reachable leaf of a tree, as it appears in the rules.
 
-    kinds: ``"split"`` (payload: node index), ``"else"``, ``"leaf"`` (payload: leaf index).
-    Constant nodes (zero weight) are skipped: only the child they send everything to is listed.
+    Attributes:
+        index: ``k`` for split node ``k`` (``0 .. 2**d - 2``), ``2**d - 1 + j`` for leaf ``j`` (the
+            node numbering of a complete tree in which the leaves follow the split nodes).
+        is_leaf: whether this is a leaf.
+        parent: index of the visible split above it (``None`` for the top).
+        branch: ``"left"`` (the parent's rule holds, ``w·x <= t``) or ``"right"``; ``None`` at the top.
+        level: depth among visible nodes (0 for the top).
     """
+
+    index: int
+    is_leaf: bool
+    parent: int | None
+    branch: str | None
+    level: int
+
+    def leaf(self, n_nodes: int) -> int:
+        """The leaf number ``j`` of a leaf (``index - n_nodes``)."""
+        return self.index - n_nodes
+
+
+def visible_nodes(tree: ObliqueTree) -> list[VisibleNode]:
+    """The real splits and reachable leaves of a single tree, in if/else (pre-order) order.
+
+    A constant node (``w = 0``) sends everything to one child (right iff ``0 > t``); it is not
+    listed, and that child takes its place.
+
+    Example:
+        >>> import torch
+        >>> tree = ObliqueTree(torch.tensor([[1.0], [0.0], [2.0]]), torch.zeros(3), torch.randn(4, 1))
+        >>> [(v.index, v.is_leaf, v.parent, v.branch) for v in visible_nodes(tree)]
+        [(0, False, None, None), (3, True, 0, 'left'), (2, False, 0, 'right'), (5, True, 2, 'left'), (6, True, 2, 'right')]
+    """
+    _single(tree, "visible_nodes")
     weight = tree.weight.detach().cpu().tolist()
     threshold = tree.threshold.detach().cpu().tolist()
     n = tree.n_nodes
+    out: list[VisibleNode] = []
 
-    def visit(node: int, level: int):
+    def visit(node: int, parent: int | None, branch: str | None, level: int) -> None:
         if node >= n:
-            yield "leaf", level, node - n
+            out.append(VisibleNode(node, True, parent, branch, level))
             return
         if not any(weight[node]):
-            # pass-through / constant node: right iff 0 > t
-            yield from visit(2 * node + (2 if 0 > threshold[node] else 1), level)
+            visit(2 * node + (2 if 0 > threshold[node] else 1), parent, branch, level)
             return
-        yield "split", level, node
-        yield from visit(2 * node + 1, level + 1)
-        yield "else", level, node
-        yield from visit(2 * node + 2, level + 1)
+        out.append(VisibleNode(node, False, parent, branch, level))
+        visit(2 * node + 1, node, "left", level + 1)
+        visit(2 * node + 2, node, "right", level + 1)
 
-    yield from visit(0, 0)
+    visit(0, None, None, 0)
+    return out
+
+
+def _fmt(precision: int):
+    return f"{{:.{precision}g}}".format
+
+
+def split_rule(tree: ObliqueTree, node: int, precision: int = 4) -> str:
+    """The rule of split ``node`` as :meth:`ObliqueTree.to_text` words it (``w·x <= t``, largest ``|w_i|`` = 1).
+
+    Example:
+        >>> import torch
+        >>> tree = ObliqueTree(torch.tensor([[0.5, -2.0]]), torch.tensor([0.1]), torch.eye(2),
+        ...                    feature_names=["position", "velocity"])
+        >>> split_rule(tree, 0)
+        '0.25*position - velocity <= 0.05'
+    """
+    _single(tree, "split_rule")
+    names = tree.feature_names or tuple(f"x[{j}]" for j in range(tree.n_features))
+    weight = tree.weight[node].detach().cpu().tolist()
+    scale = max(abs(w) for w in weight)
+    if scale == 0:
+        raise ValueError(f"node {node} is a pass-through node (w = 0); it has no rule")
+    fmt = _fmt(precision)
+    w_node = [w / scale for w in weight]
+    t_node = float(tree.threshold[node]) / scale
+    used = [j for j, w in enumerate(w_node) if w != 0]
+    if len(used) == 1 and w_node[used[0]] < 0:  # -x <= t  <=>  x >= -t
+        return f"{names[used[0]]} >= {fmt(-t_node + 0.0)}"
+    parts = []
+    for j in used:
+        mag = fmt(abs(w_node[j]))
+        term = names[j] if mag == "1" else f"{mag}*{names[j]}"
+        sign = "-" if w_node[j] < 0 else "+"
+        parts.append((f"-{term}" if sign == "-" else term) if not parts else f"{sign} {term}")
+    return f"{' '.join(parts)} <= {fmt(t_node + 0.0)}"
+
+
+def leaf_label(tree: ObliqueTree, leaf: int, precision: int = 4) -> str:
+    """The action of leaf ``leaf`` as ``to_text`` words it (``action = 2 (accelerate right)``).
+
+    Example:
+        >>> import torch
+        >>> tree = ObliqueTree(torch.ones(1, 1), torch.zeros(1), torch.tensor([[0.25], [1.5]]),
+        ...                    kind="regression", action_names=["torque"])
+        >>> leaf_label(tree, 1)
+        'action = [1.5]  # torque'
+    """
+    _single(tree, "leaf_label")
+    value = tree.leaf_value[leaf].detach().cpu()
+    if tree.kind == "classification":
+        a = int(value.argmax())
+        return f"action = {a}" + (f" ({tree.action_names[a]})" if tree.action_names else "")
+    fmt = _fmt(precision)
+    names = f"  # {', '.join(tree.action_names)}" if tree.action_names else ""
+    return f"action = [{', '.join(fmt(v) for v in value.tolist())}]{names}"
+
+
+def _quote(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+
+
+def tree_to_dot(tree: ObliqueTree, precision: int = 4, name: str = "tree") -> str:
+    """Graphviz DOT text of a single tree: one line per real split and per reachable leaf, one per edge.
+
+    Splits are boxes labelled with their rule (as in :meth:`ObliqueTree.to_text`), leaves are
+    rounded, filled boxes labelled with their action; the edge to the left child is labelled
+    ``yes`` (the rule holds), the one to the right child ``no``. Render with Graphviz
+    (``dot -Tpng tree.dot -o tree.png``) or any DOT viewer; nothing here needs Graphviz installed.
+
+    Example:
+        >>> import torch
+        >>> tree = ObliqueTree(torch.tensor([[0.5, -2.0]]), torch.tensor([0.1]), torch.eye(2),
+        ...                    feature_names=["position", "velocity"], action_names=["left", "right"])
+        >>> print(tree.to_dot(), end="")
+        digraph tree {
+          node [shape=box, fontname="Helvetica", fontsize=10];
+          n0 [label="#0\\n0.25*position - velocity <= 0.05"];
+          n1 [label="leaf 0\\naction = 0 (left)", style="rounded,filled", fillcolor="#dde8f5"];
+          n2 [label="leaf 1\\naction = 1 (right)", style="rounded,filled", fillcolor="#dde8f5"];
+          n0 -> n1 [label="yes"];
+          n0 -> n2 [label="no"];
+        }
+    """
+    _single(tree, "to_dot")
+    if not name.isidentifier():
+        raise ValueError(f"name must be an identifier (a DOT graph id), got {name!r}")
+    nodes = visible_nodes(tree)
+    lines = [f"digraph {name} {{", '  node [shape=box, fontname="Helvetica", fontsize=10];']
+    for v in nodes:
+        if v.is_leaf:
+            label = f"leaf {v.leaf(tree.n_nodes)}\n{leaf_label(tree, v.leaf(tree.n_nodes), precision)}"
+            lines.append(f'  n{v.index} [label={_quote(label)}, style="rounded,filled", fillcolor="#dde8f5"];')
+        else:
+            lines.append(f"  n{v.index} [label={_quote(f'#{v.index}' + chr(10) + split_rule(tree, v.index, precision))}];")
+    for v in nodes:
+        if v.parent is not None:
+            lines.append(f'  n{v.parent} -> n{v.index} [label="{"yes" if v.branch == "left" else "no"}"];')
+    lines.append("}")
+    return "\n".join(lines) + "\n"
 
 
 def tree_to_text(tree: ObliqueTree, precision: int = 4) -> str:
@@ -46,49 +185,15 @@ def tree_to_text(tree: ObliqueTree, precision: int = 4) -> str:
     _single(tree, "to_text")
     if not isinstance(precision, int) or precision < 1:
         raise ValueError(f"precision must be a positive int, got {precision!r}")
-    names = tree.feature_names or tuple(f"x[{j}]" for j in range(tree.n_features))
-    weight = tree.weight.detach().cpu().tolist()
-    threshold = tree.threshold.detach().cpu().tolist()
-    leaves = tree.leaf_value.detach().cpu()
-    fmt = f"{{:.{precision}g}}"
-
-    def hyperplane(node: int) -> str:
-        # Divide by the largest |w| (a positive factor keeps the inequality): the dominant feature reads
-        # with coefficient 1, and a one-feature split reads as a plain comparison of that feature.
-        scale = max(abs(w) for w in weight[node])
-        w_node = [w / scale for w in weight[node]]
-        t_node = threshold[node] / scale
-        used = [j for j, w in enumerate(w_node) if w != 0]
-        if len(used) == 1 and w_node[used[0]] < 0:  # -x <= t  <=>  x >= -t
-            return f"{names[used[0]]} >= {fmt.format(-t_node + 0.0)}"
-        parts = []
-        for j in used:
-            w = w_node[j]
-            mag = fmt.format(abs(w))
-            term = names[j] if mag == "1" else f"{mag}*{names[j]}"
-            if not parts:
-                parts.append(f"-{term}" if w < 0 else term)
-            else:
-                parts.append(f"- {term}" if w < 0 else f"+ {term}")
-        return f"{' '.join(parts)} <= {fmt.format(t_node + 0.0)}"
-
-    def leaf(index: int) -> str:
-        if tree.kind == "classification":
-            a = int(leaves[index].argmax())
-            return f"action = {a}" + (f" ({tree.action_names[a]})" if tree.action_names else "")
-        values = ", ".join(fmt.format(v) for v in leaves[index].tolist())
-        names_ = f"  # {', '.join(tree.action_names)}" if tree.action_names else ""
-        return f"action = [{values}]{names_}"
-
     lines = []
-    for kind, level, payload in _walk(tree):
-        pad = "    " * level
-        if kind == "split":
-            lines.append(f"{pad}if {hyperplane(payload)}:")
-        elif kind == "else":
-            lines.append(f"{pad}else:")
+    for v in visible_nodes(tree):
+        if v.branch == "right":
+            lines.append("    " * (v.level - 1) + "else:")
+        pad = "    " * v.level
+        if v.is_leaf:
+            lines.append(pad + leaf_label(tree, v.leaf(tree.n_nodes), precision))
         else:
-            lines.append(f"{pad}{leaf(payload)}")
+            lines.append(f"{pad}if {split_rule(tree, v.index, precision)}:")
     return "\n".join(lines)
 
 
@@ -122,12 +227,12 @@ def tree_to_python(tree: ObliqueTree, name: str = "policy") -> str:
         '    """',
     ]
     # Python's `if` goes right iff w·x > t, like the tensor forward pass (NaN goes left in both).
-    for kind, level, payload in _walk(tree):
-        pad = "    " * (level + 1)
-        if kind == "split":
-            lines.append(f"{pad}if not ({projection(payload)} > {threshold[payload]!r}):")
-        elif kind == "else":
-            lines.append(f"{pad}else:")
+    for v in visible_nodes(tree):
+        if v.branch == "right":
+            lines.append("    " * v.level + "else:")
+        pad = "    " * (v.level + 1)
+        if v.is_leaf:
+            lines.append(f"{pad}{leaf(v.leaf(tree.n_nodes))}")
         else:
-            lines.append(f"{pad}{leaf(payload)}")
+            lines.append(f"{pad}if not ({projection(v.index)} > {threshold[v.index]!r}):")
     return "\n".join(lines) + "\n"

@@ -473,8 +473,8 @@ class ObliqueTree(nn.Module):
         return tree_to_text(self, precision=precision)
 
     def to_dot(self, precision: int = 4) -> str:
-        """Graphviz DOT text of the tree (see :func:`torchrl_trees.modules._dot.tree_to_dot`)."""
-        from torchrl_trees.modules._dot import tree_to_dot
+        """Graphviz DOT text of the tree (see :func:`torchrl_trees.modules._rules.tree_to_dot`)."""
+        from torchrl_trees.modules._rules import tree_to_dot
 
         return tree_to_dot(self, precision=precision)
 
