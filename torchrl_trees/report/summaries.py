@@ -1,0 +1,211 @@
+"""Reading a sweep: every ``summary.json`` under a directory, checked, as :class:`Run` records.
+
+A run directory is complete when its ``summary.json`` exists (it is written last). A directory with
+Hydra's ``.hydra/`` but no summary, or an empty leaf directory, is an incomplete run: counted and
+ignored. A summary that is not JSON or lacks a field the report needs is a problem: listed, skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["Run", "Sweep", "load_sweep", "method_name"]
+
+logger = logging.getLogger(__name__)
+
+_NUMBERS = ("reward_threshold", "test_return_mean", "selection_return")
+_TIMES = ("fitting", "evaluation", "labelling", "total")
+_HISTORY_TIMES = ("fit_time", "eval_time", "label_time")
+
+
+def method_name(sampler: str, tree: str) -> str:
+    """``("iter", "opct")`` -> ``"ITER+OPCT"``, the paper's way of naming a method."""
+    return f"{sampler.upper()}+{tree.upper()}"
+
+
+@dataclass(frozen=True)
+class Run:
+    """One finished run, as far as the report needs it (read from its ``summary.json``).
+
+    Attributes:
+        path: the summary file.
+        env, sampler, tree, depth, seed: where the run sits in the grid.
+        reward_threshold: the env's solved threshold.
+        oracle_return: the oracle's mean test return (``None`` when the run did not measure it).
+        test_return: mean return of the final tree on the held-out test episodes.
+        selection_return: the return the tree was selected by.
+        n_parameters: the tree's parameter count.
+        wall_time: seconds spent ``fitting``, ``evaluation``, ``labelling`` and in ``total``.
+        iteration_times: per iteration ``(fit, eval, label)`` seconds.
+        oracle_parameters: the oracle's parameter count, where the summary records it.
+        oracle: the run's oracle config (``algorithm``, ``path``, ...), ``{}`` if absent.
+        config: the run's distillation settings (``summary["config"]``).
+    """
+
+    path: Path
+    env: str
+    sampler: str
+    tree: str
+    depth: int
+    seed: int
+    reward_threshold: float
+    oracle_return: float | None
+    test_return: float
+    selection_return: float
+    n_parameters: int
+    wall_time: dict[str, float]
+    iteration_times: tuple[tuple[float, float, float], ...]
+    oracle_parameters: int | None = None
+    oracle: dict[str, Any] = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def method(self) -> str:
+        return method_name(self.sampler, self.tree)
+
+    @property
+    def key(self) -> tuple[str, str, str, int, int]:
+        return (self.env, self.sampler, self.tree, self.depth, self.seed)
+
+
+@dataclass
+class Sweep:
+    """What :func:`load_sweep` found under a directory.
+
+    Attributes:
+        root: the sweep directory.
+        runs: the finished runs, one per ``(env, sampler, tree, depth, seed)``.
+        incomplete: run directories without a ``summary.json``.
+        problems: ``(path, reason)`` for summaries that were skipped (unreadable, fields missing,
+            a duplicate of another run's grid point).
+    """
+
+    root: Path
+    runs: list[Run]
+    incomplete: list[Path]
+    problems: list[tuple[Path, str]]
+
+
+def _number(summary: dict, key: str, *, optional: bool = False) -> float | None:
+    value = summary.get(key)
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{key!r} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _integer(summary: dict, key: str) -> int:
+    value = summary.get(key)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{key!r} must be an integer, got {value!r}")
+    return value
+
+
+def _string(summary: dict, key: str) -> str:
+    value = summary.get(key)
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{key!r} must be a non-empty string, got {value!r}")
+    return value
+
+
+def parse_summary(summary: Any, path: Path) -> Run:
+    """A :class:`Run` from a decoded ``summary.json``; ``ValueError`` naming what is wrong."""
+    if not isinstance(summary, dict):
+        raise ValueError(f"expected a JSON object, got {type(summary).__name__}")
+    wall = summary.get("wall_time")
+    if not isinstance(wall, dict):
+        raise ValueError(f"'wall_time' must be an object with {', '.join(_TIMES)}, got {wall!r}")
+    history = summary.get("history")
+    if not isinstance(history, list):
+        raise ValueError(f"'history' must be a list of iterations, got {type(history).__name__}")
+    iteration_times = []
+    for i, item in enumerate(history):
+        if not isinstance(item, dict):
+            raise ValueError(f"history[{i}] must be an object, got {item!r}")
+        iteration_times.append(tuple(_number(item, k) for k in _HISTORY_TIMES))
+    config = summary.get("config") if isinstance(summary.get("config"), dict) else {}
+    oracle = config.get("oracle") if isinstance(config.get("oracle"), dict) else {}
+    oracle_parameters = summary.get("oracle_parameters")
+    return Run(
+        path=path,
+        env=_string(summary, "env"),
+        sampler=_string(summary, "sampler"),
+        tree=_string(summary, "tree"),
+        depth=_integer(summary, "depth"),
+        seed=_integer(summary, "seed"),
+        reward_threshold=_number(summary, "reward_threshold"),
+        oracle_return=_number(summary, "oracle_return", optional=True),
+        test_return=_number(summary, "test_return_mean"),
+        selection_return=_number(summary, "selection_return"),
+        n_parameters=_integer(summary, "n_parameters"),
+        wall_time={k: _number(wall, k) for k in _TIMES},
+        iteration_times=tuple(iteration_times),
+        oracle_parameters=oracle_parameters if isinstance(oracle_parameters, int) else None,
+        oracle=oracle,
+        config=config,
+    )
+
+
+def load_sweep(root: str | os.PathLike, *, exclude: tuple[str | os.PathLike, ...] = ()) -> Sweep:
+    """Read every ``summary.json`` under ``root`` (recursively).
+
+    Args:
+        root: a sweep directory (any tree of run directories) or one run directory.
+        exclude: directories to skip (e.g. the report's own output directory inside ``root``).
+
+    Returns:
+        a :class:`Sweep`. Two summaries for the same ``(env, sampler, tree, depth, seed)`` keep the
+        newer file; the other is listed in ``problems``.
+
+    Example:
+        >>> import tempfile
+        >>> load_sweep(tempfile.mkdtemp()).runs
+        []
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"sweep directory {str(root)!r} does not exist (or is not a directory)")
+    skip = {Path(p).resolve() for p in exclude}
+    runs: dict[tuple, Run] = {}
+    incomplete: list[Path] = []
+    problems: list[tuple[Path, str]] = []
+    for directory, subdirs, files in os.walk(root):
+        here = Path(directory)
+        if here.resolve() in skip:
+            subdirs[:] = []
+            continue
+        if "summary.json" in files:
+            subdirs[:] = []  # a run directory: its subfolders (TensorBoard events, .hydra) are its own
+            path = here / "summary.json"
+            try:
+                run = parse_summary(json.loads(path.read_text()), path)
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError, ValueError) as err:
+                problems.append((path, f"{type(err).__name__}: {err}"))
+                continue
+            old = runs.get(run.key)
+            if old is not None:
+                newer, older = sorted([old, run], key=lambda r: r.path.stat().st_mtime, reverse=True)
+                problems.append((older.path, f"duplicate of {newer.path} (same env, method, depth, "
+                                             "seed); the newer one is used"))
+                run = newer
+            runs[run.key] = run
+            continue
+        visible = [s for s in subdirs if not s.startswith(".")]
+        if ".hydra" in subdirs or (here != root and not visible):
+            incomplete.append(here)
+            subdirs[:] = []
+        else:
+            subdirs[:] = sorted(visible)
+    if incomplete:
+        logger.warning("%d incomplete run directories (no summary.json) ignored", len(incomplete))
+    for path, reason in problems:
+        logger.warning("skipped %s: %s", path, reason)
+    ordered = sorted(runs.values(), key=lambda r: r.key)
+    return Sweep(root=root, runs=ordered, incomplete=sorted(incomplete), problems=problems)

@@ -1,0 +1,159 @@
+"""The report's tables as Markdown: Figure 2's numbers, Tables 2a/2b, 3 and 4, ours beside the paper's."""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Sequence
+
+from torchrl_trees.envs import ENVS
+from torchrl_trees.report import paper
+from torchrl_trees.report.grid import Grid, column_sum
+from torchrl_trees.report.summaries import method_name
+
+__all__ = ["figure_table", "markdown_table", "table2", "table3", "table4"]
+
+MISSING = "—"
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    """A GitHub-flavoured Markdown table.
+
+    >>> print(markdown_table(["a", "b"], [[1, "x"]]))
+    | a | b |
+    |---|---|
+    | 1 | x |
+    """
+    lines = ["| " + " | ".join(map(str, header)) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(map(str, row)) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _ret(x: float | None) -> str:
+    return MISSING if x is None else f"{x:.2f}"
+
+
+def _sec(x: float | None) -> str:
+    return MISSING if x is None else f"{x:.4g}"
+
+
+def figure_table(grid: Grid, env: str, value: str = "test") -> str:
+    """Figure 2's numbers for ``env``: per depth and method, ``mean ± std`` over seeds.
+
+    A cell with fewer seeds than the env's grid reads ``mean ± std (n=2/3)``; a missing one ``—``.
+    """
+    header = ["depth", *(method_name(*m) for m in grid.methods)]
+    rows = []
+    for depth in grid.depths[env]:
+        row: list[object] = [depth]
+        for method in grid.methods:
+            cell = grid.cell(env, method, depth, value)
+            if cell is None:
+                row.append(MISSING)
+                continue
+            text = _ret(cell.mean) + ("" if cell.std is None else f" ± {cell.std:.2f}")
+            row.append(text if cell.complete else f"{text} (n={cell.n}/{cell.expected})")
+        rows.append(row)
+    return markdown_table(header, rows)
+
+
+def table2(grid: Grid, criterion: str, value: str = "test") -> str:
+    """Table 2a (``criterion="solved"``) or 2b (``"surpass"``): minimum depth per env and method,
+    each beside the paper's, with column sums (the paper's sums are over the rows shown)."""
+    published = paper.TABLE_2A if criterion == "solved" else paper.TABLE_2B
+    header = ["env"]
+    for method in grid.methods:
+        header += [method_name(*method), f"{method_name(*method)} (paper)"]
+    rows, ours, theirs = [], {m: [] for m in grid.methods}, {m: [] for m in grid.methods}
+    for env in grid.envs:
+        row: list[object] = [env]
+        for method in grid.methods:
+            entry = grid.min_depth(env, method, criterion, value)
+            ours[method].append(entry)
+            published_entry = published.get(env, {}).get(method)
+            theirs[method].append(published_entry)
+            row += [entry, MISSING if published_entry is None else published_entry]
+        rows.append(row)
+    sums: list[object] = ["**sum**"]
+    for method in grid.methods:
+        sums += [column_sum(ours[method]), _paper_sum(theirs[method])]
+    return markdown_table(header, [*rows, sums])
+
+
+def _paper_sum(entries: Sequence[str | None]) -> str:
+    if not entries or any(e is None for e in entries):
+        return MISSING
+    values = [paper.depth_value(e) for e in entries]
+    return f"{sum(d for d, _ in values)}{'+' if any(p for _, p in values) else ''}"
+
+
+def _mean(values: Sequence[float]) -> float | None:
+    return statistics.fmean(values) if values else None
+
+
+def table3(grid: Grid) -> str:
+    """Table 3: seconds per run (fitting / evaluation / labelling / total) and per iteration, means
+    over the runs of each env and method; ``all depths``: one seed's runs at every depth of the
+    grid, summed (the paper's t_run), mean over the seeds that have them all."""
+    header = ["env", "method", "runs", "total [s]", "fitting [s]", "evaluation [s]",
+              "labelling [s]", "iterations", "per iteration [s]", "fit / it [s]", "eval / it [s]",
+              "label / it [s]", "all depths [s]", "paper t_run [s]", "paper t_OPCT [s]"]
+    rows = []
+    for env in grid.envs:
+        for method in grid.methods:
+            runs = grid.runs_of(env, method)
+            if not runs:
+                continue
+            wall = {k: _mean([r.wall_time[k] for r in runs]) for k in ("total", "fitting",
+                                                                     "evaluation", "labelling")}
+            per_it = [_run_iteration_means(r) for r in runs if r.iteration_times]
+            iteration = [_mean([p[i] for p in per_it]) for i in range(4)] if per_it else [None] * 4
+            all_depths = []
+            for seed in grid.seeds[env]:
+                totals = [r.wall_time["total"] for r in runs if r.seed == seed]
+                if len(totals) == len(grid.depths[env]):
+                    all_depths.append(sum(totals))
+            published = paper.TABLE_3.get((env, method[0])) if method[1] == "opct" else None
+            rows.append([
+                env, method_name(*method), len(runs), _sec(wall["total"]), _sec(wall["fitting"]),
+                _sec(wall["evaluation"]), _sec(wall["labelling"]),
+                f"{statistics.fmean(len(r.iteration_times) for r in runs):.3g}",
+                *(_sec(x) for x in iteration), _sec(_mean(all_depths)),
+                MISSING if published is None else f"{published[0]:.2f} ± {published[1]:.2f}",
+                MISSING if published is None else f"{published[2]:.2f} ± {published[3]:.2f}",
+            ])
+    return markdown_table(header, rows)
+
+
+def _run_iteration_means(run) -> tuple[float, float, float, float]:
+    """(total, fit, eval, label) seconds per iteration of one run."""
+    fit, ev, label = (statistics.fmean(t[i] for t in run.iteration_times) for i in range(3))
+    return fit + ev + label, fit, ev, label
+
+
+def table4(grid: Grid, oracle_parameters: dict[str, int | None],
+           oracle_algorithms: dict[str, str | None]) -> str:
+    """Table 4: the oracle's parameter count beside the tree's (mean over seeds) at the solved depth
+    (Table 2a on the test return; ``—`` where not solved or flagged incomplete)."""
+    header = ["env", "D", "oracle", "oracle parameters", "method", "solved depth",
+              "tree parameters", "paper: oracle", "paper: oracle parameters",
+              "paper: ITER+OPCT parameters", "paper: depth"]
+    rows = []
+    for env in grid.envs:
+        published = paper.TABLE_4.get(env)
+        for method in grid.methods:
+            if not grid.has(env, method):
+                continue
+            entry = grid.min_depth(env, method, "solved", "test")
+            params = MISSING
+            if entry.depth is not None and not entry.not_reached:
+                counts = [r.n_parameters for r in grid.runs_of(env, method, entry.depth)]
+                params = f"{statistics.fmean(counts):.1f}"
+            n_oracle = oracle_parameters.get(env)
+            rows.append([
+                env, len(ENVS[env].observation_names) if env in ENVS else MISSING,
+                oracle_algorithms.get(env) or MISSING,
+                MISSING if n_oracle is None else n_oracle, method_name(*method),
+                entry, params,
+                *((MISSING,) * 4 if published is None else published[1:]),
+            ])
+    return markdown_table(header, rows)

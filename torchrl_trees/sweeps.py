@@ -1,0 +1,186 @@
+"""Hydra helpers for large sweeps: a grid written as lists, and progress with an ETA.
+
+``conf/grid/paper.yaml`` (what ``experiment=paper_grid`` selects) holds the paper's grid as lists,
+``grid.envs``, ``grid.depths``, ``grid.seeds``, ``grid.samplers``, ``grid.trees``, and hands them to
+Hydra's basic sweeper through the ``sweep`` resolver registered here::
+
+    hydra:
+      sweeper:
+        params:
+          env: ${sweep:${grid.envs}}      # [mountaincar, pendulum] -> "mountaincar,pendulum"
+
+so ``grid.envs=[mountaincar,pendulum] grid.depths=[1,2,3]`` shrinks the grid from the command line.
+The resolver is registered when this module is imported; the config imports it by naming
+:class:`SweepProgress` in ``hydra.callbacks`` (Hydra instantiates callbacks before the sweeper).
+
+:class:`SweepProgress` logs ``runs done / total`` and an ETA after every job. It counts the
+``summary.json`` files under the sweep directory rather than keeping a counter, so it is right
+whichever process the job ran in (the joblib launcher's workers, Slurm jobs) and when a sweep is
+resumed; the sweep's start and size live in ``<sweep dir>/progress.json``, rewritten after each job.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+from torchrl_trees._io import atomic_write
+
+__all__ = ["PROGRESS_FILE", "SweepProgress", "count_summaries", "format_duration", "sweep_values"]
+
+logger = logging.getLogger(__name__)
+
+PROGRESS_FILE = "progress.json"
+
+
+def sweep_values(values: Any) -> str:
+    """The comma-separated sweep string Hydra's basic sweeper expects, from a list (or one value).
+
+    Registered as the OmegaConf resolver ``sweep``: ``${sweep:${grid.depths}}``.
+
+    >>> sweep_values([1, 2, 3])
+    '1,2,3'
+    >>> sweep_values(["mountaincar"])
+    'mountaincar'
+    """
+    if isinstance(values, ListConfig):
+        values = OmegaConf.to_container(values, resolve=True)
+    if isinstance(values, str | int | float):
+        values = [values]
+    if not isinstance(values, Sequence) or isinstance(values, str) or len(values) == 0:
+        raise ValueError(
+            f"a grid axis must be a non-empty list such as [1,2,3], got {values!r} "
+            "(write lists with brackets: grid.depths=[1,2,3])"
+        )
+    for v in values:
+        if not isinstance(v, str | int | float) or isinstance(v, bool) or "," in str(v):
+            raise ValueError(f"grid values must be plain names or numbers, got {v!r} in {values!r}")
+    return ",".join(str(v) for v in values)
+
+
+if not OmegaConf.has_resolver("sweep"):
+    OmegaConf.register_new_resolver("sweep", sweep_values)
+
+
+def count_summaries(sweep_dir: str | Path) -> int:
+    """How many finished runs (``summary.json`` files) lie anywhere under ``sweep_dir``."""
+    sweep_dir = Path(sweep_dir)
+    return sum(1 for _ in sweep_dir.rglob("summary.json")) if sweep_dir.is_dir() else 0
+
+
+def format_duration(seconds: float | None) -> str:
+    """``3725`` -> ``'1:02:05'``; ``None`` or not finite -> ``'?'``.
+
+    >>> format_duration(3725.4)
+    '1:02:05'
+    """
+    if seconds is None or not math.isfinite(seconds):
+        return "?"
+    seconds = round(max(seconds, 0.0))
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def _sweep_size(config: DictConfig) -> int | None:
+    """The number of jobs Hydra's basic sweeper makes of ``config`` (``None`` for other sweepers)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    if not str(config.hydra.sweeper.get("_target_", "")).endswith("BasicSweeper"):
+        return None
+    params = config.hydra.sweeper.get("params") or {}
+    arguments = [f"{k}={v}" for k, v in params.items()]
+    arguments += list(OmegaConf.to_container(config.hydra.overrides.task, resolve=False))
+    overrides = OverridesParser.create().parse_overrides(arguments)
+    return len(BasicSweeper.split_arguments(overrides, None)[0])
+
+
+try:
+    from hydra.experimental.callback import Callback
+except ImportError:  # pragma: no cover - hydra-core < 1.1
+    Callback = object  # type: ignore[assignment,misc]
+
+
+class SweepProgress(Callback):
+    """Hydra callback: after each job, log ``done/total``, the elapsed time and an ETA.
+
+    Enable it in a config (``conf/grid/paper.yaml`` does)::
+
+        hydra:
+          callbacks:
+            progress:
+              _target_: torchrl_trees.sweeps.SweepProgress
+
+    ``on_multirun_start`` (the launching process) sizes the sweep and writes
+    ``<sweep dir>/progress.json``; ``on_job_end`` (wherever the job ran) counts the sweep's
+    ``summary.json`` files, logs the progress line on the ``torchrl_trees.sweeps`` logger and
+    rewrites ``progress.json`` with it. The ETA extrapolates the rate of runs finished since the
+    start (runs already there when a resumed sweep started do not count towards the rate).
+
+    Args:
+        total: the number of runs, where the sweeper is not Hydra's basic one (optional).
+    """
+
+    def __init__(self, total: int | None = None) -> None:
+        self.total = total
+
+    # -- in the launching process ---------------------------------------------------------------
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        sweep_dir = Path(config.hydra.sweep.dir)
+        total = self.total if self.total is not None else _sweep_size(config)
+        done = count_summaries(sweep_dir)
+        state = {"total": total, "done_at_start": done, "started": time.time()}
+        self._write(sweep_dir, state)
+        logger.info(
+            "sweep of %s runs into %s (%d already finished)", "?" if total is None else total,
+            sweep_dir, done,
+        )
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        line = self.update(Path(config.hydra.sweep.dir))
+        logger.info("sweep finished: %s", line)
+
+    # -- wherever the job ran -------------------------------------------------------------------
+    def on_job_end(self, config: DictConfig, job_return: Any, **kwargs: Any) -> None:
+        try:
+            sweep_dir = Path(config.hydra.sweep.dir)
+        except Exception:  # a single run (no sweep): nothing to report
+            return
+        logger.info("sweep progress: %s", self.update(sweep_dir))
+
+    def update(self, sweep_dir: Path) -> str:
+        """Count finished runs under ``sweep_dir``, rewrite ``progress.json``, return the line."""
+        state = self._read(sweep_dir)
+        done = count_summaries(sweep_dir)
+        total = state.get("total", self.total)
+        started = state.get("started")
+        elapsed = None if started is None else time.time() - started
+        new = done - state.get("done_at_start", 0)
+        eta = None
+        if total is not None and elapsed is not None and new > 0:
+            eta = max(total - done, 0) * elapsed / new
+        state.update(done=done, elapsed_s=elapsed, eta_s=eta, updated=time.time())
+        self._write(sweep_dir, state)
+        share = "" if not total else f" ({100 * done / total:.1f}%)"
+        return (
+            f"{done}/{'?' if total is None else total} runs done{share}, "
+            f"elapsed {format_duration(elapsed)}, ETA {format_duration(eta)}"
+        )
+
+    @staticmethod
+    def _read(sweep_dir: Path) -> dict[str, Any]:
+        try:
+            return json.loads((sweep_dir / PROGRESS_FILE).read_text())
+        except (OSError, ValueError):
+            return {}
+
+    @staticmethod
+    def _write(sweep_dir: Path, state: dict[str, Any]) -> None:
+        text = json.dumps(state, indent=2) + "\n"
+        atomic_write(sweep_dir / PROGRESS_FILE, lambda f: f.write(text), binary=False)
