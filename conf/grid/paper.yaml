@@ -1,6 +1,6 @@
 # @package _global_
 # The paper's grid: 7 envs x depths 1..10 x seeds 0..9 x samplers {iter, eps, bb} x trees {opct, cart}
-# (8400 runs). Selected by experiment=paper_grid; combine with other settings as +grid=paper, e.g.
+# (4200 runs). Selected by experiment=paper_grid; combine with other settings as +grid=paper, e.g.
 #   python examples/iter.py experiment=quick +grid=paper grid.envs=[mountaincar] grid.depths=[1,2]
 # Shrink it with list overrides (brackets, not commas: a comma would sweep the list itself):
 #   grid.envs=[mountaincar,pendulum] grid.depths=[1,2,3] grid.seeds=[0,1] grid.samplers=[iter] grid.trees=[opct]

@@ -69,7 +69,7 @@ def figure2(grid: Grid, value: str = "test"):
         handles["fewer seeds"] = Line2D([], [], marker="o", color="grey", markerfacecolor="white",
                                         linestyle="none")
         labels["fewer seeds"] = "fewer seeds than the grid"
-    fig.legend(list(handles.values()), list(labels), loc="outside lower center",
+    fig.legend(list(handles.values()), list(labels.values()), loc="outside lower center",
                ncols=min(len(handles), 8) or 1)
     fig.suptitle(f"{value.capitalize()} return vs tree depth (mean ± std over seeds)")
     return fig
