@@ -1,0 +1,109 @@
+"""experiment=paper_grid: the paper's grid from one command, shrunk by list overrides; its progress
+callback; the launcher presets."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from torchrl_trees.sweeps import PROGRESS_FILE, _sweep_size, format_duration, sweep_values
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+SHRUNK = ["grid.envs=[mountaincar]", "grid.depths=[1,2]", "grid.seeds=[0]",
+          "grid.samplers=[iter,eps]", "grid.trees=[opct]"]
+
+
+def test_sweep_values_joins_a_list_and_refuses_what_is_not_one():
+    assert sweep_values([1, 2, 10]) == "1,2,10"
+    assert sweep_values("pendulum") == "pendulum"
+    assert sweep_values(OmegaConf.create({"x": ["a", "b"]}).x) == "a,b"
+    for bad in ([], [True], [[1, 2]], ["a,b"], {"a": 1}):
+        with pytest.raises(ValueError, match="grid"):
+            sweep_values(bad)
+
+
+def test_format_duration():
+    assert format_duration(0) == "0:00:00"
+    assert format_duration(3600 * 27 + 61) == "27:01:01"
+    assert format_duration(None) == "?" and format_duration(float("inf")) == "?"
+
+
+def _sweep_config(*overrides):
+    with initialize_config_dir(str(CONF), version_base=None):
+        return compose("config", overrides=list(overrides), return_hydra_config=True)
+
+
+def test_paper_grid_is_the_papers_grid():
+    cfg = _sweep_config("experiment=paper_grid")
+    params = {k: cfg.hydra.sweeper.params[k] for k in ("env", "sampler", "tree", "depth", "seed")}
+    assert params == {
+        "env": "acrobot,cartpole,cartpole_swingup,lunarlander,mountaincar,mountaincar_continuous,pendulum",
+        "sampler": "iter,eps,bb", "tree": "opct,cart",
+        "depth": "1,2,3,4,5,6,7,8,9,10", "seed": "0,1,2,3,4,5,6,7,8,9",
+    }
+    assert sorted(params["env"].split(",")) == sorted(p.stem for p in (CONF / "env").glob("*.yaml"))
+    assert cfg.hydra.mode.name == "MULTIRUN"
+    assert _sweep_size(cfg) == 7 * 10 * 10 * 3 * 2
+
+
+def test_list_overrides_shrink_the_grid():
+    cfg = _sweep_config("experiment=paper_grid", "grid.envs=[mountaincar,pendulum]",
+                        "grid.depths=[1,2,3]", "grid.seeds=[0,1]", "grid.samplers=[iter]",
+                        "grid.trees=[opct]")
+    assert cfg.hydra.sweeper.params.env == "mountaincar,pendulum"
+    assert _sweep_size(cfg) == 2 * 3 * 2
+
+
+@pytest.mark.parametrize(("launcher", "target"), [
+    ("slurm", "SlurmLauncher"), ("submitit_local", "LocalLauncher"), ("joblib", "JoblibLauncher")])
+def test_launcher_presets_compose(launcher, target):
+    cfg = _sweep_config("experiment=paper_grid", f"hydra/launcher={launcher}")
+    assert cfg.hydra.launcher._target_.endswith(target)
+    if launcher == "slurm":
+        assert cfg.hydra.launcher.cpus_per_task == 1 and cfg.hydra.launcher.partition is None
+        assert cfg.hydra.launcher.array_parallelism > 0 and cfg.hydra.launcher.timeout_min > 0
+    if launcher == "joblib":
+        assert cfg.hydra.launcher.n_jobs == -1  # every local core
+    assert cfg.num_threads == 1
+
+
+def _run_grid(tmp_path, *extra):
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "iter.py"), "experiment=quick", "+grid=paper",
+         *SHRUNK, f"hydra.sweep.dir={tmp_path / 'sweep'}", *extra],
+        cwd=tmp_path, capture_output=True, text=True, timeout=900,
+        env=dict(os.environ, PYTHONPATH=path, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1"),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summaries = [json.loads(p.read_text()) for p in (tmp_path / "sweep").rglob("summary.json")]
+    grid = sorted((s["env"], s["sampler"], s["tree"], s["depth"], s["seed"]) for s in summaries)
+    assert grid == sorted(("mountaincar", s, "opct", d, 0) for s in ("iter", "eps") for d in (1, 2))
+    assert all(s["config"]["eval_episodes"] == 4 for s in summaries)  # experiment=quick's settings
+    progress = json.loads((tmp_path / "sweep" / PROGRESS_FILE).read_text())
+    assert (progress["total"], progress["done"]) == (4, 4)
+    return proc.stdout + proc.stderr
+
+
+def test_a_shrunk_grid_runs_and_reports_progress(tmp_path):
+    log = _run_grid(tmp_path)
+    for k in range(1, 5):
+        assert f"{k}/4 runs done" in log
+    assert "sweep of 4 runs" in log
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
+def test_a_shrunk_grid_runs_with_a_parallel_launcher(tmp_path, launcher):
+    extra = [f"hydra/launcher={launcher}"]
+    if launcher == "submitit_local":
+        extra += ["hydra.launcher.timeout_min=10"]
+    log = _run_grid(tmp_path, *extra)
+    if launcher == "joblib":  # the callback runs in the workers, which count summaries
+        assert "4/4 runs done" in log
