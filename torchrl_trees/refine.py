@@ -1,0 +1,485 @@
+"""Return-driven refinement: tune a distilled tree's own parameters for mean return with CMA-ES.
+
+Distillation optimises imitation of the oracle, a proxy; :func:`refine` optimises what matters, the
+return, starting from the distilled tree. The search space is the tree's real splits (hyperplanes and
+thresholds) and its reachable leaves, in units where one step size fits all (see :class:`TreeCodec`);
+pass-through nodes stay pass-through, so the refined tree has the same depth and structure. The
+optimiser is CMA-ES from the ``cmaes`` package; each generation's population is one ensemble tree,
+evaluated on the generation's episodes in one batched rollout.
+
+Evaluation noise is handled four ways:
+
+- common random numbers: within a generation every candidate meets the same initial states (a fresh
+  seed per generation, ``derive_seed(seed, "refine", generation)``);
+- an incumbent ("best so far") that is re-evaluated on every generation's episodes; the best candidate
+  of a generation becomes a challenger that replaces the incumbent only if it beats it again on the
+  next generation's fresh episodes, so the incumbent is never just the luckiest draw;
+- a final re-selection among the start tree, the recent incumbents and the search's mean on a larger
+  fresh episode set (``final_episodes``): the returned tree is at least as good as the start there;
+- a restart of CMA-ES from the incumbent when the library's stopping criteria fire.
+
+The refinement's episode seeds are their own stream (purpose ``"refine"``), disjoint from the
+selection and test streams of :func:`torchrl_trees.distill.distill`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchrl_trees._threads import torch_threads
+from torchrl_trees.distill import derive_seed
+from torchrl_trees.envs import get_spec, make_env
+from torchrl_trees.evaluation import evaluate
+from torchrl_trees.modules import ObliqueTree, TreePolicy
+
+__all__ = ["GenerationRecord", "RefineResult", "TreeCodec", "refine"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class GenerationRecord:
+    """One generation of :func:`refine`; returns are means over the generation's episodes.
+
+    Attributes:
+        generation: index (from 0, counted across restarts).
+        best_return / mean_return: best and mean over the population's samples.
+        search_mean_return: the return of the CMA-ES mean (the search's current centre).
+        incumbent_return: the incumbent (after this generation's challenge) on these episodes.
+        sigma: CMA-ES step size after the update.
+        restart: how many restarts happened before this generation.
+        env_steps: environment steps so far (all candidates, all generations).
+        wall_time: seconds since the refinement started.
+    """
+
+    generation: int
+    best_return: float
+    mean_return: float
+    search_mean_return: float
+    incumbent_return: float
+    sigma: float
+    restart: int
+    env_steps: int
+    wall_time: float
+
+
+@dataclass
+class RefineResult:
+    """The outcome of :func:`refine`.
+
+    Attributes:
+        tree: the refined tree (a single tree, same depth and pass-through structure as the start).
+        refined_return: its mean return on the final re-selection episodes (``final_episodes``
+            episodes seeded ``derive_seed(seed, "refine", "final")``).
+        start_return: the start tree's mean return on the same episodes (``<= refined_return``).
+        history: one :class:`GenerationRecord` per generation.
+        env_steps: environment steps spent, the final re-selection included.
+        wall_time: seconds.
+        config: the arguments of the run.
+    """
+
+    tree: ObliqueTree
+    refined_return: float
+    start_return: float
+    history: list[GenerationRecord]
+    env_steps: int
+    wall_time: float
+    config: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def improved(self) -> bool:
+        """Whether the returned tree differs from (and so beat) the start tree."""
+        return self.refined_return > self.start_return
+
+    def summary(self) -> dict[str, Any]:
+        """A JSON-ready summary (no tensors)."""
+        return {
+            "refined_return": self.refined_return, "start_return": self.start_return,
+            "generations": len(self.history), "env_steps": self.env_steps,
+            "wall_time": self.wall_time, "n_parameters": int(self.tree.n_parameters()),
+            "history": [asdict(h) for h in self.history], "config": self.config,
+        }
+
+
+class TreeCodec:
+    """Maps a tree's free parameters to a flat vector in normalised units, and back.
+
+    Free parameters are those of the reachable real splits (``w != 0``) and of the reachable leaves;
+    pass-through (constant) nodes and unreachable parts stay as they are. Units:
+
+    - a split ``w·x > t`` is written in standardised observations ``z = (x - mu) / s`` as
+      ``u·z > b`` with ``u = (w * s) / |w * s|`` (a unit vector) and ``b = (t - w·mu) / |w * s|``, so
+      a step of ``sigma`` tilts a hyperplane by about ``sigma`` radians or shifts it by ``sigma``
+      standard deviations of the visited states. Decoding restores the node's original ``|w * s|``.
+      With ``keep_sparsity`` only the non-zero weights are free (an axis-parallel split stays
+      axis-parallel and only its threshold moves); a split with a single free weight has only its
+      threshold free (its weight would only rescale the rule).
+    - a regression leaf ``v`` as ``(v - c) / h`` with ``c, h`` the centre and half-width of the
+      action bounds (``0, 1`` when unbounded); decoded values are clipped to the bounds, which does
+      not change the acted action.
+    - a classification leaf as ``K`` scores starting at ``margin * one_hot(action)``; the argmax acts,
+      so a leaf changes its action when noise overcomes the margin. Decoded leaves keep their original
+      scores where the action is unchanged and become one-hot scores of the new action otherwise.
+
+    Args:
+        tree: a single :class:`ObliqueTree`.
+        obs_mean / obs_std: ``[D]`` statistics of the visited observations (a zero std counts as 1).
+        action_low / action_high: ``[K]`` bounds of a regression tree's action, or ``None``.
+        margin: the classification leaves' starting margin.
+        keep_sparsity: keep zero weights at zero.
+
+    Example:
+        >>> tree = ObliqueTree(torch.tensor([[2.0, 1.0]]), torch.tensor([1.0]),
+        ...                    torch.tensor([[0.5], [-0.5]]), kind="regression")
+        >>> codec = TreeCodec(tree, torch.zeros(2), torch.ones(2), torch.tensor([-1.0]),
+        ...                   torch.tensor([1.0]))
+        >>> codec.x0.shape                     # 2 weights + 1 threshold + 2 leaves
+        (5,)
+        >>> back = codec.decode_one(codec.x0)
+        >>> torch.allclose(back.weight, tree.weight), torch.allclose(back.threshold, tree.threshold)
+        (True, True)
+    """
+
+    def __init__(self, tree: ObliqueTree, obs_mean: torch.Tensor, obs_std: torch.Tensor,
+                 action_low: torch.Tensor | None = None, action_high: torch.Tensor | None = None,
+                 *, margin: float = 0.25, keep_sparsity: bool = False):
+        if not isinstance(tree, ObliqueTree) or len(tree.ensemble_shape):
+            raise ValueError("TreeCodec needs a single ObliqueTree (select one member with tree[e])")
+        self.tree = tree
+        f64 = torch.float64
+        weight, threshold = tree.weight.detach().to(f64), tree.threshold.detach().to(f64)
+        leaf_value = tree.leaf_value.detach().to(f64)
+        self.mu = obs_mean.detach().to(f64).reshape(-1)
+        std = obs_std.detach().to(f64).reshape(-1)
+        self.s = torch.where(std > 1e-8 * (1 + self.mu.abs()), std, torch.ones_like(std))
+        real, _, reach_leaf = tree._reachable()
+        self.nodes = torch.nonzero(real).reshape(-1)  # reachable real splits
+        w = weight[self.nodes]  # [Nr, D]
+        a = w * self.s
+        self.norm = a.norm(dim=-1)  # [Nr]
+        free = (w != 0) if keep_sparsity else torch.ones_like(w, dtype=torch.bool)
+        free &= (free.sum(-1, keepdim=True) > 1)  # one free weight would only rescale the rule
+        self.free = free
+        self.u0 = a / self.norm.unsqueeze(-1)
+        b0 = (threshold[self.nodes] - (w * self.mu).sum(-1)) / self.norm
+        # leaves: each leaf takes the value of the reachable leaf it stands for (through pass-throughs)
+        self.leaves = torch.nonzero(reach_leaf).reshape(-1)  # reachable leaves
+        rep = self._representatives(weight, threshold, tree.depth)
+        position = {int(leaf): i for i, leaf in enumerate(self.leaves)}
+        self.rep_pos = torch.tensor([position[int(r)] for r in rep])  # [L] -> index into leaves
+        self.kind, self.n_outputs = tree.kind, tree.n_outputs
+        self.leaf_value = leaf_value
+        self.low = self.high = None
+        if tree.kind == "regression":
+            if action_low is not None and action_high is not None:
+                self.low = action_low.detach().to(f64).reshape(-1)
+                self.high = action_high.detach().to(f64).reshape(-1)
+                self.centre, self.half = (self.high + self.low) / 2, (self.high - self.low) / 2
+            else:
+                self.centre = torch.zeros(self.n_outputs, dtype=f64)
+                self.half = torch.ones(self.n_outputs, dtype=f64)
+            v0 = leaf_value[self.leaves]
+            if self.low is not None:
+                v0 = v0.clamp(self.low, self.high)
+            l0 = (v0 - self.centre) / self.half
+        else:
+            self.actions0 = leaf_value.argmax(-1)  # [L]
+            l0 = margin * torch.nn.functional.one_hot(self.actions0[self.leaves], self.n_outputs).to(f64)
+        self.n_weights = int(free.sum())
+        self.x0 = torch.cat([self.u0[free], b0, l0.reshape(-1)]).numpy()
+
+    @staticmethod
+    def _representatives(weight, threshold, depth) -> list[int]:
+        """For each leaf, the reachable leaf whose value it carries (constant nodes redirect)."""
+        n = 2**depth - 1
+        constant = ~(weight != 0).any(-1)
+        out = []
+        for leaf in range(2**depth):
+            node, bits = 0, [(leaf >> (depth - 1 - k)) & 1 for k in range(depth)]
+            for bit in bits:
+                right = bool(threshold[node] < 0) if constant[node] else bool(bit)
+                node = 2 * node + 1 + right
+            out.append(node - n)
+        return out
+
+    @property
+    def dim(self) -> int:
+        """Length of the parameter vector."""
+        return int(self.x0.shape[0])
+
+    def _split(self, x: torch.Tensor):
+        nw, nr = self.n_weights, self.nodes.numel()
+        return x[:, :nw], x[:, nw : nw + nr], x[:, nw + nr :].reshape(x.shape[0], -1, self.n_outputs)
+
+    def _splits(self, x: torch.Tensor):
+        """Weights ``[P, n, D]`` and thresholds ``[P, n]`` for parameter vectors ``x [P, dim]``."""
+        uw, b, _ = self._split(x)
+        p = x.shape[0]
+        u = self.u0.expand(p, -1, -1).clone()
+        u[:, self.free] = uw
+        w = self.norm.unsqueeze(-1) * u / self.s
+        t = self.norm * b + (w * self.mu).sum(-1)
+        weight = self.tree.weight.detach().to(x.dtype).expand(p, -1, -1).clone()
+        threshold = self.tree.threshold.detach().to(x.dtype).expand(p, -1).clone()
+        weight[:, self.nodes] = w
+        threshold[:, self.nodes] = t
+        return weight, threshold
+
+    def _leaf_values(self, x: torch.Tensor, keep_scores: bool) -> torch.Tensor:
+        _, _, leaves = self._split(x)
+        if self.kind == "regression":
+            v = self.centre + self.half * leaves
+            if self.low is not None:
+                v = v.clamp(self.low, self.high)
+            return v[:, self.rep_pos]
+        action = leaves.argmax(-1)[:, self.rep_pos]  # [P, L]
+        onehot = torch.nn.functional.one_hot(action, self.n_outputs).to(x.dtype)
+        if not keep_scores:
+            return onehot
+        same = (action == self.actions0).unsqueeze(-1)
+        return torch.where(same, self.leaf_value, onehot)
+
+    def decode(self, x: np.ndarray) -> ObliqueTree:
+        """Parameter vectors ``[P, dim]`` -> an ensemble tree of ``P`` members (for evaluation)."""
+        x = torch.as_tensor(np.asarray(x, dtype=np.float64)).reshape(-1, self.dim)
+        weight, threshold = self._splits(x)
+        return self._tree(weight, threshold, self._leaf_values(x, keep_scores=False))
+
+    def decode_one(self, x: np.ndarray) -> ObliqueTree:
+        """One parameter vector ``[dim]`` -> a single tree (classification leaves keep their scores
+        where the action did not change)."""
+        x = torch.as_tensor(np.asarray(x, dtype=np.float64)).reshape(1, self.dim)
+        weight, threshold = self._splits(x)
+        return self._tree(weight[0], threshold[0], self._leaf_values(x, keep_scores=True)[0])
+
+    def _tree(self, weight, threshold, leaf_value) -> ObliqueTree:
+        dtype = self.tree.weight.dtype
+        return ObliqueTree(weight.to(dtype), threshold.to(dtype), leaf_value.to(dtype),
+                           kind=self.tree.kind, feature_names=self.tree.feature_names,
+                           action_names=self.tree.action_names)
+
+
+def _check_int(name: str, value, minimum: int) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def refine(
+    tree: ObliqueTree,
+    env: str,
+    *,
+    generations: int | None = 30,
+    max_env_steps: int | None = None,
+    max_seconds: float | None = None,
+    seed: int = 0,
+    population: int | None = None,
+    episodes: int = 20,
+    final_episodes: int = 100,
+    finalists: int = 4,
+    sigma: float = 0.1,
+    margin: float | None = None,
+    keep_sparsity: bool | None = None,
+    restarts: bool = True,
+    logger_=None,
+    progress: bool = True,
+    num_threads: int | None = 1,
+) -> RefineResult:
+    """Tune ``tree``'s splits and leaves for mean return on ``env`` with CMA-ES.
+
+    Args:
+        tree: a single :class:`ObliqueTree` for ``env`` (e.g. ``distill(...).tree``).
+        env: a key of :data:`torchrl_trees.envs.ENVS`.
+        generations: stop after this many generations (``None``: no limit).
+        max_env_steps: stop before a generation once this many environment steps were spent.
+        max_seconds: stop before a generation once this much wall time has passed (a time budget
+            makes the result depend on the machine's speed; the other two do not).
+        seed: makes the run reproducible (same arguments and seed -> same tree, without
+            ``max_seconds``). Episode seeds are ``derive_seed(seed, "refine", ...)``.
+        population: CMA-ES population size (``None``: the library's ``4 + 3 ln(dim)``).
+        episodes: episodes per candidate and generation (the same for all candidates).
+        final_episodes: fresh episodes for the final re-selection among the start tree, the last
+            ``finalists`` incumbents and the search mean.
+        finalists: how many of the most recent incumbents enter the final re-selection.
+        sigma: initial CMA-ES step size, in the normalised units of :class:`TreeCodec`.
+        margin: starting score margin of classification leaves (``None``: ``2.5 * sigma``, so that
+            a leaf's action flips in a few percent of the candidates).
+        keep_sparsity: keep zero weights at zero (``None``: when every real split is axis-parallel,
+            as in a CART tree, so that it stays axis-parallel).
+        restarts: restart CMA-ES from the incumbent when its stopping criteria fire.
+        logger_: an optional ``torchrl.record.loggers`` logger (scalars under ``refine/``).
+        progress: show a progress bar over generations.
+        num_threads: torch intra-op threads during the run (``None``: leave as is).
+
+    Returns:
+        A :class:`RefineResult`; ``result.tree`` is a valid hard tree of ``tree``'s depth, with the
+        same pass-through nodes, and ``result.refined_return >= result.start_return``.
+
+    Example:
+        >>> from torchrl_trees.distill import distill
+        >>> from torchrl_trees.oracles import load_oracle
+        >>> start = distill(load_oracle("pendulum"), "pendulum", depth=2).tree   # doctest: +SKIP
+        >>> result = refine(start, "pendulum", generations=40)                   # doctest: +SKIP
+        >>> result.start_return, result.refined_return                           # doctest: +SKIP
+        (-425.1, -160.3)
+    """
+    spec = get_spec(env)
+    if not isinstance(tree, ObliqueTree):
+        raise TypeError(f"tree must be an ObliqueTree, got {type(tree).__name__}")
+    if len(tree.ensemble_shape):
+        raise ValueError(f"refine needs a single tree; got an ensemble of shape "
+                         f"{tuple(tree.ensemble_shape)}: select one member with tree[e]")
+    if tree.n_features != spec.observation_dim:
+        raise ValueError(f"the tree reads {tree.n_features} features but {spec.name} observations "
+                         f"have {spec.observation_dim}")
+    if generations is None and max_env_steps is None and max_seconds is None:
+        raise ValueError("give a budget: generations, max_env_steps and/or max_seconds")
+    if generations is not None:
+        _check_int("generations", generations, 1)
+    if max_env_steps is not None:
+        _check_int("max_env_steps", max_env_steps, 1)
+    if max_seconds is not None and not (isinstance(max_seconds, int | float) and max_seconds > 0):
+        raise ValueError(f"max_seconds must be a positive number, got {max_seconds!r}")
+    if population is not None:
+        _check_int("population", population, 2)
+    _check_int("episodes", episodes, 1)
+    _check_int("final_episodes", final_episodes, 1)
+    _check_int("finalists", finalists, 1)
+    if not (isinstance(sigma, int | float) and math.isfinite(sigma) and sigma > 0):
+        raise ValueError(f"sigma must be a positive number, got {sigma!r}")
+    if margin is not None and not (isinstance(margin, int | float) and margin > 0):
+        raise ValueError(f"margin must be a positive number, got {margin!r}")
+    action_spec = make_env(spec.name).action_spec
+    TreePolicy(tree, action_spec)  # checks kind and the number of outputs against the env
+    config = {
+        "env": spec.name, "generations": generations, "max_env_steps": max_env_steps,
+        "max_seconds": max_seconds, "seed": seed, "population": population, "episodes": episodes,
+        "final_episodes": final_episodes, "finalists": finalists, "sigma": sigma, "margin": margin,
+        "keep_sparsity": keep_sparsity, "restarts": restarts,
+    }
+    with torch_threads(num_threads):
+        return _refine(tree, spec, action_spec, config, logger_, progress)
+
+
+def _refine(tree, spec, action_spec, config, logger_, progress) -> RefineResult:
+    from cmaes import CMA
+
+    seed, episodes = config["seed"], config["episodes"]
+    start = time.perf_counter()
+    env_steps = 0
+
+    def run(trees: ObliqueTree, n_episodes: int, purpose, record: bool = False):
+        nonlocal env_steps
+        result = evaluate(TreePolicy(trees, action_spec), spec.name, episodes=n_episodes,
+                          seed=derive_seed(seed, "refine", purpose), record_observations=record,
+                          progress=False)
+        env_steps += int(result.lengths.sum())
+        return result
+
+    # ---- units: the start tree's visited states
+    visited = run(tree, episodes, "scale", record=True).observations.double()
+    keep_sparsity = config["keep_sparsity"]
+    if keep_sparsity is None:
+        real, _, _ = tree._reachable()
+        keep_sparsity = bool(real.any()) and bool(((tree.weight != 0).sum(-1)[real] == 1).all())
+    bounds = (torch.tensor(spec.action_low), torch.tensor(spec.action_high)) if not spec.discrete else (None, None)
+    margin = config["margin"] if config["margin"] is not None else 2.5 * config["sigma"]
+    codec = TreeCodec(tree, visited.mean(0), visited.std(0), *bounds, margin=margin,
+                      keep_sparsity=keep_sparsity)
+    if codec.dim < 2:
+        raise ValueError(f"the tree has {codec.dim} free parameter(s); CMA-ES needs at least 2")
+
+    def make_cma(mean: np.ndarray, restart: int) -> CMA:
+        return CMA(mean=mean.copy(), sigma=config["sigma"], population_size=config["population"],
+                   seed=derive_seed(seed, "refine", "cma", restart))
+
+    # ---- generations
+    restart = 0
+    cma = make_cma(codec.x0, restart)
+    pop = cma.population_size
+    incumbent, challenger = codec.x0.copy(), None
+    incumbents = [incumbent]
+    history: list[GenerationRecord] = []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=config["generations"], desc=f"refine {spec.name} d={tree.depth}", unit="gen",
+                   leave=True, dynamic_ncols=True)
+    g = 0
+    while True:
+        if config["generations"] is not None and g >= config["generations"]:
+            break
+        if config["max_env_steps"] is not None and env_steps >= config["max_env_steps"]:
+            break
+        if config["max_seconds"] is not None and time.perf_counter() - start >= config["max_seconds"]:
+            break
+        samples = [cma.ask() for _ in range(pop)]
+        members = [*samples, cma.mean.copy(), incumbent] + ([challenger] if challenger is not None else [])
+        result = run(codec.decode(np.stack(members)), episodes, g)
+        returns = result.returns.double().mean(-1).numpy()
+        cma.tell([(x, -float(r)) for x, r in zip(samples, returns[:pop], strict=True)])
+        incumbent_return = float(returns[pop + 1])
+        if challenger is not None and returns[pop + 2] > incumbent_return:
+            incumbent, incumbent_return = challenger, float(returns[pop + 2])
+            incumbents.append(incumbent)
+        k = int(returns[: pop + 1].argmax())
+        challenger = members[k] if returns[k] > incumbent_return else None
+        record = GenerationRecord(
+            generation=g, best_return=float(returns[:pop].max()), mean_return=float(returns[:pop].mean()),
+            search_mean_return=float(returns[pop]), incumbent_return=incumbent_return,
+            sigma=float(cma._sigma),  # cmaes keeps the step size private and offers no getter
+            restart=restart, env_steps=env_steps,
+            wall_time=time.perf_counter() - start,
+        )
+        history.append(record)
+        _log_scalars(logger_, {
+            "refine/best_return": record.best_return, "refine/mean_return": record.mean_return,
+            "refine/search_mean_return": record.search_mean_return,
+            "refine/incumbent_return": record.incumbent_return, "refine/sigma": record.sigma,
+            "refine/env_steps": env_steps, "time/refine": record.wall_time,
+        }, step=g)
+        logger.info("generation %d: best %.2f, mean %.2f, incumbent %.2f, sigma %.3g",
+                    g, record.best_return, record.mean_return, record.incumbent_return, record.sigma)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(incumbent=f"{incumbent_return:.1f}", sigma=f"{record.sigma:.3g}")
+        g += 1
+        if config["restarts"] and cma.should_stop():
+            restart += 1
+            cma = make_cma(incumbent, restart)
+            challenger = None
+    if bar is not None:
+        bar.close()
+
+    # ---- final re-selection on fresh episodes (the start tree itself is the first candidate)
+    candidates, seen = [], set()
+    for x in [codec.x0, *incumbents[-config["finalists"]:], cma.mean.copy(), challenger]:
+        if x is not None and x.tobytes() not in seen:
+            seen.add(x.tobytes())
+            candidates.append(x)
+    final_trees = ObliqueTree.stack([tree, *(codec.decode_one(x) for x in candidates[1:])])
+    final = run(final_trees, config["final_episodes"], "final").returns.double().mean(-1)
+    k = int(final.argmax())  # the first maximum: the start tree wins ties
+    best_tree = tree if k == 0 else codec.decode_one(candidates[k])
+    wall = time.perf_counter() - start
+    out = RefineResult(tree=best_tree, refined_return=float(final[k]), start_return=float(final[0]),
+                       history=history, env_steps=env_steps, wall_time=wall, config=config)
+    _log_scalars(logger_, {"refine/start_return": out.start_return,
+                           "refine/refined_return": out.refined_return}, step=len(history))
+    logger.info("refined %s: %.2f -> %.2f on %d fresh episodes (%d generations, %d env steps, %.1f s)",
+                spec.name, out.start_return, out.refined_return, config["final_episodes"], len(history),
+                env_steps, wall)
+    return out
+
+
+def _log_scalars(logger_, scalars: dict[str, float], step: int) -> None:
+    if logger_ is not None:
+        for name, value in scalars.items():
+            logger_.log_scalar(name, float(value), step=step)
