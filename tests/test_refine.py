@@ -1,0 +1,210 @@
+"""Return-driven refinement with CMA-ES, on tiny hand-made trees and a few generations."""
+
+import re
+
+import numpy as np
+import pytest
+import torch
+
+import torchrl_trees.refine as refine_module
+from torchrl_trees.distill import derive_seed
+from torchrl_trees.envs import make_env
+from torchrl_trees.evaluation import evaluate
+from torchrl_trees.modules import ObliqueTree, TreePolicy
+from torchrl_trees.refine import TreeCodec, refine
+
+TINY = dict(generations=3, population=6, episodes=3, final_episodes=4, progress=False)
+
+
+def pendulum_tree():
+    """Depth 2, node 2 a pass-through (its two leaves carry one value)."""
+    weight = torch.tensor([[0.0, 1.0, 0.2], [-1.0, 0.0, -0.1], [0.0, 0.0, 0.0]])
+    threshold = torch.tensor([0.0, -0.3, 0.0])
+    leaves = torch.tensor([[-1.0], [1.0], [1.5], [1.5]])
+    return ObliqueTree(weight, threshold, leaves, kind="regression",
+                       feature_names=["cos_theta", "sin_theta", "theta_dot"], action_names=["torque"])
+
+
+def mountaincar_tree(threshold=0.0):
+    """Depth 1, axis-parallel: accelerate right iff velocity > threshold."""
+    return ObliqueTree(torch.tensor([[0.0, 1.0]]), torch.tensor([threshold]),
+                       torch.tensor([[0.9, 0.1, 0.0], [0.0, 0.2, 0.8]]),
+                       feature_names=["position", "velocity"],
+                       action_names=["accelerate left", "do nothing", "accelerate right"])
+
+
+def mean_return(tree, env, episodes, seed):
+    result = evaluate(TreePolicy(tree, make_env(env).action_spec), env, episodes=episodes, seed=seed,
+                      record_observations=False, progress=False)
+    return float(result.returns.double().mean())
+
+
+@pytest.fixture(scope="module")
+def pendulum_result():
+    return refine(pendulum_tree(), "pendulum", seed=0, **TINY)
+
+
+def test_refined_tree_is_at_least_as_good_as_the_start_on_the_refinement_episodes(pendulum_result):
+    seed = derive_seed(0, "refine", "final")
+    start = mean_return(pendulum_tree(), "pendulum", TINY["final_episodes"], seed)
+    refined = mean_return(pendulum_result.tree, "pendulum", TINY["final_episodes"], seed)
+    assert pendulum_result.start_return == pytest.approx(start)
+    assert pendulum_result.refined_return == pytest.approx(refined)
+    assert refined >= start
+
+
+def test_refinement_fixes_a_badly_placed_hyperplane():
+    # CartPole: "push right iff angle > 0.15" falls within ~10 steps; pushing towards the side the
+    # pole leans to (tilting the rule towards angular velocity) balances it.
+    bad = ObliqueTree(torch.tensor([[0.0, 0.0, 1.0, 0.0]]), torch.tensor([0.15]), torch.eye(2))
+    result = refine(bad, "cartpole", generations=6, population=8, episodes=4, final_episodes=8,
+                    keep_sparsity=False, seed=1, progress=False)
+    assert result.start_return < 15
+    assert result.refined_return > 3 * result.start_return
+
+
+def test_test_episode_seeds_never_take_part_in_refinement(monkeypatch):
+    calls = []
+
+    def spy(policy, env_name, **kwargs):
+        calls.append((kwargs["seed"], kwargs["episodes"], policy.tree.ensemble_shape))
+        return evaluate(policy, env_name, **kwargs)
+
+    monkeypatch.setattr(refine_module, "evaluate", spy)
+    refine(pendulum_tree(), "pendulum", seed=5, **TINY)
+    seeds = [c[0] for c in calls]
+    for forbidden in (derive_seed(5, "test"), *(derive_seed(5, "select", i) for i in range(20)),
+                      derive_seed(5, "final")):
+        assert forbidden not in seeds
+    # one rollout for the units, one per generation (the whole population in it), one final
+    assert len(calls) == 1 + TINY["generations"] + 1
+    generation_calls = calls[1:-1]
+    assert len(set(seeds)) == len(seeds)  # a fresh episode set per generation
+    for _, episodes, shape in generation_calls:
+        assert episodes == TINY["episodes"] and shape[0] >= TINY["population"] + 2
+    assert calls[-1][1] == TINY["final_episodes"]
+
+
+def rules_as_function(text, names):
+    """Execute the printed rules themselves as Python (leaf annotations stripped)."""
+    body = re.sub(r"action = (\d+) \(.*\)$", r"action = \1", text, flags=re.M)
+    body = re.sub(r"  # .*$", "", body, flags=re.M)
+    src = f"def f({', '.join(names)}):\n" + "\n".join("    " + ln for ln in body.splitlines())
+    scope = {}
+    exec(src + "\n    return action", scope)
+    return scope["f"]
+
+
+def far_from_hyperplanes(tree, x):
+    margin = (x.double() @ tree.weight.double().T - tree.threshold.double()).abs()
+    real = (tree.weight != 0).any(-1)
+    return (margin[:, real] > 1e-4).all(-1)
+
+
+@pytest.mark.parametrize("env", ["pendulum", "mountaincar"])
+def test_refined_tree_is_a_hard_tree_whose_printed_rules_give_its_actions(env, pendulum_result):
+    start = pendulum_tree() if env == "pendulum" else mountaincar_tree()
+    result = pendulum_result if env == "pendulum" else refine(
+        start, env, seed=0, keep_sparsity=False, **dict(TINY, generations=4, population=8))
+    tree = result.tree
+    assert isinstance(tree, ObliqueTree) and tree.ensemble_shape == () and tree.depth == start.depth
+    assert tree.kind == start.kind and tree.feature_names == start.feature_names
+    assert result.improved, "too few generations to test the refined tree"
+    g = torch.Generator().manual_seed(0)
+    scale = torch.tensor([1.0, 1.0, 8.0]) if env == "pendulum" else torch.tensor([0.6, 0.07])
+    x = torch.randn(2000, tree.n_features, generator=g) * scale
+    x = x[far_from_hyperplanes(tree, x)]
+    f = rules_as_function(tree.to_text(precision=12), tree.feature_names)
+    got = [f(*row) for row in x.tolist()]
+    expected = tree.predict_action(x)
+    if tree.kind == "classification":
+        assert got == expected.tolist()
+    else:
+        torch.testing.assert_close(torch.tensor(got, dtype=torch.float64).reshape(-1),
+                                   expected.double().reshape(-1), rtol=1e-9, atol=1e-9)
+        low, high = make_env(env).action_spec.space.low, make_env(env).action_spec.space.high
+        assert bool((tree.leaf_value >= low).all() and (tree.leaf_value <= high).all())
+
+
+def test_pass_through_nodes_stay_pass_through(pendulum_result):
+    start, tree = pendulum_tree(), pendulum_result.tree
+    assert pendulum_result.improved, "too few generations to test the refined tree"
+    assert torch.equal(tree.weight[2], torch.zeros(3)) and float(tree.threshold[2]) == 0.0
+    assert bool((tree.weight[:2] != 0).any(-1).all())  # the real splits are still real
+    assert torch.equal(tree.leaf_value[2], tree.leaf_value[3])  # one value under the pass-through
+    assert tree.n_parameters() == start.n_parameters()
+
+
+def test_axis_parallel_trees_stay_axis_parallel():
+    result = refine(mountaincar_tree(0.01), "mountaincar", seed=0, **dict(TINY, generations=4, population=8))
+    assert result.improved, "too few generations to test the refined tree"
+    assert torch.equal(result.tree.weight != 0, mountaincar_tree().weight != 0)
+
+
+def test_same_seed_same_tree_and_history(pendulum_result):
+    again = refine(pendulum_tree(), "pendulum", seed=0, **TINY)
+    for name in ("weight", "threshold", "leaf_value"):
+        assert torch.equal(getattr(again.tree, name), getattr(pendulum_result.tree, name))
+    def trace(result):
+        return [(h.best_return, h.mean_return, h.incumbent_return, h.sigma) for h in result.history]
+
+    assert trace(again) == trace(pendulum_result)
+
+
+def test_codec_units_do_not_depend_on_the_features_scales():
+    # Rescaling feature j by c_j (with w_j / c_j, and visited-state statistics scaled alike) is the
+    # same problem: the normalised parameter vector must be the same.
+    tree = pendulum_tree()
+    c = torch.tensor([2.0, 0.5, 10.0])
+    mean, std = torch.tensor([0.1, -0.2, 0.3]), torch.tensor([0.7, 0.6, 3.0])
+    low, high = torch.tensor([-2.0]), torch.tensor([2.0])
+    scaled = ObliqueTree(tree.weight / c, tree.threshold, tree.leaf_value, kind="regression")
+    a = TreeCodec(tree, mean, std, low, high)
+    b = TreeCodec(scaled, mean * c, std * c, low, high)
+    np.testing.assert_allclose(a.x0, b.x0, rtol=1e-6, atol=1e-7)
+    # one unit of a threshold parameter shifts the hyperplane by one std along its unit normal
+    x = a.x0.copy()
+    x[a.n_weights] += 1.0  # the root's threshold
+    moved = a.decode_one(x)
+    norm = float((tree.weight[0].double() * std.double()).norm())
+    assert float(moved.threshold[0] - tree.threshold[0]) == pytest.approx(norm, rel=1e-6)
+    assert torch.equal(moved.leaf_value, tree.leaf_value)
+
+
+def test_a_logger_gets_scalars_per_generation():
+    class Recorder:
+        def __init__(self):
+            self.scalars = []
+
+        def log_scalar(self, name, value, step=None):
+            self.scalars.append((name, step))
+
+    rec = Recorder()
+    refine(pendulum_tree(), "pendulum", seed=0, logger_=rec, **dict(TINY, generations=2))
+    names = {n for n, _ in rec.scalars}
+    assert {"refine/best_return", "refine/incumbent_return", "refine/sigma", "refine/refined_return"} <= names
+    assert sorted(s for n, s in rec.scalars if n == "refine/incumbent_return") == [0, 1]
+
+
+def test_an_env_step_budget_stops_refinement():
+    result = refine(pendulum_tree(), "pendulum", generations=None, max_env_steps=10_000,
+                    population=6, episodes=3, final_episodes=2, progress=False)
+    steps = [h.env_steps for h in result.history]
+    # a generation starts only while the budget is not spent: all but the last began under it
+    assert len(steps) >= 2 and steps[-2] < 10_000 <= steps[-1]
+    final = result.env_steps - steps[-1]  # the final re-selection: 2 episodes of 200 steps per finalist
+    assert final > 0 and final % 400 == 0
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(tree=ObliqueTree.stack([pendulum_tree(), pendulum_tree()])), "single tree"),
+    (dict(env="cartpole"), "features"),
+    (dict(generations=None), "budget"),
+    (dict(sigma=0.0), "sigma"),
+    (dict(episodes=0), "episodes"),
+    (dict(population=1), "population"),
+])
+def test_bad_input_is_refused_before_work(bad, match):
+    kwargs = {"tree": pendulum_tree(), "env": "pendulum", "progress": False, **bad}
+    with pytest.raises(ValueError, match=match):
+        refine(kwargs.pop("tree"), kwargs.pop("env"), **kwargs)
