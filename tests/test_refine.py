@@ -171,6 +171,20 @@ def test_codec_units_do_not_depend_on_the_features_scales():
     assert torch.equal(moved.leaf_value, tree.leaf_value)
 
 
+def test_codec_classification_leaves_act_by_argmax_and_keep_unchanged_scores():
+    tree = mountaincar_tree()
+    codec = TreeCodec(tree, torch.zeros(2), torch.ones(2), margin=0.5)
+    assert torch.equal(codec.decode_one(codec.x0).leaf_value, tree.leaf_value)
+    x = codec.x0.copy()
+    leaves = x[codec.dim - 6:].reshape(2, 3)  # the last 6: 2 leaves x 3 scores
+    leaves[1] = [0.0, 0.6, 0.5]  # leaf 1 now prefers "do nothing"
+    x[codec.dim - 6:] = leaves.reshape(-1)
+    moved = codec.decode_one(x)
+    assert torch.equal(moved.leaf_value[0], tree.leaf_value[0])
+    assert moved.leaf_value[1].tolist() == [0.0, 1.0, 0.0]
+    assert codec.decode(np.stack([codec.x0, x])).predict_action(torch.tensor([[[0.0, 1.0]]] * 2)).tolist() == [[2], [1]]
+
+
 def test_a_logger_gets_scalars_per_generation():
     class Recorder:
         def __init__(self):

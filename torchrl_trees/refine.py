@@ -275,7 +275,7 @@ def refine(
     tree: ObliqueTree,
     env: str,
     *,
-    generations: int | None = 50,
+    generations: int | None = 100,
     max_env_steps: int | None = None,
     max_seconds: float | None = None,
     seed: int = 0,
@@ -325,9 +325,9 @@ def refine(
         >>> from torchrl_trees.distill import distill
         >>> from torchrl_trees.oracles import load_oracle
         >>> start = distill(load_oracle("pendulum"), "pendulum", depth=2).tree   # doctest: +SKIP
-        >>> result = refine(start, "pendulum", generations=40)                   # doctest: +SKIP
+        >>> result = refine(start, "pendulum")                                   # doctest: +SKIP
         >>> result.start_return, result.refined_return                           # doctest: +SKIP
-        (-425.1, -160.3)
+        (-394.7, -136.9)
     """
     spec = get_spec(env)
     if not isinstance(tree, ObliqueTree):
