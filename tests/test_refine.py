@@ -217,6 +217,8 @@ def test_an_env_step_budget_stops_refinement():
     (dict(sigma=0.0), "sigma"),
     (dict(episodes=0), "episodes"),
     (dict(population=1), "population"),
+    (dict(tree=ObliqueTree(torch.zeros(1, 3), torch.zeros(1), torch.ones(2, 1), kind="regression")),
+     "free parameter"),  # a constant tree: one leaf value is all there is
 ])
 def test_bad_input_is_refused_before_work(bad, match):
     kwargs = {"tree": pendulum_tree(), "env": "pendulum", "progress": False, **bad}

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from cmaes import CMA
 
 from torchrl_trees._threads import torch_threads
 from torchrl_trees.distill import derive_seed
@@ -363,13 +364,19 @@ def refine(
         "final_episodes": final_episodes, "finalists": finalists, "sigma": sigma, "margin": margin,
         "keep_sparsity": keep_sparsity, "restarts": restarts,
     }
+    if keep_sparsity is None:  # a CART tree (every real split on one feature) stays axis-parallel
+        real, _, _ = tree._reachable()
+        keep_sparsity = bool(real.any()) and bool(((tree.weight != 0).sum(-1)[real] == 1).all())
+    n_free = TreeCodec(tree, torch.zeros(tree.n_features), torch.ones(tree.n_features),
+                       keep_sparsity=keep_sparsity).dim
+    if n_free < 2:
+        raise ValueError(f"the tree has {n_free} free parameter(s) and CMA-ES needs at least 2: "
+                         "a deeper tree, or keep_sparsity=False, gives it more")
     with torch_threads(num_threads):
-        return _refine(tree, spec, action_spec, config, logger_, progress)
+        return _refine(tree, spec, action_spec, config, keep_sparsity, logger_, progress)
 
 
-def _refine(tree, spec, action_spec, config, logger_, progress) -> RefineResult:
-    from cmaes import CMA
-
+def _refine(tree, spec, action_spec, config, keep_sparsity, logger_, progress) -> RefineResult:
     seed, episodes = config["seed"], config["episodes"]
     start = time.perf_counter()
     env_steps = 0
@@ -384,16 +391,10 @@ def _refine(tree, spec, action_spec, config, logger_, progress) -> RefineResult:
 
     # ---- units: the start tree's visited states
     visited = run(tree, episodes, "scale", record=True).observations.double()
-    keep_sparsity = config["keep_sparsity"]
-    if keep_sparsity is None:
-        real, _, _ = tree._reachable()
-        keep_sparsity = bool(real.any()) and bool(((tree.weight != 0).sum(-1)[real] == 1).all())
     bounds = (torch.tensor(spec.action_low), torch.tensor(spec.action_high)) if not spec.discrete else (None, None)
     margin = config["margin"] if config["margin"] is not None else 2.5 * config["sigma"]
     codec = TreeCodec(tree, visited.mean(0), visited.std(0), *bounds, margin=margin,
                       keep_sparsity=keep_sparsity)
-    if codec.dim < 2:
-        raise ValueError(f"the tree has {codec.dim} free parameter(s); CMA-ES needs at least 2")
 
     def make_cma(mean: np.ndarray, restart: int) -> CMA:
         return CMA(mean=mean.copy(), sigma=config["sigma"], population_size=config["population"],
