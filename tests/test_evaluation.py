@@ -188,7 +188,7 @@ def test_bad_input_fails_early():
         evaluate(actor, "cartpol", episodes=1, seed=0)
     one_hot = TensorDictModule(lambda o: torch.zeros(*o.shape[:-1], 2, dtype=torch.int64),
                                in_keys=["observation"], out_keys=["action"])
-    with pytest.raises(ValueError, match="not a one-hot"):
+    with pytest.raises(ValueError, match="does not have exactly one 1"):
         evaluate(one_hot, "cartpole", episodes=5, seed=0)
 
     class TwoD(nn.Module):

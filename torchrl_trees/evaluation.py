@@ -10,9 +10,13 @@ episodes.
 Environments with a pure-torch implementation (:data:`torchrl_trees.envs.factory.TORCH_ENVS`) are
 stepped as one batched env (``step_tensors`` with an active mask); the others (LunarLander) as
 ``T × E`` gymnasium envs of which only the unfinished ones are stepped, in this process or in worker
-processes (:class:`~torchrl_trees.envs.gym_pool.GymEnvPool`). A gymnasium vector env does not fit:
-with autoreset disabled it refuses to step a finished sub-env, with autoreset it keeps simulating
-episodes nobody uses.
+processes. A gymnasium vector env does not fit: with autoreset disabled it refuses to step a
+finished sub-env, with autoreset it keeps simulating episodes nobody uses. ``backend="gym"`` runs
+any env on gymnasium itself: the yardstick for oracles (true env reward, gymnasium's own physics).
+
+Both backends refuse invalid actions of running envs before stepping
+(:func:`~torchrl_trees.envs.check_action`): an index outside ``0..n-1``, a float index, a one-hot
+row without exactly one 1, a NaN.
 """
 
 from __future__ import annotations
@@ -27,8 +31,9 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from torchrl_trees.envs import get_spec, make_env
+from torchrl_trees.envs._gym_pool import GymEnvPool
+from torchrl_trees.envs.actions import check_action
 from torchrl_trees.envs.factory import TORCH_ENVS
-from torchrl_trees.envs.gym_pool import GymEnvPool
 
 __all__ = ["EvaluationResult", "evaluate", "policy_ensemble_size"]
 
@@ -147,17 +152,23 @@ def evaluate(
             ``[T, E, A]``; otherwise on ``[E, D]``.
         env_name: a key of :data:`torchrl_trees.envs.ENVS`.
         episodes: ``E``, episodes per member (every member gets the same ``E`` initial states).
-        seed: seeds the initial states; the same seed gives the same episodes (and, for a
-            deterministic policy, the same result). Torch envs: the ``E`` states are
-            ``make_env(env_name, batch_size=T*E, backend="torch", seed=seed).sample_initial_state(E)``;
-            gym envs: episode ``e`` starts from ``reset(seed=s[e])`` with
-            ``s = numpy.random.SeedSequence(seed).generate_state(E)``.
+        seed: the one seeding rule: ``seed`` alone fixes the ``E`` initial states, and episode
+            ``e`` of every member starts from the ``e``-th of them (the same ``seed`` and
+            ``episodes`` give the same episodes and, for a deterministic policy, the same result).
+            Torch backend: the states are
+            ``make_env(env_name, backend="torch", seed=seed).sample_initial_state(E)`` (the env's
+            ``torch.Generator`` seeded with ``seed``). Gym backend: episode ``e`` starts from
+            ``reset(seed=s[e])`` with ``s = numpy.random.SeedSequence(seed).generate_state(E)``
+            (so ``s[e]`` depends on ``seed`` and ``e`` only). The two backends draw their states
+            with different generators: for one seed they run different episodes from the same
+            initial-state distribution. Use seeds a training run never used.
         record_observations: also return the visited observations (see :class:`EvaluationResult`).
-        backend: ``"auto"`` (torch where it exists), ``"torch"`` or ``"gym"``.
+        backend: ``"auto"`` (torch where it exists), ``"torch"`` or ``"gym"`` (``gym.make`` envs
+            with their ``TimeLimit``: gymnasium's own physics and reward, the yardstick for
+            oracles).
         vectorization: for the gym backend, ``"sync"`` (in this process) or ``"async"``
             (``num_workers`` worker processes, default one per CPU core, each stepping a chunk of
-            the envs; needs a ``__main__`` guard in scripts). Either way only unfinished envs step
-            (:class:`~torchrl_trees.envs.gym_pool.GymEnvPool`).
+            the envs; needs a ``__main__`` guard in scripts). Either way only unfinished envs step.
         num_workers: worker processes for ``vectorization="async"``.
         device: device of the torch env and of the observations handed to the policy.
         progress: show a tqdm bar (it appears only if the evaluation takes more than 2 s).
@@ -165,6 +176,10 @@ def evaluate(
     Returns:
         An :class:`EvaluationResult` with ``returns`` and ``lengths`` ``[T, E]`` (``T = 1`` for a
         plain actor).
+
+    Raises:
+        ValueError: for bad arguments, or when the policy gives a running env an invalid action
+            (see :func:`~torchrl_trees.envs.check_action`).
 
     Example:
         >>> import torch
@@ -175,6 +190,8 @@ def evaluate(
         >>> result = evaluate(push_right, "cartpole", episodes=5, seed=0)
         >>> result.returns.shape, bool((result.returns < 20).all())
         (torch.Size([1, 5]), True)
+        >>> evaluate(push_right, "cartpole", episodes=5, seed=0, backend="gym").returns.shape
+        torch.Size([1, 5])
     """
     spec = get_spec(env_name)
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
@@ -298,7 +315,7 @@ class _TorchStepper:
 
 
 class _GymStepper:
-    """``n = T × E`` gymnasium envs; env ``t·E + e`` is seeded with the ``e``-th episode seed."""
+    """``n = T × E`` gymnasium envs; env ``t·E + e`` is reset with the ``e``-th episode seed."""
 
     def __init__(self, spec, n, episodes, seed, vectorization, num_workers):
         self.spec, self.n = spec, n
@@ -311,11 +328,11 @@ class _GymStepper:
         return torch.from_numpy(self.pool.reset())
 
     def step(self, action, active):
-        action = action.detach().cpu()
+        action = check_action(self.spec, action.detach().cpu(), (self.n,), active)
         if self.spec.discrete:
-            actions = action.to(torch.int64).tolist()  # Python ints: cheapest Discrete.contains
+            actions = action.tolist()  # Python ints: cheapest Discrete.contains
         else:
-            actions = action.to(torch.float32).numpy()
+            actions = action.numpy()
         obs, reward, done = self.pool.step(actions, active.numpy())
         return torch.from_numpy(obs), torch.from_numpy(reward), torch.from_numpy(done)
 

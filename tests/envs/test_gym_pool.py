@@ -2,7 +2,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from torchrl_trees.envs.gym_pool import GymEnvPool
+from torchrl_trees.envs._gym_pool import GymEnvPool
 
 
 @pytest.mark.parametrize("num_workers", [0, 2])

@@ -2,8 +2,8 @@
 envs (:class:`BatchedEnv` subclasses, in ``TORCH_ENVS``) and ``make_env``.
 
 Importing this package is light (gymnasium and the registry); the torch/TorchRL parts load on first
-use of their names, so that worker processes (:class:`~torchrl_trees.envs.gym_pool.GymEnvPool`) start
-quickly.
+use of their names, so that the worker processes of
+:func:`~torchrl_trees.evaluation.evaluate`'s gym backend start quickly.
 """
 
 import importlib
@@ -25,6 +25,7 @@ _LAZY = {
     "TORCH_ENVS": "factory",
     "make_env": "factory",
     "BatchedEnv": "batched",
+    "check_action": "actions",
     "AcrobotTorchEnv": "classic_control",
     "CartPoleTorchEnv": "classic_control",
     "MountainCarContinuousTorchEnv": "classic_control",
@@ -32,11 +33,10 @@ _LAZY = {
     "PendulumTorchEnv": "classic_control",
     "CartPoleSwingUpEnv": "swingup",
     "CartPoleSwingUpTorchEnv": "swingup",
-    "GymEnvPool": "gym_pool",
 }
 
 
-_SUBMODULES = ("batched", "classic_control", "factory", "gym_pool", "registry", "swingup")
+_SUBMODULES = ("actions", "batched", "classic_control", "factory", "registry", "swingup")
 
 
 def __getattr__(name: str):
@@ -63,10 +63,10 @@ __all__ = [
     "CartPoleSwingUpTorchEnv",
     "CartPoleTorchEnv",
     "EnvSpec",
-    "GymEnvPool",
     "MountainCarContinuousTorchEnv",
     "MountainCarTorchEnv",
     "PendulumTorchEnv",
+    "check_action",
     "get_spec",
     "make_env",
 ]

@@ -34,6 +34,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_trees.envs.actions import check_action
 from torchrl_trees.envs.registry import EnvSpec, get_spec
 
 __all__ = ["BatchedEnv", "f32"]
@@ -221,15 +222,20 @@ class BatchedEnv(EnvBase):
         """Step without tensordicts (the fast path of :func:`torchrl_trees.evaluation.evaluate`).
 
         Args:
-            action: ``int64 [*B]`` indices or ``float32 [*B, A]``.
-            active: optional ``bool [*B]`` mask; only these envs step (the ``"_step"`` semantics).
+            action: discrete: indices ``[*B]`` (or one-hot ``[*B, n]``); continuous: ``[*B, A]``.
+                Invalid actions of active envs raise a ``ValueError`` (see
+                :func:`~torchrl_trees.envs.actions.check_action`): an index outside ``0..n-1``, a
+                float index, a one-hot row without exactly one 1, a NaN. Out-of-range continuous
+                actions are clipped, as gymnasium does.
+            active: optional ``bool [*B]`` mask; only these envs step (the ``"_step"`` semantics),
+                and only their actions are checked.
 
         Returns:
             ``observation float32 [*B, D]``, ``reward float64 [*B]`` (0 where not active) and
             ``done bool [*B]`` (terminated or truncated). The env's state advances exactly as with
             :meth:`step`; ``"terminated"``/``"truncated"`` are not returned separately.
         """
-        action = self._check_action(action)
+        action = check_action(self.env_spec, action, self.batch_size, active)
         n = self._state[..., 0].numel()
         if active is not None and self.batch_size and int(active.sum()) * 2 < n:
             # few envs left: compute the dynamics on those only, the others keep everything
@@ -264,24 +270,6 @@ class BatchedEnv(EnvBase):
         return self._observe(state), reward, terminated | truncated
 
     # ---------------------------------------------------------------- subclass API
-    def _check_action(self, action: torch.Tensor) -> torch.Tensor:
-        """Validate an action batch: ``int64 [*B]`` indices, or ``[*B, A]`` floats (as float32)."""
-        spec = self.env_spec
-        if spec.discrete:
-            if action.shape != self.batch_size or action.is_floating_point():
-                raise ValueError(
-                    f"{spec.gym_id} expects integer action indices of shape "
-                    f"{tuple(self.batch_size)} (categorical encoding), got {action.dtype} "
-                    f"{tuple(action.shape)}; pass the index, not a one-hot vector"
-                )
-            return action
-        shape = (*self.batch_size, spec.action_dim)
-        if action.shape != shape:
-            raise ValueError(
-                f"{spec.gym_id} expects float actions of shape {shape}, got {tuple(action.shape)}"
-            )
-        return action.to(torch.float32)
-
     def _sample_state(self, shape: torch.Size) -> torch.Tensor:
         raise NotImplementedError
 

@@ -1,5 +1,9 @@
 """``GymEnvPool``: many gymnasium envs, each running one episode, stepped only while unfinished.
 
+The gym backend of :func:`torchrl_trees.evaluation.evaluate` (private: use ``evaluate(...,
+backend="gym")``). It has no seeding rule of its own: env ``i`` is reset with the seed ``seeds[i]`` it
+is given (``evaluate`` derives them from its ``seed``).
+
 A gymnasium vector env steps every sub-env on every call: with autoreset disabled it refuses to step
 a finished one, with autoreset it starts new episodes nobody asked for. Evaluating ``N`` episodes of
 different lengths needs neither: :class:`GymEnvPool` holds ``N`` plain ``gym.make`` envs (time limit
@@ -83,6 +87,7 @@ class GymEnvPool:
 
     Example:
         >>> import numpy as np
+        >>> from torchrl_trees.envs._gym_pool import GymEnvPool
         >>> pool = GymEnvPool("CartPole-v1", seeds=[0, 1, 2])
         >>> pool.reset().shape
         (3, 4)
