@@ -13,14 +13,17 @@ example the env is *stateful* (the state is not carried in the tensordict), whic
 tensordicts small and its steps cheap.
 
 Keys: ``"observation"`` ``float32 [*B, D]``; ``"action"`` (``int64 [*B]`` index for discrete
-actions, ``float32 [*B, A]`` for continuous ones); ``"reward"`` ``float32 [*B, 1]``; ``"done"``,
+actions, a one-hot ``[*B, n]`` accepted too; ``float32 [*B, A]`` for continuous ones, clipped to the
+bounds as gymnasium does); ``"reward"`` ``float32 [*B, 1]``; ``"done"``,
 ``"terminated"``, ``"truncated"`` ``bool [*B, 1]`` (truncated at the registry's
 ``max_episode_steps``, as gymnasium's ``TimeLimit``).
 
 Partial steps and resets: a ``"_step"`` mask ``bool [*B]`` in the step input (TorchRL's rollout with
 ``break_when_all_done=True`` writes it) steps only the masked envs; the others keep their state and
 step count and report reward 0 and their previous done flags. A ``"_reset"`` mask resets only the
-masked envs. ``env.reset(TensorDict(state=s, batch_size=env.batch_size), set_state=True)`` starts
+masked envs. An invalid action of a stepped env (outside ``0..n-1``, a float index, NaN: see
+:func:`~torchrl_trees.envs.actions.check_action`) raises a ``ValueError`` before anything moves.
+``env.reset(TensorDict(state=s, batch_size=env.batch_size), set_state=True)`` starts
 from the given states ``s [*B, S]`` instead of random ones (used for common random numbers and for
 the equivalence tests against gymnasium).
 """
