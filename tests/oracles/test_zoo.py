@@ -5,9 +5,9 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_trees.envs import ENVS, make_env
+from torchrl_trees.evaluation import evaluate
 from torchrl_trees.oracles import (
     MIN_RETURNS,
-    episode_returns,
     load_checkpoint,
     load_oracle,
     zoo_path,
@@ -79,5 +79,7 @@ def test_loading_as_another_env_fails(name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_oracle_meets_its_minimum_on_100_unseen_episodes(name):
-    returns = episode_returns(load_oracle(name), name, episodes=100, seed=2_000_000)
-    assert float(returns.mean()) >= MIN_RETURNS[name]
+    # gymnasium itself (true reward), seeds no training or benchmark uses
+    result = evaluate(load_oracle(name), name, episodes=100, seed=2_000_000, backend="gym",
+                      record_observations=False, progress=False)
+    assert float(result.mean_return[0]) >= MIN_RETURNS[name]

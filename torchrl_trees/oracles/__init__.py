@@ -1,7 +1,8 @@
 """Oracles: deterministic TorchRL actors that label observations for the trees.
 
 ``load_oracle("pendulum")`` returns the shipped actor of an environment (``torchrl_trees/oracles/zoo/``);
-``train_oracle`` trains new ones (PPO, DQN, TD3, SAC with TorchRL), ``episode_returns`` measures them,
+``train_oracle`` trains new ones (PPO, DQN, TD3, SAC with TorchRL),
+``torchrl_trees.evaluation.evaluate(actor, env, episodes=100, seed=s, backend="gym")`` measures them,
 ``from_sb3("model.zip", env=...)`` imports a Stable-Baselines3 / RL Zoo checkpoint.
 """
 
@@ -13,7 +14,6 @@ from torchrl_trees.oracles.checkpoint import (
     save_checkpoint,
     zoo_path,
 )
-from torchrl_trees.oracles.episodes import episode_returns
 from torchrl_trees.oracles.networks import OracleNet
 from torchrl_trees.oracles.sb3 import from_sb3
 from torchrl_trees.oracles.train import (
@@ -32,7 +32,6 @@ __all__ = [
     "GreedyAction",
     "OracleNet",
     "benchmark_checkpoint",
-    "episode_returns",
     "from_sb3",
     "load_checkpoint",
     "load_oracle",
