@@ -13,14 +13,17 @@ example the env is *stateful* (the state is not carried in the tensordict), whic
 tensordicts small and its steps cheap.
 
 Keys: ``"observation"`` ``float32 [*B, D]``; ``"action"`` (``int64 [*B]`` index for discrete
-actions, ``float32 [*B, A]`` for continuous ones); ``"reward"`` ``float32 [*B, 1]``; ``"done"``,
+actions, a one-hot ``[*B, n]`` accepted too; ``float32 [*B, A]`` for continuous ones, clipped to the
+bounds as gymnasium does); ``"reward"`` ``float32 [*B, 1]``; ``"done"``,
 ``"terminated"``, ``"truncated"`` ``bool [*B, 1]`` (truncated at the registry's
 ``max_episode_steps``, as gymnasium's ``TimeLimit``).
 
 Partial steps and resets: a ``"_step"`` mask ``bool [*B]`` in the step input (TorchRL's rollout with
 ``break_when_all_done=True`` writes it) steps only the masked envs; the others keep their state and
 step count and report reward 0 and their previous done flags. A ``"_reset"`` mask resets only the
-masked envs. ``env.reset(TensorDict(state=s, batch_size=env.batch_size), set_state=True)`` starts
+masked envs. An invalid action of a stepped env (outside ``0..n-1``, a float index, NaN: see
+:func:`~torchrl_trees.envs.actions.check_action`) raises a ``ValueError`` before anything moves.
+``env.reset(TensorDict(state=s, batch_size=env.batch_size), set_state=True)`` starts
 from the given states ``s [*B, S]`` instead of random ones (used for common random numbers and for
 the equivalence tests against gymnasium).
 """
@@ -34,6 +37,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_trees.envs.actions import check_action
 from torchrl_trees.envs.registry import EnvSpec, get_spec
 
 __all__ = ["BatchedEnv", "f32"]
@@ -221,15 +225,20 @@ class BatchedEnv(EnvBase):
         """Step without tensordicts (the fast path of :func:`torchrl_trees.evaluation.evaluate`).
 
         Args:
-            action: ``int64 [*B]`` indices or ``float32 [*B, A]``.
-            active: optional ``bool [*B]`` mask; only these envs step (the ``"_step"`` semantics).
+            action: discrete: indices ``[*B]`` (or one-hot ``[*B, n]``); continuous: ``[*B, A]``.
+                Invalid actions of active envs raise a ``ValueError`` (see
+                :func:`~torchrl_trees.envs.actions.check_action`): an index outside ``0..n-1``, a
+                float index, a one-hot row without exactly one 1, a NaN. Out-of-range continuous
+                actions are clipped, as gymnasium does.
+            active: optional ``bool [*B]`` mask; only these envs step (the ``"_step"`` semantics),
+                and only their actions are checked.
 
         Returns:
             ``observation float32 [*B, D]``, ``reward float64 [*B]`` (0 where not active) and
             ``done bool [*B]`` (terminated or truncated). The env's state advances exactly as with
             :meth:`step`; ``"terminated"``/``"truncated"`` are not returned separately.
         """
-        action = self._check_action(action)
+        action = check_action(self.env_spec, action, self.batch_size, active)
         n = self._state[..., 0].numel()
         if active is not None and self.batch_size and int(active.sum()) * 2 < n:
             # few envs left: compute the dynamics on those only, the others keep everything
@@ -264,24 +273,6 @@ class BatchedEnv(EnvBase):
         return self._observe(state), reward, terminated | truncated
 
     # ---------------------------------------------------------------- subclass API
-    def _check_action(self, action: torch.Tensor) -> torch.Tensor:
-        """Validate an action batch: ``int64 [*B]`` indices, or ``[*B, A]`` floats (as float32)."""
-        spec = self.env_spec
-        if spec.discrete:
-            if action.shape != self.batch_size or action.is_floating_point():
-                raise ValueError(
-                    f"{spec.gym_id} expects integer action indices of shape "
-                    f"{tuple(self.batch_size)} (categorical encoding), got {action.dtype} "
-                    f"{tuple(action.shape)}; pass the index, not a one-hot vector"
-                )
-            return action
-        shape = (*self.batch_size, spec.action_dim)
-        if action.shape != shape:
-            raise ValueError(
-                f"{spec.gym_id} expects float actions of shape {shape}, got {tuple(action.shape)}"
-            )
-        return action.to(torch.float32)
-
     def _sample_state(self, shape: torch.Size) -> torch.Tensor:
         raise NotImplementedError
 

@@ -2,7 +2,8 @@
 
 ``load_oracle("pendulum")`` returns the shipped actor of an environment (``torchrl_trees/oracles/zoo/``,
 each meeting ``MIN_RETURNS``); ``from_sb3("model.zip", env=...)`` imports a Stable-Baselines3 / RL Zoo
-checkpoint. New oracles are trained (PPO, DQN, TD3, SAC with TorchRL) by examples/train_oracle.py.
+checkpoint. ``torchrl_trees.evaluation.evaluate(actor, env, episodes=100, seed=s, backend="gym")``
+measures them on gymnasium itself. New oracles are trained (PPO, DQN, TD3, SAC with TorchRL) by examples/train_oracle.py.
 """
 
 from torchrl_trees.oracles.actor import ClipAction, GreedyAction, oracle_actor
@@ -15,7 +16,6 @@ from torchrl_trees.oracles.checkpoint import (
     save_checkpoint,
     zoo_path,
 )
-from torchrl_trees.oracles.episodes import episode_returns
 from torchrl_trees.oracles.networks import OracleNet
 from torchrl_trees.oracles.sb3 import from_sb3
 
@@ -26,7 +26,6 @@ __all__ = [
     "ClipAction",
     "GreedyAction",
     "OracleNet",
-    "episode_returns",
     "from_sb3",
     "load_checkpoint",
     "load_oracle",
