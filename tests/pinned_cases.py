@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_trees.distill import distill
+from torchrl_trees.distill import BBOptions, EpsOptions, IterOptions, distill
 from torchrl_trees.fitting import fit_cart, fit_opct
 from torchrl_trees.oracles import load_oracle
 
 QUICK = dict(n_trees=2, eval_episodes=4, test_episodes=4, final_episodes=4, evaluate_oracle=False,
              progress=False)
-ITER_QUICK = dict(n_base=2000, n_samp=200, iterations=2)
+ITER_QUICK = IterOptions(n_base=2000, n_samp=200, iterations=2)
 
 
 def _data(kind: str):
@@ -40,15 +40,15 @@ CASES = {
     "opct_auto_regression": lambda: _fit(fit_opct, "regression", n_trees=2),
     "cart_regression": lambda: _fit(fit_cart, "regression", n_trees=1),
     "distill_cartpole_iter_opct_d2": lambda: distill(
-        load_oracle("cartpole"), "cartpole", sampler="iter", tree="opct", depth=2, seed=3,
-        **QUICK, **ITER_QUICK).tree,
+        load_oracle("cartpole"), "cartpole", sampler=ITER_QUICK, tree="opct", depth=2, seed=3,
+        **QUICK).tree,
     "distill_pendulum_iter_cart_d3": lambda: distill(
-        load_oracle("pendulum"), "pendulum", sampler="iter", tree="cart", depth=3, seed=1,
-        **QUICK, **ITER_QUICK).tree,
+        load_oracle("pendulum"), "pendulum", sampler=ITER_QUICK, tree="cart", depth=3, seed=1,
+        **QUICK).tree,
     "distill_mountaincar_continuous_bb_opct_d1": lambda: distill(
-        load_oracle("mountaincar_continuous"), "mountaincar_continuous", sampler="bb", tree="opct",
-        depth=1, seed=0, n_samples=2000, **QUICK).tree,
+        load_oracle("mountaincar_continuous"), "mountaincar_continuous", sampler=BBOptions(n_samples=2000),
+        tree="opct", depth=1, seed=0, **QUICK).tree,
     "distill_acrobot_eps_opct_d2": lambda: distill(
-        load_oracle("acrobot"), "acrobot", sampler="eps", tree="opct", depth=2, seed=2,
-        n_samples=2000, **QUICK).tree,
+        load_oracle("acrobot"), "acrobot", sampler=EpsOptions(n_samples=2000),
+        tree="opct", depth=2, seed=2, **QUICK).tree,
 }

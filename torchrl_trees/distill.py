@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -25,18 +26,35 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_trees._io import atomic_write
 from torchrl_trees._threads import torch_threads
 from torchrl_trees.collectors import (
-    SAMPLERS,
+    BBOptions,
     BoundingBoxSampler,
     EpisodeSampler,
+    EpsOptions,
     IterativeSampler,
+    IterOptions,
+    SamplerOptions,
     make_dataset_buffer,
+    sampler_options,
 )
+from torchrl_trees.collectors.options import check_bool, check_int, check_positive
 from torchrl_trees.envs import get_spec, make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.fitting import fit_cart, fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 
-__all__ = ["TREE_KINDS", "DistillResult", "IterationRecord", "check_positive", "derive_seed", "distill"]
+__all__ = [
+    "MAX_DEPTH",
+    "TREE_KINDS",
+    "BBOptions",
+    "DistillResult",
+    "EpsOptions",
+    "IterOptions",
+    "IterationRecord",
+    "check_positive",
+    "derive_seed",
+    "distill",
+    "json_ready",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -98,10 +116,14 @@ class DistillResult:
         return float(self.test_returns.mean())
 
     def summary(self) -> dict[str, Any]:
-        """A JSON-ready summary of the run (what ``summary.json`` holds)."""
+        """A JSON-ready summary of the run (what ``summary.json`` holds).
+
+        Undefined values are ``None`` (``null`` in JSON), never NaN: ``test_return_std`` of a single
+        test episode, ``oracle_return`` when the oracle was not measured.
+        """
         spec = get_spec(self.config["env"])
         oracle = self.oracle_returns
-        return {
+        return json_ready({
             "env": spec.name,
             "sampler": self.config["sampler"],
             "tree": self.config["tree"],
@@ -109,10 +131,10 @@ class DistillResult:
             "seed": self.config["seed"],
             "reward_threshold": spec.reward_threshold,
             "oracle_return": None if oracle is None else float(oracle.mean()),
-            "oracle_return_std": None if oracle is None else float(oracle.std()),
+            "oracle_return_std": None if oracle is None else _std(oracle),
             "selection_return": self.selection_return,
             "test_return_mean": self.test_return,
-            "test_return_std": float(self.test_returns.std()),
+            "test_return_std": _std(self.test_returns),
             "test_episodes": int(self.test_returns.numel()),
             "solved": self.test_return >= spec.reward_threshold,
             "dataset_size": int(self.dataset.numel()),
@@ -121,65 +143,146 @@ class DistillResult:
             "wall_time": dict(self.times),
             "history": [asdict(h) for h in self.history],
             "config": self.config,
-        }
+        })
 
-    def save(self, directory: str | os.PathLike) -> dict[str, Path]:
-        """Write ``tree.pt``, ``tree.txt`` and ``summary.json`` into ``directory``, each atomically."""
+    def save_tree(self, directory: str | os.PathLike) -> dict[str, Path]:
+        """Write ``tree.pt`` and ``tree.txt`` (the rules) into ``directory``, each atomically."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        paths = {
-            "tree": directory / "tree.pt",
-            "rules": directory / "tree.txt",
-            "summary": directory / "summary.json",
-        }
+        paths = {"tree": directory / "tree.pt", "rules": directory / "tree.txt"}
         self.tree.save(paths["tree"])
-        rules, summary = self.tree.to_text() + "\n", json.dumps(self.summary(), indent=2) + "\n"
+        rules = self.tree.to_text() + "\n"
         atomic_write(paths["rules"], lambda f: f.write(rules), binary=False)
-        atomic_write(paths["summary"], lambda f: f.write(summary), binary=False)
+        return paths
+
+    def save_summary(self, directory: str | os.PathLike, **extra: Any) -> Path:
+        """Write ``summary.json`` (the summary and ``extra`` entries) into ``directory``, atomically.
+
+        Strict JSON: a NaN or infinity anywhere raises ``ValueError`` instead of writing ``NaN``.
+        """
+        text = json.dumps({**self.summary(), **json_ready(extra)}, indent=2, allow_nan=False) + "\n"
+        return atomic_write(Path(directory) / "summary.json", lambda f: f.write(text), binary=False)
+
+    def save(self, directory: str | os.PathLike) -> dict[str, Path]:
+        """Write ``tree.pt``, ``tree.txt`` and, last, ``summary.json`` into ``directory``, atomically.
+
+        ``summary.json`` is written last: a directory that has it holds a complete set.
+        """
+        paths = self.save_tree(directory)
+        paths["summary"] = self.save_summary(directory)
         return paths
 
 
-def check_positive(**values: int) -> None:
-    """Raise ``ValueError`` naming the first value that is not an integer >= 1."""
-    for name, value in values.items():
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+def _std(values: torch.Tensor) -> float | None:
+    """The sample standard deviation, ``None`` where it is undefined (fewer than two values)."""
+    return float(values.std()) if values.numel() > 1 else None
 
 
-def _log_scalars(logger_, scalars: dict[str, float], step: int) -> None:
-    if logger_ is not None:
-        for name, value in scalars.items():
-            logger_.log_scalar(name, float(value), step=step)
+def json_ready(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN, ±inf) replaced by ``None``, recursively.
+
+    >>> json_ready({"std": float("nan"), "returns": [1.0, float("inf")]})
+    {'std': None, 'returns': [1.0, None]}
+    """
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_ready(v) for v in value]
+    return value
 
 
-def _log_text(logger_, name: str, text: str) -> None:
-    if logger_ is None:
-        return
-    experiment = getattr(logger_, "experiment", None)
-    if hasattr(experiment, "add_text"):  # TensorBoard: a monospace block keeps the indentation
-        experiment.add_text(name, "    " + text.replace("\n", "\n    "))
-        experiment.flush()
-    elif hasattr(logger_, "log_str"):
-        logger_.log_str(name, text)
+MAX_DEPTH = 16
+"""Deepest tree :func:`distill` accepts. A depth-``d`` tree stores ``2**d - 1`` nodes of ``D`` weights
+and ``2**d`` leaves, for each of the ``n_trees`` candidates: at ``d = 16`` that is 65,535 × D floats
+per candidate (about 2 MB for LunarLander's D = 8), at ``d = 24`` 256 times more, which no longer
+fits a fitting pass in a few GB. The paper's trees are 1 to 10 deep."""
+
+
+class _SafeLogger:
+    """Forwards to a ``torchrl.record.loggers`` logger; a failure is logged once and turns it off.
+
+    Results never depend on a logger: a backend that cannot take a call (a missing method, a full
+    disk) costs its curves, not the run.
+    """
+
+    def __init__(self, logger_):
+        self.logger = logger_
+
+    def _call(self, what: str, fn) -> None:
+        if self.logger is None:
+            return
+        try:
+            fn(self.logger)
+        except Exception as err:  # any backend failure: keep the run, lose the curves
+            logger.warning("the %s logger failed on %s (%s: %s); its logging stops here, the "
+                           "run's results are unaffected", type(self.logger).__name__, what,
+                           type(err).__name__, err)
+            self.logger = None
+
+    def scalars(self, scalars: dict[str, float], step: int) -> None:
+        def log(lg):
+            for name, value in scalars.items():
+                lg.log_scalar(name, float(value), step=step)
+
+        self._call("log_scalar", log)
+
+    def text(self, name: str, text: str) -> None:
+        def log(lg):
+            experiment = getattr(lg, "experiment", None)
+            if hasattr(experiment, "add_text"):  # TensorBoard: a monospace block keeps the indentation
+                experiment.add_text(name, "    " + text.replace("\n", "\n    "))
+                if hasattr(experiment, "flush"):  # torchrl's CSV experiment has none
+                    experiment.flush()
+            elif hasattr(lg, "log_str"):
+                lg.log_str(name, text)
+
+        self._call("text", log)
+
+
+def _check_arguments(env, sampler, tree, *, depth, n_trees, eval_episodes, test_episodes,
+                     final_episodes, evaluate_oracle, seed, tree_kwargs, progress, num_threads):
+    """Every argument of :func:`distill` checked before any work; returns (spec, options)."""
+    spec = get_spec(env)
+    options = sampler_options(sampler)
+    if tree not in TREE_KINDS:
+        raise ValueError(f"unknown tree kind {tree!r}; valid kinds are: {', '.join(TREE_KINDS)}")
+    check_int("depth", depth, minimum=1, maximum=MAX_DEPTH,
+              why=f": a depth-d tree stores 2**d - 1 nodes of {spec.observation_dim} weights for each "
+                  f"of the {n_trees} candidates, and 2**{depth} nodes are more than a run can fit and "
+                  "evaluate in memory (the paper's trees are 1 to 10 deep)")
+    check_positive(n_trees=n_trees, eval_episodes=eval_episodes, test_episodes=test_episodes)
+    check_int("final_episodes", final_episodes, minimum=0)
+    check_int("seed", seed)
+    check_bool("evaluate_oracle", evaluate_oracle)
+    check_bool("progress", progress)
+    if num_threads is not None:
+        check_positive(num_threads=num_threads)
+    if tree_kwargs is not None and not isinstance(tree_kwargs, dict):
+        raise ValueError(f"tree_kwargs must be a dict of fitter hyperparameters, got {tree_kwargs!r}")
+    if isinstance(options, IterOptions):
+        available = eval_episodes * spec.max_episode_steps
+        if options.n_samp > available:
+            raise ValueError(
+                f"n_samp={options.n_samp} exceeds the observations one evaluation can yield "
+                f"({eval_episodes} episodes x {spec.max_episode_steps} steps = {available}); "
+                "lower n_samp or raise eval_episodes"
+            )
+    return spec, options
 
 
 def distill(
     oracle: TensorDictModuleBase,
     env: str,
     *,
-    sampler: str = "iter",
+    sampler: str | SamplerOptions = "iter",
     tree: str = "opct",
     depth: int = 5,
     n_trees: int = 10,
-    n_base: int = 20_000,
-    n_samp: int = 1_000,
-    iterations: int = 10,
-    n_samples: int = 30_000,
     eval_episodes: int = 100,
     test_episodes: int = 100,
     final_episodes: int = 100,
-    only_disagreements: bool = False,
-    bb_iqr_factor: float = 1.5,
     evaluate_oracle: bool = True,
     seed: int = 0,
     tree_kwargs: dict[str, Any] | None = None,
@@ -192,196 +295,172 @@ def distill(
     Args:
         oracle: deterministic TorchRL actor for ``env`` (``"observation"`` -> ``"action"``).
         env: short environment name (a key of :data:`torchrl_trees.envs.ENVS`).
-        sampler: ``"iter"`` (Algorithm 1), ``"eps"`` (oracle episodes) or ``"bb"`` (bounding box).
+        sampler: the sampler and its options: :class:`~torchrl_trees.collectors.IterOptions`
+            (Algorithm 1: ``n_base``, ``n_samp``, ``iterations``, ``only_disagreements``),
+            :class:`~torchrl_trees.collectors.EpsOptions` (oracle episodes: ``n_samples``) or
+            :class:`~torchrl_trees.collectors.BBOptions` (bounding box: ``n_samples``,
+            ``iqr_factor``); a name, ``"iter"``, ``"eps"`` or ``"bb"``, means its paper defaults.
         tree: ``"opct"`` or ``"cart"``.
-        depth: tree depth ``d``.
+        depth: tree depth ``d``, 1 to :data:`MAX_DEPTH`.
         n_trees: candidate trees per iteration (``T_max``), fitted and evaluated as one batch.
-        n_base: ITER's initial oracle-episode samples (``n_b``).
-        n_samp: ITER's samples added per iteration.
-        iterations: ITER's ``I_max`` (iterations ``0 .. I_max``); EPS and BB run one iteration.
-        n_samples: EPS/BB dataset size (``n_s``).
         eval_episodes: episodes per candidate for selection (``n_eps``).
         test_episodes: fresh episodes for the final, unbiased test of the returned tree.
         final_episodes: re-select the returned tree among the best candidates of each iteration on
             this many fresh episodes (``0``: Algorithm 1's pick, the running maximum over all
             candidates, which favours the luckiest). Not part of the paper; on pendulum at depth 5
             it lifted the mean test return over 5 seeds from -188 to -169.
-        only_disagreements: ITER variant that adds only samples where tree and oracle disagree.
-        bb_iqr_factor: BB's box widening (``1.5`` IQR).
         evaluate_oracle: also measure the oracle on the test episodes (for the summary).
-        seed: makes the run reproducible (same arguments and seed -> same tree).
+        seed: an integer that makes the run reproducible (same arguments and seed -> same tree).
         tree_kwargs: extra hyperparameters for the fitter (e.g. OPCT's ``C``, ``max_iter``).
-        logger_: an optional ``torchrl.record.loggers`` logger for per-iteration scalars.
+        logger_: an optional ``torchrl.record.loggers`` logger for per-iteration scalars; a logger
+            that fails is reported with a warning and dropped, never fatal to the run.
         progress: show a progress bar over iterations.
         num_threads: torch intra-op threads during the run (restored afterwards; ``None``: leave
             as is). The work is many small tensor ops, for which one thread is fastest.
+
+    Every argument is checked before any work starts (``ValueError`` naming it).
 
     Returns:
         A :class:`DistillResult`.
 
     Example:
+        >>> from torchrl_trees.collectors import IterOptions
         >>> from torchrl_trees.oracles import load_oracle
-        >>> result = distill(load_oracle("pendulum"), "pendulum", depth=5)   # doctest: +SKIP
-        >>> print(result.tree.to_text())                                      # doctest: +SKIP
+        >>> result = distill(load_oracle("cartpole"), "cartpole", depth=1, n_trees=2,
+        ...                  sampler=IterOptions(n_base=1000, n_samp=200, iterations=1),
+        ...                  eval_episodes=2, test_episodes=2, final_episodes=0, progress=False)
+        >>> result.tree.depth, len(result.history), result.dataset.numel()
+        (1, 2, 1200)
     """
-    with torch_threads(num_threads):
-        return _distill(
-            oracle, env, sampler=sampler, tree=tree, depth=depth, n_trees=n_trees, n_base=n_base,
-            n_samp=n_samp, iterations=iterations, n_samples=n_samples, eval_episodes=eval_episodes,
-            test_episodes=test_episodes, final_episodes=final_episodes,
-            only_disagreements=only_disagreements,
-            bb_iqr_factor=bb_iqr_factor, evaluate_oracle=evaluate_oracle, seed=seed,
-            tree_kwargs=tree_kwargs, logger_=logger_, progress=progress,
-        )
-
-
-def _distill(
-    oracle, env, *, sampler, tree, depth, n_trees, n_base, n_samp, iterations, n_samples, eval_episodes,
-    test_episodes, final_episodes, only_disagreements, bb_iqr_factor, evaluate_oracle, seed, tree_kwargs, logger_, progress,
-) -> DistillResult:
-    spec = get_spec(env)
-    if sampler not in SAMPLERS:
-        raise ValueError(f"unknown sampler {sampler!r}; valid samplers are: {', '.join(SAMPLERS)}")
-    if tree not in TREE_KINDS:
-        raise ValueError(f"unknown tree kind {tree!r}; valid kinds are: {', '.join(TREE_KINDS)}")
-    check_positive(depth=depth, n_trees=n_trees, eval_episodes=eval_episodes, test_episodes=test_episodes)
-    if not isinstance(final_episodes, int) or isinstance(final_episodes, bool) or final_episodes < 0:
-        raise ValueError(f"final_episodes must be an integer >= 0, got {final_episodes!r}")
-    if sampler == "iter":
-        check_positive(n_base=n_base, n_samp=n_samp)
-        if not isinstance(iterations, int) or iterations < 0:
-            raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
-        available = eval_episodes * spec.max_episode_steps
-        if n_samp > available:
-            raise ValueError(
-                f"n_samp={n_samp} exceeds the observations one evaluation can yield "
-                f"({eval_episodes} episodes x {spec.max_episode_steps} steps = {available}); "
-                "lower n_samp or raise eval_episodes"
-            )
-    else:
-        check_positive(n_samples=n_samples)
-        iterations = 0
+    spec, options = _check_arguments(
+        env, sampler, tree, depth=depth, n_trees=n_trees, eval_episodes=eval_episodes,
+        test_episodes=test_episodes, final_episodes=final_episodes, evaluate_oracle=evaluate_oracle,
+        seed=seed, tree_kwargs=tree_kwargs, progress=progress, num_threads=num_threads,
+    )
     fit = TREE_KINDS[tree]
     tree_kwargs = dict(tree_kwargs or {})
+    sink = _SafeLogger(logger_)
     config = {
-        "env": spec.name, "sampler": sampler, "tree": tree, "depth": depth, "n_trees": n_trees,
-        "n_base": n_base, "n_samp": n_samp, "iterations": iterations, "n_samples": n_samples,
-        "eval_episodes": eval_episodes, "test_episodes": test_episodes, "final_episodes": final_episodes,
-        "only_disagreements": only_disagreements, "bb_iqr_factor": bb_iqr_factor, "seed": seed,
-        "tree_kwargs": tree_kwargs,
+        "env": spec.name, "sampler": options.name, "tree": tree, "depth": depth, "n_trees": n_trees,
+        "sampler_options": asdict(options), "eval_episodes": eval_episodes,
+        "test_episodes": test_episodes, "final_episodes": final_episodes,
+        "evaluate_oracle": evaluate_oracle, "seed": seed, "tree_kwargs": tree_kwargs,
     }
     action_spec = make_env(spec.name).action_spec
     times = {"fitting": 0.0, "evaluation": 0.0, "labelling": 0.0}
     start = time.perf_counter()
-
-    # ---- initial data (line 1 of Algorithm 1; all of EPS and BB)
-    n_initial = n_base if sampler == "iter" else n_samples
-    buffer = make_dataset_buffer(n_initial + iterations * n_samp)
-    t0 = time.perf_counter()
-    if sampler == "bb":
-        initial = BoundingBoxSampler(
-            oracle, spec.name, n_samples=n_samples, iqr_factor=bb_iqr_factor,
-            seed=derive_seed(seed, "initial"), replay_buffer=buffer,
-        )
-    else:
-        initial = EpisodeSampler(
-            oracle, spec.name, n_samples=n_initial, seed=derive_seed(seed, "initial"),
-            replay_buffer=buffer,
-        )
-    for _ in initial:
-        pass
-    oracle_queries = initial.oracle_queries
-    times["labelling"] += time.perf_counter() - t0
-    iter_sampler = IterativeSampler(
-        oracle, n_samp=n_samp, only_disagreements=only_disagreements,
-        seed=derive_seed(seed, "choice"), replay_buffer=buffer,
-    ) if sampler == "iter" else None
-
-    # ---- iterations 0 .. I_max
-    best: tuple[float, ObliqueTree, torch.Tensor | None] | None = None
-    finalists: list[ObliqueTree] = []  # the best candidate of every iteration
-    history: list[IterationRecord] = []
-    bar = _progress(range(iterations + 1), progress, f"{sampler.upper()} {tree.upper()} d={depth} {spec.name}")
-    for i in bar:
-        data = buffer[:]
+    with torch_threads(num_threads):
+        # ---- initial data (line 1 of Algorithm 1; all of EPS and BB)
+        buffer = make_dataset_buffer(options.capacity)
         t0 = time.perf_counter()
-        candidates = _fit(fit, data, spec, depth=depth, n_trees=n_trees, seed=derive_seed(seed, "fit", i),
-                          **tree_kwargs)
-        fit_time = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        evaluation = evaluate(
-            TreePolicy(candidates, action_spec), spec.name, episodes=eval_episodes,
-            seed=derive_seed(seed, "select", i), record_observations=sampler == "iter",
-            progress=False,
-        )
-        eval_time = time.perf_counter() - t0
-        returns = evaluation.returns.double().mean(-1)  # [T]
-        j = int(returns.argmax())
-        finalists.append(candidates[j])
-        if best is None or returns[j] > best[0]:
-            visited = evaluation.member_observations(j) if sampler == "iter" else None
-            best = (float(returns[j]), candidates[j], visited)
-        label_time = 0.0
-        if iter_sampler is not None and i < iterations:
+        initial = _initial_sampler(oracle, spec, options, seed=derive_seed(seed, "initial"), buffer=buffer)
+        for _ in initial:
+            pass
+        oracle_queries = initial.oracle_queries
+        times["labelling"] += time.perf_counter() - t0
+        iter_sampler = IterativeSampler(
+            oracle, n_samp=options.n_samp, only_disagreements=options.only_disagreements,
+            seed=derive_seed(seed, "choice"), replay_buffer=buffer,
+        ) if isinstance(options, IterOptions) else None
+        record_visits = iter_sampler is not None
+
+        # ---- iterations 0 .. I_max
+        best: tuple[float, ObliqueTree, torch.Tensor | None] | None = None
+        finalists: list[ObliqueTree] = []  # the best candidate of every iteration
+        history: list[IterationRecord] = []
+        desc = f"{options.name.upper()} {tree.upper()} d={depth} {spec.name}"
+        bar = _progress(range(options.iterations + 1), progress, desc)
+        for i in bar:
+            data = buffer[:]
             t0 = time.perf_counter()
-            iter_sampler.update_policy(TreePolicy(best[1], action_spec), best[2], iteration=i + 1)
-            next(iter(iter_sampler))
-            label_time = time.perf_counter() - t0
-        times["fitting"] += fit_time
-        times["evaluation"] += eval_time
-        times["labelling"] += label_time
-        record = IterationRecord(
-            iteration=i, candidate_returns=[float(r) for r in returns], best_return=float(returns[j]),
-            best_so_far_return=best[0], dataset_size=data.numel(), fit_time=fit_time,
-            eval_time=eval_time, label_time=label_time,
-        )
-        history.append(record)
-        _log_scalars(logger_, {
-            "return/best_of_iteration": record.best_return,
-            "return/best_so_far": record.best_so_far_return,
-            "return/candidates_mean": float(returns.mean()),
-            "dataset/size": record.dataset_size,
-            "time/fit": fit_time, "time/eval": eval_time, "time/label": label_time,
-        }, step=i)
-        if hasattr(bar, "set_postfix"):
-            bar.set_postfix(best=f"{record.best_so_far_return:.1f}", data=str(record.dataset_size))
-        logger.info("iteration %d: best %.2f, best so far %.2f, dataset %d",
-                    i, record.best_return, record.best_so_far_return, record.dataset_size)
-    if iter_sampler is not None:
-        oracle_queries += iter_sampler.oracle_queries
+            candidates = _fit(fit, data, spec, depth=depth, n_trees=n_trees,
+                              seed=derive_seed(seed, "fit", i), **tree_kwargs)
+            fit_time = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            evaluation = evaluate(
+                TreePolicy(candidates, action_spec), spec.name, episodes=eval_episodes,
+                seed=derive_seed(seed, "select", i), record_observations=record_visits,
+                progress=False,
+            )
+            eval_time = time.perf_counter() - t0
+            returns = evaluation.returns.double().mean(-1)  # [T]
+            j = int(returns.argmax())
+            finalists.append(candidates[j])
+            if best is None or returns[j] > best[0]:
+                visited = evaluation.member_observations(j) if record_visits else None
+                best = (float(returns[j]), candidates[j], visited)
+            label_time = 0.0
+            if iter_sampler is not None and i < options.iterations:
+                t0 = time.perf_counter()
+                iter_sampler.update_policy(TreePolicy(best[1], action_spec), best[2], iteration=i + 1)
+                next(iter(iter_sampler))
+                label_time = time.perf_counter() - t0
+            times["fitting"] += fit_time
+            times["evaluation"] += eval_time
+            times["labelling"] += label_time
+            record = IterationRecord(
+                iteration=i, candidate_returns=[float(r) for r in returns],
+                best_return=float(returns[j]), best_so_far_return=best[0],
+                dataset_size=data.numel(), fit_time=fit_time, eval_time=eval_time,
+                label_time=label_time,
+            )
+            history.append(record)
+            sink.scalars({
+                "return/best_of_iteration": record.best_return,
+                "return/best_so_far": record.best_so_far_return,
+                "return/candidates_mean": float(returns.mean()),
+                "dataset/size": record.dataset_size,
+                "time/fit": fit_time, "time/eval": eval_time, "time/label": label_time,
+            }, step=i)
+            if hasattr(bar, "set_postfix"):
+                bar.set_postfix(best=f"{record.best_so_far_return:.1f}", data=str(record.dataset_size))
+            logger.info("iteration %d: best %.2f, best so far %.2f, dataset %d",
+                        i, record.best_return, record.best_so_far_return, record.dataset_size)
+        if iter_sampler is not None:
+            oracle_queries += iter_sampler.oracle_queries
 
-    # ---- unbiased test of the returned tree (and of the oracle on the same episodes)
-    selection_return, best_tree, _ = best
-    if final_episodes and len(finalists) > 1:
-        # Re-select among the iterations' winners on fresh episodes: the winner of the running max
-        # over all candidates is the luckiest as much as the best (the winner's curse).
+        # ---- unbiased test of the returned tree (and of the oracle on the same episodes)
+        selection_return, best_tree, _ = best
+        if final_episodes and len(finalists) > 1:
+            # Re-select among the iterations' winners on fresh episodes: the winner of the running
+            # max over all candidates is the luckiest as much as the best (the winner's curse).
+            t0 = time.perf_counter()
+            final = evaluate(TreePolicy(ObliqueTree.stack(finalists), action_spec), spec.name,
+                             episodes=final_episodes, seed=derive_seed(seed, "final"),
+                             record_observations=False, progress=False)
+            k = int(final.returns.double().mean(-1).argmax())
+            best_tree, selection_return = finalists[k], float(final.returns[k].double().mean())
+            times["evaluation"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        final = evaluate(TreePolicy(ObliqueTree.stack(finalists), action_spec), spec.name,
-                         episodes=final_episodes, seed=derive_seed(seed, "final"),
-                         record_observations=False, progress=False)
-        k = int(final.returns.double().mean(-1).argmax())
-        best_tree, selection_return = finalists[k], float(final.returns[k].double().mean())
+        test_seed = derive_seed(seed, "test")
+        test = evaluate(TreePolicy(best_tree, action_spec), spec.name, episodes=test_episodes,
+                        seed=test_seed, record_observations=False, progress=progress)
+        oracle_returns = None
+        if evaluate_oracle:
+            oracle_returns = evaluate(
+                oracle, spec.name, episodes=test_episodes, seed=test_seed,
+                record_observations=False, progress=progress,
+            ).returns.reshape(-1)
         times["evaluation"] += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    test_seed = derive_seed(seed, "test")
-    test = evaluate(TreePolicy(best_tree, action_spec), spec.name, episodes=test_episodes,
-                    seed=test_seed, record_observations=False, progress=progress)
-    oracle_returns = None
-    if evaluate_oracle:
-        oracle_returns = evaluate(oracle, spec.name, episodes=test_episodes, seed=test_seed,
-                                  record_observations=False, progress=progress).returns.reshape(-1)
-    times["evaluation"] += time.perf_counter() - t0
-    times["total"] = time.perf_counter() - start
-    result = DistillResult(
-        tree=best_tree, selection_return=selection_return, test_returns=test.returns.reshape(-1),
-        oracle_returns=oracle_returns, history=history, dataset=buffer[:], oracle_queries=oracle_queries,
-        times=times, config=config,
-    )
-    _log_scalars(logger_, {"test/return_mean": result.test_return,
-                           "test/return_std": float(result.test_returns.std())}, step=iterations)
-    _log_text(logger_, "tree/rules", best_tree.to_text())
+        times["total"] = time.perf_counter() - start
+        result = DistillResult(
+            tree=best_tree, selection_return=selection_return,
+            test_returns=test.returns.reshape(-1), oracle_returns=oracle_returns, history=history,
+            dataset=buffer[:], oracle_queries=oracle_queries, times=times, config=config,
+        )
+    test_scalars = {"test/return_mean": result.test_return, "test/return_std": _std(result.test_returns)}
+    sink.scalars({k: v for k, v in test_scalars.items() if v is not None}, step=options.iterations)
+    sink.text("tree/rules", best_tree.to_text())
     return result
 
+
+def _initial_sampler(oracle, spec, options: SamplerOptions, *, seed: int, buffer):
+    """The collector of the initial data: the box for BB, the oracle's episodes for EPS and ITER."""
+    if isinstance(options, BBOptions):
+        return BoundingBoxSampler(oracle, spec.name, n_samples=options.n_samples,
+                                  iqr_factor=options.iqr_factor, seed=seed, replay_buffer=buffer)
+    n = options.n_base if isinstance(options, IterOptions) else options.n_samples
+    return EpisodeSampler(oracle, spec.name, n_samples=n, seed=seed, replay_buffer=buffer)
 
 def _fit(fit, data: TensorDict, spec, *, depth: int, n_trees: int, seed: int, **kwargs) -> ObliqueTree:
     obs = data["observation"]

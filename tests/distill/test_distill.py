@@ -3,16 +3,16 @@
 import pytest
 import torch
 
-from torchrl_trees.collectors import label
-from torchrl_trees.distill import _fit, derive_seed, distill
+from torchrl_trees.collectors import BBOptions, EpsOptions, IterOptions, label
+from torchrl_trees.distill import MAX_DEPTH, _fit, derive_seed, distill
 from torchrl_trees.envs import ENVS, make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.fitting import fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.oracles import load_oracle
 
-TINY = dict(depth=2, n_trees=2, n_base=600, n_samp=100, iterations=2, eval_episodes=3,
-            test_episodes=3, final_episodes=0, progress=False)
+TINY = dict(depth=2, n_trees=2, sampler=IterOptions(n_base=600, n_samp=100, iterations=2),
+            eval_episodes=3, test_episodes=3, final_episodes=0, progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +21,7 @@ def pendulum_oracle():
 
 
 def test_iter_dataset_grows_by_n_samp_with_oracle_labels(pendulum_oracle):
-    result = distill(pendulum_oracle, "pendulum", sampler="iter", **TINY)
+    result = distill(pendulum_oracle, "pendulum", **TINY)
     data = result.dataset
     assert data.numel() == 600 + 2 * 100
     counts = torch.bincount(data["iteration"], minlength=3)
@@ -70,10 +70,9 @@ def test_same_seed_same_tree_other_seed_other_data(pendulum_oracle):
     assert not torch.equal(a.dataset["observation"], c.dataset["observation"])
 
 
-@pytest.mark.parametrize("sampler", ["eps", "bb"])
+@pytest.mark.parametrize("sampler", [EpsOptions(n_samples=800), BBOptions(n_samples=800)])
 def test_eps_and_bb_are_one_iteration(pendulum_oracle, sampler):
-    result = distill(pendulum_oracle, "pendulum", sampler=sampler, n_samples=800,
-                     **{k: v for k, v in TINY.items() if k not in ("n_base", "n_samp", "iterations")})
+    result = distill(pendulum_oracle, "pendulum", **dict(TINY, sampler=sampler))
     assert len(result.history) == 1 and result.dataset.numel() == 800
     assert (result.dataset["iteration"] == 0).all()
 
@@ -81,7 +80,8 @@ def test_eps_and_bb_are_one_iteration(pendulum_oracle, sampler):
 @pytest.mark.parametrize("name", sorted(ENVS))
 @pytest.mark.parametrize("tree", ["opct", "cart"])
 def test_loop_runs_for_every_env(name, tree):
-    small = dict(TINY, n_base=300, n_samp=50, iterations=1, eval_episodes=2, test_episodes=2)
+    small = dict(TINY, sampler=IterOptions(n_base=300, n_samp=50, iterations=1), eval_episodes=2,
+                 test_episodes=2)
     result = distill(load_oracle(name), name, tree=tree, **small)
     spec = ENVS[name]
     assert result.tree.n_features == spec.observation_dim
@@ -102,12 +102,20 @@ def test_selection_and_test_seeds_are_disjoint():
     ("kwargs", "match"),
     [
         ({"sampler": "dagger"}, "valid samplers are: eps, bb, iter"),
+        ({"sampler": {"name": "bb", "iqr": 1.0}}, "unknown option.* iqr for sampler 'bb'"),
         ({"tree": "xgboost"}, "valid kinds are: opct, cart"),
         ({"depth": 0}, "depth must be an integer >= 1"),
+        ({"depth": MAX_DEPTH + 1}, rf"depth must be an integer <= {MAX_DEPTH}, got {MAX_DEPTH + 1}: .*2\*\*d - 1 nodes"),
+        ({"depth": 2.0}, "depth must be an integer"),
         ({"eval_episodes": 0}, "eval_episodes must be"),
         ({"test_episodes": 0}, "test_episodes must be"),
-        ({"n_samp": 10**6}, "n_samp=1000000 exceeds"),
-        ({"iterations": -1}, "iterations must be"),
+        ({"final_episodes": -1}, "final_episodes must be an integer >= 0"),
+        ({"seed": 1.5}, "seed must be an integer, got 1.5"),
+        ({"seed": "abc"}, "seed must be an integer, got 'abc'"),
+        ({"seed": True}, "seed must be an integer"),
+        ({"evaluate_oracle": "yes"}, "evaluate_oracle must be true or false"),
+        ({"num_threads": 0}, "num_threads must be"),
+        ({"sampler": IterOptions(n_samp=10**6)}, "n_samp=1000000 exceeds"),
     ],
 )
 def test_bad_arguments_fail_before_any_work(pendulum_oracle, kwargs, match, monkeypatch):
@@ -117,8 +125,88 @@ def test_bad_arguments_fail_before_any_work(pendulum_oracle, kwargs, match, monk
         raise AssertionError("work started before the arguments were checked")
 
     monkeypatch.setattr(d, "EpisodeSampler", boom)
+    monkeypatch.setattr(d, "make_env", boom)
     with pytest.raises(ValueError, match=match):
         distill(pendulum_oracle, "pendulum", **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: IterOptions(n_base=0), "n_base must be an integer >= 1, got 0"),
+        (lambda: IterOptions(n_samp=1.5), "n_samp must be an integer"),
+        (lambda: IterOptions(iterations=-1), "iterations must be an integer >= 0"),
+        (lambda: IterOptions(only_disagreements=1), "only_disagreements must be true or false"),
+        (lambda: EpsOptions(n_samples=0), "n_samples must be an integer >= 1"),
+        (lambda: BBOptions(iqr_factor=float("nan")), "iqr_factor must be a finite number, got nan"),
+        (lambda: BBOptions(iqr_factor=float("inf")), "iqr_factor must be a finite number"),
+        (lambda: BBOptions(iqr_factor=-0.5), "iqr_factor must be >= 0"),
+        (lambda: BBOptions(iqr_factor="wide"), "iqr_factor must be a finite number"),
+    ],
+)
+def test_sampler_options_validate_on_construction(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_a_sampler_name_means_its_paper_defaults():
+    from torchrl_trees.collectors import sampler_options
+
+    assert sampler_options("iter") == IterOptions(n_base=20_000, n_samp=1_000, iterations=10)
+    assert sampler_options("eps") == EpsOptions(n_samples=30_000)
+    assert sampler_options("bb") == BBOptions(n_samples=30_000, iqr_factor=1.5)
+    # a Hydra sampler group: name + fields
+    assert sampler_options({"name": "bb", "n_samples": 9, "iqr_factor": 0.0}) == BBOptions(9, 0.0)
+
+
+def test_a_single_test_episode_gives_strict_json_with_null_std(pendulum_oracle, tmp_path):
+    import json
+
+    result = distill(pendulum_oracle, "pendulum", **dict(TINY, test_episodes=1))
+    assert result.test_returns.shape == (1,)
+    paths = result.save(tmp_path)
+    text = paths["summary"].read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    summary = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    assert summary["test_return_std"] is None and summary["oracle_return_std"] is None
+    assert summary["test_return_mean"] == pytest.approx(float(result.test_returns[0]))
+
+
+def test_a_failing_logger_costs_its_curves_not_the_run(pendulum_oracle, caplog):
+    class Broken:
+        """A logger whose every call fails, like a backend without a method the loop uses."""
+
+        def __init__(self):
+            self.calls = 0
+
+        def log_scalar(self, *a, **k):
+            self.calls += 1
+            raise AttributeError("'CSVExperiment' object has no attribute 'flush'")
+
+    broken = Broken()
+    plain = distill(pendulum_oracle, "pendulum", seed=4, **TINY)
+    with caplog.at_level("WARNING", logger="torchrl_trees.distill"):
+        result = distill(pendulum_oracle, "pendulum", seed=4, logger_=broken, **TINY)
+    assert broken.calls == 1  # dropped after the first failure
+    assert "logger failed" in caplog.text and "results are unaffected" in caplog.text
+    assert torch.equal(result.tree.weight, plain.tree.weight)
+    assert torch.equal(result.test_returns, plain.test_returns)
+
+
+def test_torchrl_csv_logger_receives_the_curves_and_the_rules(pendulum_oracle, tmp_path):
+    from torchrl.record.loggers import get_logger
+
+    csv = get_logger("csv", logger_name=str(tmp_path), experiment_name="csv")
+    result = distill(pendulum_oracle, "pendulum", logger_=csv, **TINY)
+    scalars = tmp_path / "csv" / "scalars"
+    rows = [line.split(",") for line in (scalars / "return" / "best_so_far.csv").read_text().split()]
+    assert [int(step) for step, _ in rows] == [0, 1, 2]
+    assert [float(v) for _, v in rows] == pytest.approx([h.best_so_far_return for h in result.history])
+    (test_mean,) = [float(line.split(",")[1]) for line in (scalars / "test" / "return_mean.csv").read_text().split()]
+    assert test_mean == pytest.approx(result.test_return)
+    rules = (tmp_path / "csv" / "texts" / "tree" / "rules0.txt").read_text()
+    assert [line.strip() for line in rules.strip().splitlines()] == [
+        line.strip() for line in result.tree.to_text().strip().splitlines()]
 
 
 def test_unknown_env_lists_valid_names(pendulum_oracle):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections import OrderedDict
 from collections.abc import Iterator
 
@@ -12,6 +13,33 @@ from torchrl.collectors import BaseCollector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 __all__ = ["SamplerBase", "label", "make_dataset_buffer"]
+
+
+class _NoStorageInitInfo(logging.Filter):
+    """Drops torchrl's INFO record "Initialized LazyTensorStorage with ... shape" (nothing else)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.levelno < logging.WARNING
+                    and str(record.msg).startswith("Initialized LazyTensorStorage"))
+
+
+class _DatasetStorage(LazyTensorStorage):
+    """``LazyTensorStorage`` that allocates without torchrl's INFO line on the console.
+
+    torchrl's logger writes to its own stdout handler at INFO; every distillation run allocating its
+    dataset would print that line. Only that record is dropped, only while allocating: torchrl's
+    warnings and a user's own torchrl logging are untouched.
+    """
+
+    _quiet = _NoStorageInitInfo()
+
+    def _init(self, *args, **kwargs):
+        torchrl_logger = logging.getLogger("torchrl")
+        torchrl_logger.addFilter(self._quiet)
+        try:
+            return super()._init(*args, **kwargs)
+        finally:
+            torchrl_logger.removeFilter(self._quiet)
 
 
 def make_dataset_buffer(capacity: int) -> ReplayBuffer:
@@ -30,7 +58,7 @@ def make_dataset_buffer(capacity: int) -> ReplayBuffer:
     """
     if capacity < 1:
         raise ValueError(f"capacity must be >= 1, got {capacity}")
-    return ReplayBuffer(storage=LazyTensorStorage(capacity))
+    return ReplayBuffer(storage=_DatasetStorage(capacity))
 
 
 @torch.no_grad()
