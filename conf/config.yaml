@@ -21,12 +21,16 @@ evaluate_oracle: true # also measure the oracle on the test episodes, for compar
 progress: true        # progress bar over iterations
 num_threads: 1        # torch threads during the run: the work is many small ops, fastest on one thread
 
+# One directory per distinct config: <env>/<sampler>-<tree>-d<depth>-s<seed>-<config hash>, where the
+# hash (torchrl_trees.experiment.config_hash) covers every resolved key that can change the result
+# (all but logger, progress, num_threads). Relaunching a command skips runs whose summary.json is
+# already there, redoes unfinished ones from scratch, and refuses to overwrite another config's run.
 hydra:
   run:
-    dir: outputs/${env.name}/${sampler.name}-${tree.name}-d${depth}-s${seed}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/${env.name}/${sampler.name}-${tree.name}-d${depth}-s${seed}-${config_hash:}
   sweep:
-    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${env.name}/${sampler.name}-${tree.name}-d${depth}-s${seed}
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}   # pass an existing one to resume a sweep
+    subdir: ${env.name}/${sampler.name}-${tree.name}-d${depth}-s${seed}-${config_hash:}
   job:
     name: iter           # names the log file in the run dir
     chdir: false

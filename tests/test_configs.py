@@ -7,8 +7,10 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
+from torchrl_trees.collectors import BBOptions, EpsOptions, IterOptions
+from torchrl_trees.distill import MAX_DEPTH
 from torchrl_trees.envs import ENVS
-from torchrl_trees.experiment import distill_kwargs
+from torchrl_trees.experiment import config_hash, distill_kwargs
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 
@@ -30,7 +32,7 @@ def test_every_combination_composes():
         for env, sampler, tree in itertools.product(options("env"), options("sampler"), options("tree")):
             cfg = compose("config", overrides=[f"env={env}", f"sampler={sampler}", f"tree={tree}"])
             kwargs = distill_kwargs(cfg)
-            assert kwargs["env"] == env and kwargs["sampler"] == sampler and kwargs["tree"] == tree
+            assert kwargs["env"] == env and kwargs["sampler"].name == sampler and kwargs["tree"] == tree
             assert cfg.oracle.algorithm in {"ppo", "dqn", "td3", "sac"}
         for primary, logger_ in itertools.product(["config", "eps", "bb"], options("logger")):
             cfg = compose(primary, overrides=[f"logger={logger_}"])
@@ -51,8 +53,11 @@ def test_defaults_are_the_paper_protocol():
         paper = distill_kwargs(compose("config", overrides=["experiment=paper"]))
     assert paper.pop("final_episodes") == 0 and k.pop("final_episodes") == 100  # our one addition
     assert k == paper
-    assert (k["n_base"], k["n_samp"], k["iterations"], k["n_trees"]) == (20000, 1000, 10, 10)
-    assert (k["eval_episodes"], k["test_episodes"], k["depth"]) == (100, 100, 5)
+    assert k["sampler"] == IterOptions(n_base=20000, n_samp=1000, iterations=10, only_disagreements=False)
+    assert (k["n_trees"], k["eval_episodes"], k["test_episodes"], k["depth"]) == (10, 100, 100, 5)
+    with initialize_config_dir(str(CONF), version_base=None):
+        assert distill_kwargs(compose("eps"))["sampler"] == EpsOptions(n_samples=30000)
+        assert distill_kwargs(compose("bb"))["sampler"] == BBOptions(n_samples=30000, iqr_factor=1.5)
 
 
 @pytest.mark.parametrize("experiment", options("experiment"))
@@ -70,11 +75,49 @@ def test_unknown_group_option_lists_the_valid_ones():
             compose("config", overrides=["env=pendulm"])
 
 
-@pytest.mark.parametrize(("override", "match"), [("depth=0", "depth must be"),
-                                                 ("eval_episodes=0", "eval_episodes must be"),
-                                                 ("tree.n_trees=0", "n_trees must be")])
-def test_bad_values_are_refused(override, match):
+@pytest.mark.parametrize(("overrides", "match"), [
+    (["depth=0"], "depth must be an integer >= 1"),
+    ([f"depth={MAX_DEPTH + 8}"], f"depth must be an integer <= {MAX_DEPTH}, got {MAX_DEPTH + 8}: "),
+    (["depth=2.5"], "depth must be an integer >= 1, got 2.5"),
+    (["seed=1.5"], "seed must be an integer, got 1.5"),
+    (["seed=abc"], "seed must be an integer, got 'abc'"),
+    (["eval_episodes=0"], "eval_episodes must be"),
+    (["test_episodes=-3"], "test_episodes must be"),
+    (["final_episodes=-1"], "final_episodes must be an integer >= 0"),
+    (["tree.n_trees=0"], "n_trees must be"),
+    (["num_threads=0"], "num_threads must be"),
+    (["evaluate_oracle=maybe"], "evaluate_oracle must be true or false"),
+    (["sampler.n_base=0"], "n_base must be an integer >= 1"),
+    (["sampler.n_samp=1e3"], "n_samp must be an integer >= 1, got 1000.0"),
+    (["sampler.iterations=-1"], "iterations must be an integer >= 0"),
+    (["sampler.only_disagreements=1"], "only_disagreements must be true or false"),
+    (["sampler=eps", "sampler.n_samples=0"], "n_samples must be an integer >= 1"),
+    (["sampler=bb", "sampler.iqr_factor=nan"], "iqr_factor must be a finite number, got nan"),
+    (["sampler=bb", "sampler.iqr_factor=inf"], "iqr_factor must be a finite number"),
+    (["sampler=bb", "sampler.iqr_factor=-1"], "iqr_factor must be >= 0"),
+])
+def test_bad_values_are_refused_by_name(overrides, match):
     with initialize_config_dir(str(CONF), version_base=None):
-        cfg = compose("config", overrides=[override])
+        cfg = compose("config", overrides=overrides)
     with pytest.raises(ValueError, match=match):
         distill_kwargs(cfg)
+
+
+def test_config_hash_covers_the_result_and_nothing_else():
+    with initialize_config_dir(str(CONF), version_base=None):
+        def h(*overrides):
+            return config_hash(compose("config", overrides=["experiment=quick", *overrides]))
+
+        base = h()
+        assert len(base) == 8 and int(base, 16) >= 0
+        assert h() == base  # deterministic
+        # what can change the result changes the hash ...
+        changed = [h("tree.n_trees=3"), h("seed=1"), h("depth=4"), h("env=cartpole"), h("sampler=bb"),
+                   h("+tree.params.C=5"), h("test_episodes=5"), h("evaluate_oracle=true"),
+                   h("oracle.path=x.pt"), h("sampler.n_samp=100")]
+        assert base not in changed and len(set(changed)) == len(changed)
+        # ... where the run logs, what it shows and its threads do not
+        assert h("logger=csv") == h("logger=none") == h("progress=true") == h("num_threads=2") == base
+        # the same values reached through a preset or through overrides are the same config
+        assert config_hash(compose("config", overrides=["experiment=paper"])) == config_hash(
+            compose("config", overrides=["final_episodes=0"]))

@@ -50,6 +50,7 @@ __all__ = [
     "EpsOptions",
     "IterOptions",
     "IterationRecord",
+    "check_arguments",
     "check_positive",
     "derive_seed",
     "distill",
@@ -241,9 +242,13 @@ class _SafeLogger:
         self._call("text", log)
 
 
-def _check_arguments(env, sampler, tree, *, depth, n_trees, eval_episodes, test_episodes,
+def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_episodes,
                      final_episodes, evaluate_oracle, seed, tree_kwargs, progress, num_threads):
-    """Every argument of :func:`distill` checked before any work; returns (spec, options)."""
+    """Check :func:`distill`'s arguments (all but the oracle and logger) before any work.
+
+    Raises ``ValueError`` (``KeyError`` for an unknown env) naming the first bad argument; returns
+    the env's :class:`~torchrl_trees.envs.EnvSpec` and the sampler's options object.
+    """
     spec = get_spec(env)
     options = sampler_options(sampler)
     if tree not in TREE_KINDS:
@@ -332,8 +337,8 @@ def distill(
         >>> result.tree.depth, len(result.history), result.dataset.numel()
         (1, 2, 1200)
     """
-    spec, options = _check_arguments(
-        env, sampler, tree, depth=depth, n_trees=n_trees, eval_episodes=eval_episodes,
+    spec, options = check_arguments(
+        env, sampler=sampler, tree=tree, depth=depth, n_trees=n_trees, eval_episodes=eval_episodes,
         test_episodes=test_episodes, final_episodes=final_episodes, evaluate_oracle=evaluate_oracle,
         seed=seed, tree_kwargs=tree_kwargs, progress=progress, num_threads=num_threads,
     )

@@ -1,7 +1,6 @@
 # @package _global_
 # A few seconds end to end: for smoke tests and trying the pipeline out, not for results.
-defaults:
-  - override /logger: none
+# Keeps the default logger (TensorBoard events in the run directory); add logger=none to skip them.
 sampler:
   n_base: 2000
   n_samp: 200

@@ -1,0 +1,161 @@
+"""From a Hydra config (``conf/config.yaml``) to what a run needs: arguments, oracle, logger, hash.
+
+Importing this module registers the OmegaConf resolver ``${config_hash:}`` that names run
+directories after the config (``conf/config.yaml``'s ``hydra.run.dir`` and ``hydra.sweep.subdir``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+from typing import Any
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+from torchrl_trees.collectors import SAMPLER_OPTIONS, sampler_options
+from torchrl_trees.distill import check_arguments
+from torchrl_trees.envs import get_spec
+
+__all__ = [
+    "NOT_RESULT_KEYS",
+    "close_logger",
+    "config_hash",
+    "distill_kwargs",
+    "load_oracle_from_config",
+    "make_logger",
+    "result_config",
+]
+
+logger = logging.getLogger(__name__)
+
+NOT_RESULT_KEYS = ("hydra", "logger", "progress", "num_threads")
+"""Top-level config keys that cannot change a run's result (where it logs, what it shows, how many
+threads it uses); every other key, resolved, is part of :func:`config_hash`."""
+
+
+def result_config(cfg: DictConfig) -> dict[str, Any]:
+    """The resolved part of ``cfg`` that decides the result: all but :data:`NOT_RESULT_KEYS`.
+
+    Works on a job's config and on Hydra's root config alike (its ``hydra`` node is left out
+    without being resolved, so this can run while Hydra resolves ``hydra.run.dir`` itself).
+    """
+    out = {}
+    for key in cfg:
+        if key in NOT_RESULT_KEYS:
+            continue
+        value = cfg[key]
+        out[key] = OmegaConf.to_container(value, resolve=True) if isinstance(value, DictConfig | ListConfig) else value
+    return out
+
+
+def config_hash(cfg: DictConfig) -> str:
+    """8 hex digits identifying ``cfg``'s result-relevant config (:func:`result_config`).
+
+    Two configs with the same hash give the same result; the run directory carries it in its name
+    and ``summary.json`` records it, so a directory and its summary are matched to one config.
+    """
+    text = json.dumps(result_config(cfg), sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.blake2b(text.encode(), digest_size=4).hexdigest()
+
+
+OmegaConf.register_new_resolver("config_hash", lambda *, _root_: config_hash(_root_), replace=True)
+
+
+def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
+    """The keyword arguments of :func:`torchrl_trees.distill.distill` that ``cfg`` asks for.
+
+    ``cfg.sampler`` becomes the sampler's options object (``IterOptions``, ``EpsOptions``,
+    ``BBOptions``); keys of the group that belong to other samplers (``experiment=quick`` sets
+    ``n_base`` and ``n_samples`` for whichever sampler runs) are left out. Every value is checked
+    here, with :func:`torchrl_trees.distill.check_arguments`, before any work starts.
+    """
+    sampler = OmegaConf.to_container(cfg.sampler, resolve=True)
+    name = sampler.get("name")
+    if name in SAMPLER_OPTIONS:
+        fields = {f.name for f in dataclasses.fields(SAMPLER_OPTIONS[name])}
+        sampler = {"name": name, **{k: v for k, v in sampler.items() if k in fields}}
+    kwargs: dict[str, Any] = {
+        "env": cfg.env.name,
+        "sampler": sampler_options(sampler),
+        "tree": cfg.tree.name,
+        "depth": cfg.depth,
+        "n_trees": cfg.tree.n_trees,
+        "eval_episodes": cfg.eval_episodes,
+        "test_episodes": cfg.test_episodes,
+        "final_episodes": cfg.final_episodes,
+        "evaluate_oracle": cfg.evaluate_oracle,
+        "seed": cfg.seed,
+        "tree_kwargs": OmegaConf.to_container(cfg.tree.params, resolve=True) or {},
+        "progress": cfg.progress,
+        "num_threads": cfg.get("num_threads", 1),
+    }
+    spec, _ = check_arguments(**kwargs)
+    kwargs["env"] = spec.name
+    return kwargs
+
+
+def load_oracle_from_config(cfg: DictConfig):
+    """The oracle ``cfg.oracle`` names for ``cfg.env.name``.
+
+    ``oracle.path: null`` loads the checkpoint shipped for the env; a ``path`` loads the user's own
+    checkpoint (``.pt``, trained by ``examples/train_oracle.py``); ``oracle=sb3 oracle.path=model.zip``
+    imports a Stable-Baselines3 model. An oracle trained for another env, or by another algorithm
+    than ``oracle.algorithm`` says (``env=cartpole oracle=td3`` would get the shipped PPO), is refused.
+    """
+    env = get_spec(cfg.env.name).name
+    algorithm = cfg.oracle.get("algorithm")
+    path = cfg.oracle.get("path")
+    if algorithm == "sb3":
+        from torchrl_trees.oracles import from_sb3
+
+        if path is None:
+            raise ValueError("oracle=sb3 needs oracle.path=<your SB3 .zip>")
+        options = {k: v for k, v in cfg.oracle.items() if k not in ("algorithm", "path")}
+        return from_sb3(os.path.expanduser(path), env=env, **options)
+    from torchrl_trees.oracles import load_oracle
+
+    actor = load_oracle(os.path.expanduser(path) if path else env, env=env)
+    found = actor.oracle_info["algorithm"]
+    if found != algorithm:
+        if path is None:
+            raise ValueError(
+                f"the shipped {env} oracle is {found.upper()}, not {str(algorithm).upper()}: drop "
+                f"oracle={algorithm} (env={env} selects oracle={found}), or pass "
+                f"oracle.path=<your {algorithm} checkpoint> to distil your own"
+            )
+        raise ValueError(f"{path} holds a {found.upper()} oracle, not {str(algorithm).upper()}: "
+                         f"add oracle={found}")
+    return actor
+
+
+def make_logger(cfg: DictConfig, output_dir: os.PathLike | str):
+    """The ``torchrl.record.loggers`` logger ``cfg.logger.backend`` names (``None`` for none).
+
+    Files go under ``output_dir/<backend>`` (``tensorboard/`` events, ``csv/`` scalars and texts).
+    """
+    backend = cfg.logger.backend
+    if backend is None:
+        return None
+    if backend not in ("tensorboard", "csv"):
+        raise ValueError(f"unknown logger {backend!r}; valid loggers are: tensorboard, csv, none")
+    from torchrl.record.loggers import get_logger
+
+    return get_logger(backend, logger_name=str(output_dir), experiment_name=backend)
+
+
+def close_logger(logger_) -> None:
+    """Flush and close ``logger_``'s files; a failure is logged, never raised (results come first)."""
+    if logger_ is None:
+        return
+    try:
+        experiment = logger_.experiment
+        if hasattr(experiment, "close"):  # TensorBoard's SummaryWriter
+            experiment.close()
+        for file in getattr(experiment, "files", {}).values():  # torchrl's CSVExperiment
+            file.close()
+    except Exception as err:  # the run's results are saved whatever the logger does
+        logger.warning("closing the %s logger failed (%s: %s); the run's results are unaffected",
+                       type(logger_).__name__, type(err).__name__, err)

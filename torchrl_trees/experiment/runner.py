@@ -1,0 +1,105 @@
+"""One distillation run of a Hydra config, from checks to a complete run directory."""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_trees._io import atomic_write
+from torchrl_trees.distill import DistillResult, distill
+from torchrl_trees.experiment.config import (
+    close_logger,
+    config_hash,
+    distill_kwargs,
+    load_oracle_from_config,
+    make_logger,
+)
+from torchrl_trees.experiment.run_dir import claim_run_dir, discard_unused_run_dir
+
+__all__ = ["RunOutcome", "one_line", "run"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class RunOutcome:
+    """What :func:`run` did in ``directory``.
+
+    Attributes:
+        directory: the run directory.
+        summary: the content of its ``summary.json``.
+        result: the :class:`~torchrl_trees.distill.DistillResult`, or ``None`` when the directory
+            already held this config's complete run and nothing was run (``skipped``).
+    """
+
+    directory: Path
+    summary: dict[str, Any]
+    result: DistillResult | None
+
+    @property
+    def skipped(self) -> bool:
+        return self.result is None
+
+
+def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
+    """Check ``cfg``, load the oracle, distil, and write a complete run into ``output_dir``.
+
+    Every option is checked and the oracle loaded before anything is written. If ``output_dir``
+    already holds this config's complete run (``summary.json`` with the same
+    :func:`~torchrl_trees.experiment.config_hash`), nothing is run; another config's run there is
+    refused (:class:`~torchrl_trees.experiment.RunDirectoryError`); an unfinished one is removed
+    first. The run then writes, in this order, ``config.yaml`` (the resolved config, with its hash),
+    ``tree.pt``, ``tree.txt``, the logger's files (``tensorboard/`` events or ``csv/``) and, last,
+    ``summary.json`` (all atomically; the summary records ``config_hash``). A logger that fails
+    costs its curves, never the results.
+
+    Example:
+        >>> from hydra import compose, initialize_config_dir            # doctest: +SKIP
+        >>> with initialize_config_dir("/path/to/conf", version_base=None):
+        ...     cfg = compose("config", overrides=["experiment=quick", "env=cartpole"])
+        >>> run(cfg, "runs/cartpole").summary["test_return_mean"]    # doctest: +SKIP
+    """
+    output_dir = Path(output_dir)
+    try:
+        kwargs = distill_kwargs(cfg)
+        digest = config_hash(cfg)
+        oracle = load_oracle_from_config(cfg)
+    except Exception:
+        discard_unused_run_dir(output_dir)  # a refused config leaves no empty run directory
+        raise
+    with claim_run_dir(output_dir, digest) as claim:
+        if claim.complete:
+            logger.info("skipping %s, complete (config hash %s)", output_dir, digest)
+            return RunOutcome(output_dir, claim.summary, None)
+        text = f"# resolved config of this run; config hash {digest}\n" + OmegaConf.to_yaml(cfg, resolve=True)
+        atomic_write(output_dir / "config.yaml", lambda f: f.write(text), binary=False)
+        logger_ = make_logger(cfg, output_dir)
+        try:
+            result = distill(oracle, logger_=logger_, **kwargs)
+            result.config["oracle"] = OmegaConf.to_container(cfg.oracle, resolve=True)
+            paths = result.save_tree(output_dir)  # the results first, whatever the logger does
+        finally:
+            close_logger(logger_)
+        paths["summary"] = result.save_summary(output_dir, config_hash=digest)  # last: complete
+    logger.info("wrote %s", ", ".join(str(p) for p in paths.values()))
+    return RunOutcome(output_dir, result.summary() | {"config_hash": digest}, result)
+
+
+def one_line(summary: dict[str, Any]) -> str:
+    """A one-line account of a finished run, from its summary (``DistillResult.summary()``)."""
+    s = summary
+    oracle = "" if s["oracle_return"] is None else f", oracle {s['oracle_return']:.1f}"
+    std = "" if s["test_return_std"] is None else f" ± {s['test_return_std']:.1f}"
+    episodes = f"{s['test_episodes']} episode{'s' if s['test_episodes'] != 1 else ''}"
+    return (
+        f"{s['env']} {s['sampler'].upper()}+{s['tree'].upper()} depth {s['depth']} seed {s['seed']}: "
+        f"test return {s['test_return_mean']:.1f}{std} over {episodes} "
+        f"({'solved' if s['solved'] else 'not solved'}, threshold {s['reward_threshold']:g}; "
+        f"selection {s['selection_return']:.1f}{oracle}), {s['n_parameters']} parameters, "
+        f"{s['wall_time']['total']:.1f} s"
+    )
