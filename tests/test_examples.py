@@ -11,6 +11,8 @@ import pytest
 from torchrl_trees.modules import ObliqueTree
 
 ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "tests" / "data"
+QUICK = ("experiment=quick", "env=cartpole", "depth=1")
 
 
 def run_script(script, *overrides, cwd):
@@ -21,15 +23,30 @@ def run_script(script, *overrides, cwd):
     )
 
 
+def assert_quiet_console(proc):
+    """The console of a run: its result line and nothing else (no torchrl INFO lines, no warnings)."""
+    assert len(proc.stdout.strip().splitlines()) == 1, proc.stdout
+    assert "Initialized LazyTensorStorage" not in proc.stdout + proc.stderr
+    assert "INFO" not in proc.stdout + proc.stderr and "failed" not in proc.stderr, proc.stderr
+
+
+def summaries(directory):
+    return {p.parent: json.loads(p.read_text()) for p in Path(directory).rglob("summary.json")}
+
+
 @pytest.mark.parametrize("script", ["iter.py", "eps.py", "bb.py"])
 def test_distillation_script_writes_its_outputs(script, tmp_path):
-    run_dir = tmp_path / "run"
-    proc = run_script(script, "experiment=quick", "env=cartpole", "depth=2", "logger=tensorboard",
-                      f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    # no logger override: experiment=quick keeps the default TensorBoard events, as every run does
+    proc = run_script(script, "experiment=quick", "env=cartpole", "depth=2", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "cartpole" in proc.stdout and "test return" in proc.stdout
-    summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["sampler"] == script.removesuffix(".py") and summary["depth"] == 2
+    assert_quiet_console(proc)
+    (run_dir, summary), = summaries(tmp_path / "outputs").items()
+    # <env>/<sampler>-<tree>-d<depth>-s<seed>-<config hash>
+    sampler = script.removesuffix(".py")
+    assert run_dir.relative_to(tmp_path / "outputs").as_posix() == (
+        f"cartpole/{sampler}-opct-d2-s0-{summary['config_hash']}")
+    assert summary["sampler"] == sampler and summary["depth"] == 2
     for key in ("oracle_return", "selection_return", "test_return_mean", "test_return_std",
                 "dataset_size", "oracle_queries", "n_parameters", "wall_time"):
         assert key in summary
@@ -38,39 +55,118 @@ def test_distillation_script_writes_its_outputs(script, tmp_path):
     assert tree.depth == 2 and tree.n_parameters() == summary["n_parameters"]
     rules = (run_dir / "tree.txt").read_text()
     assert any(name in rules for name in ("x", "x_dot", "theta", "theta_dot"))  # named features
-    assert list(run_dir.glob("tensorboard/**/events.out.tfevents.*"))
+    assert len(list(run_dir.glob("tensorboard/**/events.out.tfevents.*"))) == 1
+    config = (run_dir / "config.yaml").read_text()
+    assert f"config hash {summary['config_hash']}" in config and "name: cartpole" in config
     assert not list(run_dir.rglob("*.tmp"))  # atomic writes leave no temporary files
+    # summary.json is the last result written (the job log goes on): the marker of a complete set
+    mtimes = {p.name: p.stat().st_mtime_ns for p in run_dir.rglob("*") if p.is_file() and p.suffix != ".log"}
+    assert mtimes["summary.json"] == max(mtimes.values())
 
 
-def test_multirun_sweep(tmp_path):
-    proc = run_script("iter.py", "-m", "experiment=quick", "env=cartpole,mountaincar", "depth=1,2",
-                      f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
+@pytest.mark.parametrize("backend", ["csv", "none"])  # tensorboard: the test above
+def test_every_logger_keeps_the_results_and_a_quiet_console(backend, tmp_path):
+    run_dir = tmp_path / "run"
+    proc = run_script("iter.py", *QUICK, f"logger={backend}", f"hydra.run.dir={run_dir}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    summaries = sorted((tmp_path / "sweep").rglob("summary.json"))
-    got = {(json.loads(p.read_text())["env"], json.loads(p.read_text())["depth"]) for p in summaries}
-    assert got == {("cartpole", 1), ("cartpole", 2), ("mountaincar", 1), ("mountaincar", 2)}
+    for name in ("tree.pt", "tree.txt", "summary.json", "config.yaml"):
+        assert (run_dir / name).is_file(), name
+    written = {p.relative_to(run_dir).parts[0] for p in run_dir.rglob("*") if p.is_file()}
+    assert ("csv" in written) == (backend == "csv")
+    assert ("tensorboard" in written) == (backend == "tensorboard")
+    if backend == "csv":
+        rules = (run_dir / "csv" / "texts" / "tree" / "rules0.txt").read_text()
+        assert rules.split() == (run_dir / "tree.txt").read_text().split()
+    assert proc.stdout.startswith("cartpole ITER+OPCT depth 1 seed 0: test return")
+    assert_quiet_console(proc)
+
+
+def test_sweep_jobs_differing_in_one_option_get_their_own_directories_and_resume(tmp_path):
+    sweep = tmp_path / "sweep"
+    args = ("-m", *QUICK, "logger=tensorboard", "tree.n_trees=1,2", f"hydra.sweep.dir={sweep}")
+    proc = run_script("iter.py", *args, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    first = summaries(sweep)
+    assert sorted(s["config"]["n_trees"] for s in first.values()) == [1, 2]  # none overwritten
+    assert len({s["config_hash"] for s in first.values()}) == 2
+    one, two = sorted(first, key=lambda d: first[d]["config"]["n_trees"])
+    assert one.name.startswith("iter-opct-d1-s0-") and one.name != two.name
+
+    # the n_trees=2 run is killed midway: no summary, a half-written log and a stray event file
+    (two / "summary.json").unlink()
+    with (two / "iter.log").open("a") as log:
+        log.write("a line of the killed attempt\n")
+    events = next(two.glob("tensorboard/**/events.out.tfevents.*"))
+    events.with_name(events.name + ".killed").write_bytes(b"")
+    (two / ".tree.pt.abc.tmp").write_bytes(b"half")
+    kept = {p.name: p.stat().st_mtime_ns for p in one.iterdir() if p.is_file() and p.suffix != ".log"}
+    one_log = (one / "iter.log").read_text()
+
+    proc = run_script("iter.py", *args, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.strip().splitlines()
+    assert sum(line.startswith(f"skipping {one}, complete") for line in lines) == 1
+    assert sum(line.startswith("cartpole ITER+OPCT") for line in lines) == 1  # only the killed one ran
+    # the complete run is untouched, the killed one is complete once, from a clean start
+    assert {p.name: p.stat().st_mtime_ns for p in one.iterdir() if p.is_file() and p.suffix != ".log"} == kept
+    appended = (one / "iter.log").read_text().removeprefix(one_log)  # the log records the skip
+    assert appended.count("\n") == 1 and "skipping" in appended and "complete" in appended
+    again = summaries(sweep)
+    assert set(again) == {one, two} and again[one] == first[one]
+    assert again[two]["config_hash"] == first[two]["config_hash"]
+    assert len(list(two.rglob("events.out.tfevents.*"))) == 1
+    assert not list(two.glob(".*.tmp"))
+    log = (two / "iter.log").read_text()
+    assert "killed attempt" not in log and log.count("iteration 0:") == 1
+
+
+def test_a_directory_holding_another_configs_run_is_refused(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = run_script("iter.py", *QUICK, "logger=none", f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    before = (run_dir / "summary.json").read_text()
+    tree = (run_dir / "tree.pt").read_bytes()
+    proc = run_script("iter.py", *QUICK, "logger=none", "seed=1", f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    assert proc.returncode != 0
+    assert "already holds a complete run of another config" in proc.stderr
+    assert (run_dir / "summary.json").read_text() == before and (run_dir / "tree.pt").read_bytes() == tree
 
 
 def test_an_sb3_checkpoint_is_the_oracle(tmp_path):
-    data = Path(os.environ.get("TORCHRL_TREES_SB3_DATA", ROOT.parent / "shared" / "data" / "sb3"))
+    from torchrl_trees.distill import derive_seed
+    from torchrl_trees.evaluation import evaluate
+    from torchrl_trees.oracles import from_sb3
+
+    model = DATA / "a2c_cartpole.zip"  # a small SB3 A2C CartPole model shipped as a test fixture
     run_dir = tmp_path / "run"
-    proc = run_script("iter.py", "experiment=quick", "env=cartpole", "depth=1", "oracle=sb3",
-                      f"oracle.path={data / 'cp_ppo.zip'}", "evaluate_oracle=true",
-                      f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    proc = run_script("iter.py", *QUICK, "logger=none", "oracle=sb3", f"oracle.path={model}",
+                      "evaluate_oracle=true", f"hydra.run.dir={run_dir}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["config"]["oracle"]["algorithm"] == "sb3"
-    assert summary["oracle_return"] == 500.0  # the paper's CartPole PPO balances every test episode
-    # an SB3 model of another env is refused before any work
+    # the oracle measured is that model (the shipped PPO would score 500 on every episode)
+    expected = evaluate(from_sb3(model, env="cartpole"), "cartpole", episodes=4,
+                        seed=derive_seed(0, "test"), record_observations=False, progress=False)
+    assert summary["oracle_return"] == pytest.approx(float(expected.returns.double().mean()))
+    assert summary["oracle_return"] < 475
+    # an SB3 model of another env is refused before any work, and leaves no run directory
     proc = run_script("iter.py", "experiment=quick", "env=pendulum", "oracle=sb3",
-                      f"oracle.path={data / 'cp_ppo.zip'}", f"hydra.run.dir={tmp_path / 'bad'}", cwd=tmp_path)
+                      f"oracle.path={model}", f"hydra.run.dir={tmp_path / 'bad'}", cwd=tmp_path)
     assert proc.returncode != 0 and "pendulum" in proc.stderr
-    assert not (tmp_path / "bad" / "summary.json").exists()
+    assert not (tmp_path / "bad").exists()
 
 
-def test_bad_config_fails_with_a_clear_message(tmp_path):
-    proc = run_script("iter.py", "experiment=quick", "depth=0", f"hydra.run.dir={tmp_path}", cwd=tmp_path)
-    assert proc.returncode != 0 and "depth must be an integer >= 1" in proc.stderr
+@pytest.mark.parametrize(("overrides", "message"), [
+    (["depth=0"], "depth must be an integer >= 1"),  # every option: tests/test_configs.py
+    (["env=cartpole", "oracle=td3"], "the shipped cartpole oracle is PPO, not TD3"),
+])
+def test_bad_config_fails_with_a_clear_message_and_leaves_nothing(overrides, message, tmp_path):
+    run_dir = tmp_path / "run"
+    proc = run_script("iter.py", "experiment=quick", *overrides, f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    assert proc.returncode != 0 and message in proc.stderr
+    assert not run_dir.exists()
+
+
+def test_unknown_group_option_lists_the_valid_ones(tmp_path):
     proc = run_script("iter.py", "sampler=dagger", cwd=tmp_path)
     assert proc.returncode != 0 and "Available options" in proc.stderr
-

@@ -1,0 +1,66 @@
+"""Run directories (claim, skip, clean, refuse) and the result line, without running a distillation."""
+
+import json
+
+import pytest
+
+from torchrl_trees.experiment import RunDirectoryError, claim_run_dir, one_line, read_summary
+
+
+def complete(directory, config_hash):
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "tree.pt").write_bytes(b"tree")
+    (directory / "summary.json").write_text(json.dumps({"config_hash": config_hash, "depth": 3}))
+
+
+def test_a_complete_run_of_the_same_config_is_skipped_untouched(tmp_path):
+    complete(tmp_path, "aaaa0000")
+    with claim_run_dir(tmp_path, "aaaa0000") as claim:
+        assert claim.complete and claim.summary["depth"] == 3
+    assert (tmp_path / "tree.pt").read_bytes() == b"tree"
+
+
+def test_another_configs_complete_run_is_refused_and_kept(tmp_path):
+    complete(tmp_path, "aaaa0000")
+    with pytest.raises(RunDirectoryError, match=r"another config .*aaaa0000.*bbbb1111"):
+        with claim_run_dir(tmp_path, "bbbb1111"):
+            pytest.fail("claimed a directory holding another config's run")
+    assert (tmp_path / "tree.pt").read_bytes() == b"tree"
+    with pytest.raises(RunDirectoryError):
+        read_summary(tmp_path, "bbbb1111")
+    assert read_summary(tmp_path, "aaaa0000")["depth"] == 3
+
+
+def test_an_unfinished_run_is_cleaned_of_its_artefacts_only(tmp_path):
+    for name in ("tree.pt", "tree.txt", "config.yaml", ".tree.pt.x1.tmp", "notes.md"):
+        (tmp_path / name).write_text("old")
+    (tmp_path / "tensorboard" / "tensorboard").mkdir(parents=True)
+    (tmp_path / "tensorboard" / "tensorboard" / "events.out.tfevents.1").write_text("old")
+    (tmp_path / ".hydra").mkdir()
+    with claim_run_dir(tmp_path, "aaaa0000") as claim:
+        assert not claim.complete
+        assert sorted(p.name for p in tmp_path.iterdir()) == [".hydra", "notes.md"]  # not the user's
+
+
+def test_a_directory_in_use_by_a_live_run_is_refused(tmp_path):
+    with claim_run_dir(tmp_path, "aaaa0000"):
+        (tmp_path / "tree.pt").write_text("being written")
+        with pytest.raises(RunDirectoryError, match="being written by another run"):
+            with claim_run_dir(tmp_path, "aaaa0000"):
+                pytest.fail("two runs hold one directory")
+        assert (tmp_path / "tree.pt").read_text() == "being written"
+    with claim_run_dir(tmp_path, "aaaa0000") as claim:  # released when the first run ends
+        assert not claim.complete
+
+
+SUMMARY = {"env": "cartpole", "sampler": "iter", "tree": "opct", "depth": 1, "seed": 0,
+           "test_return_mean": 500.0, "test_return_std": None, "test_episodes": 1, "solved": True,
+           "reward_threshold": 475.0, "selection_return": 500.0, "oracle_return": None,
+           "n_parameters": 7, "wall_time": {"total": 1.25}}
+
+
+def test_the_result_line_of_a_single_test_episode_has_no_spread():
+    assert one_line(SUMMARY) == ("cartpole ITER+OPCT depth 1 seed 0: test return 500.0 over 1 episode "
+                                 "(solved, threshold 475; selection 500.0), 7 parameters, 1.2 s")
+    two = dict(SUMMARY, test_return_std=2.0, test_episodes=2, oracle_return=499.0)
+    assert "500.0 ± 2.0 over 2 episodes" in one_line(two) and "oracle 499.0" in one_line(two)
