@@ -40,6 +40,26 @@ def test_every_combination_composes():
             distill_kwargs(cfg)
 
 
+def test_sampler_groups_hold_exactly_their_options_fields():
+    import dataclasses
+
+    from torchrl_trees.collectors import SAMPLER_OPTIONS
+
+    with initialize_config_dir(str(CONF), version_base=None):
+        for name, cls in SAMPLER_OPTIONS.items():
+            group = compose("config", overrides=[f"sampler={name}"]).sampler
+            assert group.name == name == cls.name
+            assert set(group) - {"name"} == {f.name for f in dataclasses.fields(cls)}
+            # the group's values are the class defaults: Python and Hydra users get the same run
+            assert distill_kwargs(compose("config", overrides=[f"sampler={name}"]))["sampler"] == cls()
+        # a key no sampler knows is refused, one of another sampler (as experiment=quick sets) is not
+        cfg = compose("config", overrides=["+sampler.n_sampels=5"])
+        with pytest.raises(ValueError, match=r"unknown option.* n_sampels for sampler 'iter'"):
+            distill_kwargs(cfg)
+        cfg = compose("config", overrides=["experiment=quick"])
+        assert "n_samples" in cfg.sampler and distill_kwargs(cfg)["sampler"] == IterOptions(2000, 200, 2)
+
+
 def test_primary_configs_pick_their_sampler():
     with initialize_config_dir(str(CONF), version_base=None):
         assert compose("config").sampler.name == "iter"

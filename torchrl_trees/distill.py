@@ -194,11 +194,12 @@ def json_ready(value: Any) -> Any:
     return value
 
 
-MAX_DEPTH = 16
-"""Deepest tree :func:`distill` accepts. A depth-``d`` tree stores ``2**d - 1`` nodes of ``D`` weights
-and ``2**d`` leaves, for each of the ``n_trees`` candidates: at ``d = 16`` that is 65,535 × D floats
-per candidate (about 2 MB for LunarLander's D = 8), at ``d = 24`` 256 times more, which no longer
-fits a fitting pass in a few GB. The paper's trees are 1 to 10 deep."""
+MAX_DEPTH = 12
+"""Deepest tree :func:`distill` accepts. A depth-``d`` tree is stored complete: ``2**d - 1`` nodes of
+``D`` weights and ``2**d`` leaves for each of the ``n_trees`` candidates, and fitting and evaluating
+it touch every node, so time and memory double with every level. Ten LunarLander candidates (D = 8)
+on 2,000 samples took 8 s and 0.6 GB at depth 12, 124 s and 1.6 GB at depth 16; depth 24 runs out
+of minutes and gigabytes in the first iteration. The paper's trees are 1 to 10 deep."""
 
 
 class _SafeLogger:
@@ -255,8 +256,9 @@ def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_e
         raise ValueError(f"unknown tree kind {tree!r}; valid kinds are: {', '.join(TREE_KINDS)}")
     check_int("depth", depth, minimum=1, maximum=MAX_DEPTH,
               why=f": a depth-d tree stores 2**d - 1 nodes of {spec.observation_dim} weights for each "
-                  f"of the {n_trees} candidates, and 2**{depth} nodes are more than a run can fit and "
-                  "evaluate in memory (the paper's trees are 1 to 10 deep)")
+                  f"of the {n_trees} candidates, and time and memory double with every level "
+                  f"(depth {MAX_DEPTH} is already 2**{MAX_DEPTH} = {2**MAX_DEPTH} leaves per tree; the "
+                  "paper's trees are 1 to 10 deep)")
     check_positive(n_trees=n_trees, eval_episodes=eval_episodes, test_episodes=test_episodes)
     check_int("final_episodes", final_episodes, minimum=0)
     check_int("seed", seed)

@@ -68,15 +68,16 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
     """The keyword arguments of :func:`torchrl_trees.distill.distill` that ``cfg`` asks for.
 
     ``cfg.sampler`` becomes the sampler's options object (``IterOptions``, ``EpsOptions``,
-    ``BBOptions``); keys of the group that belong to other samplers (``experiment=quick`` sets
-    ``n_base`` and ``n_samples`` for whichever sampler runs) are left out. Every value is checked
+    ``BBOptions``); keys of the group that are other samplers' options (``experiment=quick`` sets
+    ``n_base`` and ``n_samples`` for whichever sampler runs) are left out, any other is refused. Every value is checked
     here, with :func:`torchrl_trees.distill.check_arguments`, before any work starts.
     """
     sampler = OmegaConf.to_container(cfg.sampler, resolve=True)
     name = sampler.get("name")
     if name in SAMPLER_OPTIONS:
-        fields = {f.name for f in dataclasses.fields(SAMPLER_OPTIONS[name])}
-        sampler = {"name": name, **{k: v for k, v in sampler.items() if k in fields}}
+        own = _fields(SAMPLER_OPTIONS[name])
+        others = set().union(*map(_fields, SAMPLER_OPTIONS.values())) - own
+        sampler = {k: v for k, v in sampler.items() if k not in others}  # a typo is still refused
     kwargs: dict[str, Any] = {
         "env": cfg.env.name,
         "sampler": sampler_options(sampler),
@@ -95,6 +96,10 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
     spec, _ = check_arguments(**kwargs)
     kwargs["env"] = spec.name
     return kwargs
+
+
+def _fields(cls) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
 
 
 def load_oracle_from_config(cfg: DictConfig):
