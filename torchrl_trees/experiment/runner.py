@@ -58,11 +58,13 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
     ``summary.json`` (all atomically; the summary records ``config_hash``). A logger that fails
     costs its curves, never the results.
 
-    Example:
-        >>> from hydra import compose, initialize_config_dir            # doctest: +SKIP
-        >>> with initialize_config_dir("/path/to/conf", version_base=None):
+    Example (``conf/`` of a clone of the repository):
+        >>> from hydra import compose, initialize_config_dir                 # doctest: +SKIP
+        >>> with initialize_config_dir("/abs/path/to/conf", version_base=None):  # doctest: +SKIP
         ...     cfg = compose("config", overrides=["experiment=quick", "env=cartpole"])
-        >>> run(cfg, "runs/cartpole").summary["test_return_mean"]    # doctest: +SKIP
+        >>> outcome = run(cfg, "runs/cartpole")                              # doctest: +SKIP
+        >>> outcome.skipped, outcome.summary["test_return_mean"]             # doctest: +SKIP
+        (False, 500.0)
     """
     output_dir = Path(output_dir)
     try:
