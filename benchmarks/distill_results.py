@@ -19,7 +19,7 @@ import time
 
 import torch
 
-from torchrl_trees.distill import distill
+from torchrl_trees.distillation import distill
 from torchrl_trees.envs import ENVS
 from torchrl_trees.oracles import load_oracle, zoo_path
 

@@ -20,7 +20,7 @@ import time
 
 import torch
 
-from torchrl_trees.distill import derive_seed, distill
+from torchrl_trees.distillation import derive_seed, distill
 from torchrl_trees.envs import ENVS, make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.modules import TreePolicy

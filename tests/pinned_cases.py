@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_trees.distill import BBOptions, EpsOptions, IterOptions, distill
+from torchrl_trees.distillation import BBOptions, EpsOptions, IterOptions, distill
 from torchrl_trees.fitting import fit_cart, fit_opct
 from torchrl_trees.oracles import load_oracle
 

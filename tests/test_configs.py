@@ -8,7 +8,7 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
 from torchrl_trees.collectors import BBOptions, EpsOptions, IterOptions
-from torchrl_trees.distill import MAX_DEPTH
+from torchrl_trees.distillation import MAX_DEPTH
 from torchrl_trees.envs import ENVS
 from torchrl_trees.experiment import config_hash, distill_kwargs
 
@@ -141,3 +141,7 @@ def test_config_hash_covers_the_result_and_nothing_else():
         # the same values reached through a preset or through overrides are the same config
         assert config_hash(compose("config", overrides=["experiment=paper"])) == config_hash(
             compose("config", overrides=["final_episodes=0"]))
+        # a grid job is the same run as the plain run of its point (a grid can resume plain runs)
+        point = ["env=pendulum", "depth=2", "seed=1", "sampler=iter", "tree=opct"]
+        assert config_hash(compose("config", overrides=["experiment=paper_grid", *point])) == config_hash(
+            compose("config", overrides=point))

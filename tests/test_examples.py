@@ -133,7 +133,7 @@ def test_a_directory_holding_another_configs_run_is_refused(tmp_path):
 
 
 def test_an_sb3_checkpoint_is_the_oracle(tmp_path):
-    from torchrl_trees.distill import derive_seed
+    from torchrl_trees.distillation import derive_seed
     from torchrl_trees.evaluation import evaluate
     from torchrl_trees.oracles import from_sb3
 

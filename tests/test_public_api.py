@@ -9,7 +9,7 @@ import pytest
 import torchrl_trees
 
 WHERE = {
-    "distill": "torchrl_trees.distill",
+    "distill": "torchrl_trees.distillation",
     "evaluate": "torchrl_trees.evaluation",
     "fit_cart": "torchrl_trees.fitting.cart",
     "fit_opct": "torchrl_trees.fitting.opct",

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import torchrl_trees.refine as refine_module
-from torchrl_trees.distill import derive_seed
+from torchrl_trees.distillation import derive_seed
 from torchrl_trees.envs import make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.modules import ObliqueTree, TreePolicy

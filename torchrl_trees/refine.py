@@ -19,7 +19,7 @@ Evaluation noise is handled four ways:
 - a restart of CMA-ES from the incumbent when the library's stopping criteria fire.
 
 The refinement's episode seeds are their own stream (purpose ``"refine"``), disjoint from the
-selection and test streams of :func:`torchrl_trees.distill.distill`.
+selection and test streams of :func:`torchrl_trees.distillation.distill`.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import torch
 from cmaes import CMA
 
 from torchrl_trees._threads import torch_threads
-from torchrl_trees.distill import derive_seed
+from torchrl_trees.distillation import derive_seed
 from torchrl_trees.envs import get_spec, make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.modules import ObliqueTree, TreePolicy
@@ -323,7 +323,7 @@ def refine(
         same pass-through nodes, and ``result.refined_return >= result.start_return``.
 
     Example:
-        >>> from torchrl_trees.distill import distill
+        >>> from torchrl_trees.distillation import distill
         >>> from torchrl_trees.oracles import load_oracle
         >>> start = distill(load_oracle("pendulum"), "pendulum", depth=2).tree   # doctest: +SKIP
         >>> result = refine(start, "pendulum")                                   # doctest: +SKIP

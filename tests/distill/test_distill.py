@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from torchrl_trees.collectors import BBOptions, EpsOptions, IterOptions, label
-from torchrl_trees.distill import MAX_DEPTH, _fit, derive_seed, distill
+from torchrl_trees.distillation import MAX_DEPTH, _fit, derive_seed, distill
 from torchrl_trees.envs import ENVS, make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.fitting import fit_opct
@@ -119,7 +119,7 @@ def test_selection_and_test_seeds_are_disjoint():
     ],
 )
 def test_bad_arguments_fail_before_any_work(pendulum_oracle, kwargs, match, monkeypatch):
-    import torchrl_trees.distill as d
+    import torchrl_trees.distillation as d
 
     def boom(*a, **k):
         raise AssertionError("work started before the arguments were checked")
@@ -185,7 +185,7 @@ def test_a_failing_logger_costs_its_curves_not_the_run(pendulum_oracle, caplog):
 
     broken = Broken()
     plain = distill(pendulum_oracle, "pendulum", seed=4, **TINY)
-    with caplog.at_level("WARNING", logger="torchrl_trees.distill"):
+    with caplog.at_level("WARNING", logger="torchrl_trees.distillation"):
         result = distill(pendulum_oracle, "pendulum", seed=4, logger_=broken, **TINY)
     assert broken.calls == 1  # dropped after the first failure
     assert "logger failed" in caplog.text and "results are unaffected" in caplog.text

@@ -1,6 +1,6 @@
 """Each sampler's options as one validated object: ``IterOptions``, ``EpsOptions``, ``BBOptions``.
 
-:func:`torchrl_trees.distill.distill` takes one of them (or a sampler name for its defaults), and the
+:func:`torchrl_trees.distillation.distill` takes one of them (or a sampler name for its defaults), and the
 Hydra sampler group (``conf/sampler/*.yaml``) builds one with :func:`sampler_options`. The values
 are checked once, in ``__post_init__``, with the checkers below, which the rest of the package
 reuses for its own numeric options.

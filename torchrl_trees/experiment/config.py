@@ -16,7 +16,7 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from torchrl_trees.collectors import SAMPLER_OPTIONS, sampler_options
-from torchrl_trees.distill import check_arguments
+from torchrl_trees.distillation import check_arguments
 from torchrl_trees.envs import get_spec
 
 __all__ = [
@@ -31,9 +31,10 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-NOT_RESULT_KEYS = ("hydra", "logger", "progress", "num_threads")
+NOT_RESULT_KEYS = ("hydra", "logger", "progress", "num_threads", "grid")
 """Top-level config keys that cannot change a run's result (where it logs, what it shows, how many
-threads it uses); every other key, resolved, is part of :func:`config_hash`."""
+threads it uses, and ``grid``, the lists a sweep was expanded from); every other key, resolved, is
+part of :func:`config_hash`."""
 
 
 def result_config(cfg: DictConfig) -> dict[str, Any]:
@@ -65,12 +66,12 @@ OmegaConf.register_new_resolver("config_hash", lambda *, _root_: config_hash(_ro
 
 
 def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
-    """The keyword arguments of :func:`torchrl_trees.distill.distill` that ``cfg`` asks for.
+    """The keyword arguments of :func:`torchrl_trees.distillation.distill` that ``cfg`` asks for.
 
     ``cfg.sampler`` becomes the sampler's options object (``IterOptions``, ``EpsOptions``,
     ``BBOptions``); keys of the group that are other samplers' options (``experiment=quick`` sets
     ``n_base`` and ``n_samples`` for whichever sampler runs) are left out, any other is refused. Every value is checked
-    here, with :func:`torchrl_trees.distill.check_arguments`, before any work starts.
+    here, with :func:`torchrl_trees.distillation.check_arguments`, before any work starts.
     """
     sampler = OmegaConf.to_container(cfg.sampler, resolve=True)
     name = sampler.get("name")

@@ -11,7 +11,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_trees._io import atomic_write
-from torchrl_trees.distill import DistillResult, distill
+from torchrl_trees.distillation import DistillResult, distill
 from torchrl_trees.experiment.config import (
     close_logger,
     config_hash,
@@ -33,7 +33,7 @@ class RunOutcome:
     Attributes:
         directory: the run directory.
         summary: the content of its ``summary.json``.
-        result: the :class:`~torchrl_trees.distill.DistillResult`, or ``None`` when the directory
+        result: the :class:`~torchrl_trees.distillation.DistillResult`, or ``None`` when the directory
             already held this config's complete run and nothing was run (``skipped``).
     """
 

@@ -10,7 +10,7 @@ from typing import Any
 
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_trees.distill import derive_seed
+from torchrl_trees.distillation import derive_seed
 from torchrl_trees.envs import EnvSpec, get_spec, make_env
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 
