@@ -1,71 +1,220 @@
-"""The optional compiled OPCT node optimiser (``_opct_kernel.c``), built on first use with the system
-C compiler into a per-user cache and loaded with ``ctypes``. Without a compiler ``fit_opct`` falls
-back to its pure-torch path (same algorithm, ~10x slower on CPU).
+"""The optional compiled OPCT node optimiser (``_opct_kernel.c``), loaded with ``ctypes``.
+
+It is compiled on first use with the system C compiler into a cache shared by every process,
+container and cluster node that shares the directory; ``python -m torchrl_trees.fitting`` builds
+and self-checks it ahead of time (for example on a login node, for compute nodes without a
+compiler). Without it ``fit_opct`` warns once and uses its pure-torch path (same algorithm, ~10x
+slower on CPU).
+
+Why compile at first use, and not an extension built at install time or numba: the package stays
+one pure-Python wheel (no per-platform wheels to build, an editable install needs no build step),
+and a user without a compiler still gets a working package, just slower. A build-time extension
+would need either platform wheels for every OS, architecture and Python or a compiler at install
+time anyway; numba would add a heavy dependency (llvmlite, pinned to numpy and Python versions)
+and JIT-compile again in every process unless its own cache works. One small C file compiled once
+per (source, compiler, architecture) costs about a second, once.
+
+Reproducibility: the flags (:data:`FLAGS`) keep IEEE semantics (no ``-ffast-math``, no
+``-march=native``, ``-ffp-contract=off``: no fused multiply-add, which some CPUs have and others
+not), the kernel calls no libm transcendental and fixes every summation order, runs without
+OpenMP, and sets the default floating-point environment for each call; so a seed gives
+bit-identical trees on every CPU. ``num_threads > 1`` splits the nodes of a level between threads
+(each node is computed the same way wherever it runs), which ctypes allows by releasing the GIL.
 
 Environment:
-    ``TORCHRL_TREES_CC``: the compiler (default ``$CC`` or ``cc``).
-    ``TORCHRL_TREES_CACHE``: where the built library goes (default ``~/.cache/torchrl_trees``).
+    ``TORCHRL_TREES_CC``: the compiler (default ``$CC``, else ``cc``).
+    ``TORCHRL_TREES_CACHE``: where built libraries go (default ``$XDG_CACHE_HOME/torchrl_trees``,
+    else ``~/.cache/torchrl_trees``).
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import ctypes
+import dataclasses
 import functools
+import glob
 import hashlib
-import logging
+import itertools
 import os
 import platform
+import secrets
 import shutil
 import subprocess
-import tempfile
+import warnings
 from pathlib import Path
 
 import torch
 
-log = logging.getLogger(__name__)
-
-_SOURCE = Path(__file__).with_name("_opct_kernel.c")
-_FLAGS = ["-O3", "-march=native", "-ffast-math", "-fopenmp", "-fPIC", "-shared", "-std=c11"]
+SOURCE = Path(__file__).with_name("_opct_kernel.c")
+#: compiler flags: optimised, IEEE-exact (no fast-math, no FMA contraction, no CPU-specific ISA)
+FLAGS = ("-O3", "-std=c11", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-trapping-math")
+LIBS = ("-lm",)
 MAX_WIDTH = 64  # D + 1 and K must fit the kernel's stack arrays
+ABI_VERSION = 2  # opct_abi_version() of the source this module drives
+_ERRORS = {1: "out of memory", 2: "invalid arguments"}
+
+FIX = (
+    "install a C compiler (e.g. `apt-get install gcc`) or set TORCHRL_TREES_CC=/path/to/cc; or "
+    "build it ahead of time with `python -m torchrl_trees.fitting` (on a cluster: on a login node, "
+    "into a TORCHRL_TREES_CACHE directory the compute nodes share)"
+)
 
 
-def _compiler() -> str | None:
+class KernelUnavailable(RuntimeError):
+    """The compiled kernel can neither be found in the cache nor built."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Kernel:
+    """A loaded kernel library and how it was made."""
+
+    lib: ctypes.CDLL
+    path: Path
+    compiler: str | None  # the compiler's path, None when a prebuilt library was found without one
+    compiler_version: str | None  # first line of ``cc --version``
+    built: bool  # compiled by this process (else reused from the cache)
+
+
+def cache_dir() -> Path:
+    if os.environ.get("TORCHRL_TREES_CACHE"):
+        return Path(os.environ["TORCHRL_TREES_CACHE"]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "torchrl_trees"
+
+
+def compiler() -> str | None:
+    """The compiler's path: ``$TORCHRL_TREES_CC``, ``$CC`` or ``cc``; None when not found."""
     cc = os.environ.get("TORCHRL_TREES_CC") or os.environ.get("CC") or "cc"
     return shutil.which(cc)
 
 
-@functools.cache
-def load() -> ctypes.CDLL | None:
-    """The compiled kernel, building it if needed; ``None`` (logged) when that is impossible."""
-    cc = _compiler()
-    if cc is None:
-        log.info("no C compiler found: fit_opct uses its pure-torch path")
-        return None
-    src = _SOURCE.read_bytes()
-    tag = hashlib.sha256(src + " ".join([cc, *_FLAGS, platform.machine(), platform.node()]).encode()).hexdigest()[:16]
-    cache = Path(os.environ.get("TORCHRL_TREES_CACHE", Path.home() / ".cache" / "torchrl_trees"))
-    lib_path = cache / f"opct_kernel-{tag}.so"
-    if not lib_path.exists():
-        try:
-            cache.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(suffix=".so", dir=cache)
-            os.close(fd)
-            subprocess.run([cc, *_FLAGS, str(_SOURCE), "-o", tmp, "-lm"], check=True, capture_output=True, timeout=120)
-            os.replace(tmp, lib_path)  # atomic: a killed build leaves no half-written library
-        except (OSError, subprocess.SubprocessError) as err:
-            detail = getattr(err, "stderr", b"") or b""
-            log.warning("building the OPCT kernel failed (%s %s); using the torch path", err, detail[-500:])
-            return None
-    lib = ctypes.CDLL(str(lib_path))
-    fn = lib.opct_optimise
+def _identity(cc: str) -> str:
+    """What the compiler says it is: version and target triple (part of the cache key)."""
+    out = []
+    for arg in ("--version", "-dumpmachine"):
+        res = subprocess.run([cc, arg], capture_output=True, text=True, timeout=60)
+        out.append(res.stdout.strip())
+    return "\n".join(out)
+
+
+def source_key(flags: tuple[str, ...] = FLAGS) -> str:
+    """Hash of what the library's results depend on except the compiler: source, flags, machine."""
+    parts = [SOURCE.read_bytes(), " ".join(flags + LIBS).encode(), platform.system().encode(),
+             platform.machine().encode()]
+    return hashlib.sha256(b"\0".join(parts)).hexdigest()[:16]
+
+
+def library_path(cc_identity: str, flags: tuple[str, ...] = FLAGS, cache: Path | None = None) -> Path:
+    """Where the library built by the compiler with this identity lives (no host name in it)."""
+    cc_tag = hashlib.sha256(cc_identity.encode()).hexdigest()[:12]
+    return (cache or cache_dir()) / f"opct_kernel-{source_key(flags)}-{cc_tag}.so"
+
+
+def compile_to(cc: str, out: Path, flags: tuple[str, ...] = FLAGS) -> None:
+    """Compile the kernel to ``out`` atomically (concurrent builds of the same file are safe)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        subprocess.run([cc, *flags, str(SOURCE), "-o", str(tmp), *LIBS], check=True,
+                       capture_output=True, text=True, timeout=300)
+        os.replace(tmp, out)  # atomic: readers see no library or a whole one
+    except subprocess.CalledProcessError as err:
+        raise KernelUnavailable(f"{cc} failed to compile {SOURCE.name}: {err.stderr.strip()[-800:]}") from err
+    except (OSError, subprocess.SubprocessError) as err:
+        raise KernelUnavailable(f"running {cc} failed: {err}") from err
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def open_library(path: Path) -> ctypes.CDLL:
+    """Load a built library and declare its functions; KernelUnavailable if it does not fit."""
+    try:
+        lib = ctypes.CDLL(str(path))
+        version = lib.opct_abi_version()
+    except (OSError, AttributeError) as err:
+        raise KernelUnavailable(f"cannot load {path}: {err}") from err
+    if version != ABI_VERSION:
+        raise KernelUnavailable(f"{path} has interface version {version}, expected {ABI_VERSION}")
     p, i64, dbl = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
-    fn.argtypes = [p, p, p, p, p, p, p, p, p, p, i64, i64, i64, i64, dbl, dbl, dbl, dbl, dbl, dbl, ctypes.c_int, ctypes.c_int]
-    fn.restype = None
+    lib.opct_optimise.argtypes = [p] * 10 + [i64] * 4 + [dbl] * 6 + [ctypes.c_int]
+    lib.opct_optimise.restype = ctypes.c_int
+    lib.opct_sigmoid.argtypes = [p, p, i64]
+    lib.opct_sigmoid.restype = None
+    lib.opct_debug_live_allocations.restype = i64
+    lib.opct_debug_fail_allocations_after.argtypes = [i64]
     return lib
 
 
-def _ptr(t: torch.Tensor | None) -> int | None:
-    return None if t is None else t.data_ptr()
+def _prebuilt(flags: tuple[str, ...]) -> Path | None:
+    """The newest cached library of this source and flags, by any compiler."""
+    found = glob.glob(str(cache_dir() / f"opct_kernel-{source_key(flags)}-*.so"))
+    return Path(max(found, key=os.path.getmtime)) if found else None
+
+
+def build(force: bool = False) -> Kernel:
+    """Find the kernel in the cache or compile it; raises :class:`KernelUnavailable` with the reason.
+
+    With a compiler the library is keyed by the compiler's identity (rebuilt with ``force``);
+    without one, or when compiling fails, a library of the same source built by any compiler
+    (e.g. on a login node) is used.
+    """
+    cc = compiler()
+    reason = "no C compiler found (looked for $TORCHRL_TREES_CC, $CC, cc)"
+    if cc is not None:
+        try:
+            ident = _identity(cc)
+            path = library_path(ident)
+            built = force or not path.exists()
+            if built:
+                compile_to(cc, path)
+            return Kernel(open_library(path), path, cc, ident.splitlines()[0] if ident else "", built)
+        except (KernelUnavailable, OSError, subprocess.SubprocessError) as err:
+            reason = str(err)
+    path = _prebuilt(FLAGS)
+    if path is None:
+        raise KernelUnavailable(f"{reason}; no prebuilt kernel in {cache_dir()}")
+    return Kernel(open_library(path), path, None, None, False)
+
+
+@functools.cache
+def _loaded() -> tuple[Kernel | None, str | None]:
+    try:
+        return build(), None
+    except KernelUnavailable as err:
+        warnings.warn(f"fit_opct uses its pure-torch path (~10x slower): the compiled OPCT kernel is "
+                      f"unavailable ({err}). To fix it, {FIX}.", RuntimeWarning, stacklevel=4)
+        return None, str(err)
+
+
+def load() -> ctypes.CDLL | None:
+    """The compiled kernel, building it if needed; ``None`` (warned once per process) if impossible."""
+    kernel = _loaded()[0]
+    return None if kernel is None else kernel.lib
+
+
+def unavailable_reason() -> str | None:
+    """Why :func:`load` returned None (None when the kernel is loaded)."""
+    return _loaded()[1]
+
+
+@functools.cache
+def _pool(n_threads: int) -> concurrent.futures.ThreadPoolExecutor:
+    return concurrent.futures.ThreadPoolExecutor(n_threads, thread_name_prefix="opct-kernel")
+
+
+def _chunks(offsets: list[int], n_chunks: int) -> list[tuple[int, int]]:
+    """Contiguous node ranges ``[g0, g1)`` of about equal sample counts."""
+    n_seg, total = len(offsets) - 1, offsets[-1]
+    bounds = [0]
+    for c in range(1, n_chunks):
+        target = total * c / n_chunks
+        g = bounds[-1]
+        while g < n_seg and offsets[g] < target:
+            g += 1
+        bounds.append(g)
+    bounds.append(n_seg)
+    return [(a, b) for a, b in itertools.pairwise(bounds) if b > a]
 
 
 def optimise(
@@ -79,6 +228,8 @@ def optimise(
     ys: torch.Tensor | None = None,
     labels: torch.Tensor | None = None,
     init: bool = True,
+    n_threads: int | None = None,
+    lib: ctypes.CDLL | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Optimise the splits of ``G`` nodes whose samples are contiguous row ranges.
 
@@ -90,12 +241,15 @@ def optimise(
         mean, std: ``[G, K]`` target standardisation of each node (std already 1 where ~0).
         ys: raw targets ``[M, K]`` (dense path), or
         labels: class ids ``[M]`` (one-hot targets).
+        n_threads: threads to split the nodes between (default ``torch.get_num_threads()``).
+        lib: a library from :func:`open_library` (default :func:`load`'s).
 
     Returns:
         ``(wb [G, D+1], iterations [G], x_mean [G, D] float64, x_std [G, D] float64)``.
     """
-    lib = load()
-    assert lib is not None
+    lib = lib or load()
+    if lib is None:
+        raise KernelUnavailable(unavailable_reason())
     x = x.detach().float().contiguous()
     wb = wb.detach().float().clone().contiguous()
     n_seg, d1 = wb.shape
@@ -109,11 +263,29 @@ def optimise(
         labels = labels.to(torch.int64).contiguous()
     else:
         ys = ys.detach().float().contiguous()
-    lib.opct_optimise(
-        _ptr(x), _ptr(x_mean), _ptr(x_std), _ptr(ys if labels is None else None), _ptr(labels),
-        _ptr(mean), _ptr(std), _ptr(offsets), _ptr(wb), _ptr(iters), n_seg, d1, k,
-        int(hp["max_iter"]), float(hp["lr"]), 1.0 / float(hp["C"]), float(hp["tol"]),
-        float(hp["eps"]), float(hp["adam_beta1"]), float(hp["adam_beta2"]), int(init),
-        int(torch.get_num_threads()),
-    )
+    hyper = (int(hp["max_iter"]), float(hp["lr"]), 1.0 / float(hp["C"]), float(hp["tol"]),
+             float(hp["eps"]), float(hp["adam_beta1"]), float(hp["adam_beta2"]), int(init))
+    shared = (x.data_ptr(), ys.data_ptr() if labels is None else None,
+              None if labels is None else labels.data_ptr())
+
+    def run(g0: int, g1: int) -> int:
+        def at(t: torch.Tensor, per_node: int) -> int:  # pointer to node g0's row of t
+            return t.data_ptr() + g0 * per_node * t.element_size()
+
+        return lib.opct_optimise(
+            shared[0], at(x_mean, d1 - 1), at(x_std, d1 - 1), shared[1], shared[2], at(mean, k),
+            at(std, k), at(offsets, 1), at(wb, d1), at(iters, 1), g1 - g0, d1, k, *hyper,
+        )
+
+    n_threads = torch.get_num_threads() if n_threads is None else n_threads
+    if n_threads <= 1 or n_seg <= 1:
+        codes = [run(0, n_seg)]
+    else:
+        chunks = _chunks(offsets.tolist(), min(n_seg, 4 * n_threads))
+        codes = list(_pool(n_threads).map(lambda c: run(*c), chunks))
+    code = max(codes)
+    if code == 1:
+        raise MemoryError(f"the OPCT kernel ran out of memory ({int(counts.max())} samples in a node)")
+    if code:
+        raise ValueError(f"the OPCT kernel rejected its arguments: {_ERRORS.get(code, code)}")
     return wb, iters, x_mean, x_std

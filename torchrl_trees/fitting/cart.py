@@ -6,7 +6,8 @@ from collections.abc import Sequence
 
 import torch
 
-from torchrl_trees.fitting._inputs import as_observations, as_targets, check_common, tree_seeds
+from torchrl_trees.fitting._inputs import as_observations, as_targets, check_common
+from torchrl_trees.fitting.seeds import tree_seeds
 from torchrl_trees.modules import ObliqueTree
 
 __all__ = ["fit_cart"]

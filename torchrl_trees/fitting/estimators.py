@@ -11,7 +11,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, column_or_1d, validate_data
 
-from torchrl_trees.fitting.opct import OPCT_DEFAULTS, fit_opct
+from torchrl_trees.fitting.opct import OPCT_DEFAULTS, _fit_opct_with_info
 from torchrl_trees.modules import ObliqueTree
 
 __all__ = ["OPCTClassifier", "OPCTRegressor"]
@@ -54,8 +54,7 @@ class _OPCTBase(BaseEstimator):
         if x.shape[0] < 2:
             raise ValueError(f"n_samples = {x.shape[0]}: an OPCT needs at least 2 samples to fit")
         hp = {k: getattr(self, k) for k in OPCT_DEFAULTS}
-        info: dict = {}
-        tree = fit_opct(
+        tree, info = _fit_opct_with_info(
             torch.from_numpy(np.array(x, dtype=np.float32)),
             torch.from_numpy(np.array(y)),
             depth=self.max_depth,
@@ -63,8 +62,11 @@ class _OPCTBase(BaseEstimator):
             task=task,
             seed=[self._seed()],
             n_classes=n_classes,
-            _info=info,
-            **hp,
+            feature_names=None,
+            action_names=None,
+            backend="auto",
+            num_threads=1,
+            hyperparameters=hp,
         )
         self.n_iter_ = max(1, info["n_iter"])  # most Adam iterations any node ran
         # the single tree, without the ensemble dimension

@@ -4,8 +4,9 @@ All nodes of one tree level, of all ``T`` trees, are optimised together as one b
 The (tree, sample) pairs stay sorted by node ("segment") from level to level (a stable O(M)
 partition), so every node's samples are one contiguous range. Two interchangeable node optimisers:
 
-- ``backend="c"`` (default on CPU when a C compiler exists): ``_opct_kernel.c`` runs spyct's whole
-  Adam loop for each node in its own aligned buffers (OpenMP over nodes, vectorised over samples).
+- ``backend="c"`` (default on CPU when the kernel can be built): ``_opct_kernel.c`` runs spyct's
+  whole Adam loop for each node in its own aligned buffers (nodes split between threads, vectorised
+  over samples), with the same floats on every CPU.
 - ``backend="torch"`` (any device): per-node sums are sparse-matrix products and every node has
   its own Adam state and early-stop flag; a stopped node is frozen and later leaves the batch.
 
@@ -22,12 +23,8 @@ import torch
 
 from torchrl_trees._threads import torch_threads
 from torchrl_trees.fitting import _kernel
-from torchrl_trees.fitting._inputs import (
-    as_observations,
-    as_targets,
-    check_common,
-    tree_seeds,
-)
+from torchrl_trees.fitting._inputs import as_observations, as_targets, check_common
+from torchrl_trees.fitting.seeds import tree_seeds
 from torchrl_trees.modules import ObliqueTree
 
 __all__ = ["OPCT_DEFAULTS", "fit_opct"]
@@ -311,7 +308,7 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
 def _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std, yr=None, labels=None):
     """The pure-torch counterpart of ``_kernel.optimise`` (same arguments and results)."""
     x_mean, x_std = _sorted_stats(_Csr(ccount, torch.float64), cseg, xr.double(), ccount)
-    x_std = torch.where(x_std < 1e-8, 1.0, x_std)
+    x_std = torch.where(x_std > 0, x_std, 1.0)  # only an exactly constant feature is left as is
     xs = (xr - x_mean.to(xr.dtype)[cseg]) / x_std.to(xr.dtype)[cseg]
     xs = torch.cat([xs, torch.ones_like(xs[:, :1])], 1)
     wb = wb.clone()
@@ -342,7 +339,10 @@ def _use_c_kernel(backend: str, x: torch.Tensor, width: int, k: int) -> bool:
                 f"got device {x.device}, D + 1 = {width}, K = {k} (use backend='torch')"
             )
         if _kernel.load() is None:
-            raise RuntimeError("backend='c': the OPCT kernel could not be built (see the log); use backend='torch'")
+            raise RuntimeError(
+                f"backend='c': the compiled OPCT kernel is unavailable ({_kernel.unavailable_reason()}); "
+                f"{_kernel.FIX}, or use backend='torch'"
+            )
         return True
     return fits and _kernel.load() is not None
 
@@ -360,7 +360,6 @@ def fit_opct(
     action_names: Sequence[str] | None = None,
     backend: str = "auto",
     num_threads: int | None = 1,
-    _info: dict | None = None,
     **hyperparameters,
 ) -> ObliqueTree:
     """Fit ``n_trees`` oblique predictive clustering trees (spyct's algorithm) at once.
@@ -373,6 +372,9 @@ def fit_opct(
     std(child)/std(node)) is below ``1 - min_impurity_decrease``; otherwise it is a pass-through node.
     Leaves hold the mean target (class frequencies for classification). The ``n_trees`` trees differ
     only by their random initialisation; all nodes of a level of all trees are fitted as one batch.
+    The fit does not depend on the scale of features or targets: a feature is ignored at a node only
+    where it is exactly constant, and a target counts as pure at a node when its spread there is
+    below ``eps`` times its spread over all samples.
 
     Args:
         observations: ``[N, D]`` inputs (tensor or array-like, finite).
@@ -386,12 +388,17 @@ def fit_opct(
             missing a class still gives ``K`` outputs.
         feature_names, action_names: passed on to the :class:`ObliqueTree`.
         num_threads: torch intra-op threads (and kernel threads) during the fit, restored
-            afterwards; ``None`` keeps the current setting. The default 1 is deliberate: the fit is
-            many medium-sized ops, and on this 2-core machine two threads made it 5x slower.
+            afterwards; ``None`` keeps the current setting. The tree does not depend on it. The
+            default 1 is deliberate: the fit is many medium-sized ops, and on a loaded machine
+            more threads mostly add waiting.
         backend: ``"c"``: the compiled node optimiser (CPU; built on first use with the system C
-            compiler, see ``torchrl_trees/fitting/_kernel.py``), ``"torch"``: pure torch (any
-            device, ~10x slower on CPU), ``"auto"``: ``"c"`` when it can be used. Both run the same
-            algorithm; their float32 results differ by rounding only.
+            compiler or ahead of time with ``python -m torchrl_trees.fitting``, see
+            ``torchrl_trees/fitting/_kernel.py``), ``"torch"``: pure torch (any device, ~10x slower
+            on CPU), ``"auto"``: ``"c"`` when it can be used (else it warns once and uses
+            ``"torch"``). The ``"c"`` tree is bit-identical on every CPU; the two backends run the
+            same algorithm, their float32 results differ by summation order only (the same splits,
+            hyperplanes within ~1e-3, the same routing except for samples within ~1e-3 of a
+            hyperplane).
         **hyperparameters: overrides of :data:`OPCT_DEFAULTS` (spyct's names: ``max_iter``, ``lr``,
             ``C``, ``tol``, ``eps``, ``adam_beta1``, ``adam_beta2``, ``min_examples_to_split``,
             ``min_impurity_decrease``).
@@ -410,12 +417,20 @@ def fit_opct(
         >>> (tree(x.expand(2, -1, -1)).argmax(-1) == y).float().mean(-1)
         tensor([0.6620, 0.9420])
     """
+    return _fit_opct_with_info(
+        observations, targets, depth=depth, n_trees=n_trees, task=task, seed=seed,
+        n_classes=n_classes, feature_names=feature_names, action_names=action_names,
+        backend=backend, num_threads=num_threads, hyperparameters=hyperparameters,
+    )[0]
+
+
+def _fit_opct_with_info(observations, targets, *, num_threads, **kwargs) -> tuple[ObliqueTree, dict]:
+    """``fit_opct`` (all its arguments by keyword, the hyperparameters as a dict) and an info
+    dict: ``n_iter``, the most Adam iterations any node ran (the estimators' ``n_iter_``)."""
+    info: dict = {}
     with torch_threads(num_threads):
-        return _fit_opct(
-            observations, targets, depth=depth, n_trees=n_trees, task=task, seed=seed,
-            n_classes=n_classes, feature_names=feature_names, action_names=action_names,
-            backend=backend, info={} if _info is None else _info, hyperparameters=hyperparameters,
-        )
+        tree = _fit_opct(observations, targets, info=info, **kwargs)
+    return tree, info
 
 
 def _fit_opct(
@@ -458,6 +473,11 @@ def _fit_opct(
         mu0 = yd.mean(0)
         node_mean, node_std = mu0.expand(n_t, k_out), ((yd - mu0) ** 2).mean(0).sqrt().expand(n_t, k_out)
     value = node_mean.view(n_t, 1, k_out)  # per node of the level: its mean target
+    # the unit of "pure": eps times each target's spread over all samples (frequencies: 1), so that
+    # rescaling a target does not change the tree; an exactly constant target keeps unit 1
+    unit = torch.ones(k_out, dtype=torch.float64, device=dev) if labels is not None else node_std[0]
+    unit = torch.where(unit > 0, unit, 1.0)
+    floor = eps * unit
     total_iters = max_iters = 0
     for level in range(depth):
         width = 2**level
@@ -466,8 +486,8 @@ def _fit_opct(
         smp = order.remainder(n) if n_t > 1 else order
         cls = _take(labels, smp) if labels is not None else None
         y_mean, y_std = node_mean, node_std
-        impurity = torch.where(y_std < eps, eps, y_std)  # spyct: per-target std, floored at eps
-        cand = active & (counts >= hp["min_examples_to_split"]) & (impurity.mean(-1) > 2 * eps)
+        impurity = torch.where(y_std < floor, floor, y_std)  # spyct: per-target std, floored at eps
+        cand = active & (counts >= hp["min_examples_to_split"]) & ((impurity / unit).mean(-1) > 2 * eps)
         draws = torch.stack([eps * torch.randn(width, d_feat + 1, generator=g, device=dev) for g in gens])
         split = torch.zeros(n_seg, dtype=torch.bool, device=dev)
         right_all = torch.zeros(order.shape, dtype=torch.bool, device=dev)
@@ -486,14 +506,15 @@ def _fit_opct(
             smp_c = _take(smp, pos)
             xr = _take(x, smp_c)
             cls_c = _take(cls, pos) if labels is not None else None
-            ys_std = torch.where(y_std[cand_ids] < eps, 1.0, y_std[cand_ids]).to(dt)
+            ys_std = torch.where(y_std[cand_ids] < floor, unit, y_std[cand_ids]).to(dt)
             ys_mean = y_mean[cand_ids].to(dt)
             # spyct's init: tiny random weights, bias = -median projection, L2-normalised
             wb = draws.reshape(n_seg, d_feat + 1)[cand_ids].clone()
             wb[:, -1] = 0.0
             if use_c:
                 tgt = dict(labels=cls_c) if labels is not None else dict(ys=_take(y, smp_c))
-                wb, iters, x_mean, x_std = _kernel.optimise(xr, ccount, wb, hp, mean=ys_mean, std=ys_std, **tgt)
+                wb, iters, x_mean, x_std = _kernel.optimise(xr, ccount, wb, hp, mean=ys_mean, std=ys_std,
+                                                            n_threads=torch.get_num_threads(), **tgt)
             else:
                 wb, iters, x_mean, x_std = _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std,
                                                               _take(y, smp_c) if labels is None else None,
@@ -514,7 +535,7 @@ def _fit_opct(
                 ch_std = (ch_mean * (1 - ch_mean)).sqrt()
             else:
                 ch_mean, ch_std = _segment_stats(child, _take(yd, smp_c), 2 * n_c, ch_count)
-            ch_imp = torch.where(ch_std < eps, eps, ch_std).view(-1, 2, k_out)
+            ch_imp = torch.where(ch_std < floor, floor, ch_std).view(-1, 2, k_out)
             rel = (ch_imp / impurity[cand_ids][:, None, :]).mean(-1)  # [Gc, 2]
             ok = (ch_count.view(-1, 2) > 0).all(-1) & (rel < max_rel).any(-1)
             split[cand_ids[ok]] = True
