@@ -41,3 +41,12 @@ def test_regressor_handles_one_and_several_outputs():
     reg2 = OPCTRegressor(max_depth=2, random_state=0).fit(X, y2)
     assert reg2.predict(X).shape == (300, 2)
     np.testing.assert_allclose(reg2.predict(X)[:, 1], 3 * reg2.predict(X)[:, 0], rtol=1e-5)
+
+
+def test_n_iter_is_the_most_adam_iterations_any_node_ran():
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(300, 3)).astype(np.float32)
+    y = (x[:, 0] - x[:, 1] > 0).astype(int)
+    assert OPCTClassifier(max_depth=2, random_state=0, max_iter=1).fit(x, y).n_iter_ == 1
+    n_iter = OPCTClassifier(max_depth=2, random_state=0, max_iter=40, tol=0.0).fit(x, y).n_iter_
+    assert n_iter == 40  # tol=0 never stops early

@@ -276,14 +276,84 @@ def test_unknown_hyperparameter_is_rejected():
         fit_opct(torch.randn(10, 2), torch.arange(10) % 2, depth=1, seed=0, learning_rate=0.1)
 
 
+def path_margin(tree: ObliqueTree, x: torch.Tensor) -> torch.Tensor:
+    """Per (tree, sample): the smallest relative distance ``|w·x - t| / (|w|·|x| + |t|)`` to a
+    hyperplane on the sample's path (slow reference routing in float64)."""
+    t, n_nodes = tree.weight.shape[:2]
+    node = torch.zeros(t, x.shape[0], dtype=torch.long)
+    best = torch.full((t, x.shape[0]), float("inf"), dtype=torch.float64)
+    rows = torch.arange(t)[:, None]
+    for _ in range(n_nodes.bit_length()):
+        w, th = tree.weight[rows, node].double(), tree.threshold[rows, node].double()
+        proj = (w * x.double()).sum(-1)
+        rel = (proj - th).abs() / ((w.abs() * x.double().abs()).sum(-1) + th.abs() + 1e-300)
+        best = torch.where((w != 0).any(-1), torch.minimum(best, rel), best)
+        node = (2 * node + 1 + (proj > th).long()).clamp(max=n_nodes - 1)
+    return best
+
+
 @pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")
-def test_c_and_torch_backends_grow_the_same_tree_up_to_rounding():
-    x, y = oblique_data(n=1000, d=4, seed=3)
-    a = fit_opct(x, y, depth=3, n_trees=2, seed=0, backend="torch")
-    b = fit_opct(x, y, depth=3, n_trees=2, seed=0, backend="c")
-    torch.testing.assert_close(a.weight, b.weight, rtol=1e-3, atol=1e-4)
-    agree = (a.leaf_index(x.expand(2, *x.shape)) == b.leaf_index(x.expand(2, *x.shape))).double().mean()
-    assert agree > 0.995
+@pytest.mark.parametrize("kind", ["two classes", "three classes", "one target", "two targets"])
+def test_c_and_torch_backends_grow_the_same_tree_up_to_summation_order(kind):
+    """The documented tolerance between the backends (their float32 sums run in different orders,
+    so bit-equality is impossible): the same split nodes, the same leaf for every training sample
+    except within 1e-4 (relative) of a hyperplane, the same leaf values, and per node standardised
+    weights within 1e-4 (relative L1) for 95 % of the nodes and 0.1 for all (a node whose early
+    stop falls on another Adam iteration differs by about one step)."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(3000, 5, generator=g) * torch.tensor([1.0, 10.0, 0.1, 1.0, 3.0])
+    y3 = (x[:, 0] + 0.1 * x[:, 1] * x[:, 2] > 0).long() + (x[:, 3] > 0.5).long()
+    yr = torch.stack([torch.tanh(x[:, 0] - x[:, 4]), torch.sin(x[:, 3])], 1)
+    y, task = {"two classes": ((y3 > 0).long(), "classification"), "three classes": (y3, "classification"),
+               "one target": (yr[:, :1], "regression"), "two targets": (yr, "regression")}[kind]
+    a, b = (fit_opct(x, y, depth=6, n_trees=3, seed=0, task=task, backend=be) for be in ("torch", "c"))
+    split = (a.weight != 0).any(-1)
+    assert torch.equal(split, (b.weight != 0).any(-1))
+    xs = x.expand(3, *x.shape)
+    moved = a.leaf_index(xs) != b.leaf_index(xs)
+    assert (torch.minimum(path_margin(a, x), path_margin(b, x))[moved] < 1e-4).all()
+    torch.testing.assert_close(a.leaf_value, b.leaf_value, rtol=1e-5, atol=1e-6)
+    sd = x.std(0)
+    rel = ((a.weight - b.weight) * sd).abs().sum(-1)[split] / (a.weight * sd).abs().sum(-1)[split]
+    assert float(rel.quantile(0.95)) < 1e-4 and float(rel.max()) < 0.1, rel.sort().values[-5:]
+
+
+def scaled_fits_agree(fit, x, y, task, x_scale=1.0, y_scale=1.0):
+    """Fit on (x, y) and on (x * x_scale, y * y_scale); the second must route the (scaled)
+    training data like the first and predict y_scale times its leaves."""
+    ref = fit(x, y, depth=4, n_trees=2, task=task, seed=0)
+    got = fit(x * x_scale, y * y_scale, depth=4, n_trees=2, task=task, seed=0)
+    assert (ref.weight != 0).any()
+    xs = x.expand(2, *x.shape)
+    same = (ref.leaf_index(xs) == got.leaf_index(xs * x_scale)).double().mean()
+    assert same > 0.999, same
+    torch.testing.assert_close(got.leaf_value, ref.leaf_value * y_scale, rtol=1e-4, atol=1e-6 * y_scale)
+
+
+def test_tiny_feature_scales_give_the_same_tree(fit):
+    x, y = oblique_data(n=1500, d=4, seed=5)
+    scaled_fits_agree(fit, x, y, "classification", x_scale=1e-10)
+    # one feature of tiny but nonzero spread is still used
+    x_mixed = x * torch.tensor([1e-10, 1.0, 1.0, 1.0])
+    tree = fit(x_mixed, y, depth=1, seed=0)
+    assert accuracy(tree, x_mixed, y) > 0.97 and tree.weight[0, 0, 0] != 0
+
+
+def test_tiny_regression_targets_and_features_give_the_same_tree(fit):
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(1500, 3, generator=g)
+    y = torch.stack([torch.tanh(x[:, 0] - 2 * x[:, 2]), x[:, 1] > 0.3], 1).float()
+    scaled_fits_agree(fit, x, y, "regression", y_scale=1e-9)
+    scaled_fits_agree(fit, x, y[:, 0], "regression", x_scale=1e-10, y_scale=1e-9)
+
+
+def test_an_exactly_constant_feature_is_ignored_and_a_constant_target_never_splits(fit):
+    x, y = oblique_data(n=800, d=3, seed=6)
+    x = torch.cat([x, torch.full((800, 1), 0.1)], 1)
+    tree = fit(x, y, depth=3, n_trees=2, seed=0)
+    assert (tree.weight[..., 3] == 0).all() and accuracy(tree, x, y).min() > 0.95
+    flat = fit(x, torch.full((800,), 1e-12), depth=3, task="regression", seed=0)
+    assert (flat.weight == 0).all() and torch.allclose(flat.leaf_value, torch.tensor(1e-12))
 
 
 def test_backend_is_checked():
@@ -303,8 +373,8 @@ def test_c_init_centres_on_numpys_median(n, ties):
     hp = {**OPCT_DEFAULTS, "max_iter": 0}  # initialisation only
     k = torch.tensor([[0.0]])
     wb, *_ = _kernel.optimise(torch.from_numpy(x), torch.tensor([n]), w0, hp, mean=k, std=k + 1, ys=torch.zeros(n, 1))
-    sd = x.std(0)
-    xs = (x - x.mean(0)) / np.where(sd < 1e-8, 1, sd)  # the node standardises first
+    sd = x.astype(np.float64).std(0)
+    xs = (x - x.mean(0)) / np.where(sd > 0, sd, 1)  # the node standardises first
     ref = np.array([0.3e-8, -0.7e-8, -np.median(xs @ w0[0, :2].numpy())], np.float32)
     np.testing.assert_allclose(wb[0].numpy(), ref / np.linalg.norm(ref), rtol=1e-5, atol=1e-7)
 
