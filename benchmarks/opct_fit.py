@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from torchrl_trees.fitting import fit_cart, fit_opct
+from torchrl_trees.fitting import _kernel, fit_cart, fit_opct
 
 # spyct (spyct-tstepi, one tree, 30k CartPole / Pendulum oracle samples) medians quoted in issue 4
 SPYCT_MS = {
@@ -146,6 +146,9 @@ def main() -> None:
     )
     warm = (torch.randn(50, 3), torch.arange(50) % 2)
     fit_opct(*warm, depth=1, seed=0, backend=args.backend)  # builds the kernel once
+    if args.backend != "torch":
+        kernel = _kernel.build()
+        print(f"kernel {kernel.path.name} ({kernel.compiler_version or 'prebuilt'}; {' '.join(_kernel.FLAGS)})")
     fit_cart(*warm, depth=1, seed=0)
     print(
         f"{'env':9} {'depth':>5} {'T':>3} {'fitter':7} {'wall ms':>8} {'cpu ms':>7} {'score (best/mean)':>18} "

@@ -257,3 +257,21 @@ def test_python_dash_m_runs_the_cli():
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert "kernel:" in res.stdout and "found in the cache" in res.stdout
+
+
+@needs_kernel
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the grower's torch.randn draws and a few torch reductions "
+                   "follow torch's CPU kernels (AVX2 vs default); the compiled kernel itself does not")
+def test_c_backend_tree_does_not_depend_on_torchs_cpu_capability():
+    code = ("import torch, hashlib; from torchrl_trees.fitting import fit_opct; "
+            "g = torch.Generator().manual_seed(0); x = torch.randn(3000, 12, generator=g); "
+            "t = fit_opct(x, (x[:, 0] + x[:, 5] > 0).long(), depth=3, seed=0, backend='c'); "
+            "print(hashlib.sha256(t.weight.numpy().tobytes()).hexdigest())")
+    out = []
+    for cap in ("default", "avx2"):
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "ATEN_CPU_CAPABILITY": cap}
+        res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                             timeout=300, check=True)
+        out.append(res.stdout.strip())
+    assert out[0] == out[1]

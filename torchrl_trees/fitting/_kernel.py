@@ -17,9 +17,13 @@ per (source, compiler, architecture) costs about a second, once.
 Reproducibility: the flags (:data:`FLAGS`) keep IEEE semantics (no ``-ffast-math``, no
 ``-march=native``, ``-ffp-contract=off``: no fused multiply-add, which some CPUs have and others
 not), the kernel calls no libm transcendental and fixes every summation order, runs without
-OpenMP, and sets the default floating-point environment for each call; so a seed gives
-bit-identical trees on every CPU. ``num_threads > 1`` splits the nodes of a level between threads
-(each node is computed the same way wherever it runs), which ctypes allows by releasing the GIL.
+OpenMP, and sets the default floating-point environment for each call; so the kernel computes
+bit-identical floats on every CPU (SSE2, AVX2 and AVX-512 builds are compared in the tests).
+The grower around it still uses torch for the initial draws (``torch.randn``) and a few small
+reductions, and torch's CPU kernels differ between instruction sets (``ATEN_CPU_CAPABILITY``),
+so a whole tree is identical across machines only where torch picks the same CPU kernels.
+``num_threads > 1`` splits the nodes of a level between threads (each node is computed the same
+way wherever it runs), which ctypes allows by releasing the GIL.
 
 Environment:
     ``TORCHRL_TREES_CC``: the compiler (default ``$CC``, else ``cc``).
@@ -238,7 +242,7 @@ def optimise(
         counts: samples per node ``[G]``.
         wb: ``[G, D+1]`` initial weights; with ``init=True`` the raw ``N(0, eps)`` draws, and each
             node sets its bias to minus the median projection and L2-normalises (spyct's init).
-        mean, std: ``[G, K]`` target standardisation of each node (std already 1 where ~0).
+        mean, std: ``[G, K]`` target standardisation of each node (std already replaced where pure).
         ys: raw targets ``[M, K]`` (dense path), or
         labels: class ids ``[M]`` (one-hot targets).
         n_threads: threads to split the nodes between (default ``torch.get_num_threads()``).

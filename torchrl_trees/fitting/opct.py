@@ -395,10 +395,12 @@ def fit_opct(
             compiler or ahead of time with ``python -m torchrl_trees.fitting``, see
             ``torchrl_trees/fitting/_kernel.py``), ``"torch"``: pure torch (any device, ~10x slower
             on CPU), ``"auto"``: ``"c"`` when it can be used (else it warns once and uses
-            ``"torch"``). The ``"c"`` tree is bit-identical on every CPU; the two backends run the
-            same algorithm, their float32 results differ by summation order only (the same splits,
-            hyperplanes within ~1e-3, the same routing except for samples within ~1e-3 of a
-            hyperplane).
+            ``"torch"``). The compiled kernel computes the same floats on every CPU (the torch ops
+            around it follow torch's CPU kernels). The two backends run the same algorithm; their
+            float32 results differ by summation order only: the same split nodes and leaf values,
+            the same leaf for every training sample except within ~1e-4 (relative) of a
+            hyperplane, node weights within ~1e-4 (a node that stops on another Adam iteration:
+            about one step).
         **hyperparameters: overrides of :data:`OPCT_DEFAULTS` (spyct's names: ``max_iter``, ``lr``,
             ``C``, ``tol``, ``eps``, ``adam_beta1``, ``adam_beta2``, ``min_examples_to_split``,
             ``min_impurity_decrease``).
