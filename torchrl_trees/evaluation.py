@@ -57,11 +57,14 @@ class EvaluationResult:
         episode: episode index ``e`` (in ``0..E-1``) of each observation, ``int64 [N]`` (or ``None``).
 
     Example:
-        >>> result = evaluate(policy, "cartpole", episodes=100, seed=0)  # doctest: +SKIP
-        >>> result.returns.shape, result.mean_return.shape                  # doctest: +SKIP
-        (torch.Size([10, 100]), torch.Size([10]))
-        >>> result.member_observations(3).shape                            # doctest: +SKIP
-        torch.Size([41236, 4])
+        >>> from torchrl_trees import ObliqueTree, TreePolicy, make_env
+        >>> push = lambda t: ObliqueTree(torch.tensor([[0.0, 0.0, 1.0, t]]), torch.zeros(1), torch.eye(2))
+        >>> trees = ObliqueTree.stack([push(0.0), push(0.5), push(1.0)])     # an ensemble of 3 trees
+        >>> result = evaluate(TreePolicy(trees, make_env("cartpole")), "cartpole", episodes=10, seed=0)
+        >>> result.returns.shape, result.mean_return.shape
+        (torch.Size([3, 10]), torch.Size([3]))
+        >>> result.member_observations(2).shape[0] == int(result.lengths[2].sum())
+        True
     """
 
     returns: torch.Tensor

@@ -102,8 +102,11 @@ class BoundingBoxSampler(SamplerBase):
         batch_size: points per yielded batch (default: all at once).
 
     Example:
-        >>> sampler = BoundingBoxSampler(oracle, "pendulum", n_samples=30_000)  # doctest: +SKIP
-        >>> data = sampler.collect(); sampler.box.low                           # doctest: +SKIP
+        >>> from torchrl_trees.oracles import load_oracle
+        >>> sampler = BoundingBoxSampler(load_oracle("pendulum"), "pendulum", n_samples=2000)
+        >>> data = sampler.collect()
+        >>> data["observation"].shape, data["action"].shape
+        (torch.Size([2000, 3]), torch.Size([2000, 1]))
     """
 
     def __init__(

@@ -42,9 +42,9 @@ class EpisodeSampler(SamplerBase):
         ``n_samples`` frames in total, in time order.
 
     Example:
-        >>> from torchrl_trees.oracles import load_oracle                      # doctest: +SKIP
+        >>> from torchrl_trees.oracles import load_oracle
         >>> data = EpisodeSampler(load_oracle("pendulum"), "pendulum", n_samples=1000).collect()
-        >>> data["observation"].shape                                          # doctest: +SKIP
+        >>> data["observation"].shape
         torch.Size([1000, 3])
     """
 

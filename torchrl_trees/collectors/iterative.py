@@ -32,9 +32,16 @@ class IterativeSampler(SamplerBase):
         seed: seeds the random choice.
 
     Example:
-        >>> sampler = IterativeSampler(oracle, n_samp=1000)                   # doctest: +SKIP
-        >>> sampler.update_policy(best_tree_policy, visited_obs, iteration=1)  # doctest: +SKIP
-        >>> new = next(iter(sampler))   # 1000 relabelled observations          # doctest: +SKIP
+        >>> from torchrl_trees import TreePolicy, evaluate, fit_opct, load_oracle, make_env
+        >>> x = torch.randn(500, 4, generator=torch.Generator().manual_seed(0))
+        >>> tree = fit_opct(x, (x[:, 2] > 0).long(), depth=1, n_classes=2, seed=0)[0]
+        >>> policy = TreePolicy(tree, make_env("cartpole"))            # the best tree so far
+        >>> visited = evaluate(policy, "cartpole", episodes=5, seed=0, progress=False).observations
+        >>> sampler = IterativeSampler(load_oracle("cartpole"), n_samp=50, seed=0)
+        >>> sampler.update_policy(policy, visited, iteration=1)
+        >>> batch = next(iter(sampler))        # 50 of the visited observations, relabelled by the oracle
+        >>> batch["observation"].shape, batch["iteration"].unique().tolist()
+        (torch.Size([50, 4]), [1])
     """
 
     def __init__(

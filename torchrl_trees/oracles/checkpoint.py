@@ -135,8 +135,8 @@ def load_oracle(
 
     Example:
         >>> from tensordict import TensorDict
-        >>> actor = load_oracle("pendulum")  # doctest: +SKIP
-        >>> actor(TensorDict(observation=torch.zeros(4, 3), batch_size=[4]))["action"].shape  # doctest: +SKIP
+        >>> actor = load_oracle("pendulum")
+        >>> actor(TensorDict(observation=torch.zeros(4, 3), batch_size=[4]))["action"].shape
         torch.Size([4, 1])
     """
     if isinstance(name_or_path, str) and name_or_path in ENVS:

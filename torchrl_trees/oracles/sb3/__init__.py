@@ -156,7 +156,7 @@ def from_sb3(
 
     Example:
         >>> from tensordict import TensorDict
-        >>> actor = from_sb3("../shared/data/sb3/cp_ppo.zip", env="cartpole")  # doctest: +SKIP
+        >>> actor = from_sb3("cp_ppo.zip", env="cartpole")  # doctest: +SKIP
         >>> td = TensorDict(observation=torch.zeros(5, 4), batch_size=[5])  # doctest: +SKIP
         >>> actor(td)["action"]  # doctest: +SKIP
         tensor([1, 1, 1, 1, 1])

@@ -54,7 +54,7 @@ class SB3Checkpoint:
         state_dict: the policy's tensors, as ``torch.load(weights_only=True)`` returns them.
 
     Example:
-        >>> ckpt = read_sb3("../shared/data/sb3/cp_ppo.zip")  # doctest: +SKIP
+        >>> ckpt = read_sb3("cp_ppo.zip")  # doctest: +SKIP
         >>> ckpt.family, ckpt.observation_shape, ckpt.n_actions  # doctest: +SKIP
         ('actor_critic', (4,), 2)
     """
@@ -100,7 +100,7 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
             does not support (the message says which and what is supported).
 
     Example:
-        >>> read_sb3("../shared/data/sb3/mc_dqn.zip").family  # doctest: +SKIP
+        >>> read_sb3("mc_dqn.zip").family  # doctest: +SKIP
         'dqn'
     """
     path = Path(path)
