@@ -13,7 +13,7 @@
 measured time per env step (printed as "scaled"). The trees are random depth-5 oblique trees whose
 root split is a sensible controller where one exists (so episode lengths are realistic: CartPole
 balances, MountainCar and Acrobot pump energy), the 62 other nodes random: a tree's inference cost is
-the same as a fitted tree's. One torch thread throughout (the machine is shared).
+the same as a fitted tree's. One torch thread throughout (the work is many small ops).
 
 Run: ``.venv/bin/python benchmarks/evaluation.py`` (about 3-5 minutes on 2 loaded cores);
 ``--envs cartpole pendulum`` for a subset.

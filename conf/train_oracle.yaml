@@ -17,4 +17,4 @@ benchmark_episodes: 100  # final evaluation of the best checkpoint (seeded by 1_
 ship: false              # copy the checkpoint into torchrl_trees/oracles/zoo/ if it meets the minimum
 log_dir: runs/tb         # directory of the logger's files (TensorBoard events or CSV)
 progress: true           # tqdm progress bar
-num_threads: 1           # torch.set_num_threads (the machine is shared)
+num_threads: 1           # torch.set_num_threads (small networks: one thread is fastest)

@@ -1,6 +1,6 @@
 # Bring your own oracle: a Stable-Baselines3 / RL Zoo .zip (PPO, A2C, DQN, TD3, DDPG, SAC; MLP policy),
 # imported without SB3 and without unpickling by torchrl_trees.oracles.sb3.from_sb3:
-#   python examples/iter.py env=cartpole oracle=sb3 oracle.path=../shared/data/sb3/cp_ppo.zip
+#   python examples/iter.py env=cartpole oracle=sb3 oracle.path=tests/data/a2c_cartpole.zip
 # The checkpoint's spaces are checked against the env's; the actor gives SB3's deterministic action.
 algorithm: sb3
 path: ???                # the SB3 .zip (required)

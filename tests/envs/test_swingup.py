@@ -9,7 +9,7 @@ import torchrl_trees.envs  # noqa: F401  (registers CartPoleSwingUp-v1)
 
 
 def reference_step(state, force):
-    """The swing-up equations of the issue, written out independently (no shared code)."""
+    """The swing-up equations (Barto et al.'s cart-pole with a free pole), written out independently (no shared code)."""
     g, mc, mp, ln, b, dt = 9.82, 0.5, 0.5, 0.6, 0.1, 0.01
     M = mc + mp
     x, xd, th, thd = state

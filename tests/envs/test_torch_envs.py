@@ -4,8 +4,8 @@ Tolerance: none. Observations (float32) must be bit-identical, rewards equal to 
 reward rounded to float32, flags equal. The torch envs compute in the same precision and order of
 operations as gymnasium; the only possible difference is a last-bit (float64) difference between
 torch's vectorised and numpy's/libm's ``sin``/``cos``, which does not reach float32 resolution
-except in the chaotic systems: Acrobot (first 100 steps of random torques compared, the issue's
-rule) and CartPole-SwingUp with a spinning pole (first 300 steps; in a sweep of 64 random-action
+except in the chaotic systems: Acrobot (first 100 steps of random torques
+compared: chaos amplifies any last bit) and CartPole-SwingUp with a spinning pole (first 300 steps; in a sweep of 64 random-action
 episodes of 1000 steps, one differed by one float32 ulp at step 855 and diverged after). Those two
 get ``atol = 1e-5`` so that another CPU's last bits cannot fail them; the others stay exact (a
 sweep of 64 full random episodes each was bit-identical).

@@ -51,7 +51,7 @@ PAPER = {
 
 @pytest.fixture(autouse=True, scope="module")
 def one_thread():
-    """Small matmuls: one thread avoids oversubscribing a shared machine (restored afterwards)."""
+    """Small matmuls: one thread avoids oversubscribing the cores (restored afterwards)."""
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
