@@ -16,7 +16,8 @@ CONF = Path(__file__).resolve().parents[1] / "conf"
 
 
 def options(group):
-    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+    # env=custom (any gymnasium id, env.id required) is tested in tests/test_custom_env.py
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml") if (group, p.stem) != ("env", "custom"))
 
 
 def test_groups_are_complete():

@@ -37,7 +37,7 @@ from torchrl_trees.collectors import (
     sampler_options,
 )
 from torchrl_trees.collectors.options import check_bool, check_int, check_positive
-from torchrl_trees.envs import get_spec, make_env
+from torchrl_trees.envs import EnvSpec, get_spec, resolve_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.fitting import fit_cart, fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
@@ -100,6 +100,8 @@ class DistillResult:
         oracle_queries: observations the oracle labelled (collection included).
         times: wall time in seconds split into ``fitting``, ``evaluation``, ``labelling``, ``total``.
         config: the arguments of the run.
+        env_spec: the env's :class:`~torchrl_trees.envs.EnvSpec` (``None``: the registry entry
+            ``config["env"]``).
     """
 
     tree: ObliqueTree
@@ -111,6 +113,7 @@ class DistillResult:
     oracle_queries: int
     times: dict[str, float]
     config: dict[str, Any] = field(default_factory=dict)
+    env_spec: EnvSpec | None = None
 
     @property
     def test_return(self) -> float:
@@ -120,9 +123,11 @@ class DistillResult:
         """A JSON-ready summary of the run (what ``summary.json`` holds).
 
         Undefined values are ``None`` (``null`` in JSON), never NaN: ``test_return_std`` of a single
-        test episode, ``oracle_return`` when the oracle was not measured.
+        test episode, ``oracle_return`` when the oracle was not measured, ``reward_threshold`` and
+        ``solved`` for an env without a threshold.
         """
-        spec = get_spec(self.config["env"])
+        spec = self.env_spec or get_spec(self.config["env"])
+        threshold = spec.reward_threshold
         oracle = self.oracle_returns
         return json_ready({
             "env": spec.name,
@@ -130,14 +135,14 @@ class DistillResult:
             "tree": self.config["tree"],
             "depth": self.config["depth"],
             "seed": self.config["seed"],
-            "reward_threshold": spec.reward_threshold,
+            "reward_threshold": threshold,
             "oracle_return": None if oracle is None else float(oracle.mean()),
             "oracle_return_std": None if oracle is None else _std(oracle),
             "selection_return": self.selection_return,
             "test_return_mean": self.test_return,
             "test_return_std": _std(self.test_returns),
             "test_episodes": int(self.test_returns.numel()),
-            "solved": self.test_return >= spec.reward_threshold,
+            "solved": None if threshold is None else self.test_return >= threshold,
             "dataset_size": int(self.dataset.numel()),
             "oracle_queries": int(self.oracle_queries),
             "n_parameters": int(self.tree.n_parameters()),
@@ -248,9 +253,10 @@ def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_e
     """Check :func:`distill`'s arguments (all but the oracle and logger) before any work.
 
     Raises ``ValueError`` (``KeyError`` for an unknown env) naming the first bad argument; returns
-    the env's :class:`~torchrl_trees.envs.EnvSpec` and the sampler's options object.
+    the env's :class:`~torchrl_trees.envs.EnvSpec` and the sampler's options object. ``env`` is
+    anything :func:`~torchrl_trees.envs.resolve_env` accepts; an unsupported env is refused here.
     """
-    spec = get_spec(env)
+    spec = resolve_env(env).spec
     options = sampler_options(sampler)
     if tree not in TREE_KINDS:
         raise ValueError(f"unknown tree kind {tree!r}; valid kinds are: {', '.join(TREE_KINDS)}")
@@ -281,7 +287,7 @@ def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_e
 
 def distill(
     oracle: TensorDictModuleBase,
-    env: str,
+    env,
     *,
     sampler: str | SamplerOptions = "iter",
     tree: str = "opct",
@@ -300,8 +306,15 @@ def distill(
     """Distil ``oracle`` into an oblique (OPCT) or axis-parallel (CART) tree of depth ``depth``.
 
     Args:
-        oracle: deterministic TorchRL actor for ``env`` (``"observation"`` -> ``"action"``).
-        env: short environment name (a key of :data:`torchrl_trees.envs.ENVS`).
+        oracle: deterministic TorchRL actor for ``env`` (``"observation"`` -> ``"action"``; discrete
+            actions as indices or one-hot vectors, whatever the env's encoding).
+        env: a registry name (a key of :data:`torchrl_trees.envs.ENVS`: the fast batched torch
+            envs), a gymnasium id (``"Acrobot-v1"`` is the registry's acrobot,
+            ``"LunarLanderContinuous-v3"`` gets a spec built from the env) or ``Env``, a TorchRL
+            ``EnvBase`` (``TransformedEnv`` stacks included) or a zero-argument constructor of one;
+            for an explicit step limit or solved threshold pass
+            ``resolve_env(env, max_episode_steps=..., reward_threshold=...)``
+            (:func:`~torchrl_trees.envs.resolve_env`, which says what is supported).
         sampler: the sampler and its options: :class:`~torchrl_trees.collectors.IterOptions`
             (Algorithm 1: ``n_base``, ``n_samp``, ``iterations``, ``only_disagreements``),
             :class:`~torchrl_trees.collectors.EpsOptions` (oracle episodes: ``n_samples``) or
@@ -339,8 +352,9 @@ def distill(
         >>> result.tree.depth, len(result.history), result.dataset.numel()
         (1, 2, 1200)
     """
+    resolved = resolve_env(env)
     spec, options = check_arguments(
-        env, sampler=sampler, tree=tree, depth=depth, n_trees=n_trees, eval_episodes=eval_episodes,
+        resolved, sampler=sampler, tree=tree, depth=depth, n_trees=n_trees, eval_episodes=eval_episodes,
         test_episodes=test_episodes, final_episodes=final_episodes, evaluate_oracle=evaluate_oracle,
         seed=seed, tree_kwargs=tree_kwargs, progress=progress, num_threads=num_threads,
     )
@@ -353,21 +367,24 @@ def distill(
         "test_episodes": test_episodes, "final_episodes": final_episodes,
         "evaluate_oracle": evaluate_oracle, "seed": seed, "tree_kwargs": tree_kwargs,
     }
-    action_spec = make_env(spec.name).action_spec
+    if resolved.kind != "registry":
+        config["env_spec"] = {"gym_id": spec.gym_id, "max_episode_steps": spec.max_episode_steps,
+                              "reward_threshold": spec.reward_threshold}
+    action_spec = resolved.action_spec
     times = {"fitting": 0.0, "evaluation": 0.0, "labelling": 0.0}
     start = time.perf_counter()
     with torch_threads(num_threads):
         # ---- initial data (line 1 of Algorithm 1; all of EPS and BB)
         buffer = make_dataset_buffer(options.capacity)
         t0 = time.perf_counter()
-        initial = _initial_sampler(oracle, spec, options, seed=derive_seed(seed, "initial"), buffer=buffer)
+        initial = _initial_sampler(oracle, resolved, options, seed=derive_seed(seed, "initial"), buffer=buffer)
         for _ in initial:
             pass
         oracle_queries = initial.oracle_queries
         times["labelling"] += time.perf_counter() - t0
         iter_sampler = IterativeSampler(
             oracle, n_samp=options.n_samp, only_disagreements=options.only_disagreements,
-            seed=derive_seed(seed, "choice"), replay_buffer=buffer,
+            seed=derive_seed(seed, "choice"), replay_buffer=buffer, env=spec,
         ) if isinstance(options, IterOptions) else None
         record_visits = iter_sampler is not None
 
@@ -385,7 +402,7 @@ def distill(
             fit_time = time.perf_counter() - t0
             t0 = time.perf_counter()
             evaluation = evaluate(
-                TreePolicy(candidates, action_spec), spec.name, episodes=eval_episodes,
+                TreePolicy(candidates, action_spec), resolved, episodes=eval_episodes,
                 seed=derive_seed(seed, "select", i), record_observations=record_visits,
                 progress=False,
             )
@@ -432,7 +449,7 @@ def distill(
             # Re-select among the iterations' winners on fresh episodes: the winner of the running
             # max over all candidates is the luckiest as much as the best (the winner's curse).
             t0 = time.perf_counter()
-            final = evaluate(TreePolicy(ObliqueTree.stack(finalists), action_spec), spec.name,
+            final = evaluate(TreePolicy(ObliqueTree.stack(finalists), action_spec), resolved,
                              episodes=final_episodes, seed=derive_seed(seed, "final"),
                              record_observations=False, progress=False)
             k = int(final.returns.double().mean(-1).argmax())
@@ -440,12 +457,12 @@ def distill(
             times["evaluation"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         test_seed = derive_seed(seed, "test")
-        test = evaluate(TreePolicy(best_tree, action_spec), spec.name, episodes=test_episodes,
+        test = evaluate(TreePolicy(best_tree, action_spec), resolved, episodes=test_episodes,
                         seed=test_seed, record_observations=False, progress=progress)
         oracle_returns = None
         if evaluate_oracle:
             oracle_returns = evaluate(
-                oracle, spec.name, episodes=test_episodes, seed=test_seed,
+                oracle, resolved, episodes=test_episodes, seed=test_seed,
                 record_observations=False, progress=progress,
             ).returns.reshape(-1)
         times["evaluation"] += time.perf_counter() - t0
@@ -454,6 +471,7 @@ def distill(
             tree=best_tree, selection_return=selection_return,
             test_returns=test.returns.reshape(-1), oracle_returns=oracle_returns, history=history,
             dataset=buffer[:], oracle_queries=oracle_queries, times=times, config=config,
+            env_spec=spec,
         )
     test_scalars = {"test/return_mean": result.test_return, "test/return_std": _std(result.test_returns)}
     sink.scalars({k: v for k, v in test_scalars.items() if v is not None}, step=options.iterations)
@@ -461,13 +479,13 @@ def distill(
     return result
 
 
-def _initial_sampler(oracle, spec, options: SamplerOptions, *, seed: int, buffer):
+def _initial_sampler(oracle, env, options: SamplerOptions, *, seed: int, buffer):
     """The collector of the initial data: the box for BB, the oracle's episodes for EPS and ITER."""
     if isinstance(options, BBOptions):
-        return BoundingBoxSampler(oracle, spec.name, n_samples=options.n_samples,
+        return BoundingBoxSampler(oracle, env, n_samples=options.n_samples,
                                   iqr_factor=options.iqr_factor, seed=seed, replay_buffer=buffer)
     n = options.n_base if isinstance(options, IterOptions) else options.n_samples
-    return EpisodeSampler(oracle, spec.name, n_samples=n, seed=seed, replay_buffer=buffer)
+    return EpisodeSampler(oracle, env, n_samples=n, seed=seed, replay_buffer=buffer)
 
 def _fit(fit, data: TensorDict, spec, *, depth: int, n_trees: int, seed: int, **kwargs) -> ObliqueTree:
     obs = data["observation"]

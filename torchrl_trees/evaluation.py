@@ -13,6 +13,9 @@ stepped as one batched env (``step_tensors`` with an active mask); the others (L
 processes. A gymnasium vector env does not fit: with autoreset disabled it refuses to step a
 finished sub-env, with autoreset it keeps simulating episodes nobody uses. ``backend="gym"`` runs
 any env on gymnasium itself: the yardstick for oracles (true env reward, gymnasium's own physics).
+Any other env (:func:`~torchrl_trees.envs.resolve_env`) runs as ``T × E`` independent copies of which
+only the unfinished ones are stepped: gymnasium envs in the same pool, a user's TorchRL env as a list
+of copies stepped one by one (generic, and as slow as that env).
 
 Both backends refuse invalid actions of running envs before stepping
 (:func:`~torchrl_trees.envs.check_action`): an index outside ``0..n-1``, a float index, a one-hot
@@ -30,7 +33,7 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from torchrl_trees.envs import get_spec, make_env
+from torchrl_trees.envs import make_env, resolve_env
 from torchrl_trees.envs._gym_pool import GymEnvPool
 from torchrl_trees.envs.actions import check_action
 from torchrl_trees.envs.factory import TORCH_ENVS
@@ -150,7 +153,10 @@ def evaluate(
             holds an ensemble of ``T`` trees (see :func:`policy_ensemble_size`), it is called on
             observations ``[T, E, D]`` and must return actions ``[T, E]`` (discrete) or
             ``[T, E, A]``; otherwise on ``[E, D]``.
-        env_name: a key of :data:`torchrl_trees.envs.ENVS`.
+        env_name: a key of :data:`torchrl_trees.envs.ENVS`, or any env
+            :func:`~torchrl_trees.envs.resolve_env` accepts (gymnasium id or ``Env``, TorchRL
+            ``EnvBase``, a constructor; a :class:`~torchrl_trees.envs.ResolvedEnv` for one with
+            an explicit step limit or threshold).
         episodes: ``E``, episodes per member (every member gets the same ``E`` initial states).
         seed: the one seeding rule: ``seed`` alone fixes the ``E`` initial states, and episode
             ``e`` of every member starts from the ``e``-th of them (the same ``seed`` and
@@ -161,11 +167,13 @@ def evaluate(
             ``reset(seed=s[e])`` with ``s = numpy.random.SeedSequence(seed).generate_state(E)``
             (so ``s[e]`` depends on ``seed`` and ``e`` only). The two backends draw their states
             with different generators: for one seed they run different episodes from the same
-            initial-state distribution. Use seeds a training run never used.
+            initial-state distribution. Other envs follow the gym rule: episode ``e`` starts from
+            ``reset(seed=s[e])`` (TorchRL envs: ``set_seed(s[e])``, then ``reset()``). Use seeds a
+            training run never used.
         record_observations: also return the visited observations (see :class:`EvaluationResult`).
         backend: ``"auto"`` (torch where it exists), ``"torch"`` or ``"gym"`` (``gym.make`` envs
             with their ``TimeLimit``: gymnasium's own physics and reward, the yardstick for
-            oracles).
+            oracles). Envs outside the registry take ``"auto"`` (their own implementation).
         vectorization: for the gym backend, ``"sync"`` (in this process) or ``"async"``
             (``num_workers`` worker processes, default one per CPU core, each stepping a chunk of
             the envs; needs a ``__main__`` guard in scripts). Either way only unfinished envs step.
@@ -193,15 +201,19 @@ def evaluate(
         >>> evaluate(push_right, "cartpole", episodes=5, seed=0, backend="gym").returns.shape
         torch.Size([1, 5])
     """
-    spec = get_spec(env_name)
+    resolved = resolve_env(env_name)
+    spec = resolved.spec
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
     if vectorization not in VECTORIZATIONS:
         raise ValueError(f"vectorization must be one of {VECTORIZATIONS}, got {vectorization!r}")
     if backend not in ("auto", "torch", "gym"):
         raise ValueError(f"backend must be 'auto', 'torch' or 'gym', got {backend!r}")
+    if resolved.kind != "registry" and backend != "auto":
+        raise ValueError(f"{spec.name} is not a registry env: it runs on its own implementation, "
+                         f"backend must be 'auto', got {backend!r}")
     if backend == "auto":
-        backend = "torch" if spec.name in TORCH_ENVS else "gym"
+        backend = "torch" if spec.name in TORCH_ENVS and resolved.kind == "registry" else "gym"
     ens = policy_ensemble_size(policy)
     t_size = ens or 1
     n = t_size * episodes
@@ -239,7 +251,11 @@ def evaluate(
         index = idx.reshape(rows, width, *([1] * (sub.ndim - 2))).expand_as(sub)
         return full.scatter_(1, index, sub).reshape(n, *sub.shape[2:])
 
-    if backend == "torch":
+    if resolved.kind == "torchrl":
+        stepper = _TorchRLStepper(resolved, n, episodes, seed)
+    elif resolved.kind == "gym":
+        stepper = _GymFactoryStepper(resolved, n, episodes, seed, vectorization, num_workers)
+    elif backend == "torch":
         stepper = _TorchStepper(spec.name, n, episodes, seed, device)
     else:  # (importing torchrl_trees.envs registered CartPoleSwingUp-v1 with gymnasium)
         stepper = _GymStepper(spec, n, episodes, seed, vectorization, num_workers)
@@ -338,3 +354,63 @@ class _GymStepper:
 
     def close(self):
         self.pool.close()
+
+
+class _GymFactoryStepper(_GymStepper):
+    """``n = T × E`` gymnasium envs built by a :class:`~torchrl_trees.envs.ResolvedEnv`'s ``make_one``."""
+
+    def __init__(self, resolved, n, episodes, seed, vectorization, num_workers):
+        self.spec, self.n = resolved.spec, n
+        episode_seeds = np.random.SeedSequence(seed).generate_state(episodes).tolist()
+        workers = 0 if vectorization == "sync" else num_workers or min(os.cpu_count() or 1, n)
+        self.pool = GymEnvPool(resolved.make_one, [int(s) for s in episode_seeds] * (n // episodes),
+                               num_workers=workers)
+
+
+class _TorchRLStepper:
+    """``n = T × E`` copies of a user's unbatched TorchRL env, each stepped only while unfinished.
+
+    Env ``t·E + e`` is seeded with the ``e``-th episode seed (``set_seed`` then ``reset``). Actions
+    are checked, then written in the env's own encoding (index, one-hot, or floats of its dtype).
+    """
+
+    def __init__(self, resolved, n, episodes, seed):
+        from torchrl.data import OneHot
+
+        self.spec, self.n = resolved.spec, n
+        episode_seeds = np.random.SeedSequence(seed).generate_state(episodes).tolist()
+        self.seeds = [int(s) for s in episode_seeds] * (n // episodes)
+        self.envs = [resolved.make_one() for _ in range(n)]
+        action_spec = self.envs[0].action_spec
+        self.one_hot = isinstance(action_spec, OneHot)
+        self.dtype = action_spec.dtype
+        self.tds: list = [None] * n
+
+    def reset(self):
+        for i, (env, s) in enumerate(zip(self.envs, self.seeds, strict=True)):
+            env.set_seed(s)
+            self.tds[i] = env.reset()
+        self.obs = torch.stack([td["observation"].to(torch.float32) for td in self.tds])
+        return self.obs.clone()
+
+    def step(self, action, active):
+        from torchrl.envs.utils import step_mdp
+
+        action = check_action(self.spec, action.detach().cpu(), (self.n,), active)
+        if self.one_hot:
+            action = torch.nn.functional.one_hot(action, self.spec.n_actions)
+        action = action.to(self.dtype)
+        reward = torch.zeros(self.n, dtype=torch.float64)
+        done = torch.zeros(self.n, dtype=torch.bool)
+        for i in active.nonzero().reshape(-1).tolist():
+            td = self.envs[i].step(self.tds[i].set("action", action[i]))
+            nxt = td["next"]
+            self.obs[i] = nxt["observation"].to(torch.float32)
+            reward[i] = float(nxt["reward"].sum())
+            done[i] = bool(nxt["done"].any())
+            self.tds[i] = step_mdp(td)
+        return self.obs.clone(), reward, done
+
+    def close(self):
+        for env in self.envs:
+            env.close()

@@ -12,6 +12,9 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import BaseCollector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
+from torchrl_trees.envs.actions import check_action
+from torchrl_trees.envs.registry import EnvSpec
+
 __all__ = ["SamplerBase", "label", "make_dataset_buffer"]
 
 
@@ -62,9 +65,12 @@ def make_dataset_buffer(capacity: int) -> ReplayBuffer:
 
 
 @torch.no_grad()
-def label(oracle: TensorDictModuleBase, observations: torch.Tensor, chunk: int = 65536) -> torch.Tensor:
+def label(oracle: TensorDictModuleBase, observations: torch.Tensor, spec: EnvSpec | None = None,
+          chunk: int = 65536) -> torch.Tensor:
     """The oracle's action for each observation: ``[N, D] -> [N]`` (discrete) or ``[N, A]``.
 
+    With the env's ``spec``, the actions are checked and discrete ones given as indices whatever the
+    oracle's encoding (:func:`~torchrl_trees.envs.check_action`: a one-hot oracle gives ``[N]`` too).
     Observations are fed in chunks of ``chunk`` so that labelling a large dataset needs bounded memory.
     """
     if observations.ndim != 2:
@@ -73,7 +79,8 @@ def label(oracle: TensorDictModuleBase, observations: torch.Tensor, chunk: int =
     for start in range(0, observations.shape[0], chunk):
         obs = observations[start : start + chunk]
         td = TensorDict(observation=obs, batch_size=obs.shape[:1], device=obs.device)
-        out.append(oracle(td)["action"])
+        action = oracle(td)["action"]
+        out.append(action if spec is None else check_action(spec, action, obs.shape[:1]))
     return torch.cat(out) if out else torch.empty(0)
 
 

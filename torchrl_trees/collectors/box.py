@@ -13,7 +13,7 @@ from torchrl.data import ReplayBuffer
 
 from torchrl_trees.collectors.base import SamplerBase, as_samples, label
 from torchrl_trees.collectors.episodes import EpisodeSampler
-from torchrl_trees.envs import get_spec
+from torchrl_trees.envs import EnvSpec, resolve_env
 
 __all__ = ["BoundingBox", "BoundingBoxSampler"]
 
@@ -36,11 +36,15 @@ class BoundingBox:
     def from_observations(
         cls,
         observations: torch.Tensor,
-        env_name: str,
+        env_name,
         iqr_factor: float = 1.5,
     ) -> BoundingBox:
-        """``[min - f·IQR, max + f·IQR]`` of the visited observations, clipped to the env's bounds."""
-        spec = get_spec(env_name)
+        """``[min - f·IQR, max + f·IQR]`` of the visited observations, clipped to the env's bounds.
+
+        ``env_name``: anything :func:`~torchrl_trees.envs.resolve_env` accepts, or an
+        :class:`~torchrl_trees.envs.EnvSpec`. Unbounded dimensions (``±inf``) keep the visited box.
+        """
+        spec = env_name if isinstance(env_name, EnvSpec) else resolve_env(env_name).spec
         obs = observations.double()
 
         def widened(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -94,7 +98,7 @@ class BoundingBoxSampler(SamplerBase):
 
     Args:
         oracle: deterministic actor, ``"observation"`` -> ``"action"``.
-        env_name: short environment name.
+        env_name: a registry name or any env :func:`~torchrl_trees.envs.resolve_env` accepts.
         n_samples: number of labelled points (``n_s``).
         bound_samples: oracle-episode observations used for the box (default: ``n_samples``).
         iqr_factor: the ``f`` above.
@@ -121,7 +125,8 @@ class BoundingBoxSampler(SamplerBase):
         replay_buffer: ReplayBuffer | None = None,
     ):
         super().__init__(oracle, replay_buffer=replay_buffer)
-        self.spec = get_spec(env_name)
+        self.env = resolve_env(env_name)
+        self.spec = self.env.spec
         if n_samples < 1:
             raise ValueError(f"n_samples must be >= 1, got {n_samples}")
         if iqr_factor < 0:
@@ -140,11 +145,11 @@ class BoundingBoxSampler(SamplerBase):
         """Run the oracle's episodes and compute the box (done once, on first use)."""
         if self.box is None:
             visited = EpisodeSampler(
-                self.oracle, self.spec.name, n_samples=self.bound_samples,
+                self.oracle, self.env, n_samples=self.bound_samples,
                 num_envs=self.num_envs, seed=self.seed,
             ).collect()["observation"]
             self.oracle_queries += visited.shape[0]
-            self.box = BoundingBox.from_observations(visited, self.spec.name, self.iqr_factor)
+            self.box = BoundingBox.from_observations(visited, self.spec, self.iqr_factor)
         return self.box
 
     def iterator(self) -> Iterator[TensorDict]:
@@ -156,7 +161,7 @@ class BoundingBoxSampler(SamplerBase):
             obs = box.sample(n, generator)
             self.oracle_queries += n
             remaining -= n
-            yield self._emit(as_samples(obs, label(self.oracle, obs), self.iteration))
+            yield self._emit(as_samples(obs, label(self.oracle, obs, self.spec), self.iteration))
 
     def collect(self) -> TensorDict:
         """Run to completion and return all ``n_samples`` samples as one TensorDict."""

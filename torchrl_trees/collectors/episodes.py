@@ -13,7 +13,9 @@ from torchrl.data import ReplayBuffer
 from torchrl.envs.utils import ExplorationType
 
 from torchrl_trees.collectors.base import SamplerBase
-from torchrl_trees.envs import get_spec, make_env
+from torchrl_trees.envs import resolve_env
+from torchrl_trees.envs.actions import check_action
+from torchrl_trees.oracles.actor import follow_action_spec
 
 __all__ = ["EpisodeSampler"]
 
@@ -28,7 +30,11 @@ class EpisodeSampler(SamplerBase):
 
     Args:
         oracle: deterministic actor, ``"observation"`` -> ``"action"``.
-        env_name: short environment name (see :data:`torchrl_trees.envs.ENVS`).
+        env_name: a registry name (see :data:`torchrl_trees.envs.ENVS`) or any env
+            :func:`~torchrl_trees.envs.resolve_env` accepts (gymnasium id or ``Env``, TorchRL env,
+            constructor). The oracle's actions are checked and written in the env's encoding
+            (:func:`~torchrl_trees.oracles.actor.follow_action_spec`); the samples' ``"action"`` is
+            the index (discrete) or the float action, whatever that encoding.
         n_samples: number of samples to log (``n_s``; ITER's ``n_b``).
         num_envs: environments stepped together (default: enough for the budget to be spent in one
             step-limit's worth of steps, at most 256).
@@ -60,7 +66,8 @@ class EpisodeSampler(SamplerBase):
         replay_buffer: ReplayBuffer | None = None,
     ):
         super().__init__(oracle, replay_buffer=replay_buffer)
-        self.spec = get_spec(env_name)
+        self.env = resolve_env(env_name)
+        self.spec = self.env.spec
         if n_samples < 1:
             raise ValueError(f"n_samples must be >= 1, got {n_samples}")
         if num_envs is None:
@@ -74,12 +81,12 @@ class EpisodeSampler(SamplerBase):
         self.total_frames = self.n_samples
 
     def iterator(self) -> Iterator[TensorDict]:
-        env = make_env(self.spec.name, batch_size=self.num_envs, seed=self.seed)
+        env = self.env.make(batch_size=self.num_envs, seed=self.seed)
         steps = min(self.spec.max_episode_steps, math.ceil(self.n_samples / self.num_envs))
         frames_per_batch = steps * self.num_envs
         collector = Collector(
             env,
-            self.oracle,
+            follow_action_spec(self.oracle, self.spec, env.action_spec[0]),
             frames_per_batch=frames_per_batch,
             total_frames=math.ceil(self.n_samples / frames_per_batch) * frames_per_batch,
             exploration_type=ExplorationType.DETERMINISTIC,
@@ -98,8 +105,8 @@ class EpisodeSampler(SamplerBase):
                     step_in_episode = torch.where(done[t], 0, step_in_episode + 1)
                 flat = batch.reshape(-1)[:remaining]
                 samples = TensorDict(
-                    observation=flat["observation"],
-                    action=flat["action"],
+                    observation=flat["observation"].to(torch.float32),
+                    action=check_action(self.spec, flat["action"], flat.batch_size),
                     iteration=torch.full((flat.numel(),), self.iteration, dtype=torch.long),
                     episode=flat["collector", "traj_ids"],
                     step=step.reshape(-1)[:remaining],

@@ -10,6 +10,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import ReplayBuffer
 
 from torchrl_trees.collectors.base import SamplerBase, as_samples, label
+from torchrl_trees.envs import EnvSpec, resolve_env
+from torchrl_trees.envs.actions import check_action
 
 __all__ = ["IterativeSampler"]
 
@@ -30,6 +32,9 @@ class IterativeSampler(SamplerBase):
             continuous actions), so a batch may hold fewer than ``n_samp`` samples.
         action_atol: tolerance for "differs" on continuous actions.
         seed: seeds the random choice.
+        env: optional, what :func:`~torchrl_trees.envs.resolve_env` accepts (or an ``EnvSpec``):
+            labels and the tree's actions are then checked and compared as indices (discrete) or
+            floats, whatever encoding the oracle and the tree write (index or one-hot).
 
     Example:
         >>> sampler = IterativeSampler(oracle, n_samp=1000)                   # doctest: +SKIP
@@ -46,8 +51,10 @@ class IterativeSampler(SamplerBase):
         action_atol: float = 0.0,
         seed: int = 0,
         replay_buffer: ReplayBuffer | None = None,
+        env=None,
     ):
         super().__init__(oracle, replay_buffer=replay_buffer)
+        self.spec = None if env is None else env if isinstance(env, EnvSpec) else resolve_env(env).spec
         if n_samp < 1:
             raise ValueError(f"n_samp must be >= 1, got {n_samp}")
         self.n_samp = int(n_samp)
@@ -75,6 +82,8 @@ class IterativeSampler(SamplerBase):
     def _disagree(self, obs: torch.Tensor, oracle_action: torch.Tensor) -> torch.Tensor:
         td = TensorDict(observation=obs, batch_size=obs.shape[:1])
         tree_action = self.policy(td)["action"]
+        if self.spec is not None:
+            tree_action = check_action(self.spec, tree_action, obs.shape[:1])
         if tree_action.is_floating_point():
             diff = (tree_action - oracle_action).abs()
             return (diff > self.action_atol).reshape(obs.shape[0], -1).any(-1)
@@ -88,7 +97,7 @@ class IterativeSampler(SamplerBase):
             n = min(self.n_samp, pool.shape[0])
             idx = torch.randperm(pool.shape[0], generator=self.generator)[:n]
             obs = pool[idx]
-            actions = label(self.oracle, obs)
+            actions = label(self.oracle, obs, self.spec)
             self.oracle_queries += n
             if self.only_disagreements:
                 keep = self._disagree(obs, actions)

@@ -1,5 +1,6 @@
 """Environments: the registry of the paper's seven tasks, CartPole-SwingUp, the batched pure-torch
-envs (:class:`BatchedEnv` subclasses, in ``TORCH_ENVS``) and ``make_env``.
+envs (:class:`BatchedEnv` subclasses, in ``TORCH_ENVS``), ``make_env`` and ``resolve_env`` (any
+gymnasium or TorchRL env as a spec and a factory).
 
 Importing this package is light (gymnasium and the registry); the torch/TorchRL parts load on first
 use of their names, so that the worker processes of
@@ -24,6 +25,8 @@ _LAZY = {
     "BACKENDS": "factory",
     "TORCH_ENVS": "factory",
     "make_env": "factory",
+    "resolve_env": "factory",
+    "ResolvedEnv": "factory",
     "BatchedEnv": "batched",
     "check_action": "actions",
     "AcrobotTorchEnv": "classic_control",
@@ -66,7 +69,9 @@ __all__ = [
     "MountainCarContinuousTorchEnv",
     "MountainCarTorchEnv",
     "PendulumTorchEnv",
+    "ResolvedEnv",
     "check_action",
     "get_spec",
     "make_env",
+    "resolve_env",
 ]

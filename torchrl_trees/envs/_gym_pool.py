@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import itertools
 import multiprocessing as mp
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -24,14 +24,17 @@ __all__ = ["GymEnvPool"]
 
 
 class _Chunk:
-    """``len(seeds)`` gymnasium envs of one id, in this process."""
+    """``len(seeds)`` gymnasium envs of one id (or of one constructor), in this process."""
 
-    def __init__(self, gym_id: str, seeds: Sequence[int]):
+    def __init__(self, gym_id: str | Callable, seeds: Sequence[int]):
         import gymnasium as gym
 
-        if gym_id not in gym.registry:
-            import torchrl_trees.envs  # noqa: F401  (registers CartPoleSwingUp-v1)
-        self.envs = [gym.make(gym_id, disable_env_checker=True) for _ in seeds]
+        if callable(gym_id):
+            self.envs = [gym_id() for _ in seeds]
+        else:
+            if gym_id not in gym.registry:
+                import torchrl_trees.envs  # noqa: F401  (registers CartPoleSwingUp-v1)
+            self.envs = [gym.make(gym_id, disable_env_checker=True) for _ in seeds]
         self.seeds = [int(s) for s in seeds]
         self.obs: np.ndarray | None = None
 
@@ -56,7 +59,7 @@ class _Chunk:
             env.close()
 
 
-def _worker(conn, gym_id: str, seeds: Sequence[int]) -> None:
+def _worker(conn, gym_id: str | Callable, seeds: Sequence[int]) -> None:
     chunk = _Chunk(gym_id, seeds)
     try:
         while True:
@@ -76,7 +79,8 @@ class GymEnvPool:
     """``len(seeds)`` gymnasium envs ``gym_id``; env ``i`` is reset with ``seeds[i]``.
 
     Args:
-        gym_id: gymnasium id (``"LunarLander-v3"``).
+        gym_id: gymnasium id (``"LunarLander-v3"``), or a zero-argument constructor of one env
+            (time limit included; it must pickle for ``num_workers > 0``).
         seeds: one reset seed per env.
         num_workers: 0 (default) steps the envs in this process; ``k > 0`` in ``k`` worker processes.
 
@@ -97,7 +101,7 @@ class GymEnvPool:
         >>> pool.close()
     """
 
-    def __init__(self, gym_id: str, seeds: Sequence[int], *, num_workers: int = 0):
+    def __init__(self, gym_id: str | Callable, seeds: Sequence[int], *, num_workers: int = 0):
         self.n = len(seeds)
         if self.n < 1:
             raise ValueError("GymEnvPool needs at least one seed (one env per seed)")

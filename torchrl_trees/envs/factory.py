@@ -1,9 +1,17 @@
-"""``make_env``: one entry point for every environment and backend."""
+"""``make_env`` builds the registry's envs on every backend; ``resolve_env`` turns any env a user
+hands the library (registry name, gymnasium id or ``Env``, TorchRL ``EnvBase``, a constructor) into a
+spec and a factory, or refuses it with a clear message."""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import functools
 import logging
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -15,10 +23,10 @@ from torchrl_trees.envs.classic_control import (
     MountainCarTorchEnv,
     PendulumTorchEnv,
 )
-from torchrl_trees.envs.registry import get_spec
+from torchrl_trees.envs.registry import ENVS, EnvSpec, get_spec
 from torchrl_trees.envs.swingup import CartPoleSwingUpTorchEnv
 
-__all__ = ["BACKENDS", "TORCH_ENVS", "make_env"]
+__all__ = ["BACKENDS", "TORCH_ENVS", "ResolvedEnv", "make_env", "resolve_env"]
 
 logger = logging.getLogger(__name__)
 
@@ -121,3 +129,332 @@ def _make_gym_env(gym_id: str, batch_size: torch.Size, device, vectorization_mod
         vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED},
     )
     return GymWrapper(vec, device=device, categorical_action_encoding=True)
+
+
+# ---------------------------------------------------------------------------------------------------
+# resolve_env: any environment a user hands the library, as (EnvSpec, factory)
+
+
+@dataclass(frozen=True)
+class ResolvedEnv:
+    """An environment the library can run: its :class:`EnvSpec` and how to build it.
+
+    Attributes:
+        spec: the static facts (a registry entry, or one built from the env's spaces).
+        kind: ``"registry"`` (one of :data:`~torchrl_trees.envs.ENVS`: the batched torch envs),
+            ``"gym"`` (a gymnasium env) or ``"torchrl"`` (a user's TorchRL ``EnvBase``).
+        make_one: zero-argument constructor of one fresh, unbatched env with its step limit:
+            a ``gymnasium.Env`` (``kind="gym"``) or a TorchRL ``EnvBase`` (``kind="torchrl"``);
+            ``None`` for the registry (use :meth:`make`).
+
+    ``spec, factory = resolve_env(...)`` unpacks to the spec and :meth:`make`.
+    """
+
+    spec: EnvSpec
+    kind: str
+    make_one: Callable[[], Any] | None = None
+
+    def make(self, batch_size: int | Sequence[int] | torch.Size = (), seed: int | None = None):
+        """A TorchRL env of ``batch_size`` (``()`` or ``(B,)``) copies, seeded with ``seed``.
+
+        Registry: :func:`make_env` (torch backend where it exists). Gymnasium: ``GymWrapper`` of the
+        env (a ``SyncVectorEnv`` with autoreset disabled for a batch; TorchRL resets finished
+        sub-envs itself), categorical actions. TorchRL: the user's env (a ``SerialEnv`` of copies
+        for a batch), its own action encoding.
+        """
+        if self.kind == "registry":
+            return make_env(self.spec.name, batch_size=batch_size, seed=seed)
+        batch_size = _as_batch_size(batch_size)
+        if self.kind == "gym":
+            from torchrl.envs import GymWrapper
+
+            if len(batch_size) == 0:
+                env = GymWrapper(self.make_one(), categorical_action_encoding=True)
+            else:
+                from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+                vec = SyncVectorEnv([self.make_one] * batch_size[0],
+                                    autoreset_mode=AutoresetMode.DISABLED)
+                env = GymWrapper(vec, categorical_action_encoding=True)
+        else:
+            from torchrl.envs import SerialEnv
+
+            env = self.make_one() if len(batch_size) == 0 else SerialEnv(batch_size[0], self.make_one)
+        if seed is not None:
+            env.set_seed(seed)
+        return env
+
+    @property
+    def action_spec(self):
+        """The TorchRL action spec of one unbatched env (what a policy for it must write)."""
+        env = self.make()
+        try:
+            return env.action_spec.clone()
+        finally:
+            env.close()
+
+    def __iter__(self):
+        yield self.spec
+        yield self.make
+
+
+def resolve_env(
+    env, *, reward_threshold: float | None = None, max_episode_steps: int | None = None
+) -> ResolvedEnv:
+    """Turn any supported environment into a :class:`ResolvedEnv` (spec + factory), or refuse it.
+
+    Args:
+        env: a registry name (``"cartpole"``); a gymnasium id (``"CartPole-v1"`` is the registry's
+            cartpole, ``"Acrobot-v1"`` its acrobot; other ids such as ``"LunarLanderContinuous-v3"``
+            get a spec built from the env); a gymnasium ``Env`` instance; a TorchRL ``EnvBase``
+            instance (``TransformedEnv`` stacks included) with ``batch_size=()``; a zero-argument
+            constructor of either; an :class:`EnvSpec` or a :class:`ResolvedEnv` (returned as is).
+        reward_threshold: the mean return that counts as solved; default: the registry's, or the
+            gymnasium spec's ``reward_threshold``; ``None`` if neither has one.
+        max_episode_steps: the step limit; default: the registry's, gymnasium's ``TimeLimit``
+            (``spec.max_episode_steps``), or the ``max_steps`` of a TorchRL ``StepCounter``. An env
+            with no limit needs this (it then gets a ``TimeLimit`` / ``StepCounter``).
+
+    A spec built from an env has feature names ``obs_0 .. obs_{D-1}`` and no angle pairs. Supported
+    spaces: a flat ``Box`` (TorchRL: a 1-D ``"observation"`` entry) of observations; ``Discrete(n)``
+    (TorchRL: ``Categorical``/``OneHot``) or a flat ``Box`` of actions. Anything else
+    (``MultiDiscrete``, ``Dict``, images, ...) is refused with a ``ValueError`` here, before any work.
+
+    Example:
+        >>> spec, factory = resolve_env("Acrobot-v1")
+        >>> spec.name, spec.reward_threshold
+        ('acrobot', -100.0)
+        >>> spec, factory = resolve_env("LunarLanderContinuous-v3")
+        >>> spec.name, spec.action_dim, spec.max_episode_steps, spec.observation_names[:2]
+        ('LunarLanderContinuous-v3', 2, 1000, ('obs_0', 'obs_1'))
+        >>> factory(batch_size=3, seed=0).rollout(2)["observation"].shape
+        torch.Size([3, 2, 8])
+    """
+    if reward_threshold is not None:
+        reward_threshold = float(reward_threshold)
+        if not math.isfinite(reward_threshold):
+            raise ValueError(f"reward_threshold must be a finite number or None, got {reward_threshold!r}")
+    if max_episode_steps is not None and (
+        isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int) or max_episode_steps < 1
+    ):
+        raise ValueError(f"max_episode_steps must be an int >= 1 or None, got {max_episode_steps!r}")
+    if isinstance(env, ResolvedEnv):
+        return env
+    if isinstance(env, EnvSpec):
+        if env.registered:
+            return _registry(env, reward_threshold, max_episode_steps)
+        raise ValueError(f"{env.name!r} is not a registry EnvSpec; pass the env itself (its gymnasium "
+                         "id, a gymnasium Env, a TorchRL env or a constructor) to resolve_env")
+    if isinstance(env, str):
+        return _resolve_name(env, reward_threshold, max_episode_steps)
+    import gymnasium as gym
+    from torchrl.envs import EnvBase
+
+    if isinstance(env, gym.Env):
+        return _resolve_gym(env, functools.partial(copy.deepcopy, env), reward_threshold,
+                            max_episode_steps)
+    if isinstance(env, EnvBase):
+        return _resolve_torchrl(env, functools.partial(copy.deepcopy, env), reward_threshold,
+                                max_episode_steps)
+    if callable(env):
+        built = env()
+        if isinstance(built, gym.Env):
+            return _resolve_gym(built, env, reward_threshold, max_episode_steps)
+        if isinstance(built, EnvBase):
+            return _resolve_torchrl(built, env, reward_threshold, max_episode_steps)
+        raise TypeError(f"the env constructor {env!r} returned a {type(built).__name__}, not a "
+                        "gymnasium Env or a TorchRL EnvBase")
+    raise TypeError(
+        f"unsupported env {env!r} ({type(env).__name__}); pass a registry name, a gymnasium id, a "
+        "gymnasium Env, a TorchRL EnvBase, or a zero-argument constructor of one"
+    )
+
+
+def _registry(spec: EnvSpec, reward_threshold, max_episode_steps) -> ResolvedEnv:
+    if max_episode_steps is not None and max_episode_steps != spec.max_episode_steps:
+        raise ValueError(
+            f"{spec.name!r} ({spec.gym_id}) is a registry env with a fixed step limit of "
+            f"{spec.max_episode_steps}; drop max_episode_steps=, or wrap the env yourself "
+            f"(e.g. gymnasium.make({spec.gym_id!r}, max_episode_steps={max_episode_steps})) and pass that"
+        )
+    if reward_threshold is not None and reward_threshold != spec.reward_threshold:
+        spec = dataclasses.replace(spec, reward_threshold=reward_threshold)
+    return ResolvedEnv(spec, "registry")
+
+
+def _resolve_name(name: str, reward_threshold, max_episode_steps) -> ResolvedEnv:
+    if name in ENVS:
+        return _registry(ENVS[name], reward_threshold, max_episode_steps)
+    by_gym_id = {spec.gym_id: spec for spec in ENVS.values()}
+    if name in by_gym_id:
+        return _registry(by_gym_id[name], reward_threshold, max_episode_steps)
+    import gymnasium as gym
+
+    try:
+        probe = _make_gym_id(name, max_episode_steps)
+    except gym.error.Error as err:
+        raise KeyError(
+            f"unknown environment {name!r}: neither a registry name (valid names are: "
+            f"{', '.join(sorted(ENVS))}) nor a gymnasium id ({type(err).__name__}: {err})"
+        ) from None
+    try:
+        return _resolve_gym(probe, functools.partial(_make_gym_id, name, max_episode_steps),
+                            reward_threshold, None, name=name)
+    finally:
+        probe.close()
+
+
+def _make_gym_id(gym_id: str, max_episode_steps: int | None):
+    """``gymnasium.make(gym_id)`` (with ``max_episode_steps`` if given), no env checker."""
+    import gymnasium as gym
+
+    kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+    return gym.make(gym_id, disable_env_checker=True, **kwargs)
+
+
+def _with_time_limit(make_one, max_episode_steps: int):
+    """A gymnasium env of ``make_one()`` truncated after ``max_episode_steps`` steps."""
+    from gymnasium.wrappers import TimeLimit
+
+    return TimeLimit(make_one(), max_episode_steps=max_episode_steps)
+
+
+def _generic_names(prefix: str, n: int) -> tuple[str, ...]:
+    return tuple(f"{prefix}_{i}" for i in range(n))
+
+
+def _refuse(what: str, env_name: str, found: str, supported: str) -> None:
+    raise ValueError(f"{env_name}: unsupported {what} {found}; torchrl_trees supports {supported}. "
+                     "Wrap the env so that it has one (e.g. a FlattenObservation wrapper for "
+                     "observations) or pick another env")
+
+
+def _resolve_gym(env, make_one, reward_threshold, max_episode_steps, name: str | None = None):
+    import gymnasium as gym
+    import numpy as np
+
+    gym_spec = env.spec
+    gym_id = gym_spec.id if gym_spec is not None else None
+    name = name or gym_id or type(env.unwrapped).__name__
+    obs_space, act_space = env.observation_space, env.action_space
+    if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1):
+        _refuse("observation space", name, repr(obs_space), "a flat Box of shape (D,)")
+    if isinstance(act_space, gym.spaces.Discrete):
+        if int(act_space.start) != 0:
+            _refuse("action space", name, f"{act_space!r} (start={int(act_space.start)})",
+                    "Discrete(n) starting at 0 or a flat Box")
+        discrete, n = True, int(act_space.n)
+        action_names, action_low, action_high = _generic_names("action", n), (), ()
+    elif isinstance(act_space, gym.spaces.Box) and len(act_space.shape) == 1:
+        discrete = False
+        dim = act_space.shape[0]
+        action_names = _generic_names("action", dim)
+        action_low = tuple(float(v) for v in np.asarray(act_space.low, dtype=np.float64))
+        action_high = tuple(float(v) for v in np.asarray(act_space.high, dtype=np.float64))
+    else:
+        _refuse("action space", name, repr(act_space), "Discrete(n) or a flat Box of shape (A,)")
+    limit = gym_spec.max_episode_steps if gym_spec is not None else None
+    if max_episode_steps is not None:
+        if limit is None or max_episode_steps < limit:
+            make_one = functools.partial(_with_time_limit, make_one, max_episode_steps)
+            limit = max_episode_steps
+    if limit is None:
+        raise ValueError(f"{name}: the env has no step limit (no TimeLimit wrapper, no "
+                         "spec.max_episode_steps); pass max_episode_steps=... so that episodes end")
+    if reward_threshold is None and gym_spec is not None and gym_spec.reward_threshold is not None:
+        reward_threshold = float(gym_spec.reward_threshold)
+    d = obs_space.shape[0]
+    spec = EnvSpec(
+        name=name, gym_id=gym_id, reward_threshold=reward_threshold, max_episode_steps=int(limit),
+        observation_names=_generic_names("obs", d),
+        observation_low=tuple(float(v) for v in np.asarray(obs_space.low, dtype=np.float64)),
+        observation_high=tuple(float(v) for v in np.asarray(obs_space.high, dtype=np.float64)),
+        discrete=discrete, action_names=action_names, action_low=action_low, action_high=action_high,
+    )
+    return ResolvedEnv(spec, "gym", make_one)
+
+
+def _torchrl_limit(env) -> tuple[int | None, str | None, float | None]:
+    """``(step limit, gymnasium id, gymnasium reward threshold)`` found in a TorchRL env, if any.
+
+    The limit is the smallest ``StepCounter(max_steps=...)`` of a ``TransformedEnv`` stack and the
+    ``TimeLimit`` of a wrapped gymnasium env.
+    """
+    from torchrl.envs import Compose, StepCounter, TransformedEnv
+
+    limits = []
+    while isinstance(env, TransformedEnv):
+        transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
+        limits += [t.max_steps for t in transforms if isinstance(t, StepCounter) and t.max_steps]
+        env = env.base_env
+    gym_spec = getattr(getattr(env, "_env", None), "spec", None)
+    gym_id = getattr(gym_spec, "id", None)
+    if getattr(gym_spec, "max_episode_steps", None):
+        limits.append(gym_spec.max_episode_steps)
+    threshold = getattr(gym_spec, "reward_threshold", None)
+    return (min(limits) if limits else None), gym_id, threshold
+
+
+def _with_step_counter(make_one, max_episode_steps: int):
+    from torchrl.envs import StepCounter, TransformedEnv
+
+    return TransformedEnv(make_one(), StepCounter(max_steps=max_episode_steps))
+
+
+def _resolve_torchrl(env, make_one, reward_threshold, max_episode_steps):
+    from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
+
+    limit, gym_id, gym_threshold = _torchrl_limit(env)
+    base = env.base_env if hasattr(env, "base_env") else env
+    name = gym_id or type(base).__name__
+    if tuple(env.batch_size) != ():
+        raise ValueError(
+            f"{name}: the TorchRL env has batch_size={tuple(env.batch_size)}; pass an unbatched env "
+            "(batch_size=()) or its constructor: torchrl_trees steps as many copies as it needs"
+        )
+    obs_spec = env.observation_spec
+    if "observation" not in obs_spec.keys():
+        _refuse("observation spec", name, f"with keys {list(obs_spec.keys(True))}",
+                "an 'observation' entry of shape (D,) (rename the key with RenameTransform)")
+    obs = obs_spec["observation"]
+    if isinstance(obs, Composite) or len(obs.shape) != 1 or obs.domain != "continuous":
+        _refuse("observation spec", name, f"'observation' {type(obs).__name__} of shape "
+                f"{tuple(obs.shape)}", "a flat continuous 'observation' of shape (D,)")
+    action = env.action_spec
+    if isinstance(action, Categorical | OneHot) and type(action) in (Categorical, OneHot):
+        n = int(action.space.n)
+        if tuple(action.shape) != (() if isinstance(action, Categorical) else (n,)):
+            _refuse("action spec", name, f"{type(action).__name__} of shape {tuple(action.shape)}",
+                    "one discrete action (Categorical of shape () or OneHot of shape (n,))")
+        discrete, action_names, low, high = True, _generic_names("action", n), (), ()
+    elif isinstance(action, Bounded | Unbounded) and action.domain == "continuous" and len(action.shape) == 1:
+        dim = action.shape[0]
+        discrete, action_names = False, _generic_names("action", dim)
+        if isinstance(action, Bounded):
+            low = tuple(float(v) for v in action.space.low.reshape(-1).double())
+            high = tuple(float(v) for v in action.space.high.reshape(-1).double())
+        else:
+            low, high = (-math.inf,) * dim, (math.inf,) * dim
+    else:
+        _refuse("action spec", name, f"{type(action).__name__} of shape {tuple(action.shape)}",
+                "Categorical, OneHot, or a flat continuous Bounded/Unbounded spec")
+    if max_episode_steps is not None and (limit is None or max_episode_steps < limit):
+        make_one = functools.partial(_with_step_counter, make_one, max_episode_steps)
+        limit = max_episode_steps
+    if limit is None:
+        raise ValueError(f"{name}: the TorchRL env has no step limit (no StepCounter(max_steps=...), "
+                         "no gymnasium TimeLimit); pass max_episode_steps=... so that episodes end")
+    if reward_threshold is None and gym_threshold is not None:
+        reward_threshold = float(gym_threshold)
+    if isinstance(obs, Bounded):
+        obs_low = tuple(float(v) for v in obs.space.low.reshape(-1).double())
+        obs_high = tuple(float(v) for v in obs.space.high.reshape(-1).double())
+    else:
+        obs_low, obs_high = (-math.inf,) * obs.shape[0], (math.inf,) * obs.shape[0]
+    spec = EnvSpec(
+        name=name, gym_id=gym_id, reward_threshold=reward_threshold, max_episode_steps=int(limit),
+        observation_names=_generic_names("obs", obs.shape[0]), observation_low=obs_low,
+        observation_high=obs_high, discrete=discrete, action_names=action_names,
+        action_low=low, action_high=high,
+    )
+    return ResolvedEnv(spec, "torchrl", make_one)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 __all__ = ["ENVS", "EnvSpec", "get_spec"]
 
@@ -14,9 +14,11 @@ class EnvSpec:
 
     Attributes:
         name: short name used everywhere in the library and the config tree (``"pendulum"``).
-        gym_id: the gymnasium id (``"Pendulum-v1"``).
+        gym_id: the gymnasium id (``"Pendulum-v1"``); ``None`` for an env that has none (a
+            TorchRL env of :func:`~torchrl_trees.envs.resolve_env`).
         reward_threshold: mean return over 100 episodes at which the task counts as solved
-            (the paper's Table 1, :math:`R_{solved}`).
+            (the paper's Table 1, :math:`R_{solved}`); ``None`` for an env without one (then no
+            run on it is reported as solved or not).
         max_episode_steps: step limit after which an episode is truncated.
         observation_names: one readable name per observation dimension.
         observation_low / observation_high: the observation-space bounds (``±inf`` where unbounded).
@@ -34,8 +36,8 @@ class EnvSpec:
     """
 
     name: str
-    gym_id: str
-    reward_threshold: float
+    gym_id: str | None
+    reward_threshold: float | None
     max_episode_steps: int
     observation_names: tuple[str, ...]
     observation_low: tuple[float, ...]
@@ -53,8 +55,16 @@ class EnvSpec:
         for c, s in self.angle_pairs:
             if not (0 <= c < d and 0 <= s < d):
                 raise ValueError(f"{self.name}: angle pair {(c, s)} out of range")
+        if not isinstance(self.max_episode_steps, int) or self.max_episode_steps < 1:
+            raise ValueError(f"{self.name}: max_episode_steps must be an int >= 1, got {self.max_episode_steps!r}")
         if not self.discrete and not (len(self.action_low) == len(self.action_high) == len(self.action_names)):
             raise ValueError(f"{self.name}: continuous actions need one bound per action name")
+
+    @property
+    def registered(self) -> bool:
+        """Whether this is an entry of :data:`ENVS` (the fast path), up to its reward threshold."""
+        entry = ENVS.get(self.name)
+        return entry is not None and replace(entry, reward_threshold=self.reward_threshold) == self
 
     @property
     def observation_dim(self) -> int:

@@ -11,19 +11,21 @@ import hashlib
 import json
 import logging
 import os
+import re
 from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from torchrl_trees.collectors import SAMPLER_OPTIONS, sampler_options
 from torchrl_trees.distillation import check_arguments
-from torchrl_trees.envs import get_spec
+from torchrl_trees.envs import resolve_env
 
 __all__ = [
     "NOT_RESULT_KEYS",
     "close_logger",
     "config_hash",
     "distill_kwargs",
+    "env_from_config",
     "load_oracle_from_config",
     "make_logger",
     "result_config",
@@ -65,6 +67,32 @@ def config_hash(cfg: DictConfig) -> str:
 OmegaConf.register_new_resolver("config_hash", lambda *, _root_: config_hash(_root_), replace=True)
 
 
+def safe_name(text: str) -> str:
+    """``text`` as a directory name: every character but letters, digits, ``.``, ``_``, ``-`` -> ``_``.
+
+    >>> safe_name("ALE/Pong-v5")
+    'ALE_Pong-v5'
+    """
+    return re.sub(r"[^A-Za-z0-9._-]", "_", str(text)) or "custom"
+
+
+OmegaConf.register_new_resolver("safe_name", safe_name, replace=True)
+
+
+def env_from_config(cfg: DictConfig):
+    """The env ``cfg.env`` names, resolved (:func:`~torchrl_trees.envs.resolve_env`).
+
+    A registry group (``env=cartpole``) names it by ``env.name``; ``env=custom`` by ``env.id`` (a
+    gymnasium id, any not in the registry included) with optional ``env.reward_threshold`` and
+    ``env.max_episode_steps``.
+    """
+    env = cfg.env
+    if env.get("id") is None:
+        return resolve_env(env.name)
+    return resolve_env(str(env.id), reward_threshold=env.get("reward_threshold"),
+                       max_episode_steps=env.get("max_episode_steps"))
+
+
 def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
     """The keyword arguments of :func:`torchrl_trees.distillation.distill` that ``cfg`` asks for.
 
@@ -79,8 +107,9 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         own = _fields(SAMPLER_OPTIONS[name])
         others = set().union(*map(_fields, SAMPLER_OPTIONS.values())) - own
         sampler = {k: v for k, v in sampler.items() if k not in others}  # a typo is still refused
+    resolved = env_from_config(cfg)
     kwargs: dict[str, Any] = {
-        "env": cfg.env.name,
+        "env": resolved,
         "sampler": sampler_options(sampler),
         "tree": cfg.tree.name,
         "depth": cfg.depth,
@@ -95,7 +124,8 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "num_threads": cfg.get("num_threads", 1),
     }
     spec, _ = check_arguments(**kwargs)
-    kwargs["env"] = spec.name
+    if resolved.kind == "registry" and spec.reward_threshold == resolved.spec.reward_threshold:
+        kwargs["env"] = spec.name
     return kwargs
 
 
@@ -104,16 +134,23 @@ def _fields(cls) -> set[str]:
 
 
 def load_oracle_from_config(cfg: DictConfig):
-    """The oracle ``cfg.oracle`` names for ``cfg.env.name``.
+    """The oracle ``cfg.oracle`` names for the env ``cfg.env`` names.
 
     ``oracle.path: null`` loads the checkpoint shipped for the env; a ``path`` loads the user's own
     checkpoint (``.pt``, trained by ``examples/train_oracle.py``); ``oracle=sb3 oracle.path=model.zip``
     imports a Stable-Baselines3 model. An oracle trained for another env, or by another algorithm
     than ``oracle.algorithm`` says (``env=cartpole oracle=td3`` would get the shipped PPO), is refused.
+    With ``env=custom`` (whose default oracle group is ``sb3``), ``oracle.path`` is the SB3 ``.zip``
+    or a ``.pt`` checkpoint whose env has the same spaces.
     """
-    env = get_spec(cfg.env.name).name
+    resolved = env_from_config(cfg)
+    env = resolved.spec.name if resolved.kind == "registry" else resolved
     algorithm = cfg.oracle.get("algorithm")
     path = cfg.oracle.get("path")
+    if algorithm == "sb3" and path is not None and str(path).endswith(".pt"):
+        from torchrl_trees.oracles import load_oracle
+
+        return load_oracle(os.path.expanduser(path), env=env)
     if algorithm == "sb3":
         from torchrl_trees.oracles import from_sb3
 
@@ -123,6 +160,9 @@ def load_oracle_from_config(cfg: DictConfig):
         return from_sb3(os.path.expanduser(path), env=env, **options)
     from torchrl_trees.oracles import load_oracle
 
+    if not path and resolved.kind != "registry":
+        raise ValueError(f"no shipped oracle for {resolved.spec.name!r}: pass oracle.path=<your "
+                         "checkpoint> (an SB3 .zip with oracle=sb3, or a .pt)")
     actor = load_oracle(os.path.expanduser(path) if path else env, env=env)
     found = actor.oracle_info["algorithm"]
     if found != algorithm:

@@ -98,10 +98,14 @@ def one_line(summary: dict[str, Any]) -> str:
     oracle = "" if s["oracle_return"] is None else f", oracle {s['oracle_return']:.1f}"
     std = "" if s["test_return_std"] is None else f" ± {s['test_return_std']:.1f}"
     episodes = f"{s['test_episodes']} episode{'s' if s['test_episodes'] != 1 else ''}"
+    if s["reward_threshold"] is None:
+        solved = "threshold n/a"
+    else:
+        solved = f"{'solved' if s['solved'] else 'not solved'}, threshold {s['reward_threshold']:g}"
     return (
         f"{s['env']} {s['sampler'].upper()}+{s['tree'].upper()} depth {s['depth']} seed {s['seed']}: "
         f"test return {s['test_return_mean']:.1f}{std} over {episodes} "
-        f"({'solved' if s['solved'] else 'not solved'}, threshold {s['reward_threshold']:g}; "
+        f"({solved}; "
         f"selection {s['selection_return']:.1f}{oracle}), {s['n_parameters']} parameters, "
         f"{s['wall_time']['total']:.1f} s"
     )

@@ -20,8 +20,8 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from torchrl_trees._io import atomic_write, safe_torch_load
-from torchrl_trees.envs.registry import ENVS, get_spec
-from torchrl_trees.oracles.actor import oracle_actor
+from torchrl_trees.envs.registry import ENVS, EnvSpec, get_spec
+from torchrl_trees.oracles.actor import env_action_spec, oracle_actor
 from torchrl_trees.oracles.networks import OracleNet
 
 __all__ = ["BENCHMARK_SEED", "MIN_RETURNS", "ZOO_DIR", "load_checkpoint", "load_oracle", "save_checkpoint",
@@ -118,20 +118,25 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 
 
 def load_oracle(
-    name_or_path: str | os.PathLike, *, env: str | None = None, device: str | torch.device = "cpu"
+    name_or_path: str | os.PathLike, *, env=None, device: str | torch.device = "cpu"
 ) -> TensorDictModule:
     """Load a deterministic oracle actor: a shipped one by env name, or a checkpoint file.
 
     Args:
         name_or_path: a short env name (``"pendulum"``: the shipped zoo checkpoint) or a path.
-        env: the environment the oracle must be for; a checkpoint trained on another env raises
-            ``ValueError``. Defaults to ``name_or_path`` when that is an env name.
+        env: the environment the actor will act in. A registry name: the checkpoint must be for it
+            (another env raises ``ValueError``); defaults to ``name_or_path`` when that is an env
+            name. Any other env :func:`~torchrl_trees.envs.resolve_env` accepts (a TorchRL
+            ``GymEnv``, a gymnasium id such as ``"CartPole-v0"``, ...): its observation and action
+            spaces must match the checkpoint's env, and the actor writes actions in its encoding
+            (one-hot for TorchRL's default ``GymEnv``; see :func:`~torchrl_trees.oracles.oracle_actor`).
         device: where the actor's parameters live.
 
     Returns:
-        ``TensorDictModule`` ``"observation" [*B, D]`` -> ``"action"`` (int64 ``[*B]`` for discrete
-        envs, float32 ``[*B, A]`` clipped to the bounds for continuous ones), in eval mode, with the
-        checkpoint's ``env``, ``algorithm``, ``architecture`` and ``metadata`` in ``actor.oracle_info``.
+        A :class:`torchrl.modules.Actor` ``"observation" [*B, D]`` -> ``"action"`` (for a registry env:
+        int64 ``[*B]`` for discrete envs, float32 ``[*B, A]`` clipped to the bounds for continuous
+        ones; ``actor.spec["action"]`` is the encoding), in eval mode, with the checkpoint's ``env``,
+        ``algorithm``, ``architecture`` and ``metadata`` in ``actor.oracle_info``.
 
     Example:
         >>> from tensordict import TensorDict
@@ -152,12 +157,19 @@ def load_oracle(
     ckpt = load_checkpoint(path)
     if ckpt["env"] not in ENVS:
         raise ValueError(f"{str(path)!r} is for the unknown environment {ckpt['env']!r}")
-    if env is not None and get_spec(env).name != ckpt["env"]:
-        raise ValueError(
-            f"{str(path)!r} is an oracle for {ckpt['env']!r}, not for {get_spec(env).name!r}; "
-            f"load the checkpoint trained on {get_spec(env).name!r} instead"
-        )
     spec = get_spec(ckpt["env"])
+    target = env
+    if (isinstance(env, str) and env in ENVS) or (isinstance(env, EnvSpec) and env.registered):
+        if get_spec(env).name != ckpt["env"]:
+            raise ValueError(
+                f"{str(path)!r} is an oracle for {ckpt['env']!r}, not for {get_spec(env).name!r}; "
+                f"load the checkpoint trained on {get_spec(env).name!r} instead"
+            )
+        target = spec
+    elif env is not None:
+        _check_same_spaces(path, spec, env_action_spec(env)[0])
+    else:
+        target = spec
     arch = dict(ckpt["architecture"])
     if arch.get("obs_dim") != spec.observation_dim:
         raise ValueError(
@@ -169,6 +181,21 @@ def load_oracle(
         net.load_state_dict(ckpt["state_dict"])
     except (TypeError, RuntimeError) as err:
         raise ValueError(f"{str(path)!r}: weights do not match the stored architecture: {err}") from err
-    actor = oracle_actor(net, spec).to(device)
+    actor = oracle_actor(net, target).to(device)
     actor.oracle_info = {k: ckpt[k] for k in ("env", "algorithm", "architecture", "metadata")}
     return actor
+
+
+def _check_same_spaces(path, trained: EnvSpec, target: EnvSpec) -> None:
+    """Refuse to run an oracle trained on ``trained`` in an env ``target`` of other spaces."""
+    what = f"{str(path)!r} (an oracle for {trained.name!r}) in {target.name!r}"
+    if target.observation_dim != trained.observation_dim:
+        raise ValueError(f"{what}: observation dimension {target.observation_dim} != "
+                         f"{trained.observation_dim}; is the env another task?")
+    if target.discrete != trained.discrete or target.n_actions != trained.n_actions or (
+        target.action_dim != trained.action_dim
+    ):
+        raise ValueError(f"{what}: the env's actions ({target.n_actions or target.action_dim} "
+                         f"{'discrete' if target.discrete else 'continuous'}) differ from the oracle's "
+                         f"({trained.n_actions or trained.action_dim} "
+                         f"{'discrete' if trained.discrete else 'continuous'})")

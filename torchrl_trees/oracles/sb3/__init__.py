@@ -36,8 +36,8 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from torchrl_trees.envs.registry import EnvSpec, get_spec
-from torchrl_trees.oracles.actor import ClipAction, GreedyAction, oracle_actor
+from torchrl_trees.envs.registry import EnvSpec
+from torchrl_trees.oracles.actor import env_action_spec, oracle_actor
 from torchrl_trees.oracles.sb3._archive import SB3Checkpoint, SB3FormatError, read_sb3
 from torchrl_trees.oracles.sb3._networks import build_net
 from torchrl_trees.oracles.sb3._normalization import warn_if_vecnormalize
@@ -49,7 +49,7 @@ __all__ = ["SB3FormatError", "from_sb3"]
 logger = logging.getLogger(__name__)
 
 
-def check_spaces(ckpt: SB3Checkpoint, env: str | EnvSpec) -> None:
+def check_spaces(ckpt: SB3Checkpoint, env) -> None:
     """Fail if ``ckpt``'s spaces do not match the environment ``env``'s.
 
     Observation and action shapes, discrete vs. continuous, the number of actions and the Box
@@ -62,8 +62,8 @@ def check_spaces(ckpt: SB3Checkpoint, env: str | EnvSpec) -> None:
         Traceback (most recent call last):
         ValueError: ...: observation shape (3,) != (6,); is this checkpoint for another environment?
     """
-    spec = get_spec(env)
-    what = f"{ckpt.path}: checkpoint vs env {spec.name!r} ({spec.gym_id})"
+    spec = env_action_spec(env)[0]
+    what = f"{ckpt.path}: checkpoint vs env {spec.name!r} ({spec.gym_id or 'no gymnasium id'})"
     if ckpt.observation_shape != (spec.observation_dim,):
         raise ValueError(
             f"{what}: observation shape {ckpt.observation_shape} != ({spec.observation_dim},); "
@@ -104,7 +104,7 @@ def check_spaces(ckpt: SB3Checkpoint, env: str | EnvSpec) -> None:
 def from_sb3(
     path: str | Path,
     *,
-    env: str | EnvSpec | None = None,
+    env=None,
     activation: str | type[nn.Module] | nn.Module | None = None,
     squash_output: bool | None = None,
     clip_mean: float | None = None,
@@ -117,10 +117,13 @@ def from_sb3(
 
     Args:
         path: the SB3 ``.zip`` (PPO, A2C, DQN, TD3, DDPG or SAC with an MLP policy).
-        env: short name of the environment (a key of :data:`torchrl_trees.envs.ENVS`) or its
-            :class:`EnvSpec`. The checkpoint's spaces are checked against it and the actor
-            follows its action encoding (:func:`oracle_actor`). ``None``: no env check; the
-            actor uses the checkpoint's own spaces.
+        env: the environment the actor will act in: a registry name (a key of
+            :data:`torchrl_trees.envs.ENVS`) or its :class:`EnvSpec`, or anything
+            :func:`~torchrl_trees.envs.resolve_env` accepts (a gymnasium id such as
+            ``"CartPole-v0"``, a TorchRL ``GymEnv``, ...). The checkpoint's spaces are checked
+            against it and the actor writes actions in its encoding (:func:`oracle_actor`: index
+            actions, or a TorchRL env's own spec, e.g. one-hot). ``None``: no env check; the
+            actor uses the checkpoint's own spaces and index actions.
         activation: override for the hidden-layer activation (a ``torch.nn`` activation name such
             as ``"ReLU"``, a class, or a module). By default the checkpoint's readable
             ``policy_kwargs["activation_fn"]``, else SB3's default (Tanh for PPO/A2C, ReLU for
@@ -142,7 +145,7 @@ def from_sb3(
         device: where the actor's parameters live.
 
     Returns:
-        A ``TensorDictModule`` in eval mode reading ``"observation"`` ``[*B, D]`` and writing
+        A :class:`torchrl.modules.Actor` (``actor.spec["action"]``: its encoding) in eval mode reading ``"observation"`` ``[*B, D]`` and writing
         ``"action"``: an ``int64`` index ``[*B]`` for discrete actions (argmax of logits or
         Q-values) or a float32 action ``[*B, A]`` rescaled and clipped to the bounds, i.e. what
         SB3's ``policy.predict(obs, deterministic=True)`` returns. The parameters are frozen
@@ -171,16 +174,9 @@ def from_sb3(
         obs_normalization=obs_normalization,
     )
     net.requires_grad_(False)
-    if env is not None:
-        actor = oracle_actor(net, env)
-    else:
-        head = GreedyAction() if ckpt.discrete else ClipAction(ckpt.action_low, ckpt.action_high)
-        actor = TensorDictModule(
-            nn.Sequential(net, head), in_keys=["observation"], out_keys=["action"]
-        ).eval()
-    actor = actor.to(device)
+    actor = oracle_actor(net, env if env is not None else _checkpoint_spec(ckpt)).to(device)
     actor.oracle_info = {
-        "env": None if env is None else get_spec(env).name,
+        "env": None if env is None else env_action_spec(env)[0].name,
         "algorithm": f"sb3-{ckpt.algorithm}",
         "architecture": {
             "family": ckpt.family,
@@ -196,3 +192,21 @@ def from_sb3(
         },
     }
     return actor
+
+
+def _checkpoint_spec(ckpt: SB3Checkpoint) -> EnvSpec:
+    """An :class:`EnvSpec` of the checkpoint's own spaces (for an actor built without an env)."""
+    d = int(np.prod(ckpt.observation_shape))
+    names = tuple(f"obs_{i}" for i in range(d))
+    low = tuple(float(v) for v in np.asarray(ckpt.observation_low, dtype=np.float64).reshape(-1))
+    high = tuple(float(v) for v in np.asarray(ckpt.observation_high, dtype=np.float64).reshape(-1))
+    if ckpt.discrete:
+        return EnvSpec(name=str(ckpt.path), gym_id=None, reward_threshold=None, max_episode_steps=1,
+                       observation_names=names, observation_low=low, observation_high=high,
+                       discrete=True, action_names=tuple(f"action_{i}" for i in range(ckpt.n_actions)))
+    a = len(ckpt.action_low)
+    return EnvSpec(name=str(ckpt.path), gym_id=None, reward_threshold=None, max_episode_steps=1,
+                   observation_names=names, observation_low=low, observation_high=high,
+                   discrete=False, action_names=tuple(f"action_{i}" for i in range(a)),
+                   action_low=tuple(float(v) for v in ckpt.action_low),
+                   action_high=tuple(float(v) for v in ckpt.action_high))
