@@ -221,3 +221,62 @@ def test_tree_policy_ensemble_equals_its_members_one_by_one():
             alone = evaluate(single, name, episodes=4, seed=3)
             torch.testing.assert_close(alone.returns[0], result.returns[t])
             torch.testing.assert_close(alone.member_observations(0), result.member_observations(t))
+
+
+# ---- envs outside the registry (resolve_env): gymnasium ids and TorchRL envs
+
+
+def _constant(action, discrete=True):
+    def act(obs):
+        shape = obs.shape[:-1]
+        return torch.full(shape, action, dtype=torch.int64) if discrete else torch.full((*shape, 1), action)
+
+    return TensorDictModule(act, in_keys=["observation"], out_keys=["action"])
+
+
+def test_evaluate_a_gym_id_outside_the_registry_matches_gymnasium():
+    """CartPole-v0 by id: episode e starts from reset(seed=s[e]); gymnasium's own loop is the reference."""
+    result = evaluate(_constant(1), "CartPole-v0", episodes=4, seed=3)
+    seeds = np.random.SeedSequence(3).generate_state(4).tolist()
+    expected = []
+    for s in seeds:
+        env = gym.make("CartPole-v0")
+        env.reset(seed=int(s))
+        total, done = 0.0, False
+        while not done:
+            _, r, term, trunc, _ = env.step(1)
+            total, done = total + r, term or trunc
+        expected.append(total)
+    assert result.returns.reshape(-1).tolist() == expected
+    assert result.observations.shape == (int(result.lengths.sum()), 4)
+
+
+def test_evaluate_a_torchrl_env_matches_its_own_rollout():
+    """A TransformedEnv stack: evaluate's copies equal TorchRL's own rollout after set_seed(s[e])."""
+    from torchrl.envs import GymEnv, StepCounter, TransformedEnv
+
+    def make():
+        return TransformedEnv(GymEnv("Pendulum-v1"), StepCounter(max_steps=40))
+
+    result = evaluate(_constant(0.5, discrete=False), make, episodes=3, seed=1)
+    seeds = np.random.SeedSequence(1).generate_state(3).tolist()
+    for e, s in enumerate(seeds):
+        env = make()
+        env.set_seed(int(s))
+        td = env.rollout(100, lambda td: td.set("action", torch.tensor([0.5])))
+        assert result.lengths[0, e] == td.shape[0] == 40
+        assert result.returns[0, e].item() == pytest.approx(td["next", "reward"].sum().item(), rel=1e-5)
+
+
+def test_evaluate_a_one_hot_torchrl_env_with_index_and_one_hot_policies():
+    from torchrl.envs import GymEnv
+
+    from torchrl_trees.oracles import load_oracle
+
+    env = GymEnv("CartPole-v1")  # one-hot actions
+    index = evaluate(load_oracle("cartpole"), env, episodes=2, seed=0, record_observations=False)
+    one_hot = evaluate(load_oracle("cartpole", env=env), env, episodes=2, seed=0,
+                       record_observations=False)
+    assert index.returns.tolist() == one_hot.returns.tolist() == [[500.0, 500.0]]
+    with pytest.raises(ValueError, match="backend must be 'auto'"):
+        evaluate(load_oracle("cartpole"), env, episodes=1, seed=0, backend="torch")
