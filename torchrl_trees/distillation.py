@@ -37,7 +37,7 @@ from torchrl_trees.collectors import (
     sampler_options,
 )
 from torchrl_trees.collectors.options import check_bool, check_int, check_positive
-from torchrl_trees.envs import EnvSpec, get_spec, resolve_env
+from torchrl_trees.envs import EnvSpec, get_spec, make_env, resolve_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.fitting import fit_cart, fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
@@ -370,7 +370,7 @@ def distill(
     if resolved.kind != "registry":
         config["env_spec"] = {"gym_id": spec.gym_id, "max_episode_steps": spec.max_episode_steps,
                               "reward_threshold": spec.reward_threshold}
-    action_spec = resolved.action_spec
+    action_spec = make_env(spec.name).action_spec if resolved.kind == "registry" else resolved.action_spec
     times = {"fitting": 0.0, "evaluation": 0.0, "labelling": 0.0}
     start = time.perf_counter()
     with torch_threads(num_threads):

@@ -54,7 +54,7 @@ def test_a_gymnasium_env_instance_and_a_constructor():
     resolved = resolve_env(gym.make("MountainCar-v0"))
     assert resolved.kind == "gym" and resolved.spec.max_episode_steps == 200
     assert resolved.spec.reward_threshold == -110.0
-    with pytest.raises(ValueError, match="no step limit.*max_episode_steps"):
+    with pytest.raises(ValueError, match=r"no step limit.*max_episode_steps"):
         resolve_env(CartPoleEnv())
     spec, factory = resolve_env(CartPoleEnv, max_episode_steps=30)
     assert spec.max_episode_steps == 30 and spec.reward_threshold is None
@@ -105,7 +105,7 @@ def test_unsupported_spaces_are_refused(obs, act, match):
 
 
 def test_unknown_ids_and_types():
-    with pytest.raises(KeyError, match="neither a registry name.*nor a gymnasium id"):
+    with pytest.raises(KeyError, match=r"neither a registry name.*nor a gymnasium id"):
         resolve_env("NoSuchEnv-v9")
     with pytest.raises(TypeError, match="unsupported env"):
         resolve_env(3)
