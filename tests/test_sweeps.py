@@ -47,7 +47,8 @@ def test_paper_grid_is_the_papers_grid():
         "sampler": "iter,eps,bb", "tree": "opct,cart",
         "depth": "1,2,3,4,5,6,7,8,9,10", "seed": "0,1,2,3,4,5,6,7,8,9",
     }
-    assert sorted(params["env"].split(",")) == sorted(p.stem for p in (CONF / "env").glob("*.yaml"))
+    registry_envs = (p.stem for p in (CONF / "env").glob("*.yaml") if p.stem != "custom")  # env=custom: any id
+    assert sorted(params["env"].split(",")) == sorted(registry_envs)
     assert cfg.hydra.mode.name == "MULTIRUN"
     assert _sweep_size(cfg) == 7 * 10 * 10 * 3 * 2
 
