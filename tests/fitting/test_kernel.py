@@ -259,19 +259,49 @@ def test_python_dash_m_runs_the_cli():
     assert "kernel:" in res.stdout and "found in the cache" in res.stdout
 
 
+# A fit on data made with exact arithmetic only (PCG64 uniforms, + - *, comparisons): class
+# indices (3 classes, 3 trees), two regression targets and one (the kernel's fused path).
+CAPABILITY_FIT = """
+import hashlib, sys
+import numpy as np, torch
+from torchrl_trees.fitting import fit_opct
+u = np.random.Generator(np.random.PCG64(0)).random((3000, 12)).astype(np.float32)
+x = torch.from_numpy(u * 4.0 - 2.0) * torch.tensor([1.0, 30.0, 0.01] * 4)
+a, b = x[:, 0] - x[:, 1] / 30 + 100 * x[:, 2], x[:, 3] * x[:, 4] / 30 + x[:, 5] * 0.01
+labels = (a > 0).long() + (b > 0.5).long()
+trees = [fit_opct(x, labels, depth=4, n_trees=3, seed=0, backend="c"),
+         fit_opct(x, torch.stack([a, a * b], 1), depth=4, task="regression", seed=1, backend="c"),
+         fit_opct(x, b, depth=4, task="regression", seed=2, backend="c")]
+h = hashlib.sha256()
+for t in trees:
+    for v in (t.weight, t.threshold, t.leaf_value):
+        h.update(v.numpy().tobytes())
+print(torch.backends.cpu.get_cpu_capability(), h.hexdigest(), sum(int((t.weight != 0).any(-1).sum()) for t in trees))
+"""
+
+
+def _capabilities() -> list[str]:
+    """``ATEN_CPU_CAPABILITY`` values this CPU runs: always ``default``, and its vector kernels."""
+    best = torch.backends.cpu.get_cpu_capability().lower()
+    return ["default", *{"default": [], "avx512": ["avx2", "avx512"]}.get(best, [best])]
+
+
 @needs_kernel
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the grower's torch.randn draws and a few torch reductions "
-                   "follow torch's CPU kernels (AVX2 vs default); the compiled kernel itself does not")
 def test_c_backend_tree_does_not_depend_on_torchs_cpu_capability():
-    code = ("import torch, hashlib; from torchrl_trees.fitting import fit_opct; "
-            "g = torch.Generator().manual_seed(0); x = torch.randn(3000, 12, generator=g); "
-            "t = fit_opct(x, (x[:, 0] + x[:, 5] > 0).long(), depth=3, seed=0, backend='c'); "
-            "print(hashlib.sha256(t.weight.numpy().tobytes()).hexdigest())")
-    out = []
-    for cap in ("default", "avx2"):
-        env = {**os.environ, "PYTHONPATH": str(ROOT), "ATEN_CPU_CAPABILITY": cap}
-        res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                             timeout=300, check=True)
-        out.append(res.stdout.strip())
-    assert out[0] == out[1]
+    """The c backend grows bit-identical trees whichever vector kernels torch dispatches to: the
+    initial draws and the grower's reductions do not go through them (fails with torch.randn)."""
+    caps = _capabilities()
+    if len(caps) < 2:
+        pytest.skip(f"torch runs only {caps} on this CPU")
+    procs = {cap: subprocess.Popen([sys.executable, "-c", CAPABILITY_FIT], stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True,
+                                   env={**os.environ, "PYTHONPATH": str(ROOT), "ATEN_CPU_CAPABILITY": cap})
+             for cap in caps}
+    out = {}
+    for cap, proc in procs.items():
+        stdout, stderr = proc.communicate(timeout=300)
+        assert proc.returncode == 0, stderr
+        out[cap] = stdout.split()
+    assert [o[0].lower() for o in out.values()] == caps  # each process really ran its capability
+    assert all(int(o[2]) > 10 for o in out.values())  # trees with many split nodes
+    assert len({o[1] for o in out.values()}) == 1, out

@@ -19,9 +19,9 @@ Reproducibility: the flags (:data:`FLAGS`) keep IEEE semantics (no ``-ffast-math
 not), the kernel calls no libm transcendental and fixes every summation order, runs without
 OpenMP, and sets the default floating-point environment for each call; so the kernel computes
 bit-identical floats on every CPU (SSE2, AVX2 and AVX-512 builds are compared in the tests).
-The grower around it still uses torch for the initial draws (``torch.randn``) and a few small
-reductions, and torch's CPU kernels differ between instruction sets (``ATEN_CPU_CAPABILITY``),
-so a whole tree is identical across machines only where torch picks the same CPU kernels.
+The grower around it draws the initial weights without torch's vectorised ``randn`` and sums in
+fixed order (see ``opct.py``), so a whole ``backend="c"`` tree is the same whichever instruction
+set torch dispatches to (``ATEN_CPU_CAPABILITY`` default / avx2 / avx512 are compared in the tests).
 ``num_threads > 1`` splits the nodes of a level between threads (each node is computed the same
 way wherever it runs), which ctypes allows by releasing the GIL.
 

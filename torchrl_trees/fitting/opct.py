@@ -11,6 +11,14 @@ partition), so every node's samples are one contiguous range. Two interchangeabl
   its own Adam state and early-stop flag; a stopped node is frozen and later leaves the batch.
 
 Either way a node's result never depends on which other nodes (or trees) share its batch.
+
+Same tree on every CPU (``backend="c"``): the initial weights come from each tree's own PCG64
+stream through IEEE-exact arithmetic (:func:`~torchrl_trees.fitting.seeds.standard_normal`, not
+``torch.randn``, whose AVX2 / AVX-512 kernels round differently), and the grower's own reductions
+are fixed-order (:func:`_ordered_sum`, ``index_add_``, ``bincount``) rather than torch's
+reductions, whose order follows the CPU's vector width; everything else is elementwise (correctly
+rounded everywhere) or the compiled kernel. The torch backend's node optimiser keeps torch's
+sparse products and ``sigmoid``, so its trees may differ in the last bits between CPUs.
 """
 
 from __future__ import annotations
@@ -19,12 +27,13 @@ import logging
 import warnings
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 from torchrl_trees._threads import torch_threads
 from torchrl_trees.fitting import _kernel
 from torchrl_trees.fitting._inputs import as_observations, as_targets, check_common
-from torchrl_trees.fitting.seeds import tree_seeds
+from torchrl_trees.fitting.seeds import standard_normal, tree_seeds
 from torchrl_trees.modules import ObliqueTree
 
 __all__ = ["OPCT_DEFAULTS", "fit_opct"]
@@ -70,6 +79,23 @@ def _check_hyperparameters(hp: dict) -> dict:
 
 
 # ---------------------------------------------------------------------------- segment helpers
+def _ordered_sum(a: torch.Tensor) -> torch.Tensor:
+    """``a.sum(-1)`` added left to right: elementwise adds, so the same floats on every CPU (torch's
+    reductions pick their summation order by the CPU's vector width)."""
+    out = a[..., 0]
+    for j in range(1, a.shape[-1]):
+        out = out + a[..., j]
+    return out
+
+
+def _ordered_dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Row-wise ``(a * b).sum(-1)`` added left to right (see :func:`_ordered_sum`)."""
+    out = a[..., 0] * b[..., 0]
+    for j in range(1, a.shape[-1]):
+        out = out + a[..., j] * b[..., j]
+    return out
+
+
 def _segment_sum(seg: torch.Tensor, values: torch.Tensor, n_seg: int) -> torch.Tensor:
     """Per-segment sums of ``values [M, F]`` with segment ids ``seg [M]`` (any order) -> ``[n_seg, F]``."""
     f = values.shape[1]
@@ -395,12 +421,15 @@ def fit_opct(
             compiler or ahead of time with ``python -m torchrl_trees.fitting``, see
             ``torchrl_trees/fitting/_kernel.py``), ``"torch"``: pure torch (any device, ~10x slower
             on CPU), ``"auto"``: ``"c"`` when it can be used (else it warns once and uses
-            ``"torch"``). The compiled kernel computes the same floats on every CPU (the torch ops
-            around it follow torch's CPU kernels). The two backends run the same algorithm; their
-            float32 results differ by summation order only: the same split nodes and leaf values,
+            ``"torch"``). With ``"c"`` a seed gives the bit-identical tree on every CPU (any
+            instruction set, any ``num_threads``); ``"torch"`` uses torch's reductions, whose
+            rounding may differ between CPUs. The two backends run the same algorithm and the
+            same initial draws; their float32 results differ by summation order only, which for
+            most trees (about 9 in 10 in the tests) means the same split nodes and leaf values,
             the same leaf for every training sample except within ~1e-4 (relative) of a
-            hyperplane, node weights within ~1e-4 (a node that stops on another Adam iteration:
-            about one step).
+            hyperplane and node weights within ~1e-4 (a node that stops on another Adam
+            iteration: about one step); at an ill-conditioned node Adam can amplify the rounding
+            difference into another hyperplane, and the subtree below it differs.
         **hyperparameters: overrides of :data:`OPCT_DEFAULTS` (spyct's names: ``max_iter``, ``lr``,
             ``C``, ``tol``, ``eps``, ``adam_beta1``, ``adam_beta2``, ``min_examples_to_split``,
             ``min_impurity_decrease``).
@@ -417,7 +446,7 @@ def fit_opct(
         (torch.Size([2, 1, 3]), torch.Size([2, 2, 2]))
         >>> # training accuracy per tree: trees differ by their initialisation (keep the best)
         >>> (tree(x.expand(2, -1, -1)).argmax(-1) == y).float().mean(-1)
-        tensor([0.6620, 0.9420])
+        tensor([0.9460, 0.9480])
     """
     return _fit_opct_with_info(
         observations, targets, depth=depth, n_trees=n_trees, task=task, seed=seed,
@@ -455,7 +484,7 @@ def _fit_opct(
     if task == "classification" and labels is not None and int(labels.unique().numel()) == 1:
         log.warning("fit_opct: the targets hold a single class; every tree is a single leaf")
 
-    gens = [torch.Generator(device=dev).manual_seed(s) for s in seeds]
+    rngs = [np.random.Generator(np.random.PCG64(s)) for s in seeds]  # see seeds.standard_normal
     n_nodes = 2**depth - 1
     weight = torch.zeros(n_t, n_nodes, d_feat, dtype=dt, device=dev)
     threshold = torch.zeros(n_t, n_nodes, dtype=dt, device=dev)
@@ -472,8 +501,8 @@ def _fit_opct(
         p0 = torch.bincount(labels, minlength=k_out).double() / n
         node_mean, node_std = p0.expand(n_t, k_out), (p0 * (1 - p0)).sqrt().expand(n_t, k_out)
     else:
-        mu0 = yd.mean(0)
-        node_mean, node_std = mu0.expand(n_t, k_out), ((yd - mu0) ** 2).mean(0).sqrt().expand(n_t, k_out)
+        mu0, sd0 = _segment_stats(torch.zeros(n, dtype=torch.long, device=dev), yd, 1, counts[:1])
+        node_mean, node_std = mu0.expand(n_t, k_out), sd0.expand(n_t, k_out)
     value = node_mean.view(n_t, 1, k_out)  # per node of the level: its mean target
     # the unit of "pure": eps times each target's spread over all samples (frequencies: 1), so that
     # rescaling a target does not change the tree; an exactly constant target keeps unit 1
@@ -489,8 +518,8 @@ def _fit_opct(
         cls = _take(labels, smp) if labels is not None else None
         y_mean, y_std = node_mean, node_std
         impurity = torch.where(y_std < floor, floor, y_std)  # spyct: per-target std, floored at eps
-        cand = active & (counts >= hp["min_examples_to_split"]) & ((impurity / unit).mean(-1) > 2 * eps)
-        draws = torch.stack([eps * torch.randn(width, d_feat + 1, generator=g, device=dev) for g in gens])
+        cand = active & (counts >= hp["min_examples_to_split"]) & (_ordered_sum(impurity / unit) / k_out > 2 * eps)
+        draws = torch.from_numpy(eps * standard_normal(rngs, width * (d_feat + 1))).to(dev, dt)
         split = torch.zeros(n_seg, dtype=torch.bool, device=dev)
         right_all = torch.zeros(order.shape, dtype=torch.bool, device=dev)
         nxt = 2 * n_seg
@@ -524,12 +553,12 @@ def _fit_opct(
             total_iters += int(iters.sum())
             max_iters = max(max_iters, int(iters.max()))
             # weights below 2 eps -> 0, L1-normalise, undo the standardisation
-            wb = torch.where(wb.abs() < 2 * eps, 0.0, wb / (wb[:, :-1].abs().sum(-1, keepdim=True) + eps))
+            wb = torch.where(wb.abs() < 2 * eps, 0.0, wb / (_ordered_sum(wb[:, :-1].abs())[:, None] + eps))
             w_raw = (wb[:, :-1].double() / x_std).to(dt)
-            t_raw = ((w_raw.double() * x_mean).sum(-1) - wb[:, -1].double()).to(dt)
+            t_raw = (_ordered_dot(w_raw.double(), x_mean) - wb[:, -1].double()).to(dt)
             # hard split with the ObliqueTree rule, right iff w·x > t (its batched routing may round
             # differently for a sample within float32 rounding of the hyperplane)
-            right = (xr * _take(w_raw, cseg)).sum(-1) > _take(t_raw, cseg)
+            right = _ordered_dot(xr, _take(w_raw, cseg)) > _take(t_raw, cseg)
             child = cseg * 2 + right.long()
             ch_count = torch.bincount(child, minlength=2 * n_c)
             if labels is not None:
@@ -538,7 +567,7 @@ def _fit_opct(
             else:
                 ch_mean, ch_std = _segment_stats(child, _take(yd, smp_c), 2 * n_c, ch_count)
             ch_imp = torch.where(ch_std < floor, floor, ch_std).view(-1, 2, k_out)
-            rel = (ch_imp / impurity[cand_ids][:, None, :]).mean(-1)  # [Gc, 2]
+            rel = _ordered_sum(ch_imp / impurity[cand_ids][:, None, :]) / k_out  # [Gc, 2]
             ok = (ch_count.view(-1, 2) > 0).all(-1) & (rel < max_rel).any(-1)
             split[cand_ids[ok]] = True
             acc_t, acc_node = cand_ids[ok] // width, cand_ids[ok] % width
