@@ -281,9 +281,8 @@ print(torch.backends.cpu.get_cpu_capability(), h.hexdigest(), sum(int((t.weight 
 
 
 def _capabilities() -> list[str]:
-    """``ATEN_CPU_CAPABILITY`` values this CPU runs: always ``default``, and its vector kernels."""
-    best = torch.backends.cpu.get_cpu_capability().lower()
-    return ["default", *{"default": [], "avx512": ["avx2", "avx512"]}.get(best, [best])]
+    """``default`` (torch's scalar kernels) and the vector kernels torch picks on this CPU."""
+    return list(dict.fromkeys(["default", torch.backends.cpu.get_cpu_capability().lower()]))
 
 
 @needs_kernel
