@@ -147,14 +147,20 @@ def oracle_actor(net: nn.Module, env, *, action_spec=None) -> Actor:
         >>> actor(TensorDict(observation=torch.zeros(5, 4), batch_size=[5]))["action"].shape
         torch.Size([5, 2])
     """
+    spec, action_spec = _target_spec(env, action_spec)
+    head = GreedyAction() if spec.discrete else ClipAction(spec.action_low, spec.action_high)
+    module = nn.Sequential(net, head, EncodeAction(action_spec))
+    return Actor(module, in_keys=["observation"], out_keys=["action"], spec=action_spec.clone()).eval()
+
+
+def _target_spec(env, action_spec):
+    """``env``'s :class:`EnvSpec` and the action encoding to write (``action_spec`` or the env's), checked."""
     spec, env_spec = env_action_spec(env)
     action_spec = env_spec if action_spec is None else action_spec
     if isinstance(action_spec, Composite):
         action_spec = action_spec["action"]
     _check_spec_matches(spec, action_spec)
-    head = GreedyAction() if spec.discrete else ClipAction(spec.action_low, spec.action_high)
-    module = nn.Sequential(net, head, EncodeAction(action_spec))
-    return Actor(module, in_keys=["observation"], out_keys=["action"], spec=action_spec.clone()).eval()
+    return spec, action_spec
 
 
 class _FollowActionSpec(TensorDictModuleBase):
@@ -190,9 +196,5 @@ def follow_action_spec(policy: TensorDictModuleBase, env, action_spec=None) -> T
         >>> env.rollout(3, follow_action_spec(oracle, env))["action"].shape
         torch.Size([3, 2])
     """
-    spec, env_spec = env_action_spec(env)
-    action_spec = env_spec if action_spec is None else action_spec
-    if isinstance(action_spec, Composite):
-        action_spec = action_spec["action"]
-    _check_spec_matches(spec, action_spec)
+    spec, action_spec = _target_spec(env, action_spec)
     return TensorDictSequential(policy, _FollowActionSpec(spec, action_spec))
