@@ -224,3 +224,36 @@ def test_bad_input_is_refused_before_work(bad, match):
     kwargs = {"tree": pendulum_tree(), "env": "pendulum", "progress": False, **bad}
     with pytest.raises(ValueError, match=match):
         refine(kwargs.pop("tree"), kwargs.pop("env"), **kwargs)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(generations=None), "budget"),
+    (dict(generations=0), "generations must be an integer >= 1"),
+    (dict(generations=2.5), "generations must be an integer"),
+    (dict(max_seconds=0), "max_seconds must be a positive number"),
+    (dict(sigma=float("nan")), "sigma must be a finite number"),
+    (dict(final_episodes=0), "final_episodes"),
+    (dict(margin=-1.0), "margin must be a positive number"),
+    (dict(keep_sparsity=1), "keep_sparsity must be true or false"),
+    (dict(restarts="yes"), "restarts must be true or false"),
+])
+def test_options_are_checked_where_they_are_made(bad, match):
+    with pytest.raises(ValueError, match=match):
+        refine_module.RefineOptions(**bad)
+    with pytest.raises(ValueError, match=match):  # refine() checks its keywords the same way
+        refine(pendulum_tree(), "pendulum", progress=False, **bad)
+
+
+def test_options_from_a_mapping_refuse_unknown_keys():
+    options = refine_module.refine_options({"generations": 5, "sigma": 0.5})
+    assert options == refine_module.RefineOptions(generations=5, sigma=0.5)
+    with pytest.raises(ValueError, match=r"unknown refine option.*sigmaa.*its options are: generations"):
+        refine_module.refine_options({"sigmaa": 0.5})
+
+
+def test_free_parameters_counts_what_the_search_tunes():
+    # pendulum_tree: 2 real splits x 3 weights + 2 thresholds + 3 reachable leaves
+    assert refine_module.free_parameters(pendulum_tree()) == 2 * 3 + 2 + 3
+    # axis-parallel mountaincar: only the threshold moves (one weight would only rescale) + 2 x 3 scores
+    assert refine_module.free_parameters(mountaincar_tree()) == 1 + 2 * 3
+    assert refine_module.free_parameters(mountaincar_tree(), keep_sparsity=False) == 2 + 1 + 2 * 3

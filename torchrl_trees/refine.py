@@ -25,24 +25,99 @@ selection and test streams of :func:`torchrl_trees.distillation.distill`.
 from __future__ import annotations
 
 import logging
-import math
 import time
-from dataclasses import asdict, dataclass, field
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
 import torch
 from cmaes import CMA
 
+from torchrl_trees._seeds import derive_seed
 from torchrl_trees._threads import torch_threads
-from torchrl_trees.distillation import derive_seed
+from torchrl_trees.collectors.options import check_bool, check_int, check_number
 from torchrl_trees.envs import get_spec, make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 
-__all__ = ["GenerationRecord", "RefineResult", "TreeCodec", "refine"]
+__all__ = ["GenerationRecord", "RefineOptions", "RefineResult", "TreeCodec", "free_parameters", "refine",
+           "refine_options"]
 
 logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RefineOptions:
+    """The settings of one :func:`refine` run (all but the tree, env, seed and display), checked once.
+
+    :func:`torchrl_trees.distillation.distill` takes one as ``refine=`` to refine its selected tree
+    before the test; the Hydra node ``refine:`` (``experiment=shallowest``) builds one with
+    :func:`refine_options`. The fields are :func:`refine`'s keyword arguments of the same names.
+
+    >>> RefineOptions(generations=50, sigma=0.3).episodes
+    20
+    >>> RefineOptions(generations=None)
+    Traceback (most recent call last):
+    ...
+    ValueError: give refinement a budget: generations, max_env_steps and/or max_seconds
+    """
+
+    generations: int | None = 100
+    max_env_steps: int | None = None
+    max_seconds: float | None = None
+    population: int | None = None
+    episodes: int = 20
+    final_episodes: int = 100
+    finalists: int = 4
+    sigma: float = 0.2
+    margin: float | None = None
+    keep_sparsity: bool | None = None
+    restarts: bool = True
+
+    def __post_init__(self):
+        if self.generations is None and self.max_env_steps is None and self.max_seconds is None:
+            raise ValueError("give refinement a budget: generations, max_env_steps and/or max_seconds")
+        if self.generations is not None:
+            check_int("generations", self.generations, minimum=1)
+        if self.max_env_steps is not None:
+            check_int("max_env_steps", self.max_env_steps, minimum=1)
+        if self.max_seconds is not None and check_number("max_seconds", self.max_seconds) <= 0:
+            raise ValueError(f"max_seconds must be a positive number, got {self.max_seconds!r}")
+        if self.population is not None:
+            check_int("population", self.population, minimum=2)
+        check_int("episodes", self.episodes, minimum=1)
+        check_int("final_episodes", self.final_episodes, minimum=1)
+        check_int("finalists", self.finalists, minimum=1)
+        if check_number("sigma", self.sigma) <= 0:
+            raise ValueError(f"sigma must be a positive number, got {self.sigma!r}")
+        if self.margin is not None and check_number("margin", self.margin) <= 0:
+            raise ValueError(f"margin must be a positive number, got {self.margin!r}")
+        if self.keep_sparsity is not None:
+            check_bool("keep_sparsity", self.keep_sparsity)
+        check_bool("restarts", self.restarts)
+
+
+def refine_options(value: RefineOptions | Mapping[str, Any] | None) -> RefineOptions | None:
+    """``value`` as :class:`RefineOptions`: an options object, a mapping of its fields, or ``None``.
+
+    A mapping is the Hydra ``refine:`` node; an unknown key is refused with the valid ones.
+
+    >>> refine_options({"generations": 30}).generations
+    30
+    >>> refine_options(None) is None
+    True
+    """
+    if value is None or isinstance(value, RefineOptions):
+        return value
+    if not isinstance(value, Mapping):
+        raise TypeError(f"refine must be RefineOptions, a mapping of its fields or None, got {value!r}")
+    names = [f.name for f in fields(RefineOptions)]
+    unknown = sorted(set(value) - set(names))
+    if unknown:
+        raise ValueError(f"unknown refine option(s) {', '.join(map(str, unknown))}; its options are: "
+                         f"{', '.join(names)}")
+    return RefineOptions(**value)
 
 
 @dataclass
@@ -267,9 +342,23 @@ class TreeCodec:
                            action_names=self.tree.action_names)
 
 
-def _check_int(name: str, value, minimum: int) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+def _keep_sparsity(tree: ObliqueTree, keep_sparsity: bool | None) -> bool:
+    """``keep_sparsity``, or when ``None`` whether every real split is axis-parallel (a CART tree)."""
+    if keep_sparsity is not None:
+        return keep_sparsity
+    real, _, _ = tree._reachable()
+    return bool(real.any()) and bool(((tree.weight != 0).sum(-1)[real] == 1).all())
+
+
+def free_parameters(tree: ObliqueTree, keep_sparsity: bool | None = None) -> int:
+    """How many parameters :func:`refine` would tune in ``tree`` (it needs at least 2).
+
+    >>> constant = ObliqueTree(torch.zeros(1, 3), torch.zeros(1), torch.ones(2, 1), kind="regression")
+    >>> free_parameters(constant)     # a pass-through root: one leaf value is all there is
+    1
+    """
+    keep = _keep_sparsity(tree, keep_sparsity)
+    return TreeCodec(tree, torch.zeros(tree.n_features), torch.ones(tree.n_features), keep_sparsity=keep).dim
 
 
 def refine(
@@ -318,6 +407,9 @@ def refine(
         progress: show a progress bar over generations.
         num_threads: torch intra-op threads during the run (``None``: leave as is).
 
+    The settings from ``generations`` to ``restarts`` are :class:`RefineOptions`'s fields, checked
+    by it before any work: ``refine(tree, env, seed=s, **dataclasses.asdict(options))``.
+
     Returns:
         A :class:`RefineResult`; ``result.tree`` is a valid hard tree of ``tree``'s depth, with the
         same pass-through nodes, and ``result.refined_return >= result.start_return``.
@@ -330,6 +422,11 @@ def refine(
         >>> result.start_return, result.refined_return                           # doctest: +SKIP
         (-394.7, -136.9)
     """
+    options = RefineOptions(
+        generations=generations, max_env_steps=max_env_steps, max_seconds=max_seconds,
+        population=population, episodes=episodes, final_episodes=final_episodes, finalists=finalists,
+        sigma=sigma, margin=margin, keep_sparsity=keep_sparsity, restarts=restarts,
+    )  # checks every value
     spec = get_spec(env)
     if not isinstance(tree, ObliqueTree):
         raise TypeError(f"tree must be an ObliqueTree, got {type(tree).__name__}")
@@ -339,36 +436,11 @@ def refine(
     if tree.n_features != spec.observation_dim:
         raise ValueError(f"the tree reads {tree.n_features} features but {spec.name} observations "
                          f"have {spec.observation_dim}")
-    if generations is None and max_env_steps is None and max_seconds is None:
-        raise ValueError("give a budget: generations, max_env_steps and/or max_seconds")
-    if generations is not None:
-        _check_int("generations", generations, 1)
-    if max_env_steps is not None:
-        _check_int("max_env_steps", max_env_steps, 1)
-    if max_seconds is not None and not (isinstance(max_seconds, int | float) and max_seconds > 0):
-        raise ValueError(f"max_seconds must be a positive number, got {max_seconds!r}")
-    if population is not None:
-        _check_int("population", population, 2)
-    _check_int("episodes", episodes, 1)
-    _check_int("final_episodes", final_episodes, 1)
-    _check_int("finalists", finalists, 1)
-    if not (isinstance(sigma, int | float) and math.isfinite(sigma) and sigma > 0):
-        raise ValueError(f"sigma must be a positive number, got {sigma!r}")
-    if margin is not None and not (isinstance(margin, int | float) and margin > 0):
-        raise ValueError(f"margin must be a positive number, got {margin!r}")
     action_spec = make_env(spec.name).action_spec
     TreePolicy(tree, action_spec)  # checks kind and the number of outputs against the env
-    config = {
-        "env": spec.name, "generations": generations, "max_env_steps": max_env_steps,
-        "max_seconds": max_seconds, "seed": seed, "population": population, "episodes": episodes,
-        "final_episodes": final_episodes, "finalists": finalists, "sigma": sigma, "margin": margin,
-        "keep_sparsity": keep_sparsity, "restarts": restarts,
-    }
-    if keep_sparsity is None:  # a CART tree (every real split on one feature) stays axis-parallel
-        real, _, _ = tree._reachable()
-        keep_sparsity = bool(real.any()) and bool(((tree.weight != 0).sum(-1)[real] == 1).all())
-    n_free = TreeCodec(tree, torch.zeros(tree.n_features), torch.ones(tree.n_features),
-                       keep_sparsity=keep_sparsity).dim
+    config = {"env": spec.name, "seed": seed, **asdict(options)}
+    keep_sparsity = _keep_sparsity(tree, keep_sparsity)
+    n_free = free_parameters(tree, keep_sparsity)
     if n_free < 2:
         raise ValueError(f"the tree has {n_free} free parameter(s) and CMA-ES needs at least 2: "
                          "a deeper tree, or keep_sparsity=False, gives it more")
