@@ -22,7 +22,7 @@ from torchrl_trees.report.summaries import Run
 
 __all__ = ["Cell", "DepthEntry", "Grid", "column_sum"]
 
-Method = tuple[str, str]  # (sampler, tree)
+Method = tuple[str, str]  # Run.method_key: (sampler, tree), the tree part "opct+r" for a refined run
 VALUES = {"test": "test_return", "selection": "selection_return"}
 
 
@@ -104,7 +104,9 @@ class Grid:
             ``(env, sampler, tree, depth, seed)``.
 
     Attributes:
-        envs: the envs run, in the paper's order; methods: the ``(sampler, tree)`` pairs run.
+        envs: the envs run, in the paper's order; methods: the ``(sampler, tree)`` pairs run
+            (:attr:`~torchrl_trees.report.summaries.Run.method_key`: a refined run's tree part
+            ends in ``"+r"``, so ITER+OPCT+R is a method beside ITER+OPCT).
         depths / seeds: per env, the depths / seeds any of its runs used (the investigated grid).
         threshold: per env, the solved threshold; oracle_return: per env, the mean of the summaries'
             ``oracle_return`` (``None`` where no run measured the oracle).
@@ -113,7 +115,7 @@ class Grid:
     def __init__(self, runs: Sequence[Run]) -> None:
         self.runs = list(runs)
         self.envs = _ordered({r.env for r in runs}, ENV_ORDER)
-        self.methods: list[Method] = _ordered({(r.sampler, r.tree) for r in runs}, METHOD_ORDER)
+        self.methods: list[Method] = _ordered({r.method_key for r in runs}, METHOD_ORDER)
         self.depths = {e: sorted({r.depth for r in runs if r.env == e}) for e in self.envs}
         self.seeds = {e: sorted({r.seed for r in runs if r.env == e}) for e in self.envs}
         self.threshold = {e: next(r.reward_threshold for r in runs if r.env == e) for e in self.envs}
@@ -123,7 +125,7 @@ class Grid:
             self.oracle_return[e] = statistics.fmean(values) if values else None
         self._cells: dict[tuple, list[Run]] = defaultdict(list)
         for r in runs:
-            self._cells[(r.env, r.sampler, r.tree, r.depth)].append(r)
+            self._cells[(r.env, *r.method_key, r.depth)].append(r)
 
     def has(self, env: str, method: Method) -> bool:
         """Whether ``method`` was run for ``env`` at all."""

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Run", "Sweep", "load_sweep", "method_name"]
+__all__ = ["REFINED", "Run", "Sweep", "load_sweep", "method_name"]
 
 logger = logging.getLogger(__name__)
 
@@ -24,8 +24,18 @@ _TIMES = ("fitting", "evaluation", "labelling", "total")
 _HISTORY_TIMES = ("fit_time", "eval_time", "label_time")
 
 
+REFINED = "+r"
+"""Suffix of the tree part of a refined run's method key: ``("iter", "opct+r")`` is ITER+OPCT+R."""
+
+
 def method_name(sampler: str, tree: str) -> str:
-    """``("iter", "opct")`` -> ``"ITER+OPCT"``, the paper's way of naming a method."""
+    """``("iter", "opct")`` -> ``"ITER+OPCT"``, the paper's way of naming a method.
+
+    A refined run's key (:attr:`Run.method_key`) names its refinement too:
+
+    >>> method_name("iter", "opct+r")
+    'ITER+OPCT+R'
+    """
     return f"{sampler.upper()}+{tree.upper()}"
 
 
@@ -46,6 +56,8 @@ class Run:
         oracle_parameters: the oracle's parameter count, where the summary records it.
         oracle: the run's oracle config (``algorithm``, ``path``, ...), ``{}`` if absent.
         config: the run's distillation settings (``summary["config"]``).
+        refined: whether the run refined its tree for return before the test
+            (``config["refine"]`` set, ``experiment=shallowest``): a method of its own.
     """
 
     path: Path
@@ -64,14 +76,20 @@ class Run:
     oracle_parameters: int | None = None
     oracle: dict[str, Any] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)
+    refined: bool = False
+
+    @property
+    def method_key(self) -> tuple[str, str]:
+        """``(sampler, tree)``, the tree part ending in ``"+r"`` for a refined run (ITER+OPCT+R)."""
+        return (self.sampler, self.tree + REFINED if self.refined else self.tree)
 
     @property
     def method(self) -> str:
-        return method_name(self.sampler, self.tree)
+        return method_name(*self.method_key)
 
     @property
     def key(self) -> tuple[str, str, str, int, int]:
-        return (self.env, self.sampler, self.tree, self.depth, self.seed)
+        return (self.env, *self.method_key, self.depth, self.seed)
 
 
 @dataclass
@@ -150,6 +168,7 @@ def parse_summary(summary: Any, path: Path) -> Run:
         oracle_parameters=oracle_parameters if isinstance(oracle_parameters, int) else None,
         oracle=oracle,
         config=config,
+        refined=config.get("refine") is not None,
     )
 
 
