@@ -18,6 +18,8 @@ test_episodes: 100    # fresh episodes (never used for selection) for the final 
 final_episodes: 100   # re-select among each iteration's best tree on fresh episodes (0: the paper's
                       #   running max over all candidates, which favours the luckiest candidate)
 evaluate_oracle: true # also measure the oracle on the test episodes, for comparison
+refine: null          # return-driven refinement of the selected tree before the test (see
+                      #   experiment=shallowest; keys: torchrl_trees.refine.RefineOptions)
 progress: true        # progress bar over iterations
 num_threads: 1        # torch threads during the run: the work is many small ops, fastest on one thread
 

@@ -9,7 +9,6 @@ the selection return is biased upward (it is the maximum over all candidates), t
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import math
@@ -24,6 +23,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from torchrl_trees._io import atomic_write
+from torchrl_trees._seeds import derive_seed
 from torchrl_trees._threads import torch_threads
 from torchrl_trees.collectors import (
     BBOptions,
@@ -41,6 +41,8 @@ from torchrl_trees.envs import get_spec, make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.fitting import fit_cart, fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
+from torchrl_trees.refine import RefineOptions, RefineResult, free_parameters, refine_options
+from torchrl_trees.refine import refine as refine_tree
 
 __all__ = [
     "MAX_DEPTH",
@@ -50,6 +52,7 @@ __all__ = [
     "EpsOptions",
     "IterOptions",
     "IterationRecord",
+    "RefineOptions",
     "check_arguments",
     "check_positive",
     "derive_seed",
@@ -60,15 +63,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 TREE_KINDS = {"opct": fit_opct, "cart": fit_cart}
-
-
-def derive_seed(seed: int, *purpose: object) -> int:
-    """A reproducible 31-bit seed for one purpose of a run (``derive_seed(0, "test")``).
-
-    Distinct purposes give independent streams, so selection and test episodes never share seeds.
-    """
-    digest = hashlib.blake2b(repr((int(seed), *purpose)).encode(), digest_size=8).digest()
-    return int.from_bytes(digest, "little") % (2**31 - 1)
 
 
 @dataclass
@@ -90,16 +84,23 @@ class DistillResult:
     """The outcome of :func:`distill`.
 
     Attributes:
-        tree: the overall best tree (a single tree, no ensemble dimension).
+        tree: the overall best tree (a single tree, no ensemble dimension), refined with ``refine``.
         selection_return: its mean return on the episodes it was selected on (biased upward): the
-            re-selection episodes with ``final_episodes > 0``, else its iteration's evaluation.
+            re-selection episodes with ``final_episodes > 0``, else its iteration's evaluation;
+            with ``refine``, refinement's final re-selection episodes.
         test_returns: its returns on ``test_episodes`` fresh episodes, ``[test_episodes]``.
         oracle_returns: the oracle's returns on the same test episodes (``None`` if not measured).
         history: one :class:`IterationRecord` per iteration.
         dataset: the final dataset (``"observation"``, ``"action"``, ``"iteration"``).
         oracle_queries: observations the oracle labelled (collection included).
-        times: wall time in seconds split into ``fitting``, ``evaluation``, ``labelling``, ``total``.
+        times: wall time in seconds split into ``fitting``, ``evaluation``, ``labelling``, ``total``
+            (and ``refinement`` with ``refine``).
         config: the arguments of the run.
+        refinement: with ``refine``, the :class:`~torchrl_trees.refine.RefineResult` of refining the
+            selected tree (``None`` without, or when the tree had too few free parameters to refine).
+        unrefined_test_returns: with ``refine``, the selected tree's returns before refinement on
+            the same test episodes, ``[test_episodes]``.
+        unrefined_selection_return: with ``refine``, the selection return before refinement.
     """
 
     tree: ObliqueTree
@@ -111,6 +112,9 @@ class DistillResult:
     oracle_queries: int
     times: dict[str, float]
     config: dict[str, Any] = field(default_factory=dict)
+    refinement: RefineResult | None = None
+    unrefined_test_returns: torch.Tensor | None = None
+    unrefined_selection_return: float | None = None
 
     @property
     def test_return(self) -> float:
@@ -120,10 +124,21 @@ class DistillResult:
         """A JSON-ready summary of the run (what ``summary.json`` holds).
 
         Undefined values are ``None`` (``null`` in JSON), never NaN: ``test_return_std`` of a single
-        test episode, ``oracle_return`` when the oracle was not measured.
+        test episode, ``oracle_return`` when the oracle was not measured. A refined run (``refine``)
+        adds ``refine`` (:meth:`~torchrl_trees.refine.RefineResult.summary`, or ``None`` when the
+        tree could not be refined), ``unrefined_test_return`` (the selected tree before refinement,
+        on the same test episodes) and ``unrefined_selection_return``.
         """
         spec = get_spec(self.config["env"])
         oracle = self.oracle_returns
+        refined = {}
+        if self.config.get("refine") is not None:
+            unrefined = self.unrefined_test_returns
+            refined = {
+                "refine": None if self.refinement is None else self.refinement.summary(),
+                "unrefined_test_return": None if unrefined is None else float(unrefined.double().mean()),
+                "unrefined_selection_return": self.unrefined_selection_return,
+            }
         return json_ready({
             "env": spec.name,
             "sampler": self.config["sampler"],
@@ -142,6 +157,7 @@ class DistillResult:
             "oracle_queries": int(self.oracle_queries),
             "n_parameters": int(self.tree.n_parameters()),
             "wall_time": dict(self.times),
+            **refined,
             "history": [asdict(h) for h in self.history],
             "config": self.config,
         })
@@ -223,6 +239,10 @@ class _SafeLogger:
                            type(err).__name__, err)
             self.logger = None
 
+    def log_scalar(self, name: str, value: float, step: int | None = None) -> None:
+        """The ``torchrl.record.loggers`` method, so that this can stand in for the logger."""
+        self.scalars({name: value}, step)
+
     def scalars(self, scalars: dict[str, float], step: int) -> None:
         def log(lg):
             for name, value in scalars.items():
@@ -244,7 +264,8 @@ class _SafeLogger:
 
 
 def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_episodes,
-                     final_episodes, evaluate_oracle, seed, tree_kwargs, progress, num_threads):
+                     final_episodes, evaluate_oracle, seed, tree_kwargs, progress, num_threads,
+                     refine=None):
     """Check :func:`distill`'s arguments (all but the oracle and logger) before any work.
 
     Raises ``ValueError`` (``KeyError`` for an unknown env) naming the first bad argument; returns
@@ -268,6 +289,7 @@ def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_e
         check_positive(num_threads=num_threads)
     if tree_kwargs is not None and not isinstance(tree_kwargs, dict):
         raise ValueError(f"tree_kwargs must be a dict of fitter hyperparameters, got {tree_kwargs!r}")
+    refine_options(refine)
     if isinstance(options, IterOptions):
         available = eval_episodes * spec.max_episode_steps
         if options.n_samp > available:
@@ -293,6 +315,7 @@ def distill(
     evaluate_oracle: bool = True,
     seed: int = 0,
     tree_kwargs: dict[str, Any] | None = None,
+    refine: RefineOptions | None = None,
     logger_=None,
     progress: bool = True,
     num_threads: int | None = 1,
@@ -319,6 +342,11 @@ def distill(
         evaluate_oracle: also measure the oracle on the test episodes (for the summary).
         seed: an integer that makes the run reproducible (same arguments and seed -> same tree).
         tree_kwargs: extra hyperparameters for the fitter (e.g. OPCT's ``C``, ``max_iter``).
+        refine: refine the selected tree for return before the test
+            (:func:`torchrl_trees.refine.refine` with these :class:`~torchrl_trees.refine.RefineOptions`,
+            or a mapping of them, on its own episode seeds ``derive_seed(seed, "refine", ...)``);
+            the test then measures the refined tree, and the selected tree before refinement on the
+            same test episodes (``unrefined_test_returns``). ``None``: no refinement (the paper).
         logger_: an optional ``torchrl.record.loggers`` logger for per-iteration scalars; a logger
             that fails is reported with a warning and dropped, never fatal to the run.
         progress: show a progress bar over iterations.
@@ -344,6 +372,7 @@ def distill(
         test_episodes=test_episodes, final_episodes=final_episodes, evaluate_oracle=evaluate_oracle,
         seed=seed, tree_kwargs=tree_kwargs, progress=progress, num_threads=num_threads,
     )
+    refine = refine_options(refine)
     fit = TREE_KINDS[tree]
     tree_kwargs = dict(tree_kwargs or {})
     sink = _SafeLogger(logger_)
@@ -353,6 +382,7 @@ def distill(
         "test_episodes": test_episodes, "final_episodes": final_episodes,
         "evaluate_oracle": evaluate_oracle, "seed": seed, "tree_kwargs": tree_kwargs,
     }
+    config["refine"] = None if refine is None else asdict(refine)
     action_spec = make_env(spec.name).action_spec
     times = {"fitting": 0.0, "evaluation": 0.0, "labelling": 0.0}
     start = time.perf_counter()
@@ -438,10 +468,22 @@ def distill(
             k = int(final.returns.double().mean(-1).argmax())
             best_tree, selection_return = finalists[k], float(final.returns[k].double().mean())
             times["evaluation"] += time.perf_counter() - t0
+        # ---- return-driven refinement of the selected tree, on its own episode seeds
+        unrefined_tree, unrefined_selection, refinement = best_tree, selection_return, None
+        if refine is not None:
+            refinement = _refine_selected(best_tree, spec, refine, seed=seed, sink=sink,
+                                          progress=progress, times=times)
+            if refinement is not None:
+                best_tree, selection_return = refinement.tree, refinement.refined_return
         t0 = time.perf_counter()
         test_seed = derive_seed(seed, "test")
         test = evaluate(TreePolicy(best_tree, action_spec), spec.name, episodes=test_episodes,
                         seed=test_seed, record_observations=False, progress=progress)
+        unrefined_test = None
+        if refine is not None:  # the selected tree before refinement, on the same test episodes
+            unrefined_test = test if refinement is None else evaluate(
+                TreePolicy(unrefined_tree, action_spec), spec.name, episodes=test_episodes,
+                seed=test_seed, record_observations=False, progress=False)
         oracle_returns = None
         if evaluate_oracle:
             oracle_returns = evaluate(
@@ -454,10 +496,29 @@ def distill(
             tree=best_tree, selection_return=selection_return,
             test_returns=test.returns.reshape(-1), oracle_returns=oracle_returns, history=history,
             dataset=buffer[:], oracle_queries=oracle_queries, times=times, config=config,
+            refinement=refinement,
+            unrefined_test_returns=None if unrefined_test is None else unrefined_test.returns.reshape(-1),
+            unrefined_selection_return=None if refine is None else unrefined_selection,
         )
     test_scalars = {"test/return_mean": result.test_return, "test/return_std": _std(result.test_returns)}
     sink.scalars({k: v for k, v in test_scalars.items() if v is not None}, step=options.iterations)
     sink.text("tree/rules", best_tree.to_text())
+    return result
+
+
+def _refine_selected(tree: ObliqueTree, spec, options: RefineOptions, *, seed: int, sink: _SafeLogger,
+                     progress: bool, times: dict[str, float]) -> RefineResult | None:
+    """Refine the selected tree (``None``, with a warning, when it has too few free parameters)."""
+    times["refinement"] = 0.0
+    n_free = free_parameters(tree, options.keep_sparsity)
+    if n_free < 2:
+        logger.warning("the selected tree has %d free parameter(s), too few to refine (CMA-ES needs 2); "
+                       "it is tested as selected", n_free)
+        return None
+    t0 = time.perf_counter()
+    result = refine_tree(tree, spec.name, seed=seed, logger_=sink, progress=progress, num_threads=None,
+                         **asdict(options))
+    times["refinement"] = time.perf_counter() - t0
     return result
 
 

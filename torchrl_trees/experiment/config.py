@@ -18,6 +18,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from torchrl_trees.collectors import SAMPLER_OPTIONS, sampler_options
 from torchrl_trees.distillation import check_arguments
 from torchrl_trees.envs import get_spec
+from torchrl_trees.refine import refine_options
 
 __all__ = [
     "NOT_RESULT_KEYS",
@@ -70,7 +71,9 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
 
     ``cfg.sampler`` becomes the sampler's options object (``IterOptions``, ``EpsOptions``,
     ``BBOptions``); keys of the group that are other samplers' options (``experiment=quick`` sets
-    ``n_base`` and ``n_samples`` for whichever sampler runs) are left out, any other is refused. Every value is checked
+    ``n_base`` and ``n_samples`` for whichever sampler runs) are left out, any other is refused.
+    ``cfg.refine`` (``experiment=shallowest``) becomes :class:`~torchrl_trees.refine.RefineOptions`
+    (``null``: no refinement). Every value is checked
     here, with :func:`torchrl_trees.distillation.check_arguments`, before any work starts.
     """
     sampler = OmegaConf.to_container(cfg.sampler, resolve=True)
@@ -93,10 +96,21 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "tree_kwargs": OmegaConf.to_container(cfg.tree.params, resolve=True) or {},
         "progress": cfg.progress,
         "num_threads": cfg.get("num_threads", 1),
+        "refine": _refine(cfg),
     }
     spec, _ = check_arguments(**kwargs)
     kwargs["env"] = spec.name
     return kwargs
+
+
+def _refine(cfg: DictConfig):
+    """``cfg.refine`` (``null`` or absent: no refinement) as :class:`~torchrl_trees.refine.RefineOptions`."""
+    node = cfg.get("refine")
+    if node is None:
+        return None
+    if not isinstance(node, DictConfig):
+        raise ValueError(f"refine must be null or a mapping of RefineOptions fields, got {node!r}")
+    return refine_options(OmegaConf.to_container(node, resolve=True))
 
 
 def _fields(cls) -> set[str]:

@@ -1,0 +1,19 @@
+# @package _global_
+# ITER, then return-driven refinement of the selected tree before the test (method ITER+OPCT+R):
+# CMA-ES tunes the tree's own splits and leaves for mean return on episodes of its own seed stream,
+# and keeps the refined tree only if it beats the selected one on final_episodes fresh episodes.
+# The test measures both trees on the same held-out episodes (summary: unrefined_test_return).
+#   python examples/iter.py experiment=shallowest env=pendulum depth=2
+# Every key of refine: is a field of torchrl_trees.refine.RefineOptions, which checks it.
+refine:
+  generations: 100      # CMA-ES generations (one batched rollout of the whole population each)
+  max_env_steps: null   # or stop once this many env steps were spent
+  max_seconds: 240      # and stop at this wall time (a safety cap; it makes a capped run machine-dependent)
+  population: null      # null: CMA-ES's 4 + 3 ln(number of free parameters)
+  episodes: 20          # episodes per candidate and generation (common to all candidates)
+  final_episodes: 100   # fresh episodes of the final re-selection (start tree, incumbents, mean)
+  finalists: 4          # recent incumbents in the final re-selection
+  sigma: 0.2            # initial step size: ~0.2 rad tilt / 0.2 std shift of a hyperplane
+  margin: null          # classification leaves' starting margin (null: 2.5 * sigma)
+  keep_sparsity: null   # null: an axis-parallel (CART) tree stays axis-parallel
+  restarts: true        # restart CMA-ES from the incumbent when it stalls
