@@ -315,7 +315,7 @@ def distill(
     evaluate_oracle: bool = True,
     seed: int = 0,
     tree_kwargs: dict[str, Any] | None = None,
-    refine: RefineOptions | None = None,
+    refine: RefineOptions | dict[str, Any] | None = None,
     logger_=None,
     progress: bool = True,
     num_threads: int | None = 1,
