@@ -21,17 +21,20 @@ import os
 import statistics
 import time
 from dataclasses import asdict
+from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 from torchrl_trees.distillation import distill
 from torchrl_trees.envs import ENVS
 from torchrl_trees.oracles import load_oracle
-from torchrl_trees.refine import RefineOptions
+from torchrl_trees.refine import RefineOptions, refine_options
 
 RUNS = ["acrobot:1", "cartpole:1", "mountaincar:1", "mountaincar_continuous:1", "pendulum:2",
         "cartpole_swingup:3"]
-SHALLOWEST = RefineOptions(generations=100, sigma=0.2, episodes=20, final_episodes=100, max_seconds=240)
+SHALLOWEST = refine_options(OmegaConf.to_container(
+    OmegaConf.load(Path(__file__).resolve().parents[1] / "conf" / "experiment" / "shallowest.yaml").refine))
 """The refinement settings of ``conf/experiment/shallowest.yaml``."""
 
 

@@ -6,14 +6,15 @@
 #   python examples/iter.py experiment=shallowest env=pendulum depth=2
 # Every key of refine: is a field of torchrl_trees.refine.RefineOptions, which checks it.
 refine:
-  generations: 100      # CMA-ES generations (one batched rollout of the whole population each)
+  generations: 150      # CMA-ES generations (one batched rollout of the whole population each)
   max_env_steps: null   # or stop once this many env steps were spent
   max_seconds: 240      # and stop at this wall time (a safety cap; it makes a capped run machine-dependent)
-  population: null      # null: CMA-ES's 4 + 3 ln(number of free parameters)
+  population: 40        # candidates per generation (null: CMA-ES's 4 + 3 ln(free parameters), ~15;
+                        #   too few to see past the noise on CartPole-SwingUp at depth 3)
   episodes: 20          # episodes per candidate and generation (common to all candidates)
   final_episodes: 100   # fresh episodes of the final re-selection (start tree, incumbents, mean)
   finalists: 4          # recent incumbents in the final re-selection
-  sigma: 0.2            # initial step size: ~0.2 rad tilt / 0.2 std shift of a hyperplane
+  sigma: 0.3            # initial step size: ~0.3 rad tilt / 0.3 std shift of a hyperplane
   margin: null          # classification leaves' starting margin (null: 2.5 * sigma)
   keep_sparsity: null   # null: an axis-parallel (CART) tree stays axis-parallel
   restarts: true        # restart CMA-ES from the incumbent when it stalls
