@@ -103,7 +103,7 @@ def one_line(summary: dict[str, Any]) -> str:
     else:
         solved = f"{'solved' if s['solved'] else 'not solved'}, threshold {s['reward_threshold']:g}"
     return (
-        f"{s['env']} {s['sampler'].upper()}+{s['tree'].upper()} depth {s['depth']} seed {s['seed']}: "
+        f"{s['env']} {s['sampler'].upper()}+{s['tree'].upper()}{'+R' if s.get('refine') else ''} depth {s['depth']} seed {s['seed']}: "
         f"test return {s['test_return_mean']:.1f}{std} over {episodes} "
         f"({solved}; "
         f"selection {s['selection_return']:.1f}{oracle}), {s['n_parameters']} parameters, "
