@@ -142,6 +142,10 @@ def test_config_hash_covers_the_result_and_nothing_else():
         # the same values reached through a preset or through overrides are the same config
         assert config_hash(compose("config", overrides=["experiment=paper"])) == config_hash(
             compose("config", overrides=["final_episodes=0"]))
+        # an optional step left at null (refine: null) is not part of the hash: adding one keeps
+        # every earlier run's directory, and its resume
+        assert h("+future_option=null") == base and h("refine=null") == base
+        assert h("+refine.generations=3") != base
         # a grid job is the same run as the plain run of its point (a grid can resume plain runs)
         point = ["env=pendulum", "depth=2", "seed=1", "sampler=iter", "tree=opct"]
         assert config_hash(compose("config", overrides=["experiment=paper_grid", *point])) == config_hash(

@@ -44,13 +44,17 @@ def result_config(cfg: DictConfig) -> dict[str, Any]:
     """The resolved part of ``cfg`` that decides the result: all but :data:`NOT_RESULT_KEYS`.
 
     Works on a job's config and on Hydra's root config alike (its ``hydra`` node is left out
-    without being resolved, so this can run while Hydra resolves ``hydra.run.dir`` itself).
+    without being resolved, so this can run while Hydra resolves ``hydra.run.dir`` itself). A
+    top-level option left at ``null`` (an optional step switched off, e.g. ``refine: null``) is left
+    out too, so adding such an option keeps the hash, and the resume, of every earlier run.
     """
     out = {}
     for key in cfg:
         if key in NOT_RESULT_KEYS:
             continue
         value = cfg[key]
+        if value is None:
+            continue
         out[key] = OmegaConf.to_container(value, resolve=True) if isinstance(value, DictConfig | ListConfig) else value
     return out
 
