@@ -118,15 +118,17 @@ def min_depth(runs, env, method, criterion, key):
     else:
         ref = statistics.mean(s["oracle_return"] for s in runs if s["env"] == env)
         ok = lambda m: m > ref  # noqa: E731
-    gap = False
+    gap, deepest = False, None
     for d in depths:
         values = by.get((env, method, d), [])
         if len(values) < expected_seeds(runs, env):
             gap = True
             continue
+        deepest = d
         if ok(statistics.mean(values)):
             return f"{d}{'*' if gap else ''}"
-    return f"{depths[-1]}+{'*' if gap else ''}"
+    # not reached: "d+" with d the deepest depth this method ran completely (not the env's deepest)
+    return f"{deepest}+{'*' if gap else ''}"
 
 
 def test_the_damage_is_what_the_test_thinks(sweep):

@@ -31,7 +31,8 @@ DEFINITIONS = """\
   **Surpass**: the cell's mean return > the oracle's return, the mean of the summaries'
   `oracle_return` for the env (no oracle measured: `—`).
 - **Minimum depth** (Tables 2a, 2b): the shallowest depth whose cell satisfies the criterion;
-  `d+` (the paper's `10+`): not reached at any depth investigated, `d` the deepest one.
+  `d+` (the paper's `10+`): not reached at any depth investigated, `d` the deepest one this
+  method ran completely.
 - **Missing runs**: an env's expected seeds are all seeds any of its runs used. A cell with fewer
   is *incomplete*: shown with its `n` (e.g. `n=2/3`) in Figure 2's numbers and with an open marker
   in the plot, and skipped like a missing depth by Tables 2 and 4. An entry marked `*` counts only

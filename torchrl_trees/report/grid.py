@@ -161,15 +161,15 @@ class Grid:
             raise ValueError(f"criterion must be 'solved' or 'surpass', got {criterion!r}")
         if reference is None or not self.has(env, method):
             return DepthEntry(None)
-        gap, any_complete = False, False
+        gap, deepest = False, None
         for depth in self.depths[env]:
             cell = self.cell(env, method, depth, value)
             if cell is None or not cell.complete:
                 gap = True
                 continue
-            any_complete = True
+            deepest = depth
             if holds(cell.mean):
                 return DepthEntry(depth, False, gap)
-        if not any_complete:
+        if deepest is None:
             return DepthEntry(None)
-        return DepthEntry(self.depths[env][-1], True, gap)
+        return DepthEntry(deepest, True, gap)  # not reached up to the deepest depth this method ran
