@@ -1,0 +1,86 @@
+# resolved config of this run; config hash 03229133
+oracle:
+  algorithm: ppo
+  path: null
+  num_envs: 8
+  rollout_steps: 128
+  epochs: 4
+  minibatches: 4
+  hidden:
+  - 64
+  - 64
+  activation: tanh
+  lr: 0.00025
+  anneal_lr: true
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_epsilon: 0.2
+  entropy_coeff: 0.01
+  critic_coeff: 0.5
+  grad_clip: 0.5
+  obs_norm: true
+  init_random_frames: 1000
+env:
+  name: cartpole_swingup
+  train:
+    total_frames: 6000000
+    eval_interval: 65536
+    eval_episodes: 20
+    stop_return: 875.0
+    shaping: swingup_energy
+    shaping_scale: 10.0
+  ppo:
+    num_envs: 16
+    rollout_steps: 256
+    gamma: 0.995
+    gae_lambda: 0.95
+    hidden:
+    - 128
+    - 128
+    lr: 0.0003
+    entropy_coeff: 0.0
+sampler:
+  name: iter
+  n_base: 20000
+  n_samp: 1000
+  iterations: 10
+  only_disagreements: false
+tree:
+  name: opct
+  n_trees: 10
+  params: {}
+logger:
+  backend: null
+depth: 5
+seed: 2
+eval_episodes: 100
+test_episodes: 100
+final_episodes: 0
+evaluate_oracle: true
+progress: false
+num_threads: 1
+grid:
+  envs:
+  - mountaincar
+  - mountaincar_continuous
+  - cartpole
+  - pendulum
+  - acrobot
+  - cartpole_swingup
+  depths:
+  - 1
+  - 2
+  - 3
+  - 4
+  - 5
+  - 6
+  seeds:
+  - 0
+  - 1
+  - 2
+  samplers:
+  - iter
+  - eps
+  - bb
+  trees:
+  - opct
