@@ -33,9 +33,13 @@ from torchrl_trees.refine import RefineOptions, refine_options
 
 RUNS = ["acrobot:1", "cartpole:1", "mountaincar:1", "mountaincar_continuous:1", "pendulum:2",
         "cartpole_swingup:3"]
-SHALLOWEST = refine_options(OmegaConf.to_container(
-    OmegaConf.load(Path(__file__).resolve().parents[1] / "conf" / "experiment" / "shallowest.yaml").refine))
-"""The refinement settings of ``conf/experiment/shallowest.yaml``."""
+SHALLOWEST_YAML = Path(__file__).resolve().parents[1] / "conf" / "experiment" / "shallowest.yaml"
+
+
+def shallowest_options(env: str) -> RefineOptions:
+    """The refinement settings of ``conf/experiment/shallowest.yaml`` for ``env`` (some are per env)."""
+    cfg = OmegaConf.merge(OmegaConf.load(SHALLOWEST_YAML), {"env": {"name": env}})
+    return refine_options(OmegaConf.to_container(cfg.refine, resolve=True))
 
 
 def main() -> None:
@@ -52,8 +56,8 @@ def main() -> None:
     torch.set_num_threads(1)
     overrides = {k: getattr(args, k) for k in ("generations", "episodes", "final_episodes", "population",
                                                 "sigma", "max_seconds") if getattr(args, k) is not None}
-    options = RefineOptions(**(asdict(SHALLOWEST) | overrides))
-    print(f"seeds {args.seeds}; {options}; {os.cpu_count()} CPU cores\n")
+    print(f"seeds {args.seeds}; conf/experiment/shallowest.yaml with {overrides or 'no overrides'}; "
+          f"{os.cpu_count()} CPU cores\n")
     header = ("| env | depth | seed | ITER test | ITER+R test | threshold | solved (ITER / ITER+R) | "
               "generations | ITER time | refine time |")
     print(header)
@@ -61,6 +65,7 @@ def main() -> None:
     summary_rows = []
     for run in args.runs:
         env, depth = run.split(":")
+        options = RefineOptions(**(asdict(shallowest_options(env)) | overrides))
         threshold = ENVS[env].reward_threshold
         oracle = load_oracle(env)
         rows = []

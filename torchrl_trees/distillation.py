@@ -14,7 +14,7 @@ import logging
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -489,7 +489,7 @@ def distill(
         unrefined_tree, unrefined_selection, refinement = best_tree, selection_return, None
         if refine is not None:
             refinement = _refine_selected(best_tree, resolved, refine, seed=seed, sink=sink,
-                                          progress=progress, times=times)
+                                          progress=progress, times=times, cart=tree == "cart")
             if refinement is not None:
                 best_tree, selection_return = refinement.tree, refinement.refined_return
         t0 = time.perf_counter()
@@ -525,9 +525,17 @@ def distill(
 
 
 def _refine_selected(tree: ObliqueTree, env, options: RefineOptions, *, seed: int, sink: _SafeLogger,
-                     progress: bool, times: dict[str, float]) -> RefineResult | None:
-    """Refine the selected tree (``None``, with a warning, when it has too few free parameters)."""
+                     progress: bool, times: dict[str, float], cart: bool) -> RefineResult | None:
+    """Refine the selected tree (``None``, with a warning, when it has too few free parameters).
+
+    ``keep_sparsity=None`` means "as the fitter grew it": a CART tree stays axis-parallel, an OPCT
+    tree may tilt every split, even one that came out axis-parallel (refine's own guess from the
+    weights would freeze such a split's direction: a depth-1 OPCT tree ``velocity <= t`` could only
+    move its threshold).
+    """
     times["refinement"] = 0.0
+    if options.keep_sparsity is None:
+        options = replace(options, keep_sparsity=cart)
     n_free = free_parameters(tree, options.keep_sparsity)
     if n_free < 2:
         logger.warning("the selected tree has %d free parameter(s), too few to refine (CMA-ES needs 2); "

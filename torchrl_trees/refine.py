@@ -401,7 +401,9 @@ def refine(
         margin: starting score margin of classification leaves (``None``: ``2.5 * sigma``, so that
             a leaf's action flips in a few percent of the candidates).
         keep_sparsity: keep zero weights at zero (``None``: when every real split is axis-parallel,
-            as in a CART tree, so that it stays axis-parallel).
+            as in a CART tree, so that it stays axis-parallel). An oblique tree whose splits happen
+            to be axis-parallel (a depth-1 OPCT tree ``velocity <= t``) would then only move its
+            thresholds: pass ``False`` to let them tilt (``distill`` passes what its fitter grew).
         restarts: restart CMA-ES from the incumbent when its stopping criteria fire.
         logger_: an optional ``torchrl.record.loggers`` logger (scalars under ``refine/``).
         progress: show a progress bar over generations.

@@ -11,10 +11,17 @@ refine:
   max_seconds: 240      # and stop at this wall time (a safety cap; it makes a capped run machine-dependent)
   population: 40        # candidates per generation (null: CMA-ES's 4 + 3 ln(free parameters), ~15;
                         #   too few to see past the noise on CartPole-SwingUp at depth 3)
-  episodes: 20          # episodes per candidate and generation (common to all candidates)
+  episodes: ${oc.select:refine_episodes.${env.name},20}  # per candidate and generation (common to all
+                        #   candidates): 20, or the env's entry below
   final_episodes: 100   # fresh episodes of the final re-selection (start tree, incumbents, mean)
   finalists: 4          # recent incumbents in the final re-selection
   sigma: 0.3            # initial step size: ~0.3 rad tilt / 0.3 std shift of a hyperplane
   margin: null          # classification leaves' starting margin (null: 2.5 * sigma)
-  keep_sparsity: null   # null: an axis-parallel (CART) tree stays axis-parallel
+  keep_sparsity: null   # null: as the fitter grew it (a CART tree stays axis-parallel, OPCT splits tilt)
   restarts: true        # restart CMA-ES from the incumbent when it stalls
+
+# Episodes per candidate where 20 cannot see the search's steps through the noise and episodes are
+# cheap (200 steps): MountainCar's returns spread by ~15 over start positions, Pendulum's by ~80.
+refine_episodes:
+  mountaincar: 100
+  pendulum: 100

@@ -133,7 +133,8 @@ def test_a_tree_too_small_to_refine_is_tested_as_selected(caplog):
     times = {}
     with caplog.at_level(logging.WARNING, logger="torchrl_trees.distillation"):
         out = distillation._refine_selected(constant, get_spec("pendulum"), REFINE, seed=0,
-                                            sink=distillation._SafeLogger(None), progress=False, times=times)
+                                            sink=distillation._SafeLogger(None), progress=False, times=times,
+                                            cart=False)
     assert out is None and times == {"refinement": 0.0}
     assert "too few to refine" in caplog.text
 
@@ -185,3 +186,28 @@ def test_experiment_shallowest_runs_through_examples_iter(tmp_path):
     assert summary["unrefined_test_return"] is not None
     tree = ObliqueTree.load(run_dir / "tree.pt")
     assert mean_return(tree, "mountaincar", 3, derive_seed(0, "test")) == pytest.approx(summary["test_return_mean"])
+
+
+@pytest.mark.parametrize("kind", ["opct", "cart"])
+def test_refinement_keeps_the_fitters_family_not_the_trees_look(oracle, monkeypatch, kind):
+    # An OPCT depth-1 tree can come out axis-parallel (`velocity <= t`); refine's own guess from the
+    # weights would freeze its direction. distill knows the fitter: OPCT splits may tilt, CART stay.
+    axis_parallel = ObliqueTree(torch.tensor([[0.0, 1.0]]), torch.tensor([0.0]),
+                                torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
+    monkeypatch.setattr(distillation, "_fit", lambda *a, n_trees, **k: ObliqueTree.stack([axis_parallel] * n_trees))
+    seen = {}
+
+    def refine_spy(tree, env, **kwargs):
+        seen.update(kwargs)
+        return refine_module.refine(tree, env, **kwargs)
+
+    monkeypatch.setattr(distillation, "refine_tree", refine_spy)
+    result = distill(oracle, "mountaincar", tree=kind, refine=RefineOptions(generations=4, population=8,
+                     episodes=5, final_episodes=5, sigma=0.5), **QUICK)
+    assert seen["keep_sparsity"] is (kind == "cart")
+    # what that means for the search: the split's direction is free for OPCT (2 weights + threshold +
+    # 2 x 3 leaf scores), only its threshold for CART (threshold + leaf scores)
+    assert refine_module.free_parameters(axis_parallel, keep_sparsity=seen["keep_sparsity"]) == \
+        (9 if kind == "opct" else 7)
+    if kind == "cart":
+        assert int((result.tree.weight != 0).sum()) == 1
