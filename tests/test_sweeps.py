@@ -2,6 +2,7 @@
 callback; the launcher presets."""
 
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -11,7 +12,13 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from torchrl_trees.sweeps import PROGRESS_FILE, _sweep_size, format_duration, sweep_values
+from torchrl_trees.sweeps import (
+    PROGRESS_FILE,
+    SweepProgress,
+    _sweep_size,
+    format_duration,
+    sweep_values,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -108,3 +115,29 @@ def test_a_shrunk_grid_runs_with_a_parallel_launcher(tmp_path, launcher):
     log = _run_grid(tmp_path, *extra)
     if launcher == "joblib":  # the callback runs in the workers, which count summaries
         assert "4/4 runs done" in log
+
+
+def test_progress_counts_this_sweeps_runs_only(tmp_path, caplog):
+    # another sweep's finished runs in the same directory, and one of ours already complete (resumed)
+    sweep = tmp_path / "sweep"
+    for name in ("other/a", "other/b", "ours/done-before"):
+        (sweep / name).mkdir(parents=True)
+        (sweep / name / "summary.json").write_text("{}")
+    (sweep / "ours" / "new").mkdir()
+
+    def config(run_dir=None):
+        return OmegaConf.create({"hydra": {"sweep": {"dir": str(sweep)}, "sweeper": {"_target_": "x.Other"},
+                                           "runtime": {"output_dir": None if run_dir is None else str(run_dir)}}})
+
+    progress = SweepProgress(total=3)
+    with caplog.at_level(logging.INFO, logger="torchrl_trees.sweeps"):
+        progress.on_multirun_start(config())
+        progress.on_job_end(config(sweep / "ours" / "done-before"), None)  # skipped: complete already
+        assert "1/3 runs done" in caplog.text
+        (sweep / "ours" / "new" / "summary.json").write_text("{}")
+        progress.on_job_end(config(sweep / "ours" / "new"), None)
+        assert "2/3 runs done" in caplog.text
+        progress.on_job_end(config(sweep / "ours" / "failed"), None)  # ended without a summary
+    state = json.loads((sweep / PROGRESS_FILE).read_text())
+    assert (state["total"], state["done"]) == (3, 2)
+    assert state["eta_s"] is not None  # one run finished since the start gives the rate

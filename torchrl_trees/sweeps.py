@@ -13,10 +13,12 @@ so ``grid.envs=[mountaincar,pendulum] grid.depths=[1,2,3]`` shrinks the grid fro
 The resolver is registered when this module is imported; the config imports it by naming
 :class:`SweepProgress` in ``hydra.callbacks`` (Hydra instantiates callbacks before the sweeper).
 
-:class:`SweepProgress` logs ``runs done / total`` and an ETA after every job. It counts the
-``summary.json`` files under the sweep directory rather than keeping a counter, so it is right
-whichever process the job ran in (the joblib launcher's workers, Slurm jobs) and when a sweep is
-resumed; the sweep's start and size live in ``<sweep dir>/progress.json``, rewritten after each job.
+:class:`SweepProgress` logs ``runs done / total`` and an ETA after every job. Each job that ends
+appends its run directory to ``<sweep dir>/progress.jobs`` (one short ``O_APPEND`` write, safe from
+any process: the joblib launcher's workers, Slurm jobs); the count is this sweep's listed run
+directories that hold a ``summary.json``, so a resumed sweep counts its skipped runs and another
+sweep's runs in the same directory never count. The sweep's start and size live in
+``<sweep dir>/progress.json``, rewritten after each job.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -38,6 +41,7 @@ __all__ = ["PROGRESS_FILE", "SweepProgress", "count_summaries", "format_duration
 logger = logging.getLogger(__name__)
 
 PROGRESS_FILE = "progress.json"
+JOBS_FILE = "progress.jobs"  # run directories of the jobs of the current sweep that ended, one per line
 
 
 def sweep_values(values: Any) -> str:
@@ -73,6 +77,30 @@ def count_summaries(sweep_dir: str | Path) -> int:
     """How many finished runs (``summary.json`` files) lie anywhere under ``sweep_dir``."""
     sweep_dir = Path(sweep_dir)
     return sum(1 for _ in sweep_dir.rglob("summary.json")) if sweep_dir.is_dir() else 0
+
+
+def _append_line(path: Path, line: str) -> None:
+    """Append ``line`` with one ``O_APPEND`` write (whole lines even from concurrent processes)."""
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, (line.replace("\n", " ") + "\n").encode())
+    finally:
+        os.close(fd)
+
+
+def _finished_summaries(sweep_dir: Path) -> list[float]:
+    """The ``summary.json`` modification times of the run directories listed in ``progress.jobs``."""
+    try:
+        listed = set((sweep_dir / JOBS_FILE).read_text().splitlines())
+    except OSError:
+        return []
+    times = []
+    for run_dir in listed:
+        try:
+            times.append((Path(run_dir) / "summary.json").stat().st_mtime)
+        except OSError:
+            continue
+    return times
 
 
 def format_duration(seconds: float | None) -> str:
@@ -117,11 +145,12 @@ class SweepProgress(Callback):
             progress:
               _target_: torchrl_trees.sweeps.SweepProgress
 
-    ``on_multirun_start`` (the launching process) sizes the sweep and writes
-    ``<sweep dir>/progress.json``; ``on_job_end`` (wherever the job ran) counts the sweep's
-    ``summary.json`` files, logs the progress line on the ``torchrl_trees.sweeps`` logger and
-    rewrites ``progress.json`` with it. The ETA extrapolates the rate of runs finished since the
-    start (runs already there when a resumed sweep started do not count towards the rate).
+    ``on_multirun_start`` (the launching process) sizes the sweep, writes
+    ``<sweep dir>/progress.json`` and starts an empty ``progress.jobs``; ``on_job_end`` (wherever
+    the job ran) lists its run directory there, counts the listed directories with a
+    ``summary.json``, logs the progress line on the ``torchrl_trees.sweeps`` logger and rewrites
+    ``progress.json`` with it. The ETA extrapolates the rate of runs finished since the start (runs
+    a resumed sweep found complete and skipped do not count towards the rate).
 
     Args:
         total: the number of runs, where the sweeper is not Hydra's basic one (optional).
@@ -134,12 +163,13 @@ class SweepProgress(Callback):
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
         total = self.total if self.total is not None else _sweep_size(config)
-        done = count_summaries(sweep_dir)
-        state = {"total": total, "done_at_start": done, "started": time.time()}
+        here = count_summaries(sweep_dir)
+        state = {"total": total, "started": time.time()}
         self._write(sweep_dir, state)
+        atomic_write(sweep_dir / JOBS_FILE, lambda f: None, binary=False)  # this sweep's jobs, none yet
         logger.info(
-            "sweep of %s runs into %s (%d already finished)", "?" if total is None else total,
-            sweep_dir, done,
+            "sweep of %s runs into %s (%d finished runs already there)", "?" if total is None else total,
+            sweep_dir, here,
         )
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
@@ -152,16 +182,20 @@ class SweepProgress(Callback):
             sweep_dir = Path(config.hydra.sweep.dir)
         except Exception:  # a single run (no sweep): nothing to report
             return
+        run_dir = config.hydra.runtime.get("output_dir")
+        if run_dir:
+            _append_line(sweep_dir / JOBS_FILE, str(run_dir))
         logger.info("sweep progress: %s", self.update(sweep_dir))
 
     def update(self, sweep_dir: Path) -> str:
-        """Count finished runs under ``sweep_dir``, rewrite ``progress.json``, return the line."""
+        """Count this sweep's finished runs, rewrite ``progress.json``, return the line."""
         state = self._read(sweep_dir)
-        done = count_summaries(sweep_dir)
         total = state.get("total", self.total)
         started = state.get("started")
+        finished = _finished_summaries(sweep_dir)
+        done = len(finished)
         elapsed = None if started is None else time.time() - started
-        new = done - state.get("done_at_start", 0)
+        new = sum(1 for mtime in finished if started is None or mtime >= started)
         eta = None
         if total is not None and elapsed is not None and new > 0:
             eta = max(total - done, 0) * elapsed / new
