@@ -8,9 +8,13 @@ when the last one finishes, so there is no "first ``E`` episodes to finish" bias
 episodes.
 
 Environments with a pure-torch implementation (:data:`torchrl_trees.envs.factory.TORCH_ENVS`) are
-stepped as one batched env (``step_tensors`` with an active mask); the others (LunarLander) as
-``T × E`` gymnasium envs of which only the unfinished ones are stepped, in this process or in worker
-processes. A gymnasium vector env does not fit: with autoreset disabled it refuses to step a
+stepped as one batched env (``step_tensors`` with an active mask), re-packed into a smaller batched
+env of the running ones whenever at most half of its envs still run (long-tailed episode lengths
+cost what the running episodes cost; results are identical to stepping the whole batch); the others
+(LunarLander) as ``T × E`` gymnasium envs of which only the unfinished ones are stepped, in this
+process or in worker processes. ``backend="envpool"`` (opt-in, ``pip install
+"torchrl-trees[envpool]"``) steps registry envs EnvPool implements in EnvPool's C++ threads, several
+times faster than gymnasium for LunarLander's Box2D, again only the unfinished ones. A gymnasium vector env does not fit: with autoreset disabled it refuses to step a
 finished sub-env, with autoreset it keeps simulating episodes nobody uses. ``backend="gym"`` runs
 any env on gymnasium itself: the yardstick for oracles (true env reward, gymnasium's own physics).
 Any other env (:func:`~torchrl_trees.envs.resolve_env`) runs as ``T × E`` independent copies of which
@@ -34,6 +38,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from torchrl_trees.envs import make_env, resolve_env
+from torchrl_trees.envs._envpool import EnvPoolPool, envpool_has, import_envpool
 from torchrl_trees.envs._gym_pool import GymEnvPool
 from torchrl_trees.envs.actions import check_action
 from torchrl_trees.envs.factory import TORCH_ENVS
@@ -43,6 +48,7 @@ __all__ = ["EvaluationResult", "evaluate", "policy_ensemble_size"]
 logger = logging.getLogger(__name__)
 
 VECTORIZATIONS = ("sync", "async")
+BACKENDS = ("auto", "torch", "gym", "envpool")
 
 
 @dataclass
@@ -168,19 +174,24 @@ def evaluate(
             ``make_env(env_name, backend="torch", seed=seed).sample_initial_state(E)`` (the env's
             ``torch.Generator`` seeded with ``seed``). Gym backend: episode ``e`` starts from
             ``reset(seed=s[e])`` with ``s = numpy.random.SeedSequence(seed).generate_state(E)``
-            (so ``s[e]`` depends on ``seed`` and ``e`` only). The two backends draw their states
-            with different generators: for one seed they run different episodes from the same
-            initial-state distribution. Other envs follow the gym rule: episode ``e`` starts from
+            (so ``s[e]`` depends on ``seed`` and ``e`` only). EnvPool backend: episode ``e`` is
+            EnvPool's env with ``env_seed = s[e] >> 1`` (the same ``s``, halved to fit EnvPool's
+            ``int32``). The backends draw their states (and any in-episode randomness) with
+            different generators: for one seed they run different episodes from the same
+            distribution. Other envs follow the gym rule: episode ``e`` starts from
             ``reset(seed=s[e])`` (TorchRL envs: ``set_seed(s[e])``, then ``reset()``). Use seeds a
             training run never used.
         record_observations: also return the visited observations (see :class:`EvaluationResult`).
-        backend: ``"auto"`` (torch where it exists), ``"torch"`` or ``"gym"`` (``gym.make`` envs
+        backend: ``"auto"`` (torch where it exists), ``"torch"``, ``"gym"`` (``gym.make`` envs
             with their ``TimeLimit``: gymnasium's own physics and reward, the yardstick for
-            oracles). Envs outside the registry take ``"auto"`` (their own implementation).
+            oracles) or ``"envpool"`` (EnvPool's C++ implementation of the env's gymnasium id,
+            for registry envs EnvPool has; needs ``pip install "envpool>=1.2.5,<1.3"``).
+            Envs outside the registry take ``"auto"`` (their own implementation).
         vectorization: for the gym backend, ``"sync"`` (in this process) or ``"async"``
             (``num_workers`` worker processes, default one per CPU core, each stepping a chunk of
             the envs; needs a ``__main__`` guard in scripts). Either way only unfinished envs step.
-        num_workers: worker processes for ``vectorization="async"``.
+        num_workers: worker processes for ``vectorization="async"``; for ``backend="envpool"``,
+            EnvPool's threads (default: the cores this process may run on).
         device: device of the torch env and of the observations handed to the policy.
         progress: show a tqdm bar (it appears only if the evaluation takes more than 2 s).
 
@@ -210,11 +221,16 @@ def evaluate(
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
     if vectorization not in VECTORIZATIONS:
         raise ValueError(f"vectorization must be one of {VECTORIZATIONS}, got {vectorization!r}")
-    if backend not in ("auto", "torch", "gym"):
-        raise ValueError(f"backend must be 'auto', 'torch' or 'gym', got {backend!r}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if resolved.kind != "registry" and backend != "auto":
         raise ValueError(f"{spec.name} is not a registry env: it runs on its own implementation, "
                          f"backend must be 'auto', got {backend!r}")
+    if backend == "envpool":
+        import_envpool()  # a clear ImportError with the install command
+        if not envpool_has(spec.gym_id):
+            raise ValueError(f"EnvPool has no {spec.gym_id!r} ({spec.name}); use backend='auto' "
+                             "or 'gym' for this env")
     if backend == "auto":
         backend = "torch" if spec.name in TORCH_ENVS and resolved.kind == "registry" else "gym"
     ens = policy_ensemble_size(policy)
@@ -259,7 +275,9 @@ def evaluate(
     elif resolved.kind == "gym":
         stepper = _GymFactoryStepper(resolved, n, episodes, seed, vectorization, num_workers)
     elif backend == "torch":
-        stepper = _TorchStepper(spec.name, n, episodes, seed, device)
+        stepper = _TorchStepper(spec, n, episodes, seed, device)
+    elif backend == "envpool":
+        stepper = _EnvPoolStepper(spec, n, episodes, seed, num_workers)
     else:  # (importing torchrl_trees.envs registered CartPoleSwingUp-v1 with gymnasium)
         stepper = _GymStepper(spec, n, episodes, seed, vectorization, num_workers)
     try:
@@ -312,25 +330,60 @@ def _rollout(stepper, act, n, spec, record, progress, desc):
 
 
 class _TorchStepper:
-    """One batched pure-torch env of ``n = T × E`` envs; every member gets the same ``E`` states."""
+    """One batched pure-torch env of ``n = T × E`` envs; every member gets the same ``E`` states.
 
-    def __init__(self, name, n, episodes, seed, device):
-        self.env = make_env(name, batch_size=n, backend="torch", device=device, seed=seed)
-        self.n, self.episodes = n, episodes
+    Compaction: whenever at most half of the batched env's envs still run (and it holds more than
+    :attr:`MIN_BATCH`), the running envs' state (physical state, step count, fresh and done flags)
+    moves into a new, smaller batched env, so a long tail of a few running episodes costs what they
+    cost, not what the whole batch costs. ``ids`` maps its rows to the ``n`` envs of the rollout.
+    The dynamics are row-wise, so the trajectories are identical to the uncompacted batch's.
+    """
+
+    MIN_BATCH = 8
+
+    def __init__(self, spec, n, episodes, seed, device, compact: bool = True):
+        self.env = make_env(spec.name, batch_size=n, backend="torch", device=device, seed=seed)
+        self.spec, self.n, self.episodes, self.compact = spec, n, episodes, compact
+        self.ids = None  # rows of self.env -> envs 0..n-1 (None: all of them, in order)
 
     def reset(self):
         env = self.env
         states = env.sample_initial_state(self.episodes).repeat(self.n // self.episodes, 1)
         td = env.reset(TensorDict(state=states, batch_size=[self.n]), set_state=True)
-        return td["observation"]
+        self.obs = td["observation"]
+        return self.obs
 
     def step(self, action, active):
         device = self.env.device
-        obs, reward, done = self.env.step_tensors(action.to(device), active.to(device))
+        # checked against the whole batch, so that an error names the env of the rollout
+        action = check_action(self.spec, action.to(device), (self.n,), active.to(device))
+        active = active.to(device)
+        if self.ids is not None:
+            action, active = action[self.ids], active[self.ids]
+        m = active.shape[0]
+        if self.compact and m > self.MIN_BATCH and 2 * int(active.sum()) <= m:
+            keep = active.nonzero().squeeze(-1)
+            self.env = _compacted(self.env, keep)
+            self.ids = keep if self.ids is None else self.ids[keep]
+            action, active = action[keep], active[keep]
+        obs, reward, done = self.env.step_tensors(action, active)
+        if self.ids is not None:  # back to the rollout's n envs; never in place (obs is recorded)
+            obs = self.obs.index_copy(0, self.ids, obs)
+            reward = reward.new_zeros(self.n).index_copy(0, self.ids, reward)
+            done = done.new_zeros(self.n).index_copy(0, self.ids, done)
+        self.obs = obs
         return obs, reward.to("cpu", torch.float64), done.cpu()
 
     def close(self):
         pass
+
+
+def _compacted(env, keep: torch.Tensor):
+    """A new batched env of ``env``'s class holding the envs ``keep`` of ``env``, state and all."""
+    small = type(env)(batch_size=(len(keep),), device=env.device, seed=0)
+    for name in ("_state", "_elapsed", "_fresh", "_terminated", "_truncated"):
+        setattr(small, name, getattr(env, name)[keep].clone())
+    return small
 
 
 class _GymStepper:
@@ -368,6 +421,27 @@ class _GymFactoryStepper(_GymStepper):
         workers = 0 if vectorization == "sync" else num_workers or min(os.cpu_count() or 1, n)
         self.pool = GymEnvPool(resolved.make_one, [int(s) for s in episode_seeds] * (n // episodes),
                                num_workers=workers)
+
+
+class _EnvPoolStepper:
+    """``n = T × E`` EnvPool envs; env ``t·E + e`` runs from the ``e``-th episode seed, halved."""
+
+    def __init__(self, spec, n, episodes, seed, num_threads):
+        self.spec, self.n = spec, n
+        episode_seeds = np.random.SeedSequence(seed).generate_state(episodes) >> 1  # int32 seeds
+        self.pool = EnvPoolPool(spec.gym_id, episode_seeds.tolist() * (n // episodes),
+                                num_threads=num_threads)
+
+    def reset(self):
+        return torch.from_numpy(self.pool.reset())
+
+    def step(self, action, active):
+        action = check_action(self.spec, action.detach().cpu(), (self.n,), active)
+        obs, reward, done = self.pool.step(action.numpy(), active.numpy())
+        return torch.from_numpy(obs), torch.from_numpy(reward), torch.from_numpy(done)
+
+    def close(self):
+        self.pool.close()
 
 
 class _TorchRLStepper:
