@@ -8,6 +8,11 @@
     cheapest per-step tree call, a stricter baseline than (b);
 (c) TorchRL ``GymEnv`` + ``env.rollout(policy=tree)``, one episode at a time.
 
+Extra rows: for envs EnvPool has (LunarLander; when envpool is installed) (a) with
+``backend="envpool"`` (EnvPool's C++ threads, one per core by default), its ratio against (b) and
+(b') of the same run; for the pure-torch envs (a) with the compaction of finished envs switched off,
+to show what re-packing the running envs saves on long-tailed episode lengths (acrobot, swing-up).
+
 (b) and (c) are slow, so by default they run a subset of the episodes (``--b-episodes``,
 ``--c-episodes`` per tree) and their time is extrapolated to the env steps (a) made, from their own
 measured time per env step (printed as "scaled"). The trees are random depth-5 oblique trees whose
@@ -31,6 +36,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from torchrl_trees import evaluation
 from torchrl_trees.envs import ENVS, TORCH_ENVS, make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.modules.tree import ObliqueTree
@@ -40,7 +46,7 @@ try:
 except ImportError:  # TreePolicy not there yet: an equivalent minimal wrapper
     TreePolicy = None
 
-ENV_NAMES = ("cartpole", "pendulum", "mountaincar", "acrobot", "lunarlander")
+ENV_NAMES = ("cartpole", "pendulum", "mountaincar", "acrobot", "cartpole_swingup", "lunarlander")
 # root split (weight over the observation, leaf action left, leaf action right)
 CONTROLLERS = {
     "cartpole": ([0.05, 0.1, 1.0, 0.5], 0, 1),
@@ -205,6 +211,33 @@ def main():
               f"(b') {steps_n / t_n:,.0f}  (c) {steps_c / t_c:,.0f};  timed: (b) {t_b:.1f}s "
               f"(b') {t_n:.1f}s (c) {t_c:.1f}s;  mean return (b) {ret_b:.1f} (b') {ret_n:.1f} "
               f"(c) {ret_c:.1f}", flush=True)
+        if name in TORCH_ENVS:
+            default = evaluation._TorchStepper.MIN_BATCH
+            evaluation._TorchStepper.MIN_BATCH = 10**9  # compaction off
+            try:
+                t0 = time.perf_counter()
+                evaluate(policy, name, episodes=args.episodes, seed=0, progress=False)
+                t_full = time.perf_counter() - t0
+            finally:
+                evaluation._TorchStepper.MIN_BATCH = default
+            print(f"{'':<12} (a) without compaction: {t_full:.2f}s, with: {t_a:.2f}s "
+                  f"({t_full / t_a:.2f}x); episode lengths median {int(result.lengths.median())}, "
+                  f"max {int(result.lengths.max())}", flush=True)
+        elif _has_envpool(ENVS[name].gym_id):
+            evaluate(policy, name, episodes=2, seed=123, backend="envpool", progress=False)
+            t0 = time.perf_counter()
+            pooled = evaluate(policy, name, episodes=args.episodes, seed=0, backend="envpool",
+                              progress=False)
+            t_pool = time.perf_counter() - t0
+            steps_pool = int(pooled.lengths.sum())
+            scaled_b_pool = t_b / steps_b * steps_pool
+            scaled_n_pool = t_n / steps_n * steps_pool
+            print(f"{'':<12} (a) envpool: {t_pool:.2f}s, {steps_pool} steps "
+                  f"({steps_pool / t_pool:,.0f}/s), mean R {float(pooled.mean_return.mean()):.1f}; "
+                  f"(b)/(a envpool) {scaled_b_pool / t_pool:.1f}x, "
+                  f"(b')/(a envpool) {scaled_n_pool / t_pool:.1f}x, "
+                  f"(a gym)/(a envpool) per step {(t_a / steps_a) / (t_pool / steps_pool):.1f}x",
+                  flush=True)
         if name not in TORCH_ENVS and args.workers > 1:
             t0 = time.perf_counter()
             evaluate(policy, name, episodes=args.episodes, seed=0, vectorization="async",
@@ -213,6 +246,14 @@ def main():
             print(f"{'':<12} (a) async with {args.workers} workers: {t_async:.2f}s "
                   f"(startup included), (b)/(a async) {scaled_b / t_async:.1f}x, "
                   f"(b')/(a async) {scaled_n / t_async:.1f}x", flush=True)
+
+
+def _has_envpool(gym_id: str) -> bool:
+    try:
+        import envpool
+    except ImportError:
+        return False
+    return gym_id in envpool.list_all_envs()
 
 
 if __name__ == "__main__":  # guard: the async run spawns worker processes

@@ -38,7 +38,7 @@ from torchrl_trees.collectors import (
 )
 from torchrl_trees.collectors.options import check_bool, check_int, check_positive
 from torchrl_trees.envs import EnvSpec, get_spec, make_env, resolve_env
-from torchrl_trees.evaluation import evaluate
+from torchrl_trees.evaluation import BACKENDS, evaluate
 from torchrl_trees.fitting import fit_cart, fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.refine import RefineOptions, RefineResult, free_parameters, refine_options
@@ -270,7 +270,7 @@ class _SafeLogger:
 
 def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_episodes,
                      final_episodes, evaluate_oracle, seed, tree_kwargs, progress, num_threads,
-                     refine=None):
+                     refine=None, backend="auto"):
     """Check :func:`distill`'s arguments (all but the oracle and logger) before any work.
 
     Raises ``ValueError`` (``KeyError`` for an unknown env) naming the first bad argument; returns
@@ -291,6 +291,8 @@ def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_e
     check_int("seed", seed)
     check_bool("evaluate_oracle", evaluate_oracle)
     check_bool("progress", progress)
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if num_threads is not None:
         check_positive(num_threads=num_threads)
     if tree_kwargs is not None and not isinstance(tree_kwargs, dict):
@@ -325,6 +327,7 @@ def distill(
     logger_=None,
     progress: bool = True,
     num_threads: int | None = 1,
+    backend: str = "auto",
 ) -> DistillResult:
     """Distil ``oracle`` into an oblique (OPCT) or axis-parallel (CART) tree of depth ``depth``.
 
@@ -365,6 +368,9 @@ def distill(
         progress: show a progress bar over iterations.
         num_threads: torch intra-op threads during the run (restored afterwards; ``None``: leave
             as is). The work is many small tensor ops, for which one thread is fastest.
+        backend: the env backend of every evaluation (selection, test, oracle, refinement):
+            ``"auto"`` or any backend of :func:`~torchrl_trees.evaluation.evaluate`, e.g.
+            ``"envpool"`` for a much faster LunarLander (EnvPool's simulation, not gymnasium's).
 
     Every argument is checked before any work starts (``ValueError`` naming it).
 
@@ -385,6 +391,7 @@ def distill(
         resolved, sampler=sampler, tree=tree, depth=depth, n_trees=n_trees, eval_episodes=eval_episodes,
         test_episodes=test_episodes, final_episodes=final_episodes, evaluate_oracle=evaluate_oracle,
         seed=seed, tree_kwargs=tree_kwargs, progress=progress, num_threads=num_threads,
+        backend=backend,
     )
     refine = refine_options(refine)
     fit = TREE_KINDS[tree]
@@ -397,6 +404,8 @@ def distill(
         "evaluate_oracle": evaluate_oracle, "seed": seed, "tree_kwargs": tree_kwargs,
     }
     config["refine"] = None if refine is None else asdict(refine)
+    if backend != "auto":
+        config["backend"] = backend
     if resolved.kind != "registry":
         config["env_spec"] = {"gym_id": spec.gym_id, "max_episode_steps": spec.max_episode_steps,
                               "reward_threshold": spec.reward_threshold}
@@ -434,7 +443,7 @@ def distill(
             evaluation = evaluate(
                 TreePolicy(candidates, action_spec), resolved, episodes=eval_episodes,
                 seed=derive_seed(seed, "select", i), record_observations=record_visits,
-                progress=False,
+                progress=False, backend=backend,
             )
             eval_time = time.perf_counter() - t0
             returns = evaluation.returns.double().mean(-1)  # [T]
@@ -481,7 +490,7 @@ def distill(
             t0 = time.perf_counter()
             final = evaluate(TreePolicy(ObliqueTree.stack(finalists), action_spec), resolved,
                              episodes=final_episodes, seed=derive_seed(seed, "final"),
-                             record_observations=False, progress=False)
+                             record_observations=False, progress=False, backend=backend)
             k = int(final.returns.double().mean(-1).argmax())
             best_tree, selection_return = finalists[k], float(final.returns[k].double().mean())
             times["evaluation"] += time.perf_counter() - t0
@@ -489,23 +498,23 @@ def distill(
         unrefined_tree, unrefined_selection, refinement = best_tree, selection_return, None
         if refine is not None:
             refinement = _refine_selected(best_tree, resolved, refine, seed=seed, sink=sink,
-                                          progress=progress, times=times)
+                                          progress=progress, times=times, backend=backend)
             if refinement is not None:
                 best_tree, selection_return = refinement.tree, refinement.refined_return
         t0 = time.perf_counter()
         test_seed = derive_seed(seed, "test")
         test = evaluate(TreePolicy(best_tree, action_spec), resolved, episodes=test_episodes,
-                        seed=test_seed, record_observations=False, progress=progress)
+                        seed=test_seed, record_observations=False, progress=progress, backend=backend)
         unrefined_test = None
         if refine is not None:  # the selected tree before refinement, on the same test episodes
             unrefined_test = test if refinement is None else evaluate(
                 TreePolicy(unrefined_tree, action_spec), spec.name, episodes=test_episodes,
-                seed=test_seed, record_observations=False, progress=False)
+                seed=test_seed, record_observations=False, progress=False, backend=backend)
         oracle_returns = None
         if evaluate_oracle:
             oracle_returns = evaluate(
                 oracle, resolved, episodes=test_episodes, seed=test_seed,
-                record_observations=False, progress=progress,
+                record_observations=False, progress=progress, backend=backend,
             ).returns.reshape(-1)
         times["evaluation"] += time.perf_counter() - t0
         times["total"] = time.perf_counter() - start
@@ -525,7 +534,7 @@ def distill(
 
 
 def _refine_selected(tree: ObliqueTree, env, options: RefineOptions, *, seed: int, sink: _SafeLogger,
-                     progress: bool, times: dict[str, float]) -> RefineResult | None:
+                     progress: bool, times: dict[str, float], backend: str = "auto") -> RefineResult | None:
     """Refine the selected tree (``None``, with a warning, when it has too few free parameters)."""
     times["refinement"] = 0.0
     n_free = free_parameters(tree, options.keep_sparsity)
@@ -535,7 +544,7 @@ def _refine_selected(tree: ObliqueTree, env, options: RefineOptions, *, seed: in
         return None
     t0 = time.perf_counter()
     result = refine_tree(tree, env, seed=seed, logger_=sink, progress=progress, num_threads=None,
-                         **asdict(options))
+                         backend=backend, **asdict(options))
     times["refinement"] = time.perf_counter() - t0
     return result
 

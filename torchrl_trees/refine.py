@@ -380,6 +380,7 @@ def refine(
     logger_=None,
     progress: bool = True,
     num_threads: int | None = 1,
+    backend: str = "auto",
 ) -> RefineResult:
     """Tune ``tree``'s splits and leaves for mean return on ``env`` with CMA-ES.
 
@@ -406,6 +407,7 @@ def refine(
         logger_: an optional ``torchrl.record.loggers`` logger (scalars under ``refine/``).
         progress: show a progress bar over generations.
         num_threads: torch intra-op threads during the run (``None``: leave as is).
+        backend: the env backend of every evaluation (see :func:`~torchrl_trees.evaluation.evaluate`).
 
     The settings from ``generations`` to ``restarts`` are :class:`RefineOptions`'s fields, checked
     by it before any work: ``refine(tree, env, seed=s, **dataclasses.asdict(options))``.
@@ -440,16 +442,19 @@ def refine(
     action_spec = make_env(spec.name).action_spec if resolved.kind == "registry" else resolved.action_spec
     TreePolicy(tree, action_spec)  # checks kind and the number of outputs against the env
     config = {"env": spec.name, "seed": seed, **asdict(options)}
+    if backend != "auto":
+        config["backend"] = backend
     keep_sparsity = _keep_sparsity(tree, keep_sparsity)
     n_free = free_parameters(tree, keep_sparsity)
     if n_free < 2:
         raise ValueError(f"the tree has {n_free} free parameter(s) and CMA-ES needs at least 2: "
                          "a deeper tree, or keep_sparsity=False, gives it more")
     with torch_threads(num_threads):
-        return _refine(tree, resolved, action_spec, config, keep_sparsity, logger_, progress)
+        return _refine(tree, resolved, action_spec, config, keep_sparsity, logger_, progress, backend)
 
 
-def _refine(tree, resolved, action_spec, config, keep_sparsity, logger_, progress) -> RefineResult:
+def _refine(tree, resolved, action_spec, config, keep_sparsity, logger_, progress,
+            backend="auto") -> RefineResult:
     spec = resolved.spec
     seed, episodes = config["seed"], config["episodes"]
     start = time.perf_counter()
@@ -459,7 +464,7 @@ def _refine(tree, resolved, action_spec, config, keep_sparsity, logger_, progres
         nonlocal env_steps
         result = evaluate(TreePolicy(trees, action_spec), resolved, episodes=n_episodes,
                           seed=derive_seed(seed, "refine", purpose), record_observations=record,
-                          progress=False)
+                          progress=False, backend=backend)
         env_steps += int(result.lengths.sum())
         return result
 

@@ -130,6 +130,7 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "progress": cfg.progress,
         "num_threads": cfg.get("num_threads", 1),
         "refine": _refine(cfg),
+        "backend": cfg.get("env_backend") or "auto",
     }
     spec, _ = check_arguments(**kwargs)
     if resolved.kind == "registry" and spec.reward_threshold == resolved.spec.reward_threshold:
