@@ -83,10 +83,49 @@ def test_threads_split_nodes_without_changing_a_float():
     g = torch.Generator().manual_seed(2)
     x = torch.randn(3000, 4, generator=g)
     y = ((x[:, 0] + x[:, 1] * x[:, 2]) > 0).long()
-    a = fit_opct(x, y, depth=5, n_trees=3, seed=0, num_threads=1)
-    b = fit_opct(x, y, depth=5, n_trees=3, seed=0, num_threads=2)
+    a = fit_opct(x, y, depth=5, n_trees=3, seed=0, num_threads=1, kernel_threads=1)
+    b = fit_opct(x, y, depth=5, n_trees=3, seed=0, num_threads=2, kernel_threads=2)
     for name in ("weight", "threshold", "leaf_value"):
         assert torch.equal(getattr(a, name), getattr(b, name)), name
+
+
+@needs_kernel
+@pytest.mark.parametrize("task, n_out", [("classification", 2), ("classification", 3), ("regression", 1),
+                                         ("regression", 2)])
+def test_threaded_fits_are_the_sequential_fits_bit_for_bit(task, n_out, monkeypatch):
+    """Every target path, several seeds and depths: 2, 3 and the automatic number of kernel threads
+    (forced onto several threads for these small levels) give the one-thread trees exactly."""
+    from torchrl_trees.fitting import opct
+
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(2500, 4, generator=g) * torch.tensor([1.0, 10.0, 0.1, 1.0])
+    z = torch.stack([x[:, 0] + x[:, 1] / 10 * x[:, 2], torch.sin(x[:, 3]) - x[:, 0]], 1)
+    y = (z[:, 0] > 0).long() + (z[:, 1] > 0.5).long() * (n_out - 2) if task == "classification" else z[:, :n_out]
+    monkeypatch.setattr(opct, "ROWS_PER_KERNEL_THREAD", 1)
+    monkeypatch.setattr(opct, "available_cpus", lambda: 4)
+    for seed, depth in [(0, 1), (1, 3), (2, 6)]:
+        one = fit_opct(x, y, depth=depth, n_trees=4, task=task, seed=seed, kernel_threads=1)
+        for threads in (2, 3, None):
+            got = fit_opct(x, y, depth=depth, n_trees=4, task=task, seed=seed, kernel_threads=threads)
+            for name in ("weight", "threshold", "leaf_value"):
+                assert torch.equal(getattr(got, name), getattr(one, name)), (seed, depth, threads, name)
+
+
+def test_automatic_kernel_threads_use_the_affinity_mask_and_skip_small_levels(monkeypatch):
+    from torchrl_trees.fitting import opct
+
+    if hasattr(os, "sched_getaffinity"):
+        assert opct.available_cpus() == len(os.sched_getaffinity(0))
+    monkeypatch.setattr(opct, "available_cpus", lambda: 8)
+    rows = opct.ROWS_PER_KERNEL_THREAD
+    assert opct._kernel_threads_for(None, 100 * rows) == 8
+    assert opct._kernel_threads_for(None, 3 * rows) == 3
+    assert opct._kernel_threads_for(None, rows - 1) == 1
+    assert opct._kernel_threads_for(5, 10) == 5
+    x = torch.randn(50, 2)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="kernel_threads must be an int >= 1 or None"):
+            fit_opct(x, (x[:, 0] > 0).long(), depth=1, seed=0, kernel_threads=bad)
 
 
 def test_node_chunks_cover_every_node_once_with_similar_sample_counts():

@@ -22,7 +22,7 @@ bit-identical floats on every CPU (SSE2, AVX2 and AVX-512 builds are compared in
 The grower around it draws the initial weights without torch's vectorised ``randn`` and sums in
 fixed order (see ``opct.py``), so a whole ``backend="c"`` tree is the same whichever instruction
 set torch dispatches to (``ATEN_CPU_CAPABILITY`` default / avx2 / avx512 are compared in the tests).
-``num_threads > 1`` splits the nodes of a level between threads (each node is computed the same
+``n_threads > 1`` splits the nodes of a level between threads (each node is computed the same
 way wherever it runs), which ctypes allows by releasing the GIL.
 
 Environment:

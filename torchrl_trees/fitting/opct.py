@@ -24,6 +24,7 @@ sparse products and ``sigmoid``, so its trees may differ in the last bits betwee
 from __future__ import annotations
 
 import logging
+import os
 import warnings
 from collections.abc import Sequence
 
@@ -386,6 +387,7 @@ def fit_opct(
     action_names: Sequence[str] | None = None,
     backend: str = "auto",
     num_threads: int | None = 1,
+    kernel_threads: int | None = None,
     **hyperparameters,
 ) -> ObliqueTree:
     """Fit ``n_trees`` oblique predictive clustering trees (spyct's algorithm) at once.
@@ -413,18 +415,23 @@ def fit_opct(
         n_classes: ``K`` for class-index targets (default ``max(targets) + 1``), so that a data set
             missing a class still gives ``K`` outputs.
         feature_names, action_names: passed on to the :class:`ObliqueTree`.
-        num_threads: torch intra-op threads (and kernel threads) during the fit, restored
-            afterwards; ``None`` keeps the current setting. The tree does not depend on it. The
-            default 1 is deliberate: the fit is many medium-sized ops, and on a loaded machine
-            more threads mostly add waiting.
+        num_threads: torch intra-op threads during the fit, restored afterwards; ``None`` keeps
+            the current setting. The tree does not depend on it. The default 1 is deliberate: the
+            grower around the node optimiser is many medium-sized ops, and on a loaded machine
+            more torch threads mostly add waiting.
+        kernel_threads: Python threads the compiled node optimiser (``backend="c"``) splits each
+            level's nodes between (each node runs whole on one thread, so the tree does not
+            depend on it). ``None`` (default): the CPUs this process may run on
+            (``os.sched_getaffinity``), for a level with at least :data:`ROWS_PER_KERNEL_THREAD`
+            rows per thread (else fewer threads).
         backend: ``"c"``: the compiled node optimiser (CPU; built on first use with the system C
             compiler or ahead of time with ``python -m torchrl_trees.fitting``, see
             ``torchrl_trees/fitting/_kernel.py``), ``"torch"``: pure torch (any device, ~10x slower
             on CPU), ``"auto"``: ``"c"`` when it can be used (else it warns once and uses
             ``"torch"``). With ``"c"`` a seed gives the bit-identical tree on every CPU (any
-            instruction set, any ``num_threads``); ``"torch"`` uses torch's reductions, whose
-            rounding may differ between CPUs. The two backends run the same algorithm and the
-            same initial draws; their float32 results differ by summation order only, which for
+            instruction set, any ``num_threads`` or ``kernel_threads``); ``"torch"`` uses torch's
+            reductions, whose rounding may differ between CPUs. The two backends run the same
+            algorithm and the same initial draws; their float32 results differ by summation order only, which for
             most trees (about 9 in 10 in the tests) means the same split nodes and leaf values,
             the same leaf for every training sample except within ~1e-4 (relative) of a
             hyperplane and node weights within ~1e-4 (a node that stops on another Adam
@@ -451,22 +458,48 @@ def fit_opct(
     return _fit_opct_with_info(
         observations, targets, depth=depth, n_trees=n_trees, task=task, seed=seed,
         n_classes=n_classes, feature_names=feature_names, action_names=action_names,
-        backend=backend, num_threads=num_threads, hyperparameters=hyperparameters,
+        backend=backend, num_threads=num_threads, kernel_threads=kernel_threads,
+        hyperparameters=hyperparameters,
     )[0]
 
 
-def _fit_opct_with_info(observations, targets, *, num_threads, **kwargs) -> tuple[ObliqueTree, dict]:
+#: the fewest rows (summed over a level's nodes) per kernel thread for ``kernel_threads=None``: a
+#: smaller level is not worth a thread hand-off (tens of microseconds)
+ROWS_PER_KERNEL_THREAD = 4096
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity API (macOS, Windows)
+        return max(1, os.cpu_count() or 1)
+
+
+def _kernel_threads_for(kernel_threads: int | None, rows: int) -> int:
+    """Threads for one level of ``rows`` rows: the explicit count, or the automatic choice."""
+    if kernel_threads is not None:
+        return kernel_threads
+    return max(1, min(available_cpus(), rows // ROWS_PER_KERNEL_THREAD))
+
+
+def _fit_opct_with_info(observations, targets, *, num_threads, kernel_threads=None,
+                        **kwargs) -> tuple[ObliqueTree, dict]:
     """``fit_opct`` (all its arguments by keyword, the hyperparameters as a dict) and an info
     dict: ``n_iter``, the most Adam iterations any node ran (the estimators' ``n_iter_``)."""
+    if kernel_threads is not None and (isinstance(kernel_threads, bool) or not isinstance(kernel_threads, int)
+                                       or kernel_threads < 1):
+        raise ValueError(f"kernel_threads must be an int >= 1 or None (the available CPUs), "
+                         f"got {kernel_threads!r}")
     info: dict = {}
     with torch_threads(num_threads):
-        tree = _fit_opct(observations, targets, info=info, **kwargs)
+        tree = _fit_opct(observations, targets, info=info, kernel_threads=kernel_threads, **kwargs)
     return tree, info
 
 
 def _fit_opct(
     observations, targets, *, depth, n_trees, task, seed, n_classes, feature_names, action_names,
-    backend, info, hyperparameters,
+    backend, info, hyperparameters, kernel_threads,
 ) -> ObliqueTree:
     hp = _check_hyperparameters(hyperparameters)
     x = as_observations(observations)
@@ -544,8 +577,9 @@ def _fit_opct(
             wb[:, -1] = 0.0
             if use_c:
                 tgt = dict(labels=cls_c) if labels is not None else dict(ys=_take(y, smp_c))
+                threads = _kernel_threads_for(kernel_threads, xr.shape[0])
                 wb, iters, x_mean, x_std = _kernel.optimise(xr, ccount, wb, hp, mean=ys_mean, std=ys_std,
-                                                            n_threads=torch.get_num_threads(), **tgt)
+                                                            n_threads=threads, **tgt)
             else:
                 wb, iters, x_mean, x_std = _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std,
                                                               _take(y, smp_c) if labels is None else None,
