@@ -7,12 +7,16 @@ trajectory) and labels every visited state. ``--synthetic`` (or no shipped oracl
 hand-written controller instead (CartPole: a linear LQR-like rule; Pendulum: energy-shaping
 swing-up + PD balance).
 
-Run: ``.venv/bin/python benchmarks/opct_fit.py [--repeats 3] [--depths 1 3 5 10] [--quick]``.
+Run: ``.venv/bin/python benchmarks/opct_fit.py [--repeats 3] [--depths 1 3 5 10]
+[--kernel-threads 1 auto] [--variants tol=0.05 ...]``.
 Prints one row per (env, depth, n_trees, fitter): median wall-clock and CPU fit time, training
 accuracy / R² (best and mean over the T trees), and the ratio of the spyct time (T trees one after
 another, the medians quoted in issue 4, measured on this machine) to our wall-clock time. A
 ``torch`` row times the pure-torch backend (one run) against the default compiled kernel, and
-``cart`` rows time scikit-learn's CART on the same data.
+``cart`` rows time scikit-learn's CART on the same data. ``--kernel-threads`` times the compiled
+kernel on each listed thread count (``auto``: fit_opct's default, the available CPUs) in the same
+run and checks that the trees are identical; ``--variants`` adds rows with other OPCT
+hyperparameters (e.g. ``tol=0.05``, ``max_iter=30``), whose trees may differ: compare their scores.
 """
 
 from __future__ import annotations
@@ -127,6 +131,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     parser.add_argument("--synthetic", action="store_true", help="label with the hand-written controllers")
     parser.add_argument("--backend", default="auto", choices=["auto", "c", "torch"], help="fit_opct backend")
+    parser.add_argument("--kernel-threads", nargs="+", default=["1", "auto"],
+                        help="kernel thread counts to time side by side ('auto': the default)")
+    parser.add_argument("--variants", nargs="*", default=[],
+                        help="extra rows with OPCT hyperparameters KEY=VALUE[,KEY=VALUE] (auto threads)")
     parser.add_argument(
         "--no-torch-row", action="store_true",
         help="skip the extra row timing fit_opct(backend='torch') for the largest T (1 repeat)",
@@ -151,7 +159,7 @@ def main() -> None:
         print(f"kernel {kernel.path.name} ({kernel.compiler_version or 'prebuilt'}; {' '.join(_kernel.FLAGS)})")
     fit_cart(*warm, depth=1, seed=0)
     print(
-        f"{'env':9} {'depth':>5} {'T':>3} {'fitter':7} {'wall ms':>8} {'cpu ms':>7} {'score (best/mean)':>18} "
+        f"{'env':9} {'depth':>5} {'T':>3} {'fitter':9} {'wall ms':>8} {'cpu ms':>7} {'score (best/mean)':>18} "
         f"{'spyct T x ms':>13} {'ratio':>6}"
     )
     for env_name in args.envs:
@@ -164,18 +172,30 @@ def main() -> None:
         print(f"# {env_name}: {env_id}, labels from the {source}, x {tuple(x.shape)}, y {tuple(y.shape)}")
         for depth in args.depths:
             for n_trees in args.trees:
-                t_opct, tree = timed(
-                    lambda x=x, y=y, task=task, d=depth, t=n_trees: fit_opct(
-                        x, y, depth=d, n_trees=t, task=task, seed=0, backend=args.backend
-                    ),
-                    args.repeats,
-                )
-                s = score(tree, x, y, task)
-                spyct = n_trees * SPYCT_MS[env_name][depth] if depth in SPYCT_MS[env_name] else float("nan")
-                print(
-                    f"{env_name:9} {depth:5d} {n_trees:3d} {'opct':7} {1e3 * t_opct[0]:8.1f} {1e3 * t_opct[1]:7.1f} "
-                    f"{max(s):8.4f}/{statistics.mean(s):.4f} {spyct:13.0f} {spyct / (1e3 * t_opct[0]):5.1f}x"
-                )
+                settings = [(f"opct k{k}", {"kernel_threads": None if k == "auto" else int(k)})
+                            for k in args.kernel_threads]
+                settings += [(v[:9], {key: float(val) if "." in val or "e" in val else int(val)
+                                      for key, val in (kv.split("=") for kv in v.split(","))})
+                             for v in args.variants]
+                reference = None
+                for label, extra in settings:
+                    t_opct, tree = timed(
+                        lambda x=x, y=y, task=task, d=depth, t=n_trees, extra=extra: fit_opct(
+                            x, y, depth=d, n_trees=t, task=task, seed=0, backend=args.backend, **extra
+                        ),
+                        args.repeats,
+                    )
+                    same = ""
+                    if label.startswith("opct"):
+                        reference = reference or tree
+                        same = "" if all(torch.equal(getattr(tree, k), getattr(reference, k))
+                                         for k in ("weight", "threshold", "leaf_value")) else " TREES DIFFER"
+                    s = score(tree, x, y, task)
+                    spyct = n_trees * SPYCT_MS[env_name][depth] if depth in SPYCT_MS[env_name] else float("nan")
+                    print(
+                        f"{env_name:9} {depth:5d} {n_trees:3d} {label:9} {1e3 * t_opct[0]:8.1f} {1e3 * t_opct[1]:7.1f} "
+                        f"{max(s):8.4f}/{statistics.mean(s):.4f} {spyct:13.0f} {spyct / (1e3 * t_opct[0]):5.1f}x{same}"
+                    )
             if not args.no_torch_row and args.backend != "torch":
                 t_max = max(args.trees)
                 t_torch, tree = timed(
@@ -186,7 +206,7 @@ def main() -> None:
                 )
                 s = score(tree, x, y, task)
                 print(
-                    f"{env_name:9} {depth:5d} {t_max:3d} {'torch':7} {1e3 * t_torch[0]:8.1f} {1e3 * t_torch[1]:7.1f} "
+                    f"{env_name:9} {depth:5d} {t_max:3d} {'torch':9} {1e3 * t_torch[0]:8.1f} {1e3 * t_torch[1]:7.1f} "
                     f"{max(s):8.4f}/{statistics.mean(s):.4f}   (fit_opct backend='torch', 1 run)"
                 )
             t_cart, cart = timed(
@@ -195,7 +215,7 @@ def main() -> None:
             )
             s = score(cart, x, y, task)
             print(
-                f"{env_name:9} {depth:5d} {1:3d} {'cart':7} {1e3 * t_cart[0]:8.1f} {1e3 * t_cart[1]:7.1f} "
+                f"{env_name:9} {depth:5d} {1:3d} {'cart':9} {1e3 * t_cart[0]:8.1f} {1e3 * t_cart[1]:7.1f} "
                 f"{max(s):8.4f}/{statistics.mean(s):.4f}"
             )
 
