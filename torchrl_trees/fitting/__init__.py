@@ -1,8 +1,39 @@
-"""Tree fitters: OPCT (oblique, batched torch grower), CART (scikit-learn), sklearn estimators."""
+"""Tree fitters: OPCT (oblique, batched torch grower), CART (scikit-learn), sklearn estimators.
 
-from torchrl_trees.fitting.cart import fit_cart
-from torchrl_trees.fitting.estimators import OPCTClassifier, OPCTRegressor
-from torchrl_trees.fitting.opct import OPCT_DEFAULTS, fit_opct
-from torchrl_trees.fitting.seeds import tree_seeds
+Each name is loaded on first use: fitting an OPCT needs neither scikit-learn (the estimators, CART)
+nor TorchRL.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+_PUBLIC = {
+    "OPCT_DEFAULTS": "torchrl_trees.fitting.opct",
+    "OPCTClassifier": "torchrl_trees.fitting.estimators",
+    "OPCTRegressor": "torchrl_trees.fitting.estimators",
+    "fit_cart": "torchrl_trees.fitting.cart",
+    "fit_opct": "torchrl_trees.fitting.opct",
+    "tree_seeds": "torchrl_trees.fitting.seeds",
+}
 
 __all__ = ["OPCT_DEFAULTS", "OPCTClassifier", "OPCTRegressor", "fit_cart", "fit_opct", "tree_seeds"]
+
+if TYPE_CHECKING:
+    from torchrl_trees.fitting.cart import fit_cart
+    from torchrl_trees.fitting.estimators import OPCTClassifier, OPCTRegressor
+    from torchrl_trees.fitting.opct import OPCT_DEFAULTS, fit_opct
+    from torchrl_trees.fitting.seeds import tree_seeds
+
+
+def __getattr__(name: str):
+    if name in _PUBLIC:
+        value = getattr(importlib.import_module(_PUBLIC[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'torchrl_trees.fitting' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_PUBLIC])
