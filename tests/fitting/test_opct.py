@@ -9,6 +9,7 @@ import torch
 from sklearn.tree import DecisionTreeClassifier
 
 from torchrl_trees.fitting import OPCT_DEFAULTS, _kernel, fit_opct, tree_seeds
+from torchrl_trees.fitting.opct import SCORE_PATIENCE
 from torchrl_trees.fitting.seeds import standard_normal
 from torchrl_trees.modules import ObliqueTree
 
@@ -139,6 +140,20 @@ def test_batched_trees_equal_trees_fitted_one_at_a_time(fit):
             assert torch.equal(getattr(single, name)[0], getattr(batched, name)[k]), (k, name)
 
 
+def test_score_tol_stops_a_node_whose_score_stalls(fit):
+    """A score gain no node can reach stops every node after its first SCORE_PATIENCE steps: the
+    tree of max_iter=SCORE_PATIENCE; score_tol=0 (the default) is spyct's rule alone."""
+    x, y = oblique_data(n=600, d=3)
+    stalled = fit(x, y, depth=3, n_trees=2, seed=0, score_tol=1e9)
+    capped = fit(x, y, depth=3, n_trees=2, seed=0, max_iter=SCORE_PATIENCE)
+    for name in ("weight", "threshold", "leaf_value"):
+        assert torch.equal(getattr(stalled, name), getattr(capped, name)), name
+    default, off = fit(x, y, depth=3, seed=0), fit(x, y, depth=3, seed=0, score_tol=0.0)
+    assert torch.equal(default.weight, off.weight)
+    with pytest.raises(ValueError, match="score_tol must be >= 0"):
+        fit(x, y, depth=1, seed=0, score_tol=-1.0)
+
+
 def test_max_iter_one_early_stop_and_hyperparameters_change_the_result(fit):
     x, y = oblique_data(n=400, d=3)
     base = fit(x, y, depth=2, seed=0)
@@ -153,7 +168,10 @@ def test_max_iter_one_early_stop_and_hyperparameters_change_the_result(fit):
 def spyct_learn_split(x: np.ndarray, y: np.ndarray, init: np.ndarray, hp: dict):
     """Slow float32 numpy transcription of spyct's ``GradSplitter.learn_split`` (one node).
 
-    Returns the raw-space (weights [D], threshold) of spyct's split ``x·w > t``.
+    Returns the raw-space (weights [D], threshold) of spyct's split ``x·w > t`` and the Adam steps
+    made. ``hp["score_tol"] > 0`` adds our stall rule (not spyct's): stop before a step once the
+    score ``Σ_children n_c |mean_c|²`` has not exceeded ``(1 + score_tol)`` times its best for
+    ``SCORE_PATIENCE`` iterations in a row.
     """
     f = np.float32
     eps, lr, b1, b2, reg, tol = (f(hp[k]) for k in ("eps", "lr", "adam_beta1", "adam_beta2", "C", "tol"))
@@ -175,10 +193,20 @@ def spyct_learn_split(x: np.ndarray, y: np.ndarray, init: np.ndarray, hp: dict):
     m1 = np.zeros(d + 1, f)
     m2 = np.zeros(d + 1, f)
     b1t = b2t = f(1)
-    for _ in range(hp["max_iter"]):
+    score_tol, best, stalled, steps = hp.get("score_tol", 0.0), -1.0, 0, 0
+    for it in range(hp["max_iter"]):
         r = (1 / (1 + np.exp(-(xs @ wb).astype(np.float64)))).astype(f)
         nl, nr = (1 - r).sum() + eps, r.sum() + eps
         pr, pl = (r @ ys) / nr, ((1 - r) @ ys) / nl
+        if score_tol > 0:
+            score = float(nr * (pr.astype(np.float64) ** 2).sum() + nl * (pl.astype(np.float64) ** 2).sum())
+            if it == 0 or score > best * (1 + score_tol):
+                best, stalled = max(best, score), 0
+            else:
+                stalled += 1
+                if stalled >= SCORE_PATIENCE:
+                    break
+        steps += 1
         der = 2 * ys @ (pr - pl) - ((pr * pr).sum() - (pl * pl).sum())
         grad = xs.T @ (der * r * (1 - r))
         norm = np.sqrt(np.abs(wb)).sum() ** 2 / (d + 1)
@@ -202,14 +230,15 @@ def spyct_learn_split(x: np.ndarray, y: np.ndarray, init: np.ndarray, hp: dict):
     norm = np.abs(wb[:-1]).sum() + eps
     wb = np.where(np.abs(wb) < 2 * eps, 0, wb / norm)
     w = wb[:-1] / std[:-1]
-    return w, float(w @ mean[:-1] - wb[-1])
+    return w, float(w @ mean[:-1] - wb[-1]), steps
 
 
 @pytest.mark.parametrize(
-    ("task", "max_iter"),
-    [("classification", 15), ("regression", 15), ("regression-1", 15), ("classification", 100)],
+    ("task", "max_iter", "score_tol"),
+    [("classification", 15, 0.0), ("regression", 15, 0.0), ("regression-1", 15, 0.0), ("classification", 100, 0.0),
+     ("classification", 100, 0.01), ("regression", 100, 0.01), ("regression-1", 100, 0.01)],
 )
-def test_root_split_matches_a_slow_transcription_of_spyct(task, max_iter, fit):
+def test_root_split_matches_a_slow_transcription_of_spyct(task, max_iter, score_tol, fit):
     g = torch.Generator().manual_seed(4)
     x = torch.randn(300, 3, generator=g) * torch.tensor([1.0, 5.0, 0.2]) + 3.0
     lin = x[:, 0] - 0.1 * x[:, 1] + 4 * x[:, 2]
@@ -225,9 +254,11 @@ def test_root_split_matches_a_slow_transcription_of_spyct(task, max_iter, fit):
     seed = tree_seeds(0, 1)[0]
     init = torch.from_numpy(OPCT_DEFAULTS["eps"] * standard_normal([np.random.Generator(np.random.PCG64(seed))], 4))
     init = init.float()  # the draws fit_opct starts this tree's root from
-    hp = {**OPCT_DEFAULTS, "max_iter": max_iter}
-    w_ref, t_ref = spyct_learn_split(x.numpy(), yv, init[0].numpy(), hp)
-    tree = fit(x, y, depth=1, task=task, seed=[seed], max_iter=max_iter)
+    hp = {**OPCT_DEFAULTS, "max_iter": max_iter, "score_tol": score_tol}
+    w_ref, t_ref, steps = spyct_learn_split(x.numpy(), yv, init[0].numpy(), hp)
+    if score_tol:  # the stall rule stopped the node early, so the case tests it
+        assert steps < max_iter
+    tree = fit(x, y, depth=1, task=task, seed=[seed], max_iter=max_iter, score_tol=score_tol)
     np.testing.assert_allclose(tree.weight[0, 0].numpy(), w_ref, rtol=2e-3, atol=1e-5)
     np.testing.assert_allclose(float(tree.threshold[0, 0]), t_ref, rtol=2e-3, atol=1e-4)
 

@@ -55,7 +55,7 @@ SOURCE = Path(__file__).with_name("_opct_kernel.c")
 FLAGS = ("-O3", "-std=c11", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-trapping-math")
 LIBS = ("-lm",)
 MAX_WIDTH = 64  # D + 1 and K must fit the kernel's stack arrays
-ABI_VERSION = 2  # opct_abi_version() of the source this module drives
+ABI_VERSION = 3  # opct_abi_version() of the source this module drives
 _ERRORS = {1: "out of memory", 2: "invalid arguments"}
 
 FIX = (
@@ -141,7 +141,7 @@ def open_library(path: Path) -> ctypes.CDLL:
     if version != ABI_VERSION:
         raise KernelUnavailable(f"{path} has interface version {version}, expected {ABI_VERSION}")
     p, i64, dbl = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
-    lib.opct_optimise.argtypes = [p] * 10 + [i64] * 4 + [dbl] * 6 + [ctypes.c_int]
+    lib.opct_optimise.argtypes = [p] * 10 + [i64] * 4 + [dbl] * 6 + [ctypes.c_int, dbl]
     lib.opct_optimise.restype = ctypes.c_int
     lib.opct_sigmoid.argtypes = [p, p, i64]
     lib.opct_sigmoid.restype = None
@@ -268,7 +268,8 @@ def optimise(
     else:
         ys = ys.detach().float().contiguous()
     hyper = (int(hp["max_iter"]), float(hp["lr"]), 1.0 / float(hp["C"]), float(hp["tol"]),
-             float(hp["eps"]), float(hp["adam_beta1"]), float(hp["adam_beta2"]), int(init))
+             float(hp["eps"]), float(hp["adam_beta1"]), float(hp["adam_beta2"]), int(init),
+             float(hp.get("score_tol", 0.0)))
     shared = (x.data_ptr(), ys.data_ptr() if labels is None else None,
               None if labels is None else labels.data_ptr())
 

@@ -41,7 +41,7 @@
 enum { OPCT_OK = 0, OPCT_NO_MEMORY = 1, OPCT_BAD_ARGUMENT = 2 };
 
 /* the interface version _kernel.py checks after loading a cached library */
-int opct_abi_version(void) { return 2; }
+int opct_abi_version(void) { return 3; }
 
 /* ------------------------------------------------------------------ allocation (with a test hook) */
 static _Atomic int64_t live_allocs = 0;   /* buffers currently allocated by this library */
@@ -194,8 +194,13 @@ typedef struct {
     const int64_t *labels;
     int64_t d1, k, max_iter;
     float lr, reg, tol, eps, b1, b2;
+    double score_tol; /* > 0: also stop when the soft-split score stalls (see SCORE_PATIENCE) */
     int init;
 } problem;
+
+/* score_tol > 0: a node stops once its score has not risen above (1 + score_tol) times its best
+ * score for this many iterations in a row */
+#define SCORE_PATIENCE 5
 
 /* optimise node g (rows [base, base + n)); returns OPCT_OK or OPCT_NO_MEMORY (nothing leaked) */
 CLONES static int node(const problem *P, int64_t g, int64_t base, int64_t n, double *xmean, double *xstd,
@@ -289,7 +294,8 @@ CLONES static int node(const problem *P, int64_t g, int64_t base, int64_t n, dou
         for (int64_t d = 0; d < d1; ++d) w[d] /= nrm;
     }
     float b1t = 1.0f, b2t = 1.0f;
-    int64_t it = 0;
+    int64_t it = 0, stalled = 0;
+    double best_score = -1.0;
     /* two classes: c1 = class-1 indicator; one dense target: c1 = the target itself */
     const float *fused = c1 ? c1 : ((!labels && k == 1) ? yt : NULL);
     while (it < P->max_iter) {
@@ -312,12 +318,22 @@ CLONES static int node(const problem *P, int64_t g, int64_t base, int64_t n, dou
             for (int64_t c = 0; c < k; ++c) sr[c] = dot(np, r, yt + c * np);
         }
         const double n_right = rsum + eps, n_left = (n - rsum) + eps;
-        double sq = 0.0, md = 0.0;
+        double sq = 0.0, md = 0.0, score = 0.0;
         for (int64_t c = 0; c < k; ++c) {
             const double pr = sr[c] / n_right, pl = (total[c] - sr[c]) / n_left;
             diff[c] = (float)(pr - pl);
             sq += pr * pr - pl * pl;
+            score += sr[c] * pr + (total[c] - sr[c]) * pl; /* Σ_children n_child |mean_child|² */
             if (labels) md += (double)mean[c] * diff[c] / sd[c];
+        }
+        if (P->score_tol > 0.0) { /* the score of the current weights, before this step */
+            if (score > best_score * (1.0 + P->score_tol) || it == 1) {
+                best_score = score > best_score ? score : best_score;
+                stalled = 0;
+            } else if (++stalled >= SCORE_PATIENCE) {
+                --it; /* this iteration made no step */
+                break;
+            }
         }
         /* pass 2: d score / d proj_i and the gradient Σ_i coef_i xs_i (fused) */
         if (labels) {
@@ -387,15 +403,16 @@ done:
  *          the bias to minus the median projection and L2-normalises, as spyct does), out: optimised
  *          weights
  * iters:   [G] out: iterations run
+ * score_tol: 0: spyct's stopping rule only; > 0: also stop a node whose score stalls
  */
 int opct_optimise(const float *x, double *xmean, double *xstd, const float *ys, const int64_t *labels,
                   const float *lmean, const float *lstd, const int64_t *offsets, float *wb,
                   int64_t *iters, int64_t n_seg, int64_t d1, int64_t k, int64_t max_iter, double lr,
-                  double reg, double tol, double eps, double b1, double b2, int init) {
+                  double reg, double tol, double eps, double b1, double b2, int init, double score_tol) {
     if (d1 < 1 || d1 > MAX_WIDTH || k < 1 || k > MAX_WIDTH || n_seg < 0 || (!ys && !labels))
         return OPCT_BAD_ARGUMENT;
     const problem P = {x, ys, lmean, lstd, labels, d1, k, max_iter, (float)lr, (float)reg,
-                       (float)tol, (float)eps, (float)b1, (float)b2, init};
+                       (float)tol, (float)eps, (float)b1, (float)b2, score_tol, init};
     fenv_t env;
     fegetenv(&env);
     fesetenv(FE_DFL_ENV); /* round to nearest, no flush-to-zero: the same floats for every caller */

@@ -32,6 +32,7 @@ class _OPCTBase(BaseEstimator):
         adam_beta2: float = 0.999,
         min_examples_to_split: int = 2,
         min_impurity_decrease: float = 0.05,
+        score_tol: float = 0.0,
     ):
         self.max_depth = max_depth
         self.random_state = random_state
@@ -44,6 +45,7 @@ class _OPCTBase(BaseEstimator):
         self.adam_beta2 = adam_beta2
         self.min_examples_to_split = min_examples_to_split
         self.min_impurity_decrease = min_impurity_decrease
+        self.score_tol = score_tol
 
     def _seed(self) -> int:
         if isinstance(self.random_state, numbers.Integral) and not isinstance(self.random_state, bool):
@@ -86,7 +88,7 @@ class OPCTClassifier(ClassifierMixin, _OPCTBase):
         max_depth: depth of the (complete, tensor-stored) tree.
         random_state: int, ``RandomState`` or None: the seed of the hyperplane initialisation.
         max_iter, lr, C, tol, eps, adam_beta1, adam_beta2, min_examples_to_split,
-            min_impurity_decrease: see :data:`~torchrl_trees.fitting.OPCT_DEFAULTS`.
+            min_impurity_decrease, score_tol: see :data:`~torchrl_trees.fitting.OPCT_DEFAULTS`.
 
     Attributes:
         tree_: the fitted :class:`ObliqueTree` (leaf values are the class frequencies, one column

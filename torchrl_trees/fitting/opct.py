@@ -41,7 +41,10 @@ __all__ = ["OPCT_DEFAULTS", "fit_opct"]
 
 log = logging.getLogger(__name__)
 
-#: spyct's code defaults (``spyct.Model``), which the paper uses unchanged.
+#: spyct's code defaults (``spyct.Model``), which the paper uses unchanged, and ``score_tol`` (ours,
+#: off by default): > 0 also stops a node's Adam loop once its soft-split score has not risen above
+#: ``(1 + score_tol)`` times its best for :data:`SCORE_PATIENCE` iterations in a row (with spyct's
+#: rule alone nearly every node runs all ``max_iter`` iterations).
 OPCT_DEFAULTS: dict[str, float] = {
     "max_iter": 100,  # Adam iterations per node at most
     "lr": 0.1,  # Adam learning rate
@@ -52,7 +55,11 @@ OPCT_DEFAULTS: dict[str, float] = {
     "adam_beta2": 0.999,
     "min_examples_to_split": 2,
     "min_impurity_decrease": 0.05,  # a child's relative impurity must fall below 1 - this
+    "score_tol": 0.0,  # not spyct's: > 0 stops a node whose score stalls (see above)
 }
+
+#: iterations without a relative score gain above ``score_tol`` that stop a node (``score_tol > 0``)
+SCORE_PATIENCE = 5
 
 
 def _check_hyperparameters(hp: dict) -> dict:
@@ -72,8 +79,9 @@ def _check_hyperparameters(hp: dict) -> dict:
     for key in ("adam_beta1", "adam_beta2"):
         if not 0 <= out[key] < 1:
             raise ValueError(f"{key} must be in [0, 1), got {out[key]!r}")
-    if not out["tol"] >= 0:
-        raise ValueError(f"tol must be >= 0, got {out['tol']!r}")
+    for key in ("tol", "score_tol"):
+        if not out[key] >= 0:
+            raise ValueError(f"{key} must be >= 0, got {out[key]!r}")
     if not 0 <= out["min_impurity_decrease"] <= 1:
         raise ValueError(f"min_impurity_decrease must be in [0, 1], got {out['min_impurity_decrease']!r}")
     return out
@@ -284,6 +292,9 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
     n_r = t_r.counts.to(xs.dtype)
     dead_samples = 0
     b1t = b2t = 1.0
+    score_tol = hp.get("score_tol", 0.0)
+    best_score = torch.full((n_seg,), -1.0, dtype=torch.float64, device=wb.device)  # per node
+    stalled = torch.zeros(n_seg, dtype=torch.long, device=wb.device)
     for it in range(hp["max_iter"]):
         b1t *= b1
         b2t *= b2
@@ -296,6 +307,14 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
         p_left = (t_r.total - sr) / n_left[:, None]
         diff = p_right - p_left
         sq = (p_right * p_right).sum(-1) - (p_left * p_left).sum(-1)
+        stall_stop = torch.zeros_like(live)
+        if score_tol > 0:  # the kernel's score stall rule (see OPCT_DEFAULTS)
+            score = ((sr * p_right).sum(-1) + ((t_r.total - sr) * p_left).sum(-1)).double()
+            node = run_idx
+            gain = (score > best_score[node] * (1 + score_tol)) | (it == 0)
+            best_score[node] = torch.where(gain & live, torch.maximum(score, best_score[node]), best_score[node])
+            stalled[node] = torch.where(live, torch.where(gain, 0, stalled[node] + 1), stalled[node])
+            stall_stop = live & (stalled[node] >= SCORE_PATIENCE)
         # d score / d right_i times d right_i / d proj_i (score = Σ_children n_c |p_c|², maximised)
         coef = t_r.coefficient(diff, sq) * (right * (1.0 - right))
         grad = t_r.sum_weighted(coef, x_r)
@@ -311,12 +330,13 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
         delta = lr * (mm1 / (1 - b1t)) / ((mm2 / (1 - b2t)).sqrt() + eps)
         delta = torch.where((w > 0) & (w + delta < 0), -w - eps, delta)
         delta = torch.where((w < 0) & (w + delta > 0), -w + eps, delta)
-        upd = run_idx[live]
-        wb[upd] = (w + delta)[live]
-        m1[upd] = mm1[live]
-        m2[upd] = mm2[live]
+        step = live & ~stall_stop  # a stalled node stops before this step
+        upd = run_idx[step]
+        wb[upd] = (w + delta)[step]
+        m1[upd] = mm1[step]
+        m2[upd] = mm2[step]
         iters[upd] = it + 1
-        stop = live & (delta.abs().sum(-1) / (d1 * lr) < tol)
+        stop = stall_stop | (live & (delta.abs().sum(-1) / (d1 * lr) < tol))
         if bool(stop.any()):
             live = live & ~stop
             if not bool(live.any()):
@@ -439,7 +459,8 @@ def fit_opct(
             difference into another hyperplane, and the subtree below it differs.
         **hyperparameters: overrides of :data:`OPCT_DEFAULTS` (spyct's names: ``max_iter``, ``lr``,
             ``C``, ``tol``, ``eps``, ``adam_beta1``, ``adam_beta2``, ``min_examples_to_split``,
-            ``min_impurity_decrease``).
+            ``min_impurity_decrease``; and ours, ``score_tol``, off by default: e.g. ``0.001``
+            stops a node whose score stalls, a faster fit whose trees differ from spyct's).
 
     Returns:
         An :class:`ObliqueTree` (float32) with ensemble shape ``[T]``: ``weight [T, 2**d-1, D]``,
