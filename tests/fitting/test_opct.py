@@ -154,6 +154,33 @@ def test_score_tol_stops_a_node_whose_score_stalls(fit):
         fit(x, y, depth=1, seed=0, score_tol=-1.0)
 
 
+@pytest.mark.parametrize("task", ["classification", "regression"])
+def test_split_subsample_learns_a_large_nodes_split_on_a_subset_of_its_rows(task, fit):
+    """The root learns the split a tree fitted on just the drawn rows learns (the subsample drawn by
+    the node's own stream, PCG64([tree seed, level, node])); a limit of at least N rows, or 0 (the
+    default), is the full fit; deeper nodes and leaves still see every row."""
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(2000, 3, generator=g)
+    z = x[:, 0] + x[:, 1] * x[:, 2]
+    y = (z > 0).long() + (x[:, 2] > 1).long() if task == "classification" else torch.stack([z, x[:, 1]], 1)
+    seed = tree_seeds(0, 1)[0]
+    sub = fit(x, y, depth=1, task=task, seed=[seed], split_subsample=300)
+    rows = np.sort(np.random.Generator(np.random.PCG64([seed, 0, 0])).choice(2000, 300, replace=False))
+    alone = fit(x[rows], y[rows], depth=1, task=task, seed=[seed])
+    assert torch.equal(sub.weight, alone.weight) and torch.equal(sub.threshold, alone.threshold)
+    # the right leaf holds the mean target (class frequencies) of all the rows routed there
+    right = x @ sub.weight[0, 0] > sub.threshold[0, 0]
+    target = torch.eye(3)[y] if task == "classification" else y
+    torch.testing.assert_close(sub.leaf_value[0, 1], target[right].mean(0))
+    full = fit(x, y, depth=3, n_trees=2, task=task, seed=0)
+    for limit in (0, 2000):
+        same = fit(x, y, depth=3, n_trees=2, task=task, seed=0, split_subsample=limit)
+        for name in ("weight", "threshold", "leaf_value"):
+            assert torch.equal(getattr(same, name), getattr(full, name)), (limit, name)
+    with pytest.raises(ValueError, match="split_subsample must be an integer >= 0"):
+        fit(x, y, depth=1, task=task, seed=0, split_subsample=-5)
+
+
 def test_max_iter_one_early_stop_and_hyperparameters_change_the_result(fit):
     x, y = oblique_data(n=400, d=3)
     base = fit(x, y, depth=2, seed=0)

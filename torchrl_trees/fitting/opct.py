@@ -44,7 +44,9 @@ log = logging.getLogger(__name__)
 #: spyct's code defaults (``spyct.Model``), which the paper uses unchanged, and ``score_tol`` (ours,
 #: off by default): > 0 also stops a node's Adam loop once its soft-split score has not risen above
 #: ``(1 + score_tol)`` times its best for :data:`SCORE_PATIENCE` iterations in a row (with spyct's
-#: rule alone nearly every node runs all ``max_iter`` iterations).
+#: rule alone nearly every node runs all ``max_iter`` iterations); ``split_subsample`` (ours, off:
+#: 0): a node with more rows learns its split on that many of them, drawn without replacement by
+#: its own random stream (the tree's seed, level and node); the split is then applied to all its rows.
 OPCT_DEFAULTS: dict[str, float] = {
     "max_iter": 100,  # Adam iterations per node at most
     "lr": 0.1,  # Adam learning rate
@@ -56,6 +58,7 @@ OPCT_DEFAULTS: dict[str, float] = {
     "min_examples_to_split": 2,
     "min_impurity_decrease": 0.05,  # a child's relative impurity must fall below 1 - this
     "score_tol": 0.0,  # not spyct's: > 0 stops a node whose score stalls (see above)
+    "split_subsample": 0,  # not spyct's: > 0 learns a larger node's split on this many of its rows
 }
 
 #: iterations without a relative score gain above ``score_tol`` that stop a node (``score_tol > 0``)
@@ -73,6 +76,9 @@ def _check_hyperparameters(hp: dict) -> dict:
         if int(out[key]) != out[key] or out[key] < 1:
             raise ValueError(f"{key} must be an integer >= 1, got {out[key]!r}")
         out[key] = int(out[key])
+    if int(out["split_subsample"]) != out["split_subsample"] or out["split_subsample"] < 0:
+        raise ValueError(f"split_subsample must be an integer >= 0 (0: all rows), got {out['split_subsample']!r}")
+    out["split_subsample"] = int(out["split_subsample"])
     for key in ("lr", "C", "eps"):
         if not out[key] > 0:
             raise ValueError(f"{key} must be > 0, got {out[key]!r}")
@@ -134,6 +140,20 @@ def _sorted_stats(csr, seg: torch.Tensor, values: torch.Tensor, counts: torch.Te
     mean = csr.sum(values) / n
     var = csr.sum((values - mean[seg]) ** 2) / n
     return mean, var.sqrt()
+
+
+def _split_rows(counts: torch.Tensor, limit: int, node_seeds: Sequence) -> torch.Tensor:
+    """Positions, among rows sorted by node (``counts [G]`` each), that learn the nodes' splits:
+    every row of a node with at most ``limit``, and ``limit`` rows drawn without replacement (kept
+    in order) from a larger node ``g``, by ``PCG64(node_seeds[g])``."""
+    keep = torch.ones(int(counts.sum()), dtype=torch.bool, device=counts.device)
+    offsets = (counts.cumsum(0) - counts).tolist()
+    for g in (counts > limit).nonzero().flatten().tolist():
+        c, o = int(counts[g]), offsets[g]
+        chosen = np.random.Generator(np.random.PCG64(node_seeds[g])).choice(c, limit, replace=False)
+        keep[o:o + c] = False
+        keep[o + torch.from_numpy(chosen).to(counts.device)] = True
+    return keep.nonzero().flatten()
 
 
 def _take(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -459,8 +479,9 @@ def fit_opct(
             difference into another hyperplane, and the subtree below it differs.
         **hyperparameters: overrides of :data:`OPCT_DEFAULTS` (spyct's names: ``max_iter``, ``lr``,
             ``C``, ``tol``, ``eps``, ``adam_beta1``, ``adam_beta2``, ``min_examples_to_split``,
-            ``min_impurity_decrease``; and ours, ``score_tol``, off by default: e.g. ``0.001``
-            stops a node whose score stalls, a faster fit whose trees differ from spyct's).
+            ``min_impurity_decrease``; and ours, off by default, for a faster fit whose trees differ
+            from spyct's: ``score_tol`` (e.g. ``0.01``: stop a node whose score stalls) and
+            ``split_subsample`` (e.g. ``4000``: learn a larger node's split on that many rows)).
 
     Returns:
         An :class:`ObliqueTree` (float32) with ensemble shape ``[T]``: ``weight [T, 2**d-1, D]``,
@@ -596,15 +617,33 @@ def _fit_opct(
             # spyct's init: tiny random weights, bias = -median projection, L2-normalised
             wb = draws.reshape(n_seg, d_feat + 1)[cand_ids].clone()
             wb[:, -1] = 0.0
+            # the rows each node learns its split on: all, or a subsample of a large node's
+            lx, lseg, lcount, lsmp, lcls = xr, cseg, ccount, smp_c, cls_c
+            limit = hp["split_subsample"]
+            if limit and int(ccount.max()) > limit:
+                node_seeds = [[seeds[c // width], level, c % width] for c in cand_ids.tolist()]
+                rows = _split_rows(ccount, limit, node_seeds)
+                lx, lseg, lsmp = _take(xr, rows), _take(cseg, rows), _take(smp_c, rows)
+                lcls = _take(cls_c, rows) if labels is not None else None
+                lcount = ccount.clamp(max=limit)
+                # a subsampled node standardises its targets with the subsample's statistics
+                if labels is not None:
+                    sub_mean = _class_frequencies(lseg * k_out + lcls, n_c, k_out, lcount)
+                    sub_std = (sub_mean * (1 - sub_mean)).sqrt()
+                else:
+                    sub_mean, sub_std = _segment_stats(lseg, _take(yd, lsmp), n_c, lcount)
+                big = (ccount > limit)[:, None]
+                ys_mean = torch.where(big, sub_mean.to(dt), ys_mean)
+                ys_std = torch.where(big, torch.where(sub_std < floor, unit, sub_std).to(dt), ys_std)
             if use_c:
-                tgt = dict(labels=cls_c) if labels is not None else dict(ys=_take(y, smp_c))
-                threads = _kernel_threads_for(kernel_threads, xr.shape[0])
-                wb, iters, x_mean, x_std = _kernel.optimise(xr, ccount, wb, hp, mean=ys_mean, std=ys_std,
+                tgt = dict(labels=lcls) if labels is not None else dict(ys=_take(y, lsmp))
+                threads = _kernel_threads_for(kernel_threads, lx.shape[0])
+                wb, iters, x_mean, x_std = _kernel.optimise(lx, lcount, wb, hp, mean=ys_mean, std=ys_std,
                                                             n_threads=threads, **tgt)
             else:
-                wb, iters, x_mean, x_std = _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std,
-                                                              _take(y, smp_c) if labels is None else None,
-                                                              cls_c)
+                wb, iters, x_mean, x_std = _torch_node_splits(lx, lseg, lcount, wb, hp, ys_mean, ys_std,
+                                                              _take(y, lsmp) if labels is None else None,
+                                                              lcls)
             total_iters += int(iters.sum())
             max_iters = max(max_iters, int(iters.max()))
             # weights below 2 eps -> 0, L1-normalise, undo the standardisation
