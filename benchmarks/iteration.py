@@ -97,8 +97,12 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--ref-episodes", type=int, default=10, help="episodes the reference loop runs")
     parser.add_argument("--backend", default="auto", help="LunarLander's evaluation backend (e.g. envpool)")
+    parser.add_argument("--opct", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="OPCT hyperparameters for our fit, e.g. split_subsample=4000 score_tol=0.01 "
+                             "(the reference fit keeps spyct's)")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    tree_kwargs = {k: float(v) if "." in v or "e" in v else int(v) for k, v in (kv.split("=") for kv in args.opct)}
     paper = OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "experiment" / "paper.yaml"))
     samp = paper["sampler"]
     iterations = 2 if args.quick else samp["iterations"]
@@ -107,7 +111,8 @@ def main() -> None:
     print(f"cores {os.cpu_count()} (affinity {available_cpus()}), torch threads 1, load average {load:.1f}; "
           f"paper protocol: n_base {samp['n_base']}, n_samp {samp['n_samp']}, {iterations} iterations, "
           f"{n_trees} trees x {episodes} episodes; reference eval: {args.ref_episodes} episodes scaled per "
-          "env step; times in seconds (per iteration: medians over the run)")
+          f"env step; our OPCT options {tree_kwargs or 'spyct defaults'}; times in seconds (per iteration: "
+          "medians over the run)")
     header = (f"{'env':<22} {'d':>2} | {'fit':>6} {'eval':>6} {'label':>6} {'ours/it':>7} | {'ref fit':>7} "
               f"{'ref eval':>8} {'ref/it':>7} | {'ratio':>6} | {'run':>6} {'ref run':>7} {'test R':>7}")
     rows = []
@@ -118,7 +123,7 @@ def main() -> None:
         options = IterOptions(n_base=samp["n_base"], n_samp=samp["n_samp"], iterations=iterations)
         result = distill(oracle, name, sampler=options, depth=depth, n_trees=n_trees, eval_episodes=episodes,
                          test_episodes=paper["test_episodes"], final_episodes=paper["final_episodes"],
-                         seed=args.seed, progress=False, num_threads=1)
+                         seed=args.seed, tree_kwargs=tree_kwargs, progress=False, num_threads=1)
         hist = result.history
         fit = statistics.median(r.fit_time for r in hist)
         ev = statistics.median(r.eval_time for r in hist)
