@@ -174,7 +174,7 @@ def main() -> None:
             for n_trees in args.trees:
                 settings = [(f"opct k{k}", {"kernel_threads": None if k == "auto" else int(k)})
                             for k in args.kernel_threads]
-                settings += [(v[:9], {key: float(val) if "." in val or "e" in val else int(val)
+                settings += [(v.replace("split_subsample", "sub").replace("score_tol", "stol")[:9], {key: float(val) if "." in val or "e" in val else int(val)
                                       for key, val in (kv.split("=") for kv in v.split(","))})
                              for v in args.variants]
                 reference = None
