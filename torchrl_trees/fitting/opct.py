@@ -77,7 +77,8 @@ def _check_hyperparameters(hp: dict) -> dict:
             raise ValueError(f"{key} must be an integer >= 1, got {out[key]!r}")
         out[key] = int(out[key])
     if int(out["split_subsample"]) != out["split_subsample"] or out["split_subsample"] < 0:
-        raise ValueError(f"split_subsample must be an integer >= 0 (0: all rows), got {out['split_subsample']!r}")
+        raise ValueError(f"split_subsample must be an integer >= 0 (0: all rows), "
+                         f"got {out['split_subsample']!r}")
     out["split_subsample"] = int(out["split_subsample"])
     for key in ("lr", "C", "eps"):
         if not out[key] > 0:
@@ -330,11 +331,11 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
         stall_stop = torch.zeros_like(live)
         if score_tol > 0:  # the kernel's score stall rule (see OPCT_DEFAULTS)
             score = ((sr * p_right).sum(-1) + ((t_r.total - sr) * p_left).sum(-1)).double()
-            node = run_idx
-            gain = (score > best_score[node] * (1 + score_tol)) | (it == 0)
-            best_score[node] = torch.where(gain & live, torch.maximum(score, best_score[node]), best_score[node])
-            stalled[node] = torch.where(live, torch.where(gain, 0, stalled[node] + 1), stalled[node])
-            stall_stop = live & (stalled[node] >= SCORE_PATIENCE)
+            best = best_score[run_idx]
+            gain = (score > best * (1 + score_tol)) | (it == 0)
+            best_score[run_idx] = torch.where(gain & live, torch.maximum(score, best), best)
+            stalled[run_idx] = torch.where(live, torch.where(gain, 0, stalled[run_idx] + 1), stalled[run_idx])
+            stall_stop = live & (stalled[run_idx] >= SCORE_PATIENCE)
         # d score / d right_i times d right_i / d proj_i (score = Σ_children n_c |p_c|², maximised)
         coef = t_r.coefficient(diff, sq) * (right * (1.0 - right))
         grad = t_r.sum_weighted(coef, x_r)
@@ -471,12 +472,12 @@ def fit_opct(
             ``"torch"``). With ``"c"`` a seed gives the bit-identical tree on every CPU (any
             instruction set, any ``num_threads`` or ``kernel_threads``); ``"torch"`` uses torch's
             reductions, whose rounding may differ between CPUs. The two backends run the same
-            algorithm and the same initial draws; their float32 results differ by summation order only, which for
-            most trees (about 9 in 10 in the tests) means the same split nodes and leaf values,
-            the same leaf for every training sample except within ~1e-4 (relative) of a
-            hyperplane and node weights within ~1e-4 (a node that stops on another Adam
-            iteration: about one step); at an ill-conditioned node Adam can amplify the rounding
-            difference into another hyperplane, and the subtree below it differs.
+            algorithm and the same initial draws; their float32 results differ by summation
+            order only, which for most trees (about 9 in 10 in the tests) means the same split
+            nodes and leaf values, the same leaf for every training sample except within ~1e-4
+            (relative) of a hyperplane and node weights within ~1e-4 (a node that stops on
+            another Adam iteration: about one step); at an ill-conditioned node Adam can amplify
+            the rounding difference into another hyperplane, and the subtree below it differs.
         **hyperparameters: overrides of :data:`OPCT_DEFAULTS` (spyct's names: ``max_iter``, ``lr``,
             ``C``, ``tol``, ``eps``, ``adam_beta1``, ``adam_beta2``, ``min_examples_to_split``,
             ``min_impurity_decrease``; and ours, off by default, for a faster fit whose trees differ
