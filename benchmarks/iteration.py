@@ -20,7 +20,8 @@ Reference, measured in the same run (the paper's code does each step this way):
 The reference whole run is (iterations + 1) x its iteration, without the final test.
 
 Run: ``.venv/bin/python benchmarks/iteration.py [--envs mountaincar pendulum] [--depth 2] [--quick]
-[--backend envpool]``. ``--quick``: 2 iterations instead of 10 (about 2 minutes for all seven envs).
+[--backend envpool]``. ``--quick``: 2 iterations instead of 10. The full protocol took about 5 minutes for all seven envs
+on 2 shared cores (LunarLander, stepped in gymnasium, most of it).
 One torch thread throughout. On a shared machine every time is an upper bound.
 """
 
