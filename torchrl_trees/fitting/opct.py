@@ -24,6 +24,7 @@ sparse products and ``sigmoid``, so its trees may differ in the last bits betwee
 from __future__ import annotations
 
 import logging
+import os
 import warnings
 from collections.abc import Sequence
 
@@ -40,7 +41,12 @@ __all__ = ["OPCT_DEFAULTS", "fit_opct"]
 
 log = logging.getLogger(__name__)
 
-#: spyct's code defaults (``spyct.Model``), which the paper uses unchanged.
+#: spyct's code defaults (``spyct.Model``), which the paper uses unchanged, and ``score_tol`` (ours,
+#: off by default): > 0 also stops a node's Adam loop once its soft-split score has not risen above
+#: ``(1 + score_tol)`` times its best for :data:`SCORE_PATIENCE` iterations in a row (with spyct's
+#: rule alone nearly every node runs all ``max_iter`` iterations); ``split_subsample`` (ours, off:
+#: 0): a node with more rows learns its split on that many of them, drawn without replacement by
+#: its own random stream (the tree's seed, level and node); the split is then applied to all its rows.
 OPCT_DEFAULTS: dict[str, float] = {
     "max_iter": 100,  # Adam iterations per node at most
     "lr": 0.1,  # Adam learning rate
@@ -51,7 +57,12 @@ OPCT_DEFAULTS: dict[str, float] = {
     "adam_beta2": 0.999,
     "min_examples_to_split": 2,
     "min_impurity_decrease": 0.05,  # a child's relative impurity must fall below 1 - this
+    "score_tol": 0.0,  # not spyct's: > 0 stops a node whose score stalls (see above)
+    "split_subsample": 0,  # not spyct's: > 0 learns a larger node's split on this many of its rows
 }
+
+#: iterations without a relative score gain above ``score_tol`` that stop a node (``score_tol > 0``)
+SCORE_PATIENCE = 5
 
 
 def _check_hyperparameters(hp: dict) -> dict:
@@ -65,14 +76,19 @@ def _check_hyperparameters(hp: dict) -> dict:
         if int(out[key]) != out[key] or out[key] < 1:
             raise ValueError(f"{key} must be an integer >= 1, got {out[key]!r}")
         out[key] = int(out[key])
+    if int(out["split_subsample"]) != out["split_subsample"] or out["split_subsample"] < 0:
+        raise ValueError(f"split_subsample must be an integer >= 0 (0: all rows), "
+                         f"got {out['split_subsample']!r}")
+    out["split_subsample"] = int(out["split_subsample"])
     for key in ("lr", "C", "eps"):
         if not out[key] > 0:
             raise ValueError(f"{key} must be > 0, got {out[key]!r}")
     for key in ("adam_beta1", "adam_beta2"):
         if not 0 <= out[key] < 1:
             raise ValueError(f"{key} must be in [0, 1), got {out[key]!r}")
-    if not out["tol"] >= 0:
-        raise ValueError(f"tol must be >= 0, got {out['tol']!r}")
+    for key in ("tol", "score_tol"):
+        if not out[key] >= 0:
+            raise ValueError(f"{key} must be >= 0, got {out[key]!r}")
     if not 0 <= out["min_impurity_decrease"] <= 1:
         raise ValueError(f"min_impurity_decrease must be in [0, 1], got {out['min_impurity_decrease']!r}")
     return out
@@ -125,6 +141,20 @@ def _sorted_stats(csr, seg: torch.Tensor, values: torch.Tensor, counts: torch.Te
     mean = csr.sum(values) / n
     var = csr.sum((values - mean[seg]) ** 2) / n
     return mean, var.sqrt()
+
+
+def _split_rows(counts: torch.Tensor, limit: int, node_seeds: Sequence) -> torch.Tensor:
+    """Positions, among rows sorted by node (``counts [G]`` each), that learn the nodes' splits:
+    every row of a node with at most ``limit``, and ``limit`` rows drawn without replacement (kept
+    in order) from a larger node ``g``, by ``PCG64(node_seeds[g])``."""
+    keep = torch.ones(int(counts.sum()), dtype=torch.bool, device=counts.device)
+    offsets = (counts.cumsum(0) - counts).tolist()
+    for g in (counts > limit).nonzero().flatten().tolist():
+        c, o = int(counts[g]), offsets[g]
+        chosen = np.random.Generator(np.random.PCG64(node_seeds[g])).choice(c, limit, replace=False)
+        keep[o:o + c] = False
+        keep[o + torch.from_numpy(chosen).to(counts.device)] = True
+    return keep.nonzero().flatten()
 
 
 def _take(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -283,6 +313,9 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
     n_r = t_r.counts.to(xs.dtype)
     dead_samples = 0
     b1t = b2t = 1.0
+    score_tol = hp.get("score_tol", 0.0)
+    best_score = torch.full((n_seg,), -1.0, dtype=torch.float64, device=wb.device)  # per node
+    stalled = torch.zeros(n_seg, dtype=torch.long, device=wb.device)
     for it in range(hp["max_iter"]):
         b1t *= b1
         b2t *= b2
@@ -295,6 +328,14 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
         p_left = (t_r.total - sr) / n_left[:, None]
         diff = p_right - p_left
         sq = (p_right * p_right).sum(-1) - (p_left * p_left).sum(-1)
+        stall_stop = torch.zeros_like(live)
+        if score_tol > 0:  # the kernel's score stall rule (see OPCT_DEFAULTS)
+            score = ((sr * p_right).sum(-1) + ((t_r.total - sr) * p_left).sum(-1)).double()
+            best = best_score[run_idx]
+            gain = (score > best * (1 + score_tol)) | (it == 0)
+            best_score[run_idx] = torch.where(gain & live, torch.maximum(score, best), best)
+            stalled[run_idx] = torch.where(live, torch.where(gain, 0, stalled[run_idx] + 1), stalled[run_idx])
+            stall_stop = live & (stalled[run_idx] >= SCORE_PATIENCE)
         # d score / d right_i times d right_i / d proj_i (score = Σ_children n_c |p_c|², maximised)
         coef = t_r.coefficient(diff, sq) * (right * (1.0 - right))
         grad = t_r.sum_weighted(coef, x_r)
@@ -310,12 +351,13 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
         delta = lr * (mm1 / (1 - b1t)) / ((mm2 / (1 - b2t)).sqrt() + eps)
         delta = torch.where((w > 0) & (w + delta < 0), -w - eps, delta)
         delta = torch.where((w < 0) & (w + delta > 0), -w + eps, delta)
-        upd = run_idx[live]
-        wb[upd] = (w + delta)[live]
-        m1[upd] = mm1[live]
-        m2[upd] = mm2[live]
+        step = live & ~stall_stop  # a stalled node stops before this step
+        upd = run_idx[step]
+        wb[upd] = (w + delta)[step]
+        m1[upd] = mm1[step]
+        m2[upd] = mm2[step]
         iters[upd] = it + 1
-        stop = live & (delta.abs().sum(-1) / (d1 * lr) < tol)
+        stop = stall_stop | (live & (delta.abs().sum(-1) / (d1 * lr) < tol))
         if bool(stop.any()):
             live = live & ~stop
             if not bool(live.any()):
@@ -386,6 +428,7 @@ def fit_opct(
     action_names: Sequence[str] | None = None,
     backend: str = "auto",
     num_threads: int | None = 1,
+    kernel_threads: int | None = None,
     **hyperparameters,
 ) -> ObliqueTree:
     """Fit ``n_trees`` oblique predictive clustering trees (spyct's algorithm) at once.
@@ -413,26 +456,33 @@ def fit_opct(
         n_classes: ``K`` for class-index targets (default ``max(targets) + 1``), so that a data set
             missing a class still gives ``K`` outputs.
         feature_names, action_names: passed on to the :class:`ObliqueTree`.
-        num_threads: torch intra-op threads (and kernel threads) during the fit, restored
-            afterwards; ``None`` keeps the current setting. The tree does not depend on it. The
-            default 1 is deliberate: the fit is many medium-sized ops, and on a loaded machine
-            more threads mostly add waiting.
+        num_threads: torch intra-op threads during the fit, restored afterwards; ``None`` keeps
+            the current setting. The tree does not depend on it. The default 1 is deliberate: the
+            grower around the node optimiser is many medium-sized ops, and on a loaded machine
+            more torch threads mostly add waiting.
+        kernel_threads: Python threads the compiled node optimiser (``backend="c"``) splits each
+            level's nodes between (each node runs whole on one thread, so the tree does not
+            depend on it). ``None`` (default): the CPUs this process may run on
+            (``os.sched_getaffinity``), for a level with at least :data:`ROWS_PER_KERNEL_THREAD`
+            rows per thread (else fewer threads).
         backend: ``"c"``: the compiled node optimiser (CPU; built on first use with the system C
             compiler or ahead of time with ``python -m torchrl_trees.fitting``, see
             ``torchrl_trees/fitting/_kernel.py``), ``"torch"``: pure torch (any device, ~10x slower
             on CPU), ``"auto"``: ``"c"`` when it can be used (else it warns once and uses
             ``"torch"``). With ``"c"`` a seed gives the bit-identical tree on every CPU (any
-            instruction set, any ``num_threads``); ``"torch"`` uses torch's reductions, whose
-            rounding may differ between CPUs. The two backends run the same algorithm and the
-            same initial draws; their float32 results differ by summation order only, which for
-            most trees (about 9 in 10 in the tests) means the same split nodes and leaf values,
-            the same leaf for every training sample except within ~1e-4 (relative) of a
-            hyperplane and node weights within ~1e-4 (a node that stops on another Adam
-            iteration: about one step); at an ill-conditioned node Adam can amplify the rounding
-            difference into another hyperplane, and the subtree below it differs.
+            instruction set, any ``num_threads`` or ``kernel_threads``); ``"torch"`` uses torch's
+            reductions, whose rounding may differ between CPUs. The two backends run the same
+            algorithm and the same initial draws; their float32 results differ by summation
+            order only, which for most trees (about 9 in 10 in the tests) means the same split
+            nodes and leaf values, the same leaf for every training sample except within ~1e-4
+            (relative) of a hyperplane and node weights within ~1e-4 (a node that stops on
+            another Adam iteration: about one step); at an ill-conditioned node Adam can amplify
+            the rounding difference into another hyperplane, and the subtree below it differs.
         **hyperparameters: overrides of :data:`OPCT_DEFAULTS` (spyct's names: ``max_iter``, ``lr``,
             ``C``, ``tol``, ``eps``, ``adam_beta1``, ``adam_beta2``, ``min_examples_to_split``,
-            ``min_impurity_decrease``).
+            ``min_impurity_decrease``; and ours, off by default, for a faster fit whose trees differ
+            from spyct's: ``score_tol`` (e.g. ``0.01``: stop a node whose score stalls) and
+            ``split_subsample`` (e.g. ``4000``: learn a larger node's split on that many rows)).
 
     Returns:
         An :class:`ObliqueTree` (float32) with ensemble shape ``[T]``: ``weight [T, 2**d-1, D]``,
@@ -451,22 +501,48 @@ def fit_opct(
     return _fit_opct_with_info(
         observations, targets, depth=depth, n_trees=n_trees, task=task, seed=seed,
         n_classes=n_classes, feature_names=feature_names, action_names=action_names,
-        backend=backend, num_threads=num_threads, hyperparameters=hyperparameters,
+        backend=backend, num_threads=num_threads, kernel_threads=kernel_threads,
+        hyperparameters=hyperparameters,
     )[0]
 
 
-def _fit_opct_with_info(observations, targets, *, num_threads, **kwargs) -> tuple[ObliqueTree, dict]:
+#: the fewest rows (summed over a level's nodes) per kernel thread for ``kernel_threads=None``: a
+#: smaller level is not worth a thread hand-off (tens of microseconds)
+ROWS_PER_KERNEL_THREAD = 4096
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity API (macOS, Windows)
+        return max(1, os.cpu_count() or 1)
+
+
+def _kernel_threads_for(kernel_threads: int | None, rows: int) -> int:
+    """Threads for one level of ``rows`` rows: the explicit count, or the automatic choice."""
+    if kernel_threads is not None:
+        return kernel_threads
+    return max(1, min(available_cpus(), rows // ROWS_PER_KERNEL_THREAD))
+
+
+def _fit_opct_with_info(observations, targets, *, num_threads, kernel_threads=None,
+                        **kwargs) -> tuple[ObliqueTree, dict]:
     """``fit_opct`` (all its arguments by keyword, the hyperparameters as a dict) and an info
     dict: ``n_iter``, the most Adam iterations any node ran (the estimators' ``n_iter_``)."""
+    if kernel_threads is not None and (isinstance(kernel_threads, bool) or not isinstance(kernel_threads, int)
+                                       or kernel_threads < 1):
+        raise ValueError(f"kernel_threads must be an int >= 1 or None (the available CPUs), "
+                         f"got {kernel_threads!r}")
     info: dict = {}
     with torch_threads(num_threads):
-        tree = _fit_opct(observations, targets, info=info, **kwargs)
+        tree = _fit_opct(observations, targets, info=info, kernel_threads=kernel_threads, **kwargs)
     return tree, info
 
 
 def _fit_opct(
     observations, targets, *, depth, n_trees, task, seed, n_classes, feature_names, action_names,
-    backend, info, hyperparameters,
+    backend, info, hyperparameters, kernel_threads,
 ) -> ObliqueTree:
     hp = _check_hyperparameters(hyperparameters)
     x = as_observations(observations)
@@ -542,14 +618,33 @@ def _fit_opct(
             # spyct's init: tiny random weights, bias = -median projection, L2-normalised
             wb = draws.reshape(n_seg, d_feat + 1)[cand_ids].clone()
             wb[:, -1] = 0.0
+            # the rows each node learns its split on: all, or a subsample of a large node's
+            lx, lseg, lcount, lsmp, lcls = xr, cseg, ccount, smp_c, cls_c
+            limit = hp["split_subsample"]
+            if limit and int(ccount.max()) > limit:
+                node_seeds = [[seeds[c // width], level, c % width] for c in cand_ids.tolist()]
+                rows = _split_rows(ccount, limit, node_seeds)
+                lx, lseg, lsmp = _take(xr, rows), _take(cseg, rows), _take(smp_c, rows)
+                lcls = _take(cls_c, rows) if labels is not None else None
+                lcount = ccount.clamp(max=limit)
+                # a subsampled node standardises its targets with the subsample's statistics
+                if labels is not None:
+                    sub_mean = _class_frequencies(lseg * k_out + lcls, n_c, k_out, lcount)
+                    sub_std = (sub_mean * (1 - sub_mean)).sqrt()
+                else:
+                    sub_mean, sub_std = _segment_stats(lseg, _take(yd, lsmp), n_c, lcount)
+                big = (ccount > limit)[:, None]
+                ys_mean = torch.where(big, sub_mean.to(dt), ys_mean)
+                ys_std = torch.where(big, torch.where(sub_std < floor, unit, sub_std).to(dt), ys_std)
             if use_c:
-                tgt = dict(labels=cls_c) if labels is not None else dict(ys=_take(y, smp_c))
-                wb, iters, x_mean, x_std = _kernel.optimise(xr, ccount, wb, hp, mean=ys_mean, std=ys_std,
-                                                            n_threads=torch.get_num_threads(), **tgt)
+                tgt = dict(labels=lcls) if labels is not None else dict(ys=_take(y, lsmp))
+                threads = _kernel_threads_for(kernel_threads, lx.shape[0])
+                wb, iters, x_mean, x_std = _kernel.optimise(lx, lcount, wb, hp, mean=ys_mean, std=ys_std,
+                                                            n_threads=threads, **tgt)
             else:
-                wb, iters, x_mean, x_std = _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std,
-                                                              _take(y, smp_c) if labels is None else None,
-                                                              cls_c)
+                wb, iters, x_mean, x_std = _torch_node_splits(lx, lseg, lcount, wb, hp, ys_mean, ys_std,
+                                                              _take(y, lsmp) if labels is None else None,
+                                                              lcls)
             total_iters += int(iters.sum())
             max_iters = max(max_iters, int(iters.max()))
             # weights below 2 eps -> 0, L1-normalise, undo the standardisation
