@@ -139,6 +139,7 @@ def test_config_hash_covers_the_result_and_nothing_else():
         assert base not in changed and len(set(changed)) == len(changed)
         # ... where the run logs, what it shows and its threads do not
         assert h("logger=csv") == h("logger=none") == h("progress=true") == h("num_threads=2") == base
+        assert h("+tree.params.kernel_threads=2") == base  # threaded fits are bit-identical
         # the same values reached through a preset or through overrides are the same config
         assert config_hash(compose("config", overrides=["experiment=paper"])) == config_hash(
             compose("config", overrides=["final_episodes=0"]))

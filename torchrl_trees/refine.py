@@ -32,7 +32,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from cmaes import CMA
 
 from torchrl_trees._seeds import derive_seed
 from torchrl_trees._threads import torch_threads
@@ -476,6 +475,9 @@ def _refine(tree, resolved, action_spec, config, keep_sparsity, logger_, progres
     margin = config["margin"] if config["margin"] is not None else 2.5 * config["sigma"]
     codec = TreeCodec(tree, visited.mean(0), visited.std(0), *bounds, margin=margin,
                       keep_sparsity=keep_sparsity)
+
+    # imported here, not with the module: cmaes imports scipy.stats (~0.6 s of every run's start)
+    from cmaes import CMA
 
     def make_cma(mean: np.ndarray, restart: int) -> CMA:
         return CMA(mean=mean.copy(), sigma=config["sigma"], population_size=config["population"],

@@ -38,6 +38,9 @@ NOT_RESULT_KEYS = ("hydra", "logger", "progress", "num_threads", "grid")
 """Top-level config keys that cannot change a run's result (where it logs, what it shows, how many
 threads it uses, and ``grid``, the lists a sweep was expanded from); every other key, resolved, is
 part of :func:`config_hash`."""
+NOT_RESULT_TREE_PARAMS = ("kernel_threads",)
+"""Fitter options under ``tree.params`` that cannot change the tree (the OPCT kernel's thread count:
+threaded fits are bit-identical to one-thread fits)."""
 
 
 def result_config(cfg: DictConfig) -> dict[str, Any]:
@@ -56,6 +59,10 @@ def result_config(cfg: DictConfig) -> dict[str, Any]:
         if value is None:
             continue
         out[key] = OmegaConf.to_container(value, resolve=True) if isinstance(value, DictConfig | ListConfig) else value
+    params = out.get("tree", {}).get("params") if isinstance(out.get("tree"), dict) else None
+    if isinstance(params, dict):
+        for name in NOT_RESULT_TREE_PARAMS:
+            params.pop(name, None)
     return out
 
 
