@@ -19,6 +19,12 @@ Reference, measured in the same run (the paper's code does each step this way):
 
 The reference whole run is (iterations + 1) x its iteration, without the final test.
 
+A second reference, "paper-like", is the issue's and the paper's own way: spyct's fit times (one
+tree per call; spyct is not on PyPI, so its per-tree medians measured earlier on this machine for
+30,000 CartPole / Pendulum samples, ``benchmarks/opct_fit.py``'s ``SPYCT_MS``, interpolated in depth,
+the mean of the two tables for the other envs: quoted, not measured in this run) and a gymnasium loop
+calling the ``ObliqueTree`` module on each observation (``torch_tree_call``), measured here.
+
 Run: ``.venv/bin/python benchmarks/iteration.py [--envs mountaincar pendulum] [--depth 2] [--quick]
 [--backend envpool]``. ``--quick``: 2 iterations instead of 10. The full protocol took about 5 minutes for all seven envs
 on 2 shared cores (LunarLander, stepped in gymnasium, most of it).
@@ -38,7 +44,8 @@ import torch
 from omegaconf import OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from evaluation import numpy_tree_call, plain_gym_loop
+from evaluation import numpy_tree_call, plain_gym_loop, torch_tree_call
+from opct_fit import SPYCT_MS
 
 from torchrl_trees import distill, evaluate, load_oracle
 from torchrl_trees._seeds import derive_seed
@@ -68,6 +75,19 @@ def reference_fit(obs, y, task_kwargs, depth: int, n_trees: int, seed: int) -> f
     for s in tree_seeds(seed, n_trees):
         fit_opct(obs, y, depth=depth, seed=[s], kernel_threads=1, **task_kwargs)
     return time.perf_counter() - t0
+
+
+def spyct_seconds(name: str, depth: int) -> float:
+    """spyct's quoted fit time of one tree (seconds), interpolated linearly in depth."""
+    tables = [SPYCT_MS[name]] if name in SPYCT_MS else list(SPYCT_MS.values())
+    values = []
+    for table in tables:
+        depths = sorted(table)
+        d = min(max(depth, depths[0]), depths[-1])
+        lo = max(k for k in depths if k <= d)
+        hi = min(k for k in depths if k >= d)
+        values.append(table[lo] if lo == hi else table[lo] + (table[hi] - table[lo]) * (d - lo) / (hi - lo))
+    return statistics.fmean(values) / 1000
 
 
 def our_eval_steps(tree: ObliqueTree, name: str, n_trees: int, episodes: int, backend: str) -> tuple[int, float, str]:
@@ -115,7 +135,8 @@ def main() -> None:
           f"env step; our OPCT options {tree_kwargs or 'spyct defaults'}; times in seconds (per iteration: "
           "medians over the run)")
     header = (f"{'env':<22} {'d':>2} | {'fit':>6} {'eval':>6} {'label':>6} {'ours/it':>7} | {'ref fit':>7} "
-              f"{'ref eval':>8} {'ref/it':>7} | {'ratio':>6} | {'run':>6} {'ref run':>7} {'test R':>7}")
+              f"{'ref eval':>8} {'ref/it':>7} | {'ratio':>6} | {'run':>6} {'ref run':>7} {'test R':>7} | "
+              f"{'paper/it':>7} {'ratio':>6}")
     rows = []
     for name in args.envs:
         spec = ENVS[name]
@@ -124,7 +145,8 @@ def main() -> None:
         options = IterOptions(n_base=samp["n_base"], n_samp=samp["n_samp"], iterations=iterations)
         result = distill(oracle, name, sampler=options, depth=depth, n_trees=n_trees, eval_episodes=episodes,
                          test_episodes=paper["test_episodes"], final_episodes=paper["final_episodes"],
-                         seed=args.seed, tree_kwargs=tree_kwargs, progress=False, num_threads=1)
+                         seed=args.seed, tree_kwargs=tree_kwargs, progress=False, num_threads=1,
+                         backend=args.backend if name == "lunarlander" else "auto")
         hist = result.history
         fit = statistics.median(r.fit_time for r in hist)
         ev = statistics.median(r.eval_time for r in hist)
@@ -139,9 +161,13 @@ def main() -> None:
                                                seed=args.seed)
         ref_eval = t_loop / steps_loop * steps
         ref = ref_fit + ref_eval + label
+        t_torch, steps_torch, _ = plain_gym_loop(name, [result.tree], args.ref_episodes, torch_tree_call,
+                                                 seed=args.seed)
+        paper_ref = n_trees * spyct_seconds(name, depth) + t_torch / steps_torch * steps + label
         row = (f"{name:<22} {depth:>2} | {fit:6.3f} {ev:6.3f} {label:6.3f} {ours:7.3f} | {ref_fit:7.2f} "
                f"{ref_eval:8.2f} {ref:7.2f} | {ref / ours:5.1f}x | {result.times['total']:6.1f} "
-               f"{(iterations + 1) * ref:7.1f} {result.test_return:7.1f}")
+               f"{(iterations + 1) * ref:7.1f} {result.test_return:7.1f} | {paper_ref:7.2f} "
+               f"{paper_ref / ours:5.1f}x")
         extra = (f"  {name}: {steps} env steps per evaluation of the returned tree ({steps / t_direct:,.0f}/s "
                  f"batched, backend {used}, {t_direct:.3f} s) vs {steps_loop / t_loop:,.0f}/s in the plain loop "
                  f"({steps_loop} steps timed); fit data {mid} rows")
