@@ -23,6 +23,7 @@ from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.oracles import load_oracle
 from torchrl_trees.report.grid import Grid
 from torchrl_trees.report.summaries import load_sweep
+from torchrl_trees.report.tables import table2
 
 ROOT = Path(__file__).resolve().parents[2]
 CONF = ROOT / "conf"
@@ -126,6 +127,9 @@ def test_a_refined_run_is_a_method_of_its_own_in_the_report(runs, tmp_path):
     assert grid.methods == [("iter", "opct"), ("iter", "opct+r")]
     cell = grid.cell("mountaincar", ("iter", "opct+r"), 1)
     assert cell.values == (pytest.approx(refined.test_return),)
+    # Table 2 puts the paper's number beside the paper's methods only (it has no refinement)
+    header = table2(grid, "solved").splitlines()[0]
+    assert "ITER+OPCT (paper)" in header and "ITER+OPCT+R" in header and "ITER+OPCT+R (paper)" not in header
 
 
 def test_a_tree_too_small_to_refine_is_tested_as_selected(caplog):

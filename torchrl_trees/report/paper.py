@@ -35,6 +35,8 @@ ORACLE_MODEL = {"acrobot": "DQN", "cartpole": "PPO", "cartpole_swingup": "DQN", 
                 "mountaincar": "DQN", "mountaincar_continuous": "TD3", "pendulum": "TD3"}
 
 _COLUMNS = (("eps", "cart"), ("eps", "opct"), ("bb", "opct"), ("iter", "cart"), ("iter", "opct"))
+PAPER_METHODS = frozenset(_COLUMNS)
+"""The methods the paper's Table 2 has a column for (it ran no BB + CART, and no refinement)."""
 
 
 def _table(rows: dict[str, tuple[str, ...]]) -> dict[str, dict[tuple[str, str], str]]:

@@ -61,21 +61,26 @@ def table2(grid: Grid, criterion: str, value: str = "test") -> str:
     each beside the paper's, with column sums (the paper's sums are over the rows shown)."""
     published = paper.TABLE_2A if criterion == "solved" else paper.TABLE_2B
     header = ["env"]
-    for method in grid.methods:
-        header += [method_name(*method), f"{method_name(*method)} (paper)"]
+    for method in grid.methods:  # a paper column beside each method the paper has
+        header += [method_name(*method)] + ([f"{method_name(*method)} (paper)"]
+                                            if method in paper.PAPER_METHODS else [])
     rows, ours, theirs = [], {m: [] for m in grid.methods}, {m: [] for m in grid.methods}
     for env in grid.envs:
         row: list[object] = [env]
         for method in grid.methods:
             entry = grid.min_depth(env, method, criterion, value)
             ours[method].append(entry)
-            published_entry = published.get(env, {}).get(method)
-            theirs[method].append(published_entry)
-            row += [entry, MISSING if published_entry is None else published_entry]
+            row.append(entry)
+            if method in paper.PAPER_METHODS:
+                published_entry = published.get(env, {}).get(method)
+                theirs[method].append(published_entry)
+                row.append(MISSING if published_entry is None else published_entry)
         rows.append(row)
     sums: list[object] = ["**sum**"]
     for method in grid.methods:
-        sums += [column_sum(ours[method]), _paper_sum(theirs[method])]
+        sums.append(column_sum(ours[method]))
+        if method in paper.PAPER_METHODS:
+            sums.append(_paper_sum(theirs[method]))
     return markdown_table(header, [*rows, sums])
 
 
