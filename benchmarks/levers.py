@@ -11,8 +11,9 @@ per protocol found there, named by method and oracle algorithm:
 
 Columns: the shallowest depth whose mean held-out test return over the seeds reaches the threshold
 (``d+`` when no depth run does; ``*`` when shallower depths were not run), the mean and the worst
-seed's test return at that depth, the same method's mean at the refined protocol's depth (the lever's
-effect at equal depth), and the mean wall time per run at that depth. The sum row adds the solved
+seed's test return at that depth, the same method's mean at the depth the refined protocol solves at
+(the lever's effect at equal depth), and the mean wall time per run at that depth. Depths are those
+each protocol ran: a depth below the ones run counts as not run, not as unsolved. The sum row adds the solved
 depths where every env has one. Which sweep produced which rows is the sweep's own business: the
 commands are in ``docs/results/README.md``.
 """
@@ -43,11 +44,11 @@ def main() -> None:
         groups[r.method + (f" [{r.oracle.get('algorithm', '?')}]" if several else "")].append(r)
     grids = {label: Grid(group) for label, group in groups.items()}
     labels = sorted(grids, key=lambda k: (args.methods.index(k.split(" ")[0]), k))
-    refined_depth = {env: min(grid.depths[env]) for label, grid in grids.items() if "+R" in label
-                     for env in grid.envs}
+    refined_depth = {env: grid.min_depth(env, grid.methods[0], "solved").depth
+                     for label, grid in grids.items() if "+R" in label for env in grid.envs}
     envs = [e for e in ENV_ORDER if any(e in g.envs for g in grids.values())]
     print(f"{len(runs)} runs from {args.sweep}\n")
-    print("| env | protocol | solved at | test mean | worst seed | seeds | at the +R depth | time per run |")
+    print("| env | protocol | solved at | test mean | worst seed | seeds | at the +R solved depth | time per run |")
     print("|---|---|---|---|---|---|---|---|")
     entries = defaultdict(list)
     for env in envs:
