@@ -9,9 +9,10 @@ The names a user needs, importable from the top level (each is loaded on first u
 
 from __future__ import annotations
 
-import importlib
 import logging
 from typing import TYPE_CHECKING
+
+from torchrl_trees._lazy import lazy_attributes
 
 __version__ = "0.1.0"
 
@@ -43,13 +44,4 @@ if TYPE_CHECKING:
     from torchrl_trees.oracles import from_sb3, load_oracle
 
 
-def __getattr__(name: str):
-    if name in _PUBLIC:
-        value = getattr(importlib.import_module(_PUBLIC[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'torchrl_trees' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_PUBLIC])
+__getattr__, __dir__ = lazy_attributes(__name__, _PUBLIC, globals())

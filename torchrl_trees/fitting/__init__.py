@@ -6,8 +6,9 @@ nor TorchRL.
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from torchrl_trees._lazy import lazy_attributes
 
 _PUBLIC = {
     "OPCT_DEFAULTS": "torchrl_trees.fitting.opct",
@@ -27,13 +28,4 @@ if TYPE_CHECKING:
     from torchrl_trees.fitting.seeds import tree_seeds
 
 
-def __getattr__(name: str):
-    if name in _PUBLIC:
-        value = getattr(importlib.import_module(_PUBLIC[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'torchrl_trees.fitting' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_PUBLIC])
+__getattr__, __dir__ = lazy_attributes(__name__, _PUBLIC, globals())

@@ -6,8 +6,9 @@ Each name is loaded on first use: ``ObliqueTree`` needs only torch, the policies
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from torchrl_trees._lazy import lazy_attributes
 
 _PUBLIC = {
     "ObliqueTree": "torchrl_trees.modules.tree",
@@ -22,13 +23,4 @@ if TYPE_CHECKING:
     from torchrl_trees.modules.tree import ObliqueTree
 
 
-def __getattr__(name: str):
-    if name in _PUBLIC:
-        value = getattr(importlib.import_module(_PUBLIC[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'torchrl_trees.modules' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_PUBLIC])
+__getattr__, __dir__ = lazy_attributes(__name__, _PUBLIC, globals())
