@@ -10,8 +10,7 @@
 
 Extra rows: for envs EnvPool has (LunarLander; when envpool is installed) (a) with
 ``backend="envpool"`` (EnvPool's C++ threads, one per core by default), its ratio against (b) and
-(b') of the same run; for the pure-torch envs (a) with the compaction of finished envs switched off,
-to show what re-packing the running envs saves on long-tailed episode lengths (acrobot, swing-up).
+(b') of the same run.
 
 (b) and (c) are slow, so by default they run a subset of the episodes (``--b-episodes``,
 ``--c-episodes`` per tree) and their time is extrapolated to the env steps (a) made, from their own
@@ -36,7 +35,6 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from torchrl_trees import evaluation
 from torchrl_trees.envs import ENVS, TORCH_ENVS, make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.modules.tree import ObliqueTree
@@ -211,19 +209,7 @@ def main():
               f"(b') {steps_n / t_n:,.0f}  (c) {steps_c / t_c:,.0f};  timed: (b) {t_b:.1f}s "
               f"(b') {t_n:.1f}s (c) {t_c:.1f}s;  mean return (b) {ret_b:.1f} (b') {ret_n:.1f} "
               f"(c) {ret_c:.1f}", flush=True)
-        if name in TORCH_ENVS:
-            default = evaluation._TorchStepper.MIN_BATCH
-            evaluation._TorchStepper.MIN_BATCH = 10**9  # compaction off
-            try:
-                t0 = time.perf_counter()
-                evaluate(policy, name, episodes=args.episodes, seed=0, progress=False)
-                t_full = time.perf_counter() - t0
-            finally:
-                evaluation._TorchStepper.MIN_BATCH = default
-            print(f"{'':<12} (a) without compaction: {t_full:.2f}s, with: {t_a:.2f}s "
-                  f"({t_full / t_a:.2f}x); episode lengths median {int(result.lengths.median())}, "
-                  f"max {int(result.lengths.max())}", flush=True)
-        elif _has_envpool(ENVS[name].gym_id):
+        if name not in TORCH_ENVS and _has_envpool(ENVS[name].gym_id):
             evaluate(policy, name, episodes=2, seed=123, backend="envpool", progress=False)
             t0 = time.perf_counter()
             pooled = evaluate(policy, name, episodes=args.episodes, seed=0, backend="envpool",

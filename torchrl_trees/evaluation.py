@@ -8,14 +8,13 @@ when the last one finishes, so there is no "first ``E`` episodes to finish" bias
 episodes.
 
 Environments with a pure-torch implementation (:data:`torchrl_trees.envs.factory.TORCH_ENVS`) are
-stepped as one batched env (``step_tensors`` with an active mask), re-packed into a smaller batched
-env of the running ones whenever at most half of its envs still run (long-tailed episode lengths
-cost what the running episodes cost; results are identical to stepping the whole batch); the others
-(LunarLander) as ``T × E`` gymnasium envs of which only the unfinished ones are stepped, in this
-process or in worker processes. ``backend="envpool"`` (opt-in, ``pip install
-"torchrl-trees[envpool]"``) steps registry envs EnvPool implements in EnvPool's C++ threads, several
-times faster than gymnasium for LunarLander's Box2D, again only the unfinished ones. A gymnasium vector env does not fit: with autoreset disabled it refuses to step a
-finished sub-env, with autoreset it keeps simulating episodes nobody uses. ``backend="gym"`` runs
+stepped as one batched env (``step_tensors`` with an active mask: once at most half of the envs
+run, only their dynamics are computed); the others (LunarLander) as ``T × E`` gymnasium envs of
+which only the unfinished ones are stepped, in this process or in worker processes.
+``backend="envpool"`` (opt-in, ``pip install "torchrl-trees[envpool]"``) steps registry envs EnvPool
+implements in EnvPool's C++ threads, several times faster than gymnasium for LunarLander's Box2D,
+again only the unfinished ones. A gymnasium vector env does not fit: with autoreset disabled it
+refuses to step a finished sub-env, with autoreset it keeps simulating episodes nobody uses. ``backend="gym"`` runs
 any env on gymnasium itself: the yardstick for oracles (true env reward, gymnasium's own physics).
 Any other env (:func:`~torchrl_trees.envs.resolve_env`) runs as ``T × E`` independent copies of which
 only the unfinished ones are stepped: gymnasium envs in the same pool, a user's TorchRL env as a list
@@ -275,7 +274,7 @@ def evaluate(
     elif resolved.kind == "gym":
         stepper = _GymFactoryStepper(resolved, n, episodes, seed, vectorization, num_workers)
     elif backend == "torch":
-        stepper = _TorchStepper(spec, n, episodes, seed, device)
+        stepper = _TorchStepper(spec.name, n, episodes, seed, device)
     elif backend == "envpool":
         stepper = _EnvPoolStepper(spec, n, episodes, seed, num_workers)
     else:  # (importing torchrl_trees.envs registered CartPoleSwingUp-v1 with gymnasium)
@@ -332,58 +331,27 @@ def _rollout(stepper, act, n, spec, record, progress, desc):
 class _TorchStepper:
     """One batched pure-torch env of ``n = T × E`` envs; every member gets the same ``E`` states.
 
-    Compaction: whenever at most half of the batched env's envs still run (and it holds more than
-    :attr:`MIN_BATCH`), the running envs' state (physical state, step count, fresh and done flags)
-    moves into a new, smaller batched env, so a long tail of a few running episodes costs what they
-    cost, not what the whole batch costs. ``ids`` maps its rows to the ``n`` envs of the rollout.
-    The dynamics are row-wise, so the trajectories are identical to the uncompacted batch's.
+    Finished envs cost little: once at most half of them run, ``step_tensors`` computes the
+    dynamics of the running ones only (and ``evaluate`` calls the policy on them only).
     """
 
-    MIN_BATCH = 8
-
-    def __init__(self, spec, n, episodes, seed, device, compact: bool = True):
-        self.env = make_env(spec.name, batch_size=n, backend="torch", device=device, seed=seed)
-        self.spec, self.n, self.episodes, self.compact = spec, n, episodes, compact
-        self.ids = None  # rows of self.env -> envs 0..n-1 (None: all of them, in order)
+    def __init__(self, name, n, episodes, seed, device):
+        self.env = make_env(name, batch_size=n, backend="torch", device=device, seed=seed)
+        self.n, self.episodes = n, episodes
 
     def reset(self):
         env = self.env
         states = env.sample_initial_state(self.episodes).repeat(self.n // self.episodes, 1)
         td = env.reset(TensorDict(state=states, batch_size=[self.n]), set_state=True)
-        self.obs = td["observation"]
-        return self.obs
+        return td["observation"]
 
     def step(self, action, active):
         device = self.env.device
-        # checked against the whole batch, so that an error names the env of the rollout
-        action = check_action(self.spec, action.to(device), (self.n,), active.to(device))
-        active = active.to(device)
-        if self.ids is not None:
-            action, active = action[self.ids], active[self.ids]
-        m = active.shape[0]
-        if self.compact and m > self.MIN_BATCH and 2 * int(active.sum()) <= m:
-            keep = active.nonzero().squeeze(-1)
-            self.env = _compacted(self.env, keep)
-            self.ids = keep if self.ids is None else self.ids[keep]
-            action, active = action[keep], active[keep]
-        obs, reward, done = self.env.step_tensors(action, active)
-        if self.ids is not None:  # back to the rollout's n envs; never in place (obs is recorded)
-            obs = self.obs.index_copy(0, self.ids, obs)
-            reward = reward.new_zeros(self.n).index_copy(0, self.ids, reward)
-            done = done.new_zeros(self.n).index_copy(0, self.ids, done)
-        self.obs = obs
+        obs, reward, done = self.env.step_tensors(action.to(device), active.to(device))
         return obs, reward.to("cpu", torch.float64), done.cpu()
 
     def close(self):
         pass
-
-
-def _compacted(env, keep: torch.Tensor):
-    """A new batched env of ``env``'s class holding the envs ``keep`` of ``env``, state and all."""
-    small = type(env)(batch_size=(len(keep),), device=env.device, seed=0)
-    for name in ("_state", "_elapsed", "_fresh", "_terminated", "_truncated"):
-        setattr(small, name, getattr(env, name)[keep].clone())
-    return small
 
 
 class _GymStepper:

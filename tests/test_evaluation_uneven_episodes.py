@@ -1,16 +1,15 @@
-"""The pure-torch rollout re-packs its running envs into a smaller batch: results must not change.
+"""Finished episodes stop costing, and stop counting: uneven episode lengths on every torch env.
 
-``evaluate`` on a torch env moves the running envs into a new, smaller batched env whenever at most
-half of its envs still run. Every test compares against the same rollout with compaction switched
-off and against a slow reference that runs each (member, episode) alone in a batch of one, from
-the documented initial states, with policies whose episode lengths are very uneven.
+Once at most half of a batch runs, ``evaluate`` calls the policy on the running envs only and
+``step_tensors`` computes only their dynamics. The tests compare against a slow reference that runs
+each (member, episode) alone in a batch of one, from the documented initial states, with policies
+whose episode lengths are very uneven.
 """
 
 import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_trees import evaluation
 from torchrl_trees.envs import ENVS, TORCH_ENVS, make_env
 from torchrl_trees.evaluation import evaluate
 
@@ -62,12 +61,6 @@ def uneven_weights(name):
     return weight
 
 
-def uncompacted(monkeypatch, policy, name):
-    with monkeypatch.context() as m:
-        m.setattr(evaluation._TorchStepper, "MIN_BATCH", 10**9)
-        return evaluate(policy, name, episodes=E, seed=SEED, progress=False)
-
-
 def one_by_one(name, weight):
     """Each (member, episode) alone: a batch of one torch env from the documented initial state."""
     spec = ENVS[name]
@@ -92,43 +85,24 @@ def one_by_one(name, weight):
 
 
 @pytest.mark.parametrize("name", sorted(TORCH_ENVS))
-def test_compacted_rollout_is_identical_to_uncompacted_and_to_one_env_at_a_time(name, monkeypatch):
+def test_uneven_episodes_give_what_each_episode_alone_gives(name, monkeypatch):
     weight = uneven_weights(name)
     policy = ensemble_policy(weight, ENVS[name].discrete)
-    calls = []
-    compacted = evaluation._compacted
+    subsets = []
+    dynamics = type(make_env(name, backend="torch"))._dynamics
 
-    def spy(env, keep):
-        calls.append((env.batch_size[0], len(keep)))
-        return compacted(env, keep)
+    def spy(self, state, action, fresh):
+        subsets.append(state.shape[0])
+        return dynamics(self, state, action, fresh)
 
-    monkeypatch.setattr(evaluation, "_compacted", spy)
-    monkeypatch.setattr(evaluation._TorchStepper, "MIN_BATCH", 1)  # compact down to one env
+    monkeypatch.setattr(type(make_env(name, backend="torch")), "_dynamics", spy)
     result = evaluate(policy, name, episodes=E, seed=SEED, progress=False)
-    reference = uncompacted(monkeypatch, policy, name)
-    for key in ("returns", "lengths", "observations", "member", "episode"):
-        assert torch.equal(getattr(result, key), getattr(reference, key)), key
+    monkeypatch.undo()
     returns, lengths, observations = one_by_one(name, weight)
     assert torch.equal(result.lengths, lengths)
     torch.testing.assert_close(result.returns, returns, rtol=0, atol=1e-9)
     assert torch.equal(result.observations, observations)
-    if name != "pendulum":  # (pendulum episodes all last 200 steps: nothing to compact)
+    assert torch.equal(result.member, torch.arange(T).repeat_interleave(lengths.sum(1)))
+    if name != "pendulum":  # (pendulum episodes all last 200 steps)
         assert result.lengths.min() * 2 < result.lengths.max()
-        assert calls and all(2 * k <= m for m, k in calls)
-
-
-def test_compacted_stepper_keeps_the_rollout_indices_in_outputs_and_errors():
-    """After compaction, outputs are [n] again and an invalid action names its env among all n."""
-    n = 16
-    stepper = evaluation._TorchStepper(ENVS["cartpole"], n, n, 0, "cpu")
-    obs0 = stepper.reset()
-    active = torch.zeros(n, dtype=torch.bool)
-    active[[5, 6]] = True
-    obs, reward, _ = stepper.step(torch.ones(n, dtype=torch.int64), active)
-    assert stepper.env.batch_size == torch.Size([2]) and stepper.ids.tolist() == [5, 6]
-    assert obs.shape == (n, 4) and reward.tolist() == [float(i in (5, 6)) for i in range(n)]
-    assert torch.equal(obs[~active], obs0[~active]) and not torch.equal(obs[active], obs0[active])
-    bad = torch.ones(n, dtype=torch.int64)
-    bad[6] = 7
-    with pytest.raises(ValueError, match=r"action 7 \(env 6 of 16\)"):
-        stepper.step(bad, active)
+        assert min(subsets) < T * E  # the tail stepped a subset of the batch
