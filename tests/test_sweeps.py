@@ -141,3 +141,60 @@ def test_progress_counts_this_sweeps_runs_only(tmp_path, caplog):
     state = json.loads((sweep / PROGRESS_FILE).read_text())
     assert (state["total"], state["done"]) == (3, 2)
     assert state["eta_s"] is not None  # one run finished since the start gives the rate
+
+
+def test_a_sweep_killed_midway_resumes_to_each_run_complete_once_and_reports_its_summaries(tmp_path):
+    # a real kill: a 2 env x 2 depth x 2 seed grid (experiment=quick) is SIGKILLed once 3 runs are
+    # complete, then the same command is launched again
+    import signal
+    import statistics
+    import time
+
+    sweep = tmp_path / "sweep"
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
+    env = dict(os.environ, PYTHONPATH=path, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1")
+    command = [sys.executable, str(ROOT / "examples" / "iter.py"), "experiment=quick", "+grid=paper",
+               "grid.envs=[mountaincar,cartpole]", "grid.depths=[1,2]", "grid.seeds=[0,1]",
+               "grid.samplers=[iter]", "grid.trees=[opct]", f"hydra.sweep.dir={sweep}"]
+    first = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 600
+    while len(list(sweep.rglob("summary.json"))) < 3 and first.poll() is None:
+        assert time.monotonic() < deadline, "the first launch made no progress"
+        time.sleep(0.05)
+    os.killpg(first.pid, signal.SIGKILL)
+    first.wait()
+    before = {p.parent: p.stat().st_mtime_ns for p in sweep.rglob("summary.json")}
+    assert 3 <= len(before) < 8, "the sweep was not killed midway"
+    proc = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+    run_dirs = sorted(p.parent for p in sweep.rglob("summary.json"))
+    summaries = {d: json.loads((d / "summary.json").read_text()) for d in run_dirs}
+    points = sorted((s["env"], s["depth"], s["seed"]) for s in summaries.values())
+    assert points == sorted((e, d, s) for e in ("mountaincar", "cartpole") for d in (1, 2) for s in (0, 1))
+    # the runs complete before the kill were skipped, not redone
+    assert all((d / "summary.json").stat().st_mtime_ns == t for d, t in before.items())
+    for d in run_dirs:  # every run ran to the end once, from a clean start (one log, one attempt)
+        log = (d / "iter.log").read_text()
+        assert log.count("iteration 0:") == 1, d
+    assert sorted(p for p in sweep.glob("*/*") if p.is_dir()) == run_dirs  # no stray run directory
+    state = json.loads((sweep / PROGRESS_FILE).read_text())
+    assert (state["total"], state["done"]) == (8, 8)
+
+    # the report's Figure 2 numbers against a plain-json recomputation of the same summaries
+    out = tmp_path / "report"
+    report = subprocess.run([sys.executable, "-m", "torchrl_trees.report", str(sweep), "--out", str(out)],
+                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert report.returncode == 0, report.stderr[-3000:]
+    text = (out / "report.md").read_text()
+    assert "Read **8 runs**" in text
+    for name in ("mountaincar", "cartpole"):
+        section = text.split(f"### {name}\n", 1)[1].split("\n### ", 1)[0]
+        rows = {int(line.split("|")[1]): line.split("|")[2].strip() for line in section.splitlines()
+                if line.startswith("| 1 ") or line.startswith("| 2 ")}
+        for depth in (1, 2):
+            values = [s["test_return_mean"] for s in summaries.values() if (s["env"], s["depth"]) == (name, depth)]
+            mean, std = rows[depth].split(" ± ")
+            assert abs(float(mean) - statistics.fmean(values)) <= 0.006
+            assert abs(float(std) - statistics.stdev(values)) <= 0.006
