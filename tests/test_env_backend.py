@@ -23,7 +23,7 @@ def test_env_backend_config_key_defaults_to_auto_and_keeps_the_hash():
         assert config_hash(compose("config", overrides=["experiment=quick"])) == config_hash(cfg)
         gym = compose("config", overrides=["experiment=quick", "env_backend=gym"])
         assert distill_kwargs(gym)["backend"] == "gym" and config_hash(gym) != config_hash(cfg)
-        with pytest.raises(ValueError, match="backend must be one of"):
+        with pytest.raises(ValueError, match="env_backend='bullet': backend must be one of"):
             distill_kwargs(compose("config", overrides=["experiment=quick", "env_backend=bullet"]))
 
 

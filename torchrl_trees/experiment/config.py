@@ -139,7 +139,13 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "refine": _refine(cfg),
         "backend": cfg.get("env_backend") or "auto",
     }
-    spec, _ = check_arguments(**kwargs)
+    try:
+        spec, _ = check_arguments(**kwargs)
+    except ValueError as err:  # name the config key the user wrote, not distill's argument
+        if str(err).startswith("backend must be"):
+            raise ValueError(f"env_backend={kwargs['backend']!r}: {err}; env_backend=null is 'auto' "
+                             "(gymnasium for LunarLander), env_backend=envpool needs the envpool extra") from err
+        raise
     if resolved.kind == "registry" and spec.reward_threshold == resolved.spec.reward_threshold:
         kwargs["env"] = spec.name
     return kwargs
