@@ -21,12 +21,13 @@ as gymnasium's, leg contacts included (0.0 or 1.0); the time limit (1000 steps) 
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["INSTALL_HINT", "EnvPoolPool", "default_num_threads", "envpool_has", "import_envpool"]
+from torchrl_trees._threads import available_cpus
+
+__all__ = ["INSTALL_HINT", "EnvPoolPool", "envpool_has", "import_envpool"]
 
 INSTALL_HINT = 'pip install "envpool>=1.2.5,<1.3"  (or pip install "torchrl-trees[envpool]")'
 
@@ -43,14 +44,6 @@ def import_envpool():
 def envpool_has(task_id: str) -> bool:
     """Whether EnvPool implements the gymnasium id ``task_id`` (imports envpool)."""
     return task_id in import_envpool().list_all_envs()
-
-
-def default_num_threads() -> int:
-    """The CPU cores this process may run on (``os.sched_getaffinity``; ``os.cpu_count`` elsewhere)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
 
 
 class EnvPoolPool:
@@ -87,7 +80,7 @@ class EnvPoolPool:
         if min(seeds) < 0 or max(seeds) > 2**31 - 1:
             raise ValueError("EnvPool seeds must be ints in 0 .. 2**31 - 1 (EnvPool's env_seed is int32)")
         if num_threads is None:
-            num_threads = default_num_threads()
+            num_threads = available_cpus()
         if not isinstance(num_threads, int) or isinstance(num_threads, bool) or num_threads < 1:
             raise ValueError(f"num_threads must be a positive int, got {num_threads!r}")
         if task_id not in envpool.list_all_envs():

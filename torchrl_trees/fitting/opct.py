@@ -24,14 +24,13 @@ sparse products and ``sigmoid``, so its trees may differ in the last bits betwee
 from __future__ import annotations
 
 import logging
-import os
 import warnings
 from collections.abc import Sequence
 
 import numpy as np
 import torch
 
-from torchrl_trees._threads import torch_threads
+from torchrl_trees._threads import available_cpus, torch_threads
 from torchrl_trees.fitting import _kernel
 from torchrl_trees.fitting._inputs import as_observations, as_targets, check_common
 from torchrl_trees.fitting.seeds import standard_normal, tree_seeds
@@ -509,14 +508,6 @@ def fit_opct(
 #: the fewest rows (summed over a level's nodes) per kernel thread for ``kernel_threads=None``: a
 #: smaller level is not worth a thread hand-off (tens of microseconds)
 ROWS_PER_KERNEL_THREAD = 4096
-
-
-def available_cpus() -> int:
-    """The CPUs this process may run on (its affinity mask where the OS has one)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):  # no affinity API (macOS, Windows)
-        return max(1, os.cpu_count() or 1)
 
 
 def _kernel_threads_for(kernel_threads: int | None, rows: int) -> int:
