@@ -19,6 +19,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from torchrl_trees.collectors import SAMPLER_OPTIONS, sampler_options
 from torchrl_trees.distillation import check_arguments
 from torchrl_trees.envs import resolve_env
+from torchrl_trees.evaluation import BACKENDS
 from torchrl_trees.refine import refine_options
 
 __all__ = [
@@ -139,13 +140,11 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "refine": _refine(cfg),
         "backend": cfg.get("env_backend") or "auto",
     }
-    try:
-        spec, _ = check_arguments(**kwargs)
-    except ValueError as err:  # name the config key the user wrote, not distill's argument
-        if str(err).startswith("backend must be"):
-            raise ValueError(f"env_backend={kwargs['backend']!r}: {err}; env_backend=null is 'auto' "
-                             "(gymnasium for LunarLander), env_backend=envpool needs the envpool extra") from err
-        raise
+    if kwargs["backend"] not in BACKENDS:  # named as the config key the user wrote
+        raise ValueError(f"env_backend={kwargs['backend']!r}: backend must be one of {BACKENDS}; "
+                         "env_backend=null is 'auto' (gymnasium for LunarLander), env_backend=envpool "
+                         "needs the envpool extra")
+    spec, _ = check_arguments(**kwargs)
     if resolved.kind == "registry" and spec.reward_threshold == resolved.spec.reward_threshold:
         kwargs["env"] = spec.name
     return kwargs
