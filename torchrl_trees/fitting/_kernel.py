@@ -25,7 +25,7 @@ set torch dispatches to (``ATEN_CPU_CAPABILITY`` default / avx2 / avx512 are com
 ``n_threads > 1`` splits the nodes of a level between threads (each node is computed the same
 way wherever it runs), which ctypes allows by releasing the GIL.
 
-Environment:
+Environment (the build machinery is shared with the other C sources, see ``torchrl_trees/_native.py``):
     ``TORCHRL_TREES_CC``: the compiler (default ``$CC``, else ``cc``).
     ``TORCHRL_TREES_CACHE``: where built libraries go (default ``$XDG_CACHE_HOME/torchrl_trees``,
     else ``~/.cache/torchrl_trees``).
@@ -35,111 +35,25 @@ from __future__ import annotations
 
 import concurrent.futures
 import ctypes
-import dataclasses
 import functools
-import glob
-import hashlib
 import itertools
-import os
-import platform
-import secrets
-import shutil
-import subprocess
 import warnings
 from pathlib import Path
 
 import torch
 
-SOURCE = Path(__file__).with_name("_opct_kernel.c")
-#: compiler flags: optimised, IEEE-exact (no fast-math, no FMA contraction, no CPU-specific ISA)
-FLAGS = ("-O3", "-std=c11", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-trapping-math")
-LIBS = ("-lm",)
+from torchrl_trees import _native
+from torchrl_trees._native import FIX, FLAGS, LIBS, Kernel, KernelUnavailable, cache_dir, compiler
+
+__all__ = ["FIX", "FLAGS", "LIBS", "Kernel", "KernelUnavailable", "build", "cache_dir", "compiler",
+           "load", "optimise"]
+
 MAX_WIDTH = 64  # D + 1 and K must fit the kernel's stack arrays
 ABI_VERSION = 3  # opct_abi_version() of the source this module drives
 _ERRORS = {1: "out of memory", 2: "invalid arguments"}
 
-FIX = (
-    "install a C compiler (e.g. `apt-get install gcc`) or set TORCHRL_TREES_CC=/path/to/cc; or "
-    "build it ahead of time with `python -m torchrl_trees.fitting` (on a cluster: on a login node, "
-    "into a TORCHRL_TREES_CACHE directory the compute nodes share)"
-)
 
-
-class KernelUnavailable(RuntimeError):
-    """The compiled kernel can neither be found in the cache nor built."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Kernel:
-    """A loaded kernel library and how it was made."""
-
-    lib: ctypes.CDLL
-    path: Path
-    compiler: str | None  # the compiler's path, None when a prebuilt library was found without one
-    compiler_version: str | None  # first line of ``cc --version``
-    built: bool  # compiled by this process (else reused from the cache)
-
-
-def cache_dir() -> Path:
-    if os.environ.get("TORCHRL_TREES_CACHE"):
-        return Path(os.environ["TORCHRL_TREES_CACHE"]).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "torchrl_trees"
-
-
-def compiler() -> str | None:
-    """The compiler's path: ``$TORCHRL_TREES_CC``, ``$CC`` or ``cc``; None when not found."""
-    cc = os.environ.get("TORCHRL_TREES_CC") or os.environ.get("CC") or "cc"
-    return shutil.which(cc)
-
-
-def _identity(cc: str) -> str:
-    """What the compiler says it is: version and target triple (part of the cache key)."""
-    out = []
-    for arg in ("--version", "-dumpmachine"):
-        res = subprocess.run([cc, arg], capture_output=True, text=True, timeout=60)
-        out.append(res.stdout.strip())
-    return "\n".join(out)
-
-
-def source_key(flags: tuple[str, ...] = FLAGS) -> str:
-    """Hash of what the library's results depend on except the compiler: source, flags, machine."""
-    parts = [SOURCE.read_bytes(), " ".join(flags + LIBS).encode(), platform.system().encode(),
-             platform.machine().encode()]
-    return hashlib.sha256(b"\0".join(parts)).hexdigest()[:16]
-
-
-def library_path(cc_identity: str, flags: tuple[str, ...] = FLAGS, cache: Path | None = None) -> Path:
-    """Where the library built by the compiler with this identity lives (no host name in it)."""
-    cc_tag = hashlib.sha256(cc_identity.encode()).hexdigest()[:12]
-    return (cache or cache_dir()) / f"opct_kernel-{source_key(flags)}-{cc_tag}.so"
-
-
-def compile_to(cc: str, out: Path, flags: tuple[str, ...] = FLAGS) -> None:
-    """Compile the kernel to ``out`` atomically (concurrent builds of the same file are safe)."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        subprocess.run([cc, *flags, str(SOURCE), "-o", str(tmp), *LIBS], check=True,
-                       capture_output=True, text=True, timeout=300)
-        os.replace(tmp, out)  # atomic: readers see no library or a whole one
-    except subprocess.CalledProcessError as err:
-        raise KernelUnavailable(f"{cc} failed to compile {SOURCE.name}: {err.stderr.strip()[-800:]}") from err
-    except (OSError, subprocess.SubprocessError) as err:
-        raise KernelUnavailable(f"running {cc} failed: {err}") from err
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def open_library(path: Path) -> ctypes.CDLL:
-    """Load a built library and declare its functions; KernelUnavailable if it does not fit."""
-    try:
-        lib = ctypes.CDLL(str(path))
-        version = lib.opct_abi_version()
-    except (OSError, AttributeError) as err:
-        raise KernelUnavailable(f"cannot load {path}: {err}") from err
-    if version != ABI_VERSION:
-        raise KernelUnavailable(f"{path} has interface version {version}, expected {ABI_VERSION}")
+def _declare(lib: ctypes.CDLL) -> None:
     p, i64, dbl = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
     lib.opct_optimise.argtypes = [p] * 10 + [i64] * 4 + [dbl] * 6 + [ctypes.c_int, dbl]
     lib.opct_optimise.restype = ctypes.c_int
@@ -147,13 +61,30 @@ def open_library(path: Path) -> ctypes.CDLL:
     lib.opct_sigmoid.restype = None
     lib.opct_debug_live_allocations.restype = i64
     lib.opct_debug_fail_allocations_after.argtypes = [i64]
-    return lib
 
 
-def _prebuilt(flags: tuple[str, ...]) -> Path | None:
-    """The newest cached library of this source and flags, by any compiler."""
-    found = glob.glob(str(cache_dir() / f"opct_kernel-{source_key(flags)}-*.so"))
-    return Path(max(found, key=os.path.getmtime)) if found else None
+SOURCE = _native.Source(Path(__file__).with_name("_opct_kernel.c"), "opct_kernel",
+                        "opct_abi_version", ABI_VERSION, _declare)
+
+
+def source_key(flags: tuple[str, ...] = FLAGS) -> str:
+    """Hash of what the library's results depend on except the compiler: source, flags, machine."""
+    return _native.source_key(SOURCE, flags)
+
+
+def library_path(cc_identity: str, flags: tuple[str, ...] = FLAGS, cache: Path | None = None) -> Path:
+    """Where the library built by the compiler with this identity lives (no host name in it)."""
+    return _native.library_path(SOURCE, cc_identity, flags, cache)
+
+
+def compile_to(cc: str, out: Path, flags: tuple[str, ...] = FLAGS) -> None:
+    """Compile the kernel to ``out`` atomically (concurrent builds of the same file are safe)."""
+    _native.compile_to(SOURCE, cc, out, flags)
+
+
+def open_library(path: Path) -> ctypes.CDLL:
+    """Load a built library and declare its functions; KernelUnavailable if it does not fit."""
+    return _native.open_library(SOURCE, path)
 
 
 def build(force: bool = False) -> Kernel:
@@ -163,22 +94,7 @@ def build(force: bool = False) -> Kernel:
     without one, or when compiling fails, a library of the same source built by any compiler
     (e.g. on a login node) is used.
     """
-    cc = compiler()
-    reason = "no C compiler found (looked for $TORCHRL_TREES_CC, $CC, cc)"
-    if cc is not None:
-        try:
-            ident = _identity(cc)
-            path = library_path(ident)
-            built = force or not path.exists()
-            if built:
-                compile_to(cc, path)
-            return Kernel(open_library(path), path, cc, ident.splitlines()[0] if ident else "", built)
-        except (KernelUnavailable, OSError, subprocess.SubprocessError) as err:
-            reason = str(err)
-    path = _prebuilt(FLAGS)
-    if path is None:
-        raise KernelUnavailable(f"{reason}; no prebuilt kernel in {cache_dir()}")
-    return Kernel(open_library(path), path, None, None, False)
+    return _native.build(SOURCE, force)
 
 
 @functools.cache
