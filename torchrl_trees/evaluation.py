@@ -11,7 +11,11 @@ Environments with a pure-torch implementation (:data:`torchrl_trees.envs.factory
 stepped as one batched env (``step_tensors`` with an active mask: once at most half of the envs
 run, only their dynamics are computed); the others (LunarLander) as ``T × E`` gymnasium envs of
 which only the unfinished ones are stepped, in this process or in worker processes.
-``backend="envpool"`` (opt-in, ``pip install "torchrl-trees[envpool]"``) steps registry envs EnvPool
+A :class:`~torchrl_trees.modules.TreePolicy` on one of those envs runs fused by default
+(``backend="fused"``, :mod:`torchrl_trees._fused`): each episode start to finish in one compiled C
+loop (observe, route, step), split between threads, from the torch backend's initial states and
+with its dynamics copied expression by expression, 10-50x faster than the batched torch step
+whose cost is op dispatch. ``backend="envpool"`` (opt-in, ``pip install "torchrl-trees[envpool]"``) steps registry envs EnvPool
 implements in EnvPool's C++ threads, several times faster than gymnasium for LunarLander's Box2D,
 again only the unfinished ones. A gymnasium vector env does not fit: with autoreset disabled it
 refuses to step a finished sub-env, with autoreset it keeps simulating episodes nobody uses. ``backend="gym"`` runs
@@ -36,6 +40,7 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from torchrl_trees import _fused, _native
 from torchrl_trees.envs import make_env, resolve_env
 from torchrl_trees.envs._envpool import EnvPoolPool, envpool_has, import_envpool
 from torchrl_trees.envs._gym_pool import GymEnvPool
@@ -47,7 +52,7 @@ __all__ = ["EvaluationResult", "evaluate", "policy_ensemble_size"]
 logger = logging.getLogger(__name__)
 
 VECTORIZATIONS = ("sync", "async")
-BACKENDS = ("auto", "torch", "gym", "envpool")
+BACKENDS = ("auto", "torch", "fused", "gym", "envpool")
 
 
 @dataclass
@@ -169,7 +174,7 @@ def evaluate(
         seed: the one seeding rule: ``seed`` alone fixes the ``E`` initial states, and episode
             ``e`` of every member starts from the ``e``-th of them (the same ``seed`` and
             ``episodes`` give the same episodes and, for a deterministic policy, the same result).
-            Torch backend: the states are
+            Torch and fused backends: the states are
             ``make_env(env_name, backend="torch", seed=seed).sample_initial_state(E)`` (the env's
             ``torch.Generator`` seeded with ``seed``). Gym backend: episode ``e`` starts from
             ``reset(seed=s[e])`` with ``s = numpy.random.SeedSequence(seed).generate_state(E)``
@@ -181,7 +186,11 @@ def evaluate(
             ``reset(seed=s[e])`` (TorchRL envs: ``set_seed(s[e])``, then ``reset()``). Use seeds a
             training run never used.
         record_observations: also return the visited observations (see :class:`EvaluationResult`).
-        backend: ``"auto"`` (torch where it exists), ``"torch"``, ``"gym"`` (``gym.make`` envs
+        backend: ``"auto"`` (``"fused"`` for a float32 ``TreePolicy`` on a torch env when the C
+            compiler is there, else torch where it exists, else gym), ``"torch"``, ``"fused"``
+            (the torch backend's episodes, each run in C; it may end an episode differently where
+            libm's and torch's ``sin``/``cos`` differ in the last bit of a chaotic trajectory),
+            ``"gym"`` (``gym.make`` envs
             with their ``TimeLimit``: gymnasium's own physics and reward, the yardstick for
             oracles) or ``"envpool"`` (EnvPool's C++ implementation of the env's gymnasium id,
             for registry envs EnvPool has; needs ``pip install "envpool>=1.2.5,<1.3"``).
@@ -190,7 +199,8 @@ def evaluate(
             (``num_workers`` worker processes, default one per CPU core, each stepping a chunk of
             the envs; needs a ``__main__`` guard in scripts). Either way only unfinished envs step.
         num_workers: worker processes for ``vectorization="async"``; for ``backend="envpool"``,
-            EnvPool's threads (default: the cores this process may run on).
+            EnvPool's threads, for ``"fused"`` the kernel's (default: the cores this process may
+            run on).
         device: device of the torch env and of the observations handed to the policy.
         progress: show a tqdm bar (it appears only if the evaluation takes more than 2 s).
 
@@ -230,8 +240,26 @@ def evaluate(
         if not envpool_has(spec.gym_id):
             raise ValueError(f"EnvPool has no {spec.gym_id!r} ({spec.name}); use backend='auto' "
                              "or 'gym' for this env")
+    fused = None
+    if backend in ("auto", "fused") and resolved.kind == "registry" and torch.device(device).type == "cpu":
+        fused = _fused.fused_policy(policy, spec.name)
+    if backend == "fused":
+        if fused is None:
+            raise ValueError(
+                f"backend='fused' runs a TreePolicy of a float32 tree (or 1-D ensemble) on the CPU, "
+                f"on one of {sorted(_fused.ENV_IDS)}; got a {type(policy).__name__} on "
+                f"{spec.name} (device {device}). Use backend='auto' or 'torch'")
+        if _fused.load() is None:
+            raise RuntimeError(f"backend='fused': the compiled rollout kernel is unavailable "
+                               f"({_fused.unavailable_reason()}); {_native.FIX}, or use "
+                               "backend='auto' or 'torch'")
     if backend == "auto":
-        backend = "torch" if spec.name in TORCH_ENVS and resolved.kind == "registry" else "gym"
+        if fused is not None and _fused.load() is not None:
+            backend = "fused"
+        else:
+            backend = "torch" if spec.name in TORCH_ENVS and resolved.kind == "registry" else "gym"
+    if backend == "fused":
+        return _evaluate_fused(spec, fused, episodes, seed, record_observations, num_workers)
     ens = policy_ensemble_size(policy)
     t_size = ens or 1
     n = t_size * episodes
@@ -297,6 +325,26 @@ def evaluate(
         result.episode = env_id % episodes
     logger.info(
         "evaluated %s: %d members x %d episodes, mean returns %s",
+        spec.name, t_size, episodes, [round(float(r), 2) for r in result.mean_return],
+    )
+    return result
+
+
+def _evaluate_fused(spec, arrays, episodes, seed, record, n_threads):
+    """``backend="fused"``: the torch backend's episodes, each run start to finish in C."""
+    t_size = arrays[0].shape[0]
+    n = t_size * episodes
+    env = make_env(spec.name, backend="torch", seed=seed)
+    init = env.sample_initial_state(episodes).repeat(t_size, 1)  # the torch backend's states
+    returns, lengths, observations = _fused.run(spec.name, init, episodes, arrays, spec.max_episode_steps,
+                                                record_observations=record, n_threads=n_threads)
+    result = EvaluationResult(returns=returns.reshape(t_size, episodes),
+                              lengths=lengths.reshape(t_size, episodes))
+    if record:
+        env_id = torch.arange(n).repeat_interleave(lengths)
+        result.observations, result.member, result.episode = observations, env_id // episodes, env_id % episodes
+    logger.info(
+        "evaluated %s (fused): %d members x %d episodes, mean returns %s",
         spec.name, t_size, episodes, [round(float(r), 2) for r in result.mean_return],
     )
     return result

@@ -1,0 +1,214 @@
+"""The fused tree rollout (``_fused_kernel.c``): observe, route, step in one C loop per episode.
+
+:func:`torchrl_trees.evaluation.evaluate` uses it (``backend="fused"``, and under ``"auto"`` when it
+applies) for a :class:`~torchrl_trees.modules.TreePolicy` on a registry env with a pure-torch
+implementation: the same initial states as ``backend="torch"`` (common random numbers across the
+two), the same dynamics expression by expression, the episodes split between threads. A step costs
+tens of nanoseconds instead of the microseconds of a batched tensor step's op dispatch.
+
+It differs from the torch env only where libm's ``sin``/``cos`` and torch's differ in the last
+bit, or where a projection ``w·x`` lies within float32 rounding of its threshold (computed here in
+float64); in the chaotic envs (Acrobot, CartPole-SwingUp) such an ulp can change how an episode
+ends. The tests bound how often, and check the returns' distributions against the torch backend.
+
+The library is built like the OPCT kernel (see ``torchrl_trees/_native.py``); without a compiler
+``"auto"`` uses the torch backend.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import ctypes
+import functools
+import itertools
+from pathlib import Path
+
+import torch
+
+from torchrl_trees import _native
+from torchrl_trees._threads import available_cpus
+
+__all__ = ["ENV_IDS", "fused_policy", "load", "run", "step"]
+
+ABI_VERSION = 1
+#: registry name -> the kernel's env id
+ENV_IDS = {"acrobot": 0, "cartpole": 1, "cartpole_swingup": 2, "mountaincar": 3,
+           "mountaincar_continuous": 4, "pendulum": 5}
+CONTINUOUS = ("mountaincar_continuous", "pendulum")
+#: episodes per thread below which splitting the work does not pay
+MIN_EPISODES_PER_THREAD = 16
+
+
+def _declare(lib: ctypes.CDLL) -> None:
+    p, i64, c_int = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
+    lib.tree_rollout.argtypes = [c_int, i64, i64, i64, p, i64, i64, p, p, p, p, p, p, p]
+    lib.tree_rollout.restype = c_int
+    lib.compact_rows.argtypes = [p, p, i64, i64, i64, p]
+    lib.compact_rows.restype = None
+    lib.env_step.argtypes = [c_int, i64, p, p, p, p, p, p, p]
+    lib.env_step.restype = c_int
+    lib.rollout_state_dim.argtypes = lib.rollout_obs_dim.argtypes = [c_int]
+
+
+SOURCE = _native.Source(Path(__file__).with_name("_fused_kernel.c"), "fused_kernel",
+                        "rollout_abi_version", ABI_VERSION, _declare)
+
+
+@functools.cache
+def _loaded() -> tuple[ctypes.CDLL | None, str | None]:
+    try:
+        return _native.build(SOURCE).lib, None
+    except _native.KernelUnavailable as err:
+        return None, str(err)
+
+
+def load() -> ctypes.CDLL | None:
+    """The compiled library, building it if needed; ``None`` if impossible (see :func:`unavailable_reason`)."""
+    return _loaded()[0]
+
+
+def unavailable_reason() -> str | None:
+    """Why :func:`load` returned None (None when it is loaded)."""
+    return _loaded()[1]
+
+
+def fused_policy(policy, env_name: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """The tree arrays the kernel runs for ``policy`` on ``env_name``, or None if it cannot run it.
+
+    It runs a :class:`~torchrl_trees.modules.TreePolicy` reading ``"observation"`` and writing
+    ``"action"`` whose tree (or 1-D ensemble) is float32 on the CPU, with finite leaves, on one of
+    :data:`ENV_IDS`. Returns ``(weight [T, nodes, D], threshold [T, nodes], leaf_action [T, leaves])``
+    where ``leaf_action`` is what :class:`~torchrl_trees.modules.TreeAction` makes of each leaf:
+    the argmax index (int64) for a discrete env, the clipped value (float32) for a continuous one.
+    """
+    from torchrl_trees.modules import ObliqueTree, TreePolicy
+
+    if env_name not in ENV_IDS or type(policy) is not TreePolicy:
+        return None
+    if list(policy.in_keys) != ["observation"] or list(policy.out_keys) != ["action"]:
+        return None
+    action, tree = policy.module, policy.tree
+    if not isinstance(tree, ObliqueTree) or len(tree.ensemble_shape) > 1:
+        return None
+    if tree.weight.dtype != torch.float32 or tree.weight.device.type != "cpu":
+        return None
+    if action.dtype not in (torch.float32, torch.int64) or tree.n_features != _obs_dim(env_name):
+        return None
+    leaves = tree.leaf_value.detach().reshape(-1, tree.n_leaves, tree.n_outputs)
+    if not bool(torch.isfinite(leaves).all()):
+        return None  # the torch path refuses NaN actions with its own message
+    if env_name in CONTINUOUS:
+        if action.encoding not in ("clip", "value") or tree.n_outputs != 1:
+            return None
+        values = leaves
+        if action.encoding == "clip":
+            values = torch.clamp(values, action.low, action.high)
+        leaf_action = values.to(torch.float32)[..., 0]
+    else:
+        if action.encoding not in ("index", "onehot"):
+            return None
+        leaf_action = leaves.argmax(-1)
+    weight = tree.weight.detach().reshape(-1, tree.n_nodes, tree.n_features)
+    threshold = tree.threshold.detach().reshape(-1, tree.n_nodes)
+    return weight.contiguous(), threshold.contiguous(), leaf_action.contiguous()
+
+
+def _obs_dim(env_name: str) -> int:
+    from torchrl_trees.envs import get_spec
+
+    return get_spec(env_name).observation_dim
+
+
+@functools.cache
+def _pool(n_threads: int) -> concurrent.futures.ThreadPoolExecutor:
+    return concurrent.futures.ThreadPoolExecutor(n_threads, thread_name_prefix="tree-rollout")
+
+
+def run(
+    env_name: str,
+    init: torch.Tensor,
+    episodes: int,
+    arrays: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    max_steps: int,
+    *,
+    record_observations: bool,
+    n_threads: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Run ``n = T × E`` whole episodes, env ``i`` from ``init[i]`` with tree ``i // episodes``.
+
+    Args:
+        init: initial states ``float64 [n, S]``.
+        arrays: :func:`fused_policy`'s ``(weight, threshold, leaf_action)``.
+        n_threads: threads to split the episodes between (default: the CPUs this process may use).
+
+    Returns:
+        ``returns float64 [n]``, ``lengths int64 [n]`` and, with ``record_observations``, the
+        observations ``float32 [lengths.sum(), D]`` ordered by env, then step (else ``None``).
+    """
+    lib = load()
+    if lib is None:
+        raise _native.KernelUnavailable(unavailable_reason())
+    weight, threshold, leaf_action = arrays
+    depth = (weight.shape[1] + 1).bit_length() - 1
+    env = ENV_IDS[env_name]
+    n, dim = init.shape[0], weight.shape[-1]
+    init = init.to(torch.float64).contiguous()
+    returns = torch.empty(n, dtype=torch.float64)
+    lengths = torch.empty(n, dtype=torch.int64)
+    padded = torch.empty(n, max_steps, dim, dtype=torch.float32) if record_observations else None
+    index = leaf_action if leaf_action.dtype == torch.int64 else None
+    value = leaf_action if index is None else None
+
+    def chunk(bounds: tuple[int, int]) -> int:
+        return lib.tree_rollout(env, bounds[0], bounds[1], episodes, init.data_ptr(), max_steps, depth,
+                                weight.data_ptr(), threshold.data_ptr(),
+                                None if index is None else index.data_ptr(),
+                                None if value is None else value.data_ptr(),
+                                returns.data_ptr(), lengths.data_ptr(),
+                                None if padded is None else padded.data_ptr())
+
+    n_threads = available_cpus() if n_threads is None else n_threads
+    n_threads = max(1, min(n_threads, n // MIN_EPISODES_PER_THREAD))
+    if n_threads == 1:
+        codes = [chunk((0, n))]
+    else:  # contiguous chunks, several per thread: episodes differ in length
+        edges = torch.linspace(0, n, 4 * n_threads + 1).round().long().tolist()
+        codes = list(_pool(n_threads).map(chunk, itertools.pairwise(edges)))
+    if any(codes):
+        raise ValueError(f"the rollout kernel rejected its arguments (code {max(codes)})")
+    observations = None
+    if padded is not None:
+        observations = torch.empty(int(lengths.sum()), dim, dtype=torch.float32)
+        lib.compact_rows(padded.data_ptr(), lengths.data_ptr(), n, max_steps, dim,
+                         observations.data_ptr())
+    return returns, lengths, observations
+
+
+def step(env_name: str, states: torch.Tensor, actions: torch.Tensor, fresh: torch.Tensor | None = None
+         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One step of the kernel's dynamics from ``states float64 [n, S]`` (for tests and checks).
+
+    ``actions``: int64 ``[n]`` (discrete) or float32 ``[n]`` / ``[n, 1]`` (continuous); ``fresh``:
+    bool ``[n]``, True for a state just reset (default all False).
+
+    Returns ``(next_states float64 [n, S], rewards float64 [n], terminated bool [n], obs float32 [n, D])``.
+    """
+    lib = load()
+    if lib is None:
+        raise _native.KernelUnavailable(unavailable_reason())
+    env = ENV_IDS[env_name]
+    states = states.to(torch.float64).clone().contiguous()
+    n = states.shape[0]
+    fresh = torch.zeros(n, dtype=torch.int64) if fresh is None else fresh.to(torch.int64).contiguous()
+    continuous = env_name in CONTINUOUS
+    actions = (actions.reshape(n).to(torch.float32) if continuous else actions.reshape(n).to(torch.int64)
+               ).contiguous()
+    rewards = torch.empty(n, dtype=torch.float64)
+    terminated = torch.empty(n, dtype=torch.int64)
+    obs = torch.empty(n, lib.rollout_obs_dim(env), dtype=torch.float32)
+    code = lib.env_step(env, n, states.data_ptr(), None if continuous else actions.data_ptr(),
+                        actions.data_ptr() if continuous else None, fresh.data_ptr(), rewards.data_ptr(),
+                        terminated.data_ptr(), obs.data_ptr())
+    if code:
+        raise ValueError(f"the rollout kernel rejected its arguments (code {code})")
+    return states, rewards, terminated.bool(), obs
