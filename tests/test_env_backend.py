@@ -50,3 +50,23 @@ def test_distill_and_its_refinement_evaluate_on_the_given_backend(monkeypatch):
     assert modules == {"torchrl_trees.distillation", "torchrl_trees.refine"}
     assert all(b == "gym" for _, b in seen) and len(seen) >= 6
     assert result.config["backend"] == "gym"
+
+
+def test_backend_fused_runs_the_trees_in_c_and_the_oracle_on_the_torch_env(monkeypatch):
+    seen = []
+    evaluate = distillation.evaluate
+
+    def wrapped(policy, *args, **kwargs):
+        seen.append((type(policy).__name__, kwargs.get("backend", "auto")))
+        return evaluate(policy, *args, **kwargs)
+
+    monkeypatch.setattr(distillation, "evaluate", wrapped)
+    kwargs = dict(depth=1, n_trees=2, sampler=IterOptions(n_base=500, n_samp=100, iterations=1),
+                  eval_episodes=3, test_episodes=4, progress=False)
+    fused = distillation.distill(load_oracle("cartpole"), "cartpole", backend="fused", **kwargs)
+    assert ("TreePolicy", "fused") in seen
+    assert [b for name, b in seen if name != "TreePolicy"] == ["torch"]  # the oracle's test episodes
+    torch_run = distillation.distill(load_oracle("cartpole"), "cartpole", backend="torch", **kwargs)
+    # CartPole's fused episodes are the torch env's, bit for bit: the same run
+    assert fused.test_returns.tolist() == torch_run.test_returns.tolist()
+    assert fused.oracle_returns.tolist() == torch_run.oracle_returns.tolist()

@@ -371,6 +371,8 @@ def distill(
         backend: the env backend of every evaluation (selection, test, oracle, refinement):
             ``"auto"`` or any backend of :func:`~torchrl_trees.evaluation.evaluate`, e.g.
             ``"envpool"`` for a much faster LunarLander (EnvPool's simulation, not gymnasium's).
+            ``"fused"`` (what ``"auto"`` picks for the trees on the six torch envs) evaluates the
+            trees in C and the oracle on the torch env, on the same episodes.
 
     Every argument is checked before any work starts (``ValueError`` naming it).
 
@@ -513,9 +515,9 @@ def distill(
                 seed=test_seed, record_observations=False, progress=False, backend=backend)
         oracle_returns = None
         if evaluate_oracle:
-            oracle_returns = evaluate(
-                oracle, resolved, episodes=test_episodes, seed=test_seed,
-                record_observations=False, progress=progress, backend=backend,
+            oracle_returns = evaluate(  # "fused" runs trees only; "torch" has its episodes
+                oracle, resolved, episodes=test_episodes, seed=test_seed, record_observations=False,
+                progress=progress, backend="torch" if backend == "fused" else backend,
             ).returns.reshape(-1)
         times["evaluation"] += time.perf_counter() - t0
         times["total"] = time.perf_counter() - start
