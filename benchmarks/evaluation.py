@@ -1,14 +1,17 @@
 """Time the evaluation of 10 depth-5 oblique trees × 100 episodes, three ways, in one run.
 
-(a) ``torchrl_trees.evaluation.evaluate``: one batched rollout of 10 × 100 envs (pure-torch envs;
-    LunarLander: 1000 gymnasium envs stepped in one process, one batched tree call per step);
+(a) ``torchrl_trees.evaluation.evaluate`` with its default backend: for the six torch envs the
+    fused C rollout (each episode in one C loop, threads over episodes); LunarLander: 1000
+    gymnasium envs stepped in one process, one batched tree call per step;
 (b) the reference implementation's way: a plain gymnasium loop, one env and one tree call per step
     (the tree is this library's ``ObliqueTree`` called on a ``[1, D]`` tensor);
 (b') the same loop with the tree walked node by node in numpy (``d`` dot products per step): the
     cheapest per-step tree call, a stricter baseline than (b);
 (c) TorchRL ``GymEnv`` + ``env.rollout(policy=tree)``, one episode at a time.
 
-Extra rows: for envs EnvPool has (LunarLander; when envpool is installed) (a) with
+Extra rows: for the torch envs, (a) with ``backend="torch"`` (one batched pure-torch rollout of the
+1000 envs, a batched tree call per step: the fast path before the fused kernel) and the fused
+speed-up over it; for envs EnvPool has (LunarLander; when envpool is installed) (a) with
 ``backend="envpool"`` (EnvPool's C++ threads, one per core by default), its ratio against (b) and
 (b') of the same run.
 
@@ -202,13 +205,22 @@ def main():
         scaled_b = t_b / steps_b * steps_a
         scaled_n = t_n / steps_n * steps_a
         scaled_c = t_c / steps_c * steps_a
-        print(f"{name:<12} {t_a:>11.2f}s {steps_a:>8d} {float(result.mean_return.mean()):>8.1f} | "
+        print(f"{name:<12} {t_a:>11.3f}s {steps_a:>8d} {float(result.mean_return.mean()):>8.1f} | "
               f"{scaled_b:>9.1f}s {scaled_b / t_a:>7.1f}x | {scaled_n:>10.1f}s {scaled_n / t_a:>7.1f}x | "
               f"{scaled_c:>9.1f}s {scaled_c / t_a:>7.1f}x", flush=True)
         print(f"{'':<12} env-steps/s: (a) {steps_a / t_a:,.0f}  (b) {steps_b / t_b:,.0f}  "
               f"(b') {steps_n / t_n:,.0f}  (c) {steps_c / t_c:,.0f};  timed: (b) {t_b:.1f}s "
               f"(b') {t_n:.1f}s (c) {t_c:.1f}s;  mean return (b) {ret_b:.1f} (b') {ret_n:.1f} "
               f"(c) {ret_c:.1f}", flush=True)
+        if name in TORCH_ENVS:
+            evaluate(policy, name, episodes=2, seed=123, backend="torch", progress=False)
+            t0 = time.perf_counter()
+            batched = evaluate(policy, name, episodes=args.episodes, seed=0, backend="torch",
+                               progress=False)
+            t_torch = time.perf_counter() - t0
+            print(f"{'':<12} (a) torch batched: {t_torch:.3f}s ({steps_a / t_torch:,.0f}/s), mean R "
+                  f"{float(batched.mean_return.mean()):.1f}; (a fused) is {t_torch / t_a:.1f}x faster, "
+                  f"(b')/(a torch) {scaled_n / t_torch:.1f}x", flush=True)
         if name not in TORCH_ENVS and _has_envpool(ENVS[name].gym_id):
             evaluate(policy, name, episodes=2, seed=123, backend="envpool", progress=False)
             t0 = time.perf_counter()
