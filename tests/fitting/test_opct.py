@@ -461,6 +461,79 @@ def test_stable_partition_equals_a_stable_sort_by_child():
     assert torch.equal(got, expected)
 
 
+@pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")
+def test_the_c_partition_equals_a_stable_sort_by_child_and_keeps_the_sample_ids():
+    g = torch.Generator().manual_seed(0)
+    counts = torch.tensor([3, 0, 5, 1, 0, 4])
+    order = torch.randperm(13, generator=g) + 40
+    right = torch.rand(13, generator=g) > 0.5
+    seg = torch.repeat_interleave(torch.arange(6), counts)
+    child = 2 * seg + right.long()
+    expected = order[torch.argsort(child, stable=True)]
+    got, mod = _kernel.partition(order, counts, right, torch.bincount(child, minlength=12), 7)
+    assert torch.equal(got, expected) and torch.equal(mod, expected % 7)
+
+
+@pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")
+def test_the_c_routing_and_child_statistics_equal_plain_float_arithmetic():
+    g = torch.Generator().manual_seed(1)
+    counts = torch.tensor([40, 0, 25, 1, 33])
+    m = int(counts.sum())
+    x = torch.randn(m, 4, generator=g)
+    w, t = torch.randn(5, 4, generator=g), torch.randn(5, generator=g)
+    seg = torch.repeat_interleave(torch.arange(5), counts)
+    right = _kernel.route(x, counts, w, t)
+    xs, ws = x.numpy(), w.numpy()
+    for i in range(m):  # float32 products added left to right, as the grower's _ordered_dot
+        p = np.float32(xs[i, 0] * ws[seg[i], 0])
+        for j in range(1, 4):
+            p = np.float32(p + np.float32(xs[i, j] * ws[seg[i], j]))
+        assert bool(right[i]) == bool(p > t[seg[i]].numpy())
+    # regression targets: count, mean and population std of each child's rows
+    y = torch.randn(60, 2, generator=g, dtype=torch.float64)
+    smp = torch.randint(0, 60, (m,), generator=g)
+    count, mean, std = _kernel.child_stats(counts, right, k=2, y=y, smp=smp)
+    child = 2 * seg + right.long()
+    for c in range(10):
+        rows = y[smp[child == c]].numpy()
+        assert int(count[c]) == len(rows)
+        if len(rows):
+            np.testing.assert_allclose(mean[c].numpy(), rows.mean(0), rtol=1e-13)
+            np.testing.assert_allclose(std[c].numpy(), rows.std(0), rtol=1e-12, atol=1e-15)
+        else:
+            assert bool((mean[c] == 0).all() and (std[c] == 0).all())
+    # classes: frequencies f and sqrt(f (1 - f))
+    labels = torch.randint(0, 3, (m,), generator=g)
+    count, freq, spread = _kernel.child_stats(counts, right, k=3, labels=labels)
+    for c in range(10):
+        n_c = int((child == c).sum())
+        expected = torch.bincount(labels[child == c], minlength=3).double() / max(n_c, 1)
+        assert int(count[c]) == n_c and torch.equal(freq[c], expected)
+        assert torch.equal(spread[c], (expected * (1 - expected)).sqrt())
+
+
+@pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")
+@pytest.mark.parametrize("task", ["classification", "regression"])
+def test_the_c_bookkeeping_grows_the_same_trees_as_the_torch_bookkeeping(monkeypatch, task):
+    from torchrl_trees.fitting import opct
+
+    g = torch.Generator().manual_seed(2)
+    x = torch.randn(3000, 3, generator=g)
+    # a pure region (nodes that stop early), a small one (min_examples_to_split), an oblique one
+    y = torch.where(x[:, 0] > 1.0, 0, (x[:, 1] - 0.5 * x[:, 2] > 0).long() + (x[:, 2] > 2.2).long())
+    if task == "regression":
+        y = torch.stack([y.float(), torch.tanh(x[:, 2]) * (x[:, 0] <= 1.0)], 1)  # constant where pure
+    kwargs = dict(depth=4, n_trees=3, task=task, seed=5, min_examples_to_split=40)
+    for extra in ({}, {"split_subsample": 500}):
+        fast = fit_opct(x, y, **kwargs, **extra)
+        monkeypatch.setattr(opct, "_C_BOOKKEEPING", False)
+        slow = fit_opct(x, y, **kwargs, **extra)
+        monkeypatch.setattr(opct, "_C_BOOKKEEPING", True)
+        for key in ("weight", "threshold", "leaf_value"):
+            assert torch.equal(getattr(fast, key), getattr(slow, key)), (extra, key)
+        assert bool((fast.weight == 0).all(-1).any())  # some node did not split
+
+
 def test_num_threads_is_restored_and_checked():
     before = torch.get_num_threads()
     x, y = oblique_data(n=200, d=3)

@@ -49,7 +49,7 @@ __all__ = ["FIX", "FLAGS", "LIBS", "Kernel", "KernelUnavailable", "build", "cach
            "load", "optimise"]
 
 MAX_WIDTH = 64  # D + 1 and K must fit the kernel's stack arrays
-ABI_VERSION = 3  # opct_abi_version() of the source this module drives
+ABI_VERSION = 5  # opct_abi_version() of the source this module drives
 _ERRORS = {1: "out of memory", 2: "invalid arguments"}
 
 
@@ -59,6 +59,12 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.opct_optimise.restype = ctypes.c_int
     lib.opct_sigmoid.argtypes = [p, p, i64]
     lib.opct_sigmoid.restype = None
+    lib.opct_route.argtypes = [p, p, p, p, i64, i64, p]
+    lib.opct_route.restype = None
+    lib.opct_child_stats.argtypes = [p, i64, p, p, p, p, i64, p, p, p]
+    lib.opct_child_stats.restype = None
+    lib.opct_partition.argtypes = [p, p, p, i64, p, i64, p, p]
+    lib.opct_partition.restype = None
     lib.opct_debug_live_allocations.restype = i64
     lib.opct_debug_fail_allocations_after.argtypes = [i64]
 
@@ -210,3 +216,72 @@ def optimise(
     if code:
         raise ValueError(f"the OPCT kernel rejected its arguments: {_ERRORS.get(code, code)}")
     return wb, iters, x_mean, x_std
+
+
+def route(x: torch.Tensor, counts: torch.Tensor, w: torch.Tensor, t: torch.Tensor,
+          lib: ctypes.CDLL | None = None) -> torch.Tensor:
+    """``right [M]``: ``x_i · w_g > t_g`` for the rows of each node ``g`` (float32, rows sorted by node).
+
+    Args:
+        x: ``float32 [M, D]`` sorted by node, ``counts [G]`` rows each; ``w float32 [G, D]``,
+            ``t float32 [G]``. The same floats as ``opct._ordered_dot(x, w[node]) > t[node]``.
+    """
+    lib = lib or load()
+    if lib is None:
+        raise KernelUnavailable(unavailable_reason())
+    x, w, t = x.contiguous(), w.contiguous(), t.contiguous()
+    right = torch.empty(x.shape[0], dtype=torch.bool)
+    offsets = _offsets(counts)  # held in a name: a temporary's memory is freed before the call
+    lib.opct_route(x.data_ptr(), offsets.data_ptr(), w.data_ptr(), t.data_ptr(), w.shape[0], w.shape[1],
+                   right.data_ptr())
+    return right
+
+
+def _offsets(counts: torch.Tensor) -> torch.Tensor:
+    return torch.cat([counts.new_zeros(1), counts.cumsum(0)]).to(torch.int64).contiguous()
+
+
+def child_stats(counts: torch.Tensor, right: torch.Tensor, *, k: int, y: torch.Tensor | None = None,
+                smp: torch.Tensor | None = None, labels: torch.Tensor | None = None,
+                lib: ctypes.CDLL | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Rows and target statistics of each child ``2 g + right`` of ``G`` nodes (rows sorted by node).
+
+    Args:
+        counts: rows per node ``[G]``; ``right bool [M]``; ``k``: targets (or classes).
+        y, smp: targets ``float64 [N, k]`` and the sample of each row ``[M]`` (regression), or
+        labels: the class of each row ``int64 [M]``.
+
+    Returns:
+        ``(count int64 [2G], mean float64 [2G, k], std float64 [2G, k])``: mean and population std
+        (or class frequencies ``f`` and ``sqrt(f (1 - f))``), the same floats as
+        ``opct._segment_stats`` (``opct._class_frequencies``).
+    """
+    lib = lib or load()
+    if lib is None:
+        raise KernelUnavailable(unavailable_reason())
+    g = counts.numel()
+    count = torch.empty(2 * g, dtype=torch.int64)
+    mean = torch.empty(2 * g, k, dtype=torch.float64)
+    std = torch.empty(2 * g, k, dtype=torch.float64)
+    keep = [t.contiguous() if t is not None else None for t in (y, smp, labels, right)]
+    y, smp, labels, right = keep
+    offsets = _offsets(counts)
+    lib.opct_child_stats(None if y is None else y.data_ptr(), k, None if smp is None else smp.data_ptr(),
+                         None if labels is None else labels.data_ptr(), offsets.data_ptr(),
+                         right.data_ptr(), g, count.data_ptr(), mean.data_ptr(), std.data_ptr())
+    return count, mean, std
+
+
+def partition(order: torch.Tensor, counts: torch.Tensor, right: torch.Tensor, counts_next: torch.Tensor,
+              n: int, lib: ctypes.CDLL | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``opct._stable_partition(order, counts, right, counts_next)`` and that order modulo ``n``."""
+    lib = lib or load()
+    if lib is None:
+        raise KernelUnavailable(unavailable_reason())
+    order, right = order.contiguous(), right.contiguous()
+    out = torch.empty_like(order)
+    out_mod = torch.empty_like(order)
+    offsets, next_offsets = _offsets(counts), _offsets(counts_next)
+    lib.opct_partition(order.data_ptr(), offsets.data_ptr(), right.data_ptr(), counts.numel(),
+                       next_offsets.data_ptr(), n, out.data_ptr(), out_mod.data_ptr())
+    return out, out_mod

@@ -41,7 +41,7 @@
 enum { OPCT_OK = 0, OPCT_NO_MEMORY = 1, OPCT_BAD_ARGUMENT = 2 };
 
 /* the interface version _kernel.py checks after loading a cached library */
-int opct_abi_version(void) { return 3; }
+int opct_abi_version(void) { return 5; }
 
 /* ------------------------------------------------------------------ allocation (with a test hook) */
 static _Atomic int64_t live_allocs = 0;   /* buffers currently allocated by this library */
@@ -423,4 +423,90 @@ int opct_optimise(const float *x, double *xmean, double *xstd, const float *ys, 
     }
     fesetenv(&env);
     return status;
+}
+
+/* The hard split of every row: right[i] = (x_i . w_g > t_g) for the rows [offsets[g], offsets[g+1])
+ * of node g (x [M, d] sorted by node, w [G, d], t [G]), the products and their sum in float32,
+ * added left to right: opct.py's _ordered_dot, without gathering a weight row per sample. */
+void opct_route(const float *x, const int64_t *offsets, const float *w, const float *t, int64_t n_seg,
+                int64_t d, uint8_t *right) {
+    fenv_t env;
+    fegetenv(&env);
+    fesetenv(FE_DFL_ENV);
+    for (int64_t g = 0; g < n_seg; ++g) {
+        const float *wg = w + g * d;
+        const float tg = t[g];
+        for (int64_t i = offsets[g]; i < offsets[g + 1]; ++i) {
+            const float *xi = x + i * d;
+            float p = xi[0] * wg[0];
+            for (int64_t j = 1; j < d; ++j) p = p + xi[j] * wg[j];
+            right[i] = p > tg;
+        }
+    }
+    fesetenv(&env);
+}
+
+/* Per child c = 2 g + right_i of node g (rows [offsets[g], offsets[g+1]), G nodes): the number of
+ * rows, and the mean and population std of their targets: y[smp_i] ([N, k] float64; two passes in
+ * row order, the same floats as opct.py's _segment_stats, which adds with index_add_ in row order)
+ * or, with labels ([M] class of each row), the class frequencies f and sqrt(f (1 - f)) as
+ * opct.py's _class_frequencies. */
+void opct_child_stats(const double *y, int64_t k, const int64_t *smp, const int64_t *labels,
+                      const int64_t *offsets, const uint8_t *right, int64_t n_seg, int64_t *count,
+                      double *mean, double *std) {
+    fenv_t env;
+    fegetenv(&env);
+    fesetenv(FE_DFL_ENV);
+    for (int64_t c = 0; c < 2 * n_seg; ++c) {
+        count[c] = 0;
+        for (int64_t j = 0; j < k; ++j) mean[c * k + j] = 0.0, std[c * k + j] = 0.0;
+    }
+    for (int64_t g = 0; g < n_seg; ++g)
+        for (int64_t i = offsets[g]; i < offsets[g + 1]; ++i) {
+            const int64_t c = 2 * g + right[i];
+            count[c] += 1;
+            if (labels) {
+                mean[c * k + labels[i]] += 1.0;
+            } else {
+                const double *yi = y + smp[i] * k;
+                for (int64_t j = 0; j < k; ++j) mean[c * k + j] += yi[j];
+            }
+        }
+    for (int64_t c = 0; c < 2 * n_seg; ++c) {
+        const double n = count[c] > 0 ? (double)count[c] : 1.0;
+        for (int64_t j = 0; j < k; ++j) mean[c * k + j] = mean[c * k + j] / n;
+    }
+    if (labels) {
+        for (int64_t c = 0; c < 2 * n_seg * k; ++c) std[c] = sqrt(mean[c] * (1 - mean[c]));
+    } else {
+        for (int64_t g = 0; g < n_seg; ++g)
+            for (int64_t i = offsets[g]; i < offsets[g + 1]; ++i) {
+                const int64_t c = 2 * g + right[i];
+                const double *yi = y + smp[i] * k;
+                for (int64_t j = 0; j < k; ++j) {
+                    const double dv = yi[j] - mean[c * k + j];
+                    std[c * k + j] += dv * dv;
+                }
+            }
+        for (int64_t c = 0; c < 2 * n_seg; ++c) {
+            const double n = count[c] > 0 ? (double)count[c] : 1.0;
+            for (int64_t j = 0; j < k; ++j) std[c * k + j] = sqrt(std[c * k + j] / n);
+        }
+    }
+    fesetenv(&env);
+}
+
+/* Stable partition of each node's rows into its children: the rows [offsets[g], offsets[g+1]) of
+ * node g go to [next[2g], next[2g+1]) (lefts, in order) and [next[2g+1], next[2g+2]) (rights, in
+ * order); out[j] = order[i] and out_mod[j] = order[i] % n. opct.py's _stable_partition, in O(M). */
+void opct_partition(const int64_t *order, const int64_t *offsets, const uint8_t *right, int64_t n_seg,
+                    const int64_t *next, int64_t n, int64_t *out, int64_t *out_mod) {
+    for (int64_t g = 0; g < n_seg; ++g) {
+        int64_t l = next[2 * g], r = next[2 * g + 1];
+        for (int64_t i = offsets[g]; i < offsets[g + 1]; ++i) {
+            const int64_t j = right[i] ? r++ : l++;
+            out[j] = order[i];
+            out_mod[j] = order[i] % n;
+        }
+    }
 }

@@ -156,6 +156,16 @@ def _split_rows(counts: torch.Tensor, limit: int, node_seeds: Sequence) -> torch
     return keep.nonzero().flatten()
 
 
+#: with the C kernel, also route, partition and summarise a level's rows in C: the same floats as
+#: the torch code below (tested by switching this off), a third less time for a fit
+_C_BOOKKEEPING = True
+
+
+def _segments(counts: torch.Tensor) -> torch.Tensor:
+    """The segment id of each row of rows sorted by segment (``counts [G]`` each)."""
+    return torch.repeat_interleave(torch.arange(counts.numel(), device=counts.device), counts)
+
+
 def _take(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """``t[idx]`` along dim 0 (``index_select`` is several times faster than ``t[idx]`` on CPU)."""
     return t.index_select(0, idx)
@@ -577,11 +587,17 @@ def _fit_opct(
     unit = torch.where(unit > 0, unit, 1.0)
     floor = eps * unit
     total_iters = max_iters = 0
+    c_rows = use_c and dt == torch.float32 and _C_BOOKKEEPING  # the rows' bookkeeping in C too
+    smp_next = None
     for level in range(depth):
         width = 2**level
         n_seg = n_t * width
-        seg = torch.repeat_interleave(torch.arange(n_seg, device=dev), counts)  # of order[i]
-        smp = order.remainder(n) if n_t > 1 else order
+        # the node of each row (order[i]); the C bookkeeping needs it only in rare branches
+        seg = None if c_rows else _segments(counts)
+        if smp_next is None:
+            smp = order.remainder(n) if n_t > 1 else order
+        else:
+            smp = smp_next
         cls = _take(labels, smp) if labels is not None else None
         y_mean, y_std = node_mean, node_std
         impurity = torch.where(y_std < floor, floor, y_std)  # spyct: per-target std, floored at eps
@@ -596,14 +612,18 @@ def _fit_opct(
         if bool(cand.any()):
             cand_ids = cand.nonzero().flatten()
             n_c = cand_ids.numel()
-            pos = _take(cand, seg).nonzero().flatten()  # candidate samples, still sorted by node
-            remap = torch.full((n_seg,), -1, dtype=torch.long, device=dev)
-            remap[cand_ids] = torch.arange(n_c, device=dev)
-            cseg = _take(remap, _take(seg, pos))
+            if n_c == n_seg:  # every node may split (typical): every sample takes part
+                pos, cseg, smp_c = None, seg, smp  # (cseg None: made where needed)
+            else:
+                seg = _segments(counts) if seg is None else seg
+                pos = _take(cand, seg).nonzero().flatten()  # candidate samples, still sorted by node
+                remap = torch.full((n_seg,), -1, dtype=torch.long, device=dev)
+                remap[cand_ids] = torch.arange(n_c, device=dev)
+                cseg = _take(remap, _take(seg, pos))
+                smp_c = _take(smp, pos)
             ccount = counts[cand_ids]
-            smp_c = _take(smp, pos)
             xr = _take(x, smp_c)
-            cls_c = _take(cls, pos) if labels is not None else None
+            cls_c = None if labels is None else (cls if pos is None else _take(cls, pos))
             ys_std = torch.where(y_std[cand_ids] < floor, unit, y_std[cand_ids]).to(dt)
             ys_mean = y_mean[cand_ids].to(dt)
             # spyct's init: tiny random weights, bias = -median projection, L2-normalised
@@ -612,6 +632,8 @@ def _fit_opct(
             # the rows each node learns its split on: all, or a subsample of a large node's
             lx, lseg, lcount, lsmp, lcls = xr, cseg, ccount, smp_c, cls_c
             limit = hp["split_subsample"]
+            if (limit and int(ccount.max()) > limit) or not use_c:
+                cseg = _segments(ccount) if cseg is None else cseg
             if limit and int(ccount.max()) > limit:
                 node_seeds = [[seeds[c // width], level, c % width] for c in cand_ids.tolist()]
                 rows = _split_rows(ccount, limit, node_seeds)
@@ -644,14 +666,20 @@ def _fit_opct(
             t_raw = (_ordered_dot(w_raw.double(), x_mean) - wb[:, -1].double()).to(dt)
             # hard split with the ObliqueTree rule, right iff w·x > t (its batched routing may round
             # differently for a sample within float32 rounding of the hyperplane)
-            right = _ordered_dot(xr, _take(w_raw, cseg)) > _take(t_raw, cseg)
-            child = cseg * 2 + right.long()
-            ch_count = torch.bincount(child, minlength=2 * n_c)
-            if labels is not None:
-                ch_mean = _class_frequencies(child * k_out + cls_c, 2 * n_c, k_out, ch_count)
-                ch_std = (ch_mean * (1 - ch_mean)).sqrt()
+            if c_rows:
+                right = _kernel.route(xr, ccount, w_raw, t_raw)
+                ch_count, ch_mean, ch_std = _kernel.child_stats(
+                    ccount, right, k=k_out, **(dict(labels=cls_c) if labels is not None else dict(y=yd, smp=smp_c)))
             else:
-                ch_mean, ch_std = _segment_stats(child, _take(yd, smp_c), 2 * n_c, ch_count)
+                cseg = _segments(ccount) if cseg is None else cseg
+                right = _ordered_dot(xr, _take(w_raw, cseg)) > _take(t_raw, cseg)
+                child = cseg * 2 + right.long()
+                ch_count = torch.bincount(child, minlength=2 * n_c)
+                if labels is not None:
+                    ch_mean = _class_frequencies(child * k_out + cls_c, 2 * n_c, k_out, ch_count)
+                    ch_std = (ch_mean * (1 - ch_mean)).sqrt()
+                else:
+                    ch_mean, ch_std = _segment_stats(child, _take(yd, smp_c), 2 * n_c, ch_count)
             ch_imp = torch.where(ch_std < floor, floor, ch_std).view(-1, 2, k_out)
             rel = _ordered_sum(ch_imp / impurity[cand_ids][:, None, :]) / k_out  # [Gc, 2]
             ok = (ch_count.view(-1, 2) > 0).all(-1) & (rel < max_rel).any(-1)
@@ -659,7 +687,15 @@ def _fit_opct(
             acc_t, acc_node = cand_ids[ok] // width, cand_ids[ok] % width
             weight[acc_t, width - 1 + acc_node] = w_raw[ok]
             threshold[acc_t, width - 1 + acc_node] = t_raw[ok]
-            right_all.index_copy_(0, pos, right & _take(ok, cseg))
+            if bool(ok.all()):
+                right_ok = right
+            else:
+                cseg = _segments(ccount) if cseg is None else cseg
+                right_ok = right & _take(ok, cseg)
+            if pos is None:
+                right_all = right_ok
+            else:
+                right_all.index_copy_(0, pos, right_ok)
             # the accepted nodes' children: counts and target statistics for the next level
             ok2 = ok.repeat_interleave(2)
             kids = (2 * cand_ids[:, None] + torch.arange(2, device=dev)).flatten()[ok2]
@@ -675,8 +711,16 @@ def _fit_opct(
             if not bool(split.any()):
                 value = value.repeat_interleave(2 ** (depth - level - 1), dim=1)
                 break
-            keep = _take(split, seg).nonzero().flatten()
-            order = _stable_partition(_take(order, keep), counts * split, _take(right_all, keep), cnt_next)
+            if bool(split.all()):  # every node split: every sample goes on
+                kept = order, counts, right_all
+            else:
+                seg = _segments(counts) if seg is None else seg
+                keep = _take(split, seg).nonzero().flatten()
+                kept = _take(order, keep), counts * split, _take(right_all, keep)
+            if c_rows:
+                order, smp_next = _kernel.partition(*kept, cnt_next, n)
+            else:
+                order = _stable_partition(*kept, cnt_next)
         counts = cnt_next
         active = split.repeat_interleave(2)
     log.debug("fit_opct: %d trees, depth %d, %d Adam iterations in total", n_t, depth, total_iters)
