@@ -9,6 +9,8 @@ float64 bit, and Acrobot and CartPole-SwingUp are chaotic), a bounded share of e
 differently, and their returns must agree in distribution.
 """
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -204,9 +206,15 @@ def test_auto_uses_the_fused_kernel_for_trees_only_and_falls_back_without_it(mon
     tree64 = controller(name)
     tree64 = ObliqueTree(tree64.weight.double(), tree64.threshold.double(), tree64.leaf_value.double())
     assert _fused.fused_policy(TreePolicy(tree64, make_env(name)), name) is None
-    # without a compiler, auto gives the torch backend's result
+    # without a compiler, auto gives the torch backend's result and says why, once
     monkeypatch.setattr(_fused, "_loaded", lambda: (None, "no C compiler found"))
-    fallback = evaluate(policy, name, episodes=5, seed=0, progress=False)
+    _fused.warn_unavailable.cache_clear()
+    with pytest.warns(RuntimeWarning, match=r"batched torch envs.*no C compiler found.*TORCHRL_TREES_CC"):
+        fallback = evaluate(policy, name, episodes=5, seed=0, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        evaluate(policy, name, episodes=5, seed=0, progress=False)
+    _fused.warn_unavailable.cache_clear()
     assert calls == [1] and torch.equal(fallback.returns, auto.returns)
     with pytest.raises(RuntimeError, match=r"no C compiler found.*apt-get install gcc"):
         evaluate(policy, name, episodes=5, seed=0, backend="fused")

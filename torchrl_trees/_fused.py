@@ -21,6 +21,7 @@ import concurrent.futures
 import ctypes
 import functools
 import itertools
+import warnings
 from pathlib import Path
 
 import torch
@@ -28,7 +29,7 @@ import torch
 from torchrl_trees import _native
 from torchrl_trees._threads import available_cpus
 
-__all__ = ["ENV_IDS", "fused_policy", "load", "run", "step"]
+__all__ = ["ENV_IDS", "build", "fused_policy", "load", "run", "step"]
 
 ABI_VERSION = 1
 #: registry name -> the kernel's env id
@@ -60,6 +61,19 @@ def _loaded() -> tuple[ctypes.CDLL | None, str | None]:
         return _native.build(SOURCE).lib, None
     except _native.KernelUnavailable as err:
         return None, str(err)
+
+
+def build(force: bool = False) -> _native.Kernel:
+    """Find the library in the cache or compile it (raises :class:`~torchrl_trees._native.KernelUnavailable`)."""
+    return _native.build(SOURCE, force)
+
+
+@functools.cache
+def warn_unavailable() -> None:
+    """Warn once per process that tree evaluations run on the (slower) batched torch envs."""
+    warnings.warn(f"evaluate runs trees on the batched torch envs (10-40x slower than fused): the "
+                  f"compiled rollout kernel is unavailable ({unavailable_reason()}). To fix it, "
+                  f"{_native.FIX}.", RuntimeWarning, stacklevel=3)
 
 
 def load() -> ctypes.CDLL | None:

@@ -257,6 +257,8 @@ def evaluate(
         if fused is not None and _fused.load() is not None:
             backend = "fused"
         else:
+            if fused is not None:
+                _fused.warn_unavailable()
             backend = "torch" if spec.name in TORCH_ENVS and resolved.kind == "registry" else "gym"
     if backend == "fused":
         return _evaluate_fused(spec, fused, episodes, seed, record_observations, num_workers)

@@ -278,7 +278,8 @@ def test_cli_reports_the_library_and_its_self_check(capsys):
     assert cli_main([]) == 0
     out = capsys.readouterr().out
     assert str(_kernel.cache_dir()) in out and "-ffp-contract=off" in out
-    assert out.count(": ok") == 4 and "FAILED" not in out
+    assert out.count(": ok") == 5 and "FAILED" not in out  # 4 fits, and the rollout kernel's step
+    assert "rollout:  " in out and "200 of 200 next states equal gymnasium's" in out
 
 
 def test_cli_fails_with_the_fix_when_no_kernel_can_be_had(monkeypatch, tmp_path, capsys, no_kernel_loaded):

@@ -1,8 +1,10 @@
-"""``python -m torchrl_trees.fitting``: build the compiled OPCT kernel ahead of time and check it.
+"""``python -m torchrl_trees.fitting``: build the package's compiled kernels ahead of time and check them.
 
-Finds the kernel in the cache or compiles it, reports where it is and how it was built, then fits
-small trees with the kernel and with the pure-torch path and compares them. The exit status is 0
-when the kernel loads and agrees with the torch path, 1 otherwise.
+Finds the OPCT kernel in the cache or compiles it, reports where it is and how it was built, then
+fits small trees with the kernel and with the pure-torch path and compares them. Then the same for
+the fused rollout kernel of :func:`~torchrl_trees.evaluation.evaluate` (``torchrl_trees/_fused.py``),
+whose CartPole step is compared with gymnasium's from 200 random states. The exit status is 0 when
+both load and agree with their references, 1 otherwise.
 
 On a cluster whose compute nodes have no C compiler, run it once on a login node with
 ``TORCHRL_TREES_CACHE`` set to a directory the compute nodes share, and set the same variable in
@@ -55,6 +57,45 @@ def self_check() -> list[str]:
     return problems
 
 
+def rollout_self_check() -> bool:
+    """The fused kernel's CartPole step against gymnasium's from 200 random states (both actions)."""
+    import gymnasium as gym
+    import numpy as np
+
+    from torchrl_trees import _fused
+
+    g = torch.Generator().manual_seed(0)
+    states = torch.rand(200, 4, generator=g, dtype=torch.float64) * 0.4 - 0.2
+    actions = torch.arange(200) % 2
+    mine, _, terminated, _ = _fused.step("cartpole", states, actions)
+    env = gym.make("CartPole-v1").unwrapped
+    env.reset(seed=0)
+    same = 0
+    for i in range(200):
+        env.state = states[i].numpy().copy()
+        _, _, term, _, _ = env.step(int(actions[i]))
+        same += bool(np.array_equal(np.asarray(env.state, np.float64), mine[i].numpy())
+                     and term == bool(terminated[i]))
+    _say(f"  CartPole step: {same} of 200 next states equal gymnasium's: {'ok' if same == 200 else 'FAILED'}")
+    return same == 200
+
+
+def _rollout_kernel(force: bool, check: bool) -> bool:
+    from torchrl_trees import _fused
+
+    try:
+        kernel = _fused.build(force=force)
+    except _kernel.KernelUnavailable as err:
+        _say(f"FAILED: the fused rollout kernel: {err}\nTo fix it, {_kernel.FIX}.")
+        return False
+    how = "built now" if kernel.built else "found in the cache"
+    _say(f"rollout:  {kernel.path} ({how}; {kernel.compiler_version or 'prebuilt'})")
+    if not check:
+        return True
+    _say("self-check, fused rollout kernel against gymnasium:")
+    return rollout_self_check()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m torchrl_trees.fitting",
@@ -74,14 +115,17 @@ def main(argv: list[str] | None = None) -> int:
     how = "built now" if kernel.built else "found in the cache"
     made_by = kernel.compiler_version or "an unknown compiler (prebuilt, no compiler here)"
     _say(f"kernel:   {kernel.path} ({how}; {made_by})")
-    if args.no_check:
-        return 0
-    _say("self-check, compiled kernel against the pure-torch path:")
-    problems = self_check()
-    if problems:
-        _say(f"FAILED for: {', '.join(problems)}")
+    if not args.no_check:
+        _say("self-check, compiled kernel against the pure-torch path:")
+        problems = self_check()
+        if problems:
+            _say(f"FAILED for: {', '.join(problems)}")
+            return 1
+        _say("ok: fit_opct uses the compiled kernel")
+    if not _rollout_kernel(args.force, not args.no_check):
         return 1
-    _say("ok: fit_opct uses the compiled kernel")
+    if not args.no_check:
+        _say("ok: evaluate runs trees on the fused rollout kernel")
     return 0
 
 
