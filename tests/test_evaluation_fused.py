@@ -230,3 +230,12 @@ def test_fused_refuses_what_it_cannot_run_with_the_fix():
         evaluate(TreePolicy(random_tree("lunarlander", 2, 0), make_env("lunarlander", backend="gym")),
                  "lunarlander", episodes=2, seed=0, backend="fused")
     assert evaluate(policy, "cartpole", episodes=3, seed=0).returns.shape == (1, 3)
+    # a tree of a 3-action env on CartPole: not run fused, refused by the torch env's action check
+    three = TreePolicy(random_tree("mountaincar", 2, 0).with_depth(2), make_env("mountaincar"))
+    three_on_cartpole = ObliqueTree(torch.randn(3, 4), torch.zeros(3), torch.eye(3)[[0, 1, 2, 2]])
+    assert _fused.fused_policy(TreePolicy(three_on_cartpole, make_env("mountaincar").action_spec),
+                               "cartpole") is None
+    assert _fused.fused_policy(three, "mountaincar") is not None
+    with pytest.raises(ValueError, match="action"):
+        evaluate(TreePolicy(three_on_cartpole, make_env("mountaincar").action_spec), "cartpole",
+                 episodes=20, seed=0, progress=False)

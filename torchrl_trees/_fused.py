@@ -106,13 +106,16 @@ def fused_policy(policy, env_name: str) -> tuple[torch.Tensor, torch.Tensor, tor
         return None
     if tree.weight.dtype != torch.float32 or tree.weight.device.type != "cpu":
         return None
-    if action.dtype not in (torch.float32, torch.int64) or tree.n_features != _obs_dim(env_name):
+    spec = _spec(env_name)
+    if action.dtype not in (torch.float32, torch.int64) or tree.n_features != spec.observation_dim:
         return None
+    if tree.n_outputs != (spec.n_actions if spec.discrete else spec.action_dim):
+        return None  # a tree of another env: the torch path refuses its actions with a clear error
     leaves = tree.leaf_value.detach().reshape(-1, tree.n_leaves, tree.n_outputs)
     if not bool(torch.isfinite(leaves).all()):
         return None  # the torch path refuses NaN actions with its own message
     if env_name in CONTINUOUS:
-        if action.encoding not in ("clip", "value") or tree.n_outputs != 1:
+        if action.encoding not in ("clip", "value"):
             return None
         values = leaves
         if action.encoding == "clip":
@@ -127,10 +130,10 @@ def fused_policy(policy, env_name: str) -> tuple[torch.Tensor, torch.Tensor, tor
     return weight.contiguous(), threshold.contiguous(), leaf_action.contiguous()
 
 
-def _obs_dim(env_name: str) -> int:
+def _spec(env_name: str):
     from torchrl_trees.envs import get_spec
 
-    return get_spec(env_name).observation_dim
+    return get_spec(env_name)
 
 
 @functools.cache
