@@ -9,6 +9,8 @@ float64 bit, and Acrobot and CartPole-SwingUp are chaotic), a bounded share of e
 differently, and their returns must agree in distribution.
 """
 
+import multiprocessing
+import os
 import warnings
 
 import gymnasium as gym
@@ -239,3 +241,28 @@ def test_fused_refuses_what_it_cannot_run_with_the_fix():
     with pytest.raises(ValueError, match="action"):
         evaluate(TreePolicy(three_on_cartpole, make_env("mountaincar").action_spec), "cartpole",
                  episodes=20, seed=0, progress=False)
+
+
+def _returns_in_child(queue, name, init, arrays):
+    returns, lengths, _ = _fused.run(name, init, 50, arrays, 500, record_observations=False, n_threads=2)
+    queue.put((returns.tolist(), lengths.tolist()))
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_a_forked_child_runs_on_threads_of_its_own():
+    # the parent's pool exists before the fork; the child's copy of it has no threads
+    name = "cartpole"
+    arrays = _fused.fused_policy(TreePolicy(ensemble(name), make_env(name)), name)
+    init = make_env(name, backend="torch", seed=0).sample_initial_state(50).repeat(6, 1)
+    returns, lengths, _ = _fused.run(name, init, 50, arrays, 500, record_observations=False, n_threads=2)
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_returns_in_child, args=(queue, name, init, arrays))
+    child.start()
+    try:
+        got = queue.get(timeout=60)
+    finally:
+        child.join(10)
+        if child.is_alive():
+            child.kill()
+    assert got == (returns.tolist(), lengths.tolist())

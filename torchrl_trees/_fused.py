@@ -21,6 +21,7 @@ import concurrent.futures
 import ctypes
 import functools
 import itertools
+import os
 import warnings
 from pathlib import Path
 
@@ -136,8 +137,14 @@ def _spec(env_name: str):
     return get_spec(env_name)
 
 
-@functools.cache
 def _pool(n_threads: int) -> concurrent.futures.ThreadPoolExecutor:
+    """A pool of ``n_threads`` threads of this process (a forked child, whose copy of the parent's
+    pool has no threads, gets its own)."""
+    return _process_pool(n_threads, os.getpid())
+
+
+@functools.cache
+def _process_pool(n_threads: int, pid: int) -> concurrent.futures.ThreadPoolExecutor:
     return concurrent.futures.ThreadPoolExecutor(n_threads, thread_name_prefix="tree-rollout")
 
 

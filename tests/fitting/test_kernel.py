@@ -4,6 +4,7 @@ unavailable; allocation failures reported as errors; the ahead-of-time CLI."""
 
 import concurrent.futures
 import itertools
+import multiprocessing
 import os
 import platform
 import subprocess
@@ -195,6 +196,28 @@ def test_an_impossible_node_size_and_bad_widths_are_errors_not_crashes():
     with pytest.raises(ValueError, match="invalid arguments"):
         _kernel.optimise(torch.zeros(4, _kernel.MAX_WIDTH), torch.tensor([4]), wide, OPCT_DEFAULTS,
                          mean=torch.zeros(1, 1), std=torch.ones(1, 1), ys=torch.zeros(4, 1), lib=lib)
+
+
+def _level_in_child(queue, problem):
+    queue.put(run_level(_kernel.load(), *problem, n_threads=2).tolist())
+
+
+@needs_kernel
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_a_forked_child_optimises_on_threads_of_its_own():
+    problem = level_problem(3)
+    parent = run_level(_kernel.load(), *problem, n_threads=2)  # the parent's pool exists now
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_level_in_child, args=(queue, problem))
+    child.start()
+    try:
+        got = queue.get(timeout=60)  # a child reusing the parent's pool would wait forever
+    finally:
+        child.join(10)
+        if child.is_alive():
+            child.kill()
+    assert got == parent.tolist()
 
 
 # ---------------------------------------------------------------------------------- cache

@@ -37,6 +37,7 @@ import concurrent.futures
 import ctypes
 import functools
 import itertools
+import os
 import warnings
 from pathlib import Path
 
@@ -124,8 +125,14 @@ def unavailable_reason() -> str | None:
     return _loaded()[1]
 
 
-@functools.cache
 def _pool(n_threads: int) -> concurrent.futures.ThreadPoolExecutor:
+    """A pool of ``n_threads`` threads of this process (a forked child, whose copy of the parent's
+    pool has no threads, gets its own)."""
+    return _process_pool(n_threads, os.getpid())
+
+
+@functools.cache
+def _process_pool(n_threads: int, pid: int) -> concurrent.futures.ThreadPoolExecutor:
     return concurrent.futures.ThreadPoolExecutor(n_threads, thread_name_prefix="opct-kernel")
 
 
