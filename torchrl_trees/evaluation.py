@@ -14,8 +14,8 @@ which only the unfinished ones are stepped, in this process or in worker process
 A :class:`~torchrl_trees.modules.TreePolicy` on one of those envs runs fused by default
 (``backend="fused"``, :mod:`torchrl_trees._fused`): each episode start to finish in one compiled C
 loop (observe, route, step), split between threads, from the torch backend's initial states and
-with its dynamics copied expression by expression, 10-50x faster than the batched torch step
-whose cost is op dispatch. ``backend="envpool"`` (opt-in, ``pip install "torchrl-trees[envpool]"``) steps registry envs EnvPool
+with its dynamics copied expression by expression, 9-38x faster than the batched torch step
+(``benchmarks/evaluation.py``), whose cost is op dispatch. ``backend="envpool"`` (opt-in, ``pip install "torchrl-trees[envpool]"``) steps registry envs EnvPool
 implements in EnvPool's C++ threads, several times faster than gymnasium for LunarLander's Box2D,
 again only the unfinished ones. A gymnasium vector env does not fit: with autoreset disabled it
 refuses to step a finished sub-env, with autoreset it keeps simulating episodes nobody uses. ``backend="gym"`` runs
