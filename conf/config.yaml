@@ -23,9 +23,6 @@ refine: null          # return-driven refinement of the selected tree before the
 env_backend: null     # env simulation of every evaluation: null (auto: the pure-torch envs, gymnasium
                       #   for LunarLander) or envpool (EnvPool's C++ envs, several times faster for
                       #   LunarLander, its own physics build; pip install "torchrl-trees[envpool]")
-racing: null          # true: pick each iteration's candidate by successive halving (a quarter, a
-                      #   quarter, a half of eval_episodes; about half the candidate episodes); not
-                      #   the paper's protocol (null: every candidate runs all eval_episodes)
 progress: true        # progress bar over iterations
 num_threads: 1        # torch threads during the run: the work is many small ops, fastest on one thread
 

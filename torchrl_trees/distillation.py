@@ -268,47 +268,9 @@ class _SafeLogger:
         self._call("text", log)
 
 
-#: racing's rounds: the share of ``eval_episodes`` each round runs (the last takes the rest)
-RACING_ROUNDS = (0.25, 0.25, 0.5)
-
-
-def _race(candidates: ObliqueTree, action_spec, env, episodes: int, seed: int, record: bool,
-          backend: str) -> tuple[torch.Tensor, int, torch.Tensor | None]:
-    """Successive halving among ``T`` candidates (see :func:`distill`'s ``racing``).
-
-    Returns each candidate's mean return over the episodes it ran ``float64 [T]``, the winner's
-    index and the observations the winner visited (in round order; ``None`` unless ``record``).
-    """
-    n = candidates.ensemble_shape[0]
-    sizes = [int(episodes * share) for share in RACING_ROUNDS[:-1]]
-    sizes.append(episodes - sum(sizes))
-    totals = torch.zeros(n, dtype=torch.float64)
-    ran = torch.zeros(n, dtype=torch.int64)
-    visits: dict[int, list[torch.Tensor]] = {j: [] for j in range(n)}
-    alive = list(range(n))
-    for r, size in enumerate(sizes):
-        result = evaluate(TreePolicy(candidates[torch.tensor(alive)], action_spec), env, episodes=size,
-                          seed=derive_seed(seed, "race", r), record_observations=record,
-                          progress=False, backend=backend)
-        for k, j in enumerate(alive):
-            totals[j] += result.returns[k].double().sum()
-            ran[j] += size
-            if record:
-                visits[j].append(result.member_observations(k))
-        means = totals / ran.clamp_min(1)
-        # the better half (rounded up) goes on; ties keep the lower index, as argmax does
-        ranked = sorted(alive, key=lambda j: (-float(means[j]), j))
-        if r < len(sizes) - 1:
-            alive = sorted(ranked[: math.ceil(len(alive) / 2)])
-        else:
-            alive = ranked[:1]
-    winner = alive[0]
-    return means, winner, torch.cat(visits[winner]) if record else None
-
-
 def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_episodes,
                      final_episodes, evaluate_oracle, seed, tree_kwargs, progress, num_threads,
-                     refine=None, backend="auto", racing=False):
+                     refine=None, backend="auto"):
     """Check :func:`distill`'s arguments (all but the oracle and logger) before any work.
 
     Raises ``ValueError`` (``KeyError`` for an unknown env) naming the first bad argument; returns
@@ -329,10 +291,6 @@ def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_e
     check_int("seed", seed)
     check_bool("evaluate_oracle", evaluate_oracle)
     check_bool("progress", progress)
-    check_bool("racing", racing)
-    if racing and eval_episodes < 4:
-        raise ValueError(f"racing needs eval_episodes >= 4 (its rounds run a quarter, a quarter and a "
-                         f"half of them), got {eval_episodes}; raise eval_episodes or set racing=false")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if num_threads is not None:
@@ -370,7 +328,6 @@ def distill(
     progress: bool = True,
     num_threads: int | None = 1,
     backend: str = "auto",
-    racing: bool = False,
 ) -> DistillResult:
     """Distil ``oracle`` into an oblique (OPCT) or axis-parallel (CART) tree of depth ``depth``.
 
@@ -416,15 +373,6 @@ def distill(
             ``"envpool"`` for a much faster LunarLander (EnvPool's simulation, not gymnasium's).
             ``"fused"`` (what ``"auto"`` picks for the trees on the six torch envs) evaluates the
             trees in C and the oracle on the torch env, on the same episodes.
-        racing: pick each iteration's candidate by successive halving instead of giving every
-            candidate all ``eval_episodes`` (not part of the paper): all candidates run a quarter
-            of the episodes, the better half of them (rounded up) another quarter, the better half
-            of those the last half; the winner is the survivor with the best mean over all
-            ``eval_episodes``, and its episodes are the ones ITER relabels. Every round is one
-            evaluation of its survivors on episodes they share (common random numbers). With 10
-            candidates it runs 525 instead of 1,000 candidate episodes; a candidate dropped early
-            keeps its mean over the episodes it ran in ``history[i].candidate_returns``. Needs
-            ``eval_episodes >= 4``.
 
     Every argument is checked before any work starts (``ValueError`` naming it).
 
@@ -445,7 +393,7 @@ def distill(
         resolved, sampler=sampler, tree=tree, depth=depth, n_trees=n_trees, eval_episodes=eval_episodes,
         test_episodes=test_episodes, final_episodes=final_episodes, evaluate_oracle=evaluate_oracle,
         seed=seed, tree_kwargs=tree_kwargs, progress=progress, num_threads=num_threads,
-        backend=backend, racing=racing,
+        backend=backend,
     )
     refine = refine_options(refine)
     fit = TREE_KINDS[tree]
@@ -460,8 +408,6 @@ def distill(
     config["refine"] = None if refine is None else asdict(refine)
     if backend != "auto":
         config["backend"] = backend
-    if racing:
-        config["racing"] = True
     if resolved.kind != "registry":
         config["env_spec"] = {"gym_id": spec.gym_id, "max_episode_steps": spec.max_episode_steps,
                               "reward_threshold": spec.reward_threshold}
@@ -496,21 +442,17 @@ def distill(
                               seed=derive_seed(seed, "fit", i), **tree_kwargs)
             fit_time = time.perf_counter() - t0
             t0 = time.perf_counter()
-            if racing:
-                returns, j, visited = _race(candidates, action_spec, resolved, eval_episodes,
-                                            derive_seed(seed, "select", i), record_visits, backend)
-            else:
-                evaluation = evaluate(
-                    TreePolicy(candidates, action_spec), resolved, episodes=eval_episodes,
-                    seed=derive_seed(seed, "select", i), record_observations=record_visits,
-                    progress=False, backend=backend,
-                )
-                returns = evaluation.returns.double().mean(-1)  # [T]
-                j = int(returns.argmax())
-                visited = evaluation.member_observations(j) if record_visits else None
+            evaluation = evaluate(
+                TreePolicy(candidates, action_spec), resolved, episodes=eval_episodes,
+                seed=derive_seed(seed, "select", i), record_observations=record_visits,
+                progress=False, backend=backend,
+            )
             eval_time = time.perf_counter() - t0
+            returns = evaluation.returns.double().mean(-1)  # [T]
+            j = int(returns.argmax())
             finalists.append(candidates[j])
             if best is None or returns[j] > best[0]:
+                visited = evaluation.member_observations(j) if record_visits else None
                 best = (float(returns[j]), candidates[j], visited)
             label_time = 0.0
             if iter_sampler is not None and i < options.iterations:

@@ -139,7 +139,6 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "num_threads": cfg.get("num_threads", 1),
         "refine": _refine(cfg),
         "backend": cfg.get("env_backend") or "auto",
-        "racing": False if cfg.get("racing") is None else cfg.get("racing"),
     }
     if kwargs["backend"] not in BACKENDS:  # named as the config key the user wrote
         raise ValueError(f"env_backend={kwargs['backend']!r}: backend must be one of {BACKENDS}; "
