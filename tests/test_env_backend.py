@@ -70,3 +70,16 @@ def test_backend_fused_runs_the_trees_in_c_and_the_oracle_on_the_torch_env(monke
     # CartPole's fused episodes are the torch env's, bit for bit: the same run
     assert fused.test_returns.tolist() == torch_run.test_returns.tolist()
     assert fused.oracle_returns.tolist() == torch_run.oracle_returns.tolist()
+
+
+def test_backend_fused_on_an_env_without_a_kernel_is_refused_before_any_work(monkeypatch):
+    def no_fit(*args, **kwargs):
+        raise AssertionError("fitted before refusing the backend")
+
+    monkeypatch.setitem(distillation.TREE_KINDS, "opct", no_fit)
+    with pytest.raises(ValueError, match="lunarlander has no fused kernel, use backend='auto'"):
+        distillation.distill(load_oracle("lunarlander"), "lunarlander", backend="fused", progress=False)
+    with initialize_config_dir(str(CONF), version_base=None):
+        cfg = compose("config", overrides=["experiment=quick", "env=lunarlander", "env_backend=fused"])
+        with pytest.raises(ValueError, match="no fused kernel"):
+            distill_kwargs(cfg)

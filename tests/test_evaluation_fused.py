@@ -9,6 +9,7 @@ float64 bit, and Acrobot and CartPole-SwingUp are chaotic), a bounded share of e
 differently, and their returns must agree in distribution.
 """
 
+import math
 import multiprocessing
 import os
 import warnings
@@ -140,26 +141,48 @@ def test_fused_episodes_equal_gymnasium_from_the_same_states(name):
     assert same >= (0.75 if name in LAST_BIT else 1.0) * trees.ensemble_shape[0] * episodes
 
 
+def _libm(fn):
+    """``fn`` (``math.sin``/``math.cos``: the C library's, as the kernel calls) on a tensor."""
+    return lambda t: torch.tensor([fn(v) for v in t.reshape(-1).tolist()], dtype=t.dtype).reshape(t.shape)
+
+
 @pytest.mark.parametrize("name", ENV_NAMES)
-def test_one_step_equals_the_torch_envs_dynamics(name):
-    env = make_env(name, batch_size=2000, backend="torch", seed=3)
+def test_one_step_equals_the_torch_envs_dynamics_bit_for_bit_with_the_same_sin_and_cos(name, monkeypatch):
+    env = make_env(name, batch_size=1000, backend="torch", seed=3)
     g = torch.Generator().manual_seed(1)
-    states = env.sample_initial_state(2000)
-    states = states + torch.randn(states.shape, generator=g, dtype=torch.float64)  # off the reset law
+    states = env.sample_initial_state(1000)
+    states = states + 3 * torch.randn(states.shape, generator=g, dtype=torch.float64)  # off the reset law
     if ENVS[name].discrete:
-        actions = torch.randint(0, ENVS[name].n_actions, (2000,), generator=g)
+        actions = torch.randint(0, ENVS[name].n_actions, (1000,), generator=g)
     else:
-        actions = (4 * torch.rand(2000, 1, generator=g) - 2).float()  # in and out of the bounds
+        actions = (6 * torch.rand(1000, 1, generator=g) - 3).float()  # in and out of the bounds
     for fresh in (True, False):
-        flags = torch.full((2000,), fresh)
-        ref_state, ref_reward, ref_term = env._dynamics(states, actions, flags)
+        flags = torch.full((1000,), fresh)
         state, reward, term, obs = _fused.step(name, states, actions, flags)
-        exact = (state == ref_state).all(-1)
-        assert float(exact.double().mean()) >= (0.98 if name in LAST_BIT | {"cartpole"} else 1.0)
+        # torch's vectorised sin/cos may differ from libm's in the last bit: the kernel is then
+        # within an ulp of the torch env ...
+        ref_state, ref_reward, ref_term = env._dynamics(states, actions, flags)
         torch.testing.assert_close(state, ref_state, rtol=1e-14, atol=1e-14)
         torch.testing.assert_close(reward, ref_reward, rtol=1e-14, atol=1e-14)
-        assert torch.equal(term, ref_term)
-        assert torch.equal(obs, env._observe(ref_state)) or name in LAST_BIT | {"cartpole"}
+        # ... and with libm's sin and cos in the torch env, every other operation must agree exactly
+        with monkeypatch.context() as m:
+            m.setattr(torch, "sin", _libm(math.sin))
+            m.setattr(torch, "cos", _libm(math.cos))
+            ref_state, ref_reward, ref_term = env._dynamics(states, actions, flags)
+            ref_obs = env._observe(ref_state)
+        assert torch.equal(state, ref_state) and torch.equal(reward, ref_reward)
+        assert torch.equal(term, ref_term) and torch.equal(obs, ref_obs)
+
+
+def test_the_kernel_refuses_arrays_that_do_not_fit_the_env():
+    arrays = _fused.fused_policy(TreePolicy(ensemble("cartpole"), make_env("cartpole")), "cartpole")
+    init = make_env("cartpole", backend="torch", seed=0).sample_initial_state(5).repeat(6, 1)
+    with pytest.raises(ValueError, match="expected init"):  # acrobot observes 6 features, not 4
+        _fused.run("acrobot", init, 5, arrays, 500, record_observations=True)
+    with pytest.raises(ValueError, match="expected init"):  # 7 episodes per tree, states for 5
+        _fused.run("cartpole", init, 7, arrays, 500, record_observations=True)
+    with pytest.raises(ValueError, match="expected states"):
+        _fused.step("cartpole", torch.zeros(3, 2), torch.zeros(3, dtype=torch.int64))
 
 
 @pytest.mark.parametrize("name", ENV_NAMES)
@@ -180,12 +203,14 @@ def test_fused_evaluation_equals_the_torch_backend(name):
     assert got.observations.shape[0] == int(got.lengths.sum())
 
 
-def test_threads_split_the_episodes_without_changing_a_bit():
+def test_threads_and_the_recording_mode_do_not_change_a_bit(monkeypatch):
     name = "cartpole_swingup"
     arrays = _fused.fused_policy(TreePolicy(ensemble(name), make_env(name)), name)
     init = make_env(name, backend="torch", seed=0).sample_initial_state(50).repeat(6, 1)
     runs = [_fused.run(name, init, 50, arrays, 1000, record_observations=True, n_threads=k)
             for k in (1, 2, 3)]
+    monkeypatch.setattr(_fused, "PADDED_BYTES", 0)  # record in place after a run for the lengths
+    runs.append(_fused.run(name, init, 50, arrays, 1000, record_observations=True, n_threads=2))
     for other in runs[1:]:
         for a, b in zip(runs[0], other, strict=True):
             assert torch.equal(a, b)

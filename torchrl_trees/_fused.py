@@ -30,20 +30,23 @@ import torch
 from torchrl_trees import _native
 from torchrl_trees._threads import available_cpus
 
-__all__ = ["ENV_IDS", "build", "fused_policy", "load", "run", "step"]
+__all__ = ["ENV_IDS", "build", "fused_policy", "load", "run", "step", "why_not"]
 
-ABI_VERSION = 1
+ABI_VERSION = 2
 #: registry name -> the kernel's env id
 ENV_IDS = {"acrobot": 0, "cartpole": 1, "cartpole_swingup": 2, "mountaincar": 3,
            "mountaincar_continuous": 4, "pendulum": 5}
 CONTINUOUS = ("mountaincar_continuous", "pendulum")
 #: episodes per thread below which splitting the work does not pay
 MIN_EPISODES_PER_THREAD = 16
+#: observations are recorded into an [n, max_steps, D] buffer up to this size, beyond it by a first
+#: run for the episode lengths and a second that writes each episode's rows in place
+PADDED_BYTES = 256 << 20
 
 
 def _declare(lib: ctypes.CDLL) -> None:
     p, i64, c_int = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
-    lib.tree_rollout.argtypes = [c_int, i64, i64, i64, p, i64, i64, p, p, p, p, p, p, p]
+    lib.tree_rollout.argtypes = [c_int, i64, i64, i64, p, i64, i64, p, p, p, p, p, p, p, p]
     lib.tree_rollout.restype = c_int
     lib.compact_rows.argtypes = [p, p, i64, i64, i64, p]
     lib.compact_rows.restype = None
@@ -87,44 +90,62 @@ def unavailable_reason() -> str | None:
     return _loaded()[1]
 
 
+def why_not(policy, env_name: str) -> str | None:
+    """Why the kernel cannot run ``policy`` on ``env_name`` (``None``: it can; see :func:`fused_policy`)."""
+    from torchrl_trees.modules import ObliqueTree, TreePolicy
+
+    if env_name not in ENV_IDS:
+        return f"{env_name} has no fused kernel (the kernel runs {', '.join(sorted(ENV_IDS))})"
+    if type(policy) is not TreePolicy:
+        return f"the policy is a {type(policy).__name__}; the kernel runs a TreePolicy"
+    if list(policy.in_keys) != ["observation"] or list(policy.out_keys) != ["action"]:
+        return (f"the TreePolicy reads {list(policy.in_keys)} and writes {list(policy.out_keys)}; the "
+                "kernel runs 'observation' -> 'action'")
+    action, tree = policy.module, policy.tree
+    if not isinstance(tree, ObliqueTree) or len(tree.ensemble_shape) > 1:
+        return "the tree is not an ObliqueTree or 1-D ensemble of them"
+    if tree.weight.dtype != torch.float32 or tree.weight.device.type != "cpu":
+        return (f"the tree is {tree.weight.dtype} on {tree.weight.device}; the kernel runs float32 "
+                "trees on the CPU")
+    spec = _spec(env_name)
+    if tree.n_features != spec.observation_dim:
+        return f"the tree reads {tree.n_features} features; {env_name} observes {spec.observation_dim}"
+    if tree.n_outputs != (spec.n_actions if spec.discrete else spec.action_dim):
+        # a tree of another env: the torch path refuses its actions with a clear error
+        return f"the tree has {tree.n_outputs} outputs, which do not fit {env_name}'s actions"
+    if not bool(torch.isfinite(tree.leaf_value).all()):
+        return "the tree has non-finite leaf values"  # the torch path refuses NaN actions itself
+    if spec.discrete:
+        # TreeAction casts an index to the spec's dtype (int64 is what the env accepts); a
+        # one-hot action of any dtype encodes its index
+        if action.encoding not in ("index", "onehot") or (
+                action.encoding == "index" and action.dtype != torch.int64):
+            return (f"the TreePolicy's action spec gives {action.encoding} actions of dtype "
+                    f"{action.dtype}; the kernel runs int64 indices or one-hot actions")
+    elif action.encoding not in ("clip", "value") or not action.dtype.is_floating_point:
+        return (f"the TreePolicy's action spec gives {action.encoding} actions of dtype {action.dtype}; "
+                "the kernel runs floating-point actions")
+    return None
+
+
 def fused_policy(policy, env_name: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
     """The tree arrays the kernel runs for ``policy`` on ``env_name``, or None if it cannot run it.
 
     It runs a :class:`~torchrl_trees.modules.TreePolicy` reading ``"observation"`` and writing
-    ``"action"`` whose tree (or 1-D ensemble) is float32 on the CPU, with finite leaves, on one of
-    :data:`ENV_IDS`. Returns ``(weight [T, nodes, D], threshold [T, nodes], leaf_action [T, leaves])``
-    where ``leaf_action`` is what :class:`~torchrl_trees.modules.TreeAction` makes of each leaf:
-    the argmax index (int64) for a discrete env, the clipped value (float32) for a continuous one.
+    ``"action"`` whose tree (or 1-D ensemble) is float32 on the CPU and fits the env, with finite
+    leaves, on one of :data:`ENV_IDS` (:func:`why_not` says why not). Returns ``(weight [T, nodes,
+    D], threshold [T, nodes], leaf_action [T, leaves])`` where ``leaf_action`` is what
+    :class:`~torchrl_trees.modules.TreeAction` makes of each leaf, as the env receives it: the
+    argmax index (int64) for a discrete env, the clipped value (float32) for a continuous one.
     """
-    from torchrl_trees.modules import ObliqueTree, TreePolicy
-
-    if env_name not in ENV_IDS or type(policy) is not TreePolicy:
-        return None
-    if list(policy.in_keys) != ["observation"] or list(policy.out_keys) != ["action"]:
+    if why_not(policy, env_name) is not None:
         return None
     action, tree = policy.module, policy.tree
-    if not isinstance(tree, ObliqueTree) or len(tree.ensemble_shape) > 1:
-        return None
-    if tree.weight.dtype != torch.float32 or tree.weight.device.type != "cpu":
-        return None
-    spec = _spec(env_name)
-    if action.dtype not in (torch.float32, torch.int64) or tree.n_features != spec.observation_dim:
-        return None
-    if tree.n_outputs != (spec.n_actions if spec.discrete else spec.action_dim):
-        return None  # a tree of another env: the torch path refuses its actions with a clear error
     leaves = tree.leaf_value.detach().reshape(-1, tree.n_leaves, tree.n_outputs)
-    if not bool(torch.isfinite(leaves).all()):
-        return None  # the torch path refuses NaN actions with its own message
     if env_name in CONTINUOUS:
-        if action.encoding not in ("clip", "value"):
-            return None
-        values = leaves
-        if action.encoding == "clip":
-            values = torch.clamp(values, action.low, action.high)
-        leaf_action = values.to(torch.float32)[..., 0]
+        values = torch.clamp(leaves, action.low, action.high) if action.encoding == "clip" else leaves
+        leaf_action = values.to(action.dtype).to(torch.float32)[..., 0]  # the env takes float32
     else:
-        if action.encoding not in ("index", "onehot"):
-            return None
         leaf_action = leaves.argmax(-1)
     weight = tree.weight.detach().reshape(-1, tree.n_nodes, tree.n_features)
     threshold = tree.threshold.detach().reshape(-1, tree.n_nodes)
@@ -168,43 +189,67 @@ def run(
     Returns:
         ``returns float64 [n]``, ``lengths int64 [n]`` and, with ``record_observations``, the
         observations ``float32 [lengths.sum(), D]`` ordered by env, then step (else ``None``).
+        They are written to an ``[n, max_steps, D]`` buffer up to :data:`PADDED_BYTES`; beyond,
+        the episodes run twice (lengths first), so memory stays what the observations need.
     """
     lib = load()
     if lib is None:
         raise _native.KernelUnavailable(unavailable_reason())
     weight, threshold, leaf_action = arrays
-    depth = (weight.shape[1] + 1).bit_length() - 1
     env = ENV_IDS[env_name]
-    n, dim = init.shape[0], weight.shape[-1]
+    n, dim, n_trees = init.shape[0], lib.rollout_obs_dim(env), weight.shape[0]
+    depth = (weight.shape[1] + 1).bit_length() - 1
+    # the kernel trusts these shapes: check them once
+    if (init.shape != (n_trees * episodes, lib.rollout_state_dim(env)) or weight.shape[2] != dim
+            or weight.dtype != torch.float32 or 2**depth - 1 != weight.shape[1]
+            or threshold.shape != weight.shape[:2] or threshold.dtype != torch.float32
+            or leaf_action.shape != (n_trees, 2**depth)
+            or leaf_action.dtype != (torch.float32 if env_name in CONTINUOUS else torch.int64)):
+        raise ValueError(
+            f"run({env_name!r}): expected init [T*E, {lib.rollout_state_dim(env)}] and fused_policy's "
+            f"arrays for {dim} features, got init {tuple(init.shape)}, weight {tuple(weight.shape)} "
+            f"{weight.dtype}, threshold {tuple(threshold.shape)}, leaf_action "
+            f"{tuple(leaf_action.shape)} {leaf_action.dtype} (episodes={episodes})")
     init = init.to(torch.float64).contiguous()
+    weight, threshold, leaf_action = weight.contiguous(), threshold.contiguous(), leaf_action.contiguous()
     returns = torch.empty(n, dtype=torch.float64)
     lengths = torch.empty(n, dtype=torch.int64)
-    padded = torch.empty(n, max_steps, dim, dtype=torch.float32) if record_observations else None
     index = leaf_action if leaf_action.dtype == torch.int64 else None
     value = leaf_action if index is None else None
-
-    def chunk(bounds: tuple[int, int]) -> int:
-        return lib.tree_rollout(env, bounds[0], bounds[1], episodes, init.data_ptr(), max_steps, depth,
-                                weight.data_ptr(), threshold.data_ptr(),
-                                None if index is None else index.data_ptr(),
-                                None if value is None else value.data_ptr(),
-                                returns.data_ptr(), lengths.data_ptr(),
-                                None if padded is None else padded.data_ptr())
-
     n_threads = available_cpus() if n_threads is None else n_threads
     n_threads = max(1, min(n_threads, n // MIN_EPISODES_PER_THREAD))
-    if n_threads == 1:
-        codes = [chunk((0, n))]
-    else:  # contiguous chunks, several per thread: episodes differ in length
-        edges = torch.linspace(0, n, 4 * n_threads + 1).round().long().tolist()
-        codes = list(_pool(n_threads).map(chunk, itertools.pairwise(edges)))
-    if any(codes):
-        raise ValueError(f"the rollout kernel rejected its arguments (code {max(codes)})")
-    observations = None
-    if padded is not None:
+
+    def rollout(obs: torch.Tensor | None, rows: torch.Tensor | None) -> None:
+        def chunk(bounds: tuple[int, int]) -> int:
+            return lib.tree_rollout(env, bounds[0], bounds[1], episodes, init.data_ptr(), max_steps, depth,
+                                    weight.data_ptr(), threshold.data_ptr(),
+                                    None if index is None else index.data_ptr(),
+                                    None if value is None else value.data_ptr(),
+                                    returns.data_ptr(), lengths.data_ptr(),
+                                    None if obs is None else obs.data_ptr(),
+                                    None if rows is None else rows.data_ptr())
+
+        if n_threads == 1:
+            codes = [chunk((0, n))]
+        else:  # contiguous chunks, several per thread: episodes differ in length
+            edges = torch.linspace(0, n, 4 * n_threads + 1).round().long().tolist()
+            codes = list(_pool(n_threads).map(chunk, itertools.pairwise(edges)))
+        if any(codes):
+            raise ValueError(f"the rollout kernel rejected its arguments (code {max(codes)})")
+
+    if not record_observations:
+        rollout(None, None)
+        return returns, lengths, None
+    if n * max_steps * dim * 4 <= PADDED_BYTES:
+        padded = torch.empty(n, max_steps, dim, dtype=torch.float32)
+        rollout(padded, None)
         observations = torch.empty(int(lengths.sum()), dim, dtype=torch.float32)
-        lib.compact_rows(padded.data_ptr(), lengths.data_ptr(), n, max_steps, dim,
-                         observations.data_ptr())
+        lib.compact_rows(padded.data_ptr(), lengths.data_ptr(), n, max_steps, dim, observations.data_ptr())
+    else:  # the episodes are deterministic: a second run writes each one's rows where they belong
+        rollout(None, None)
+        rows = (lengths.cumsum(0) - lengths).contiguous()
+        observations = torch.empty(int(lengths.sum()), dim, dtype=torch.float32)
+        rollout(observations, rows)
     return returns, lengths, observations
 
 
@@ -223,6 +268,11 @@ def step(env_name: str, states: torch.Tensor, actions: torch.Tensor, fresh: torc
     env = ENV_IDS[env_name]
     states = states.to(torch.float64).clone().contiguous()
     n = states.shape[0]
+    if states.ndim != 2 or states.shape[1] != lib.rollout_state_dim(env) or actions.numel() != n:
+        raise ValueError(f"step({env_name!r}): expected states [n, {lib.rollout_state_dim(env)}] and n "
+                         f"actions, got {tuple(states.shape)} and {tuple(actions.shape)}")
+    if fresh is not None and fresh.numel() != n:
+        raise ValueError(f"step({env_name!r}): fresh must have {n} entries, got {tuple(fresh.shape)}")
     fresh = torch.zeros(n, dtype=torch.int64) if fresh is None else fresh.to(torch.int64).contiguous()
     continuous = env_name in CONTINUOUS
     actions = (actions.reshape(n).to(torch.float32) if continuous else actions.reshape(n).to(torch.int64)

@@ -26,7 +26,7 @@
 #error "the rollout kernel needs FLT_EVAL_METHOD == 0 (double arithmetic in double: SSE2, a 64-bit target)"
 #endif
 
-int rollout_abi_version(void) { return 1; }
+int rollout_abi_version(void) { return 2; }
 
 enum { ACROBOT = 0, CARTPOLE = 1, CARTPOLE_SWINGUP = 2, MOUNTAINCAR = 3, MOUNTAINCAR_CONTINUOUS = 4,
        PENDULUM = 5, N_ENVS = 6 };
@@ -238,12 +238,13 @@ static inline int64_t leaf_of(const float *w, const float *t, int64_t n_nodes, i
  * weight [T, 2^depth - 1, dim], threshold [T, 2^depth - 1] (float32) and the action of each leaf:
  * leaf_index [T, 2^depth] (discrete envs) or leaf_value [T, 2^depth] float32 (continuous envs,
  * one action dimension). Writes returns[i] (float64, rewards summed in step order), lengths[i] and,
- * when obs is not NULL, the observations the tree acted on to obs[i, 0:lengths[i], :]
- * ([n, max_steps, obs_dim] float32). Returns 0, or 2 for invalid arguments. */
+ * when obs is not NULL, the observations the tree acted on: to obs[i, 0:lengths[i], :]
+ * ([n, max_steps, obs_dim] float32) or, given the first row of each episode (obs_rows [n], from a
+ * run's lengths), to obs[obs_rows[i] + t, :]. Returns 0, or 2 for invalid arguments. */
 int tree_rollout(int env, int64_t begin, int64_t end, int64_t episodes, const double *init,
                  int64_t max_steps, int64_t depth, const float *weight, const float *threshold,
                  const int64_t *leaf_index, const float *leaf_value, double *returns, int64_t *lengths,
-                 float *obs) {
+                 float *obs, const int64_t *obs_rows) {
     if (env < 0 || env >= N_ENVS || begin < 0 || end < begin || episodes < 1 || max_steps < 1 ||
         depth < 1 || depth > 30)
         return BAD_ARGUMENT;
@@ -265,7 +266,10 @@ int tree_rollout(int env, int64_t begin, int64_t end, int64_t episodes, const do
         int64_t len = 0;
         int fresh = 1, done = 0;
         while (!done) {
-            if (obs) memcpy(obs + (i * max_steps + len) * dim, x, (size_t)dim * sizeof(float));
+            if (obs) {
+                const int64_t row = (obs_rows ? obs_rows[i] : i * max_steps) + len;
+                memcpy(obs + row * dim, x, (size_t)dim * sizeof(float));
+            }
             const int64_t leaf = leaf_of(w, t, n_nodes, dim, x);
             double reward;
             int terminated;

@@ -159,7 +159,10 @@ def build(source: Source, force: bool = False) -> Kernel:
                           built)
         except (KernelUnavailable, OSError, subprocess.SubprocessError) as err:
             reason = str(err)
-    path = prebuilt(source)
+    try:
+        path = prebuilt(source)
+    except OSError as err:  # the source itself is unreadable
+        raise KernelUnavailable(f"{reason}; cannot read {source.path}: {err}") from err
     if path is None:
         raise KernelUnavailable(f"{reason}; no prebuilt {source.stem} in {cache_dir()}")
     return Kernel(open_library(source, path), path, None, None, False)

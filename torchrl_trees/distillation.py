@@ -38,7 +38,7 @@ from torchrl_trees.collectors import (
 )
 from torchrl_trees.collectors.options import check_bool, check_int, check_positive
 from torchrl_trees.envs import EnvSpec, get_spec, make_env, resolve_env
-from torchrl_trees.evaluation import BACKENDS, evaluate
+from torchrl_trees.evaluation import check_backend, evaluate
 from torchrl_trees.fitting import fit_cart, fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.refine import RefineOptions, RefineResult, free_parameters, refine_options
@@ -291,8 +291,7 @@ def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_e
     check_int("seed", seed)
     check_bool("evaluate_oracle", evaluate_oracle)
     check_bool("progress", progress)
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    check_backend(backend, env)
     if num_threads is not None:
         check_positive(num_threads=num_threads)
     if tree_kwargs is not None and not isinstance(tree_kwargs, dict):

@@ -47,7 +47,7 @@ from torchrl_trees.envs._gym_pool import GymEnvPool
 from torchrl_trees.envs.actions import check_action
 from torchrl_trees.envs.factory import TORCH_ENVS
 
-__all__ = ["EvaluationResult", "evaluate", "policy_ensemble_size"]
+__all__ = ["EvaluationResult", "check_backend", "evaluate", "policy_ensemble_size"]
 
 logger = logging.getLogger(__name__)
 
@@ -145,6 +145,33 @@ def policy_ensemble_size(policy) -> int | None:
     return int(shape[0])
 
 
+def check_backend(backend: str, env) -> None:
+    """Refuse a ``backend`` that cannot run ``env`` (anything :func:`~torchrl_trees.envs.resolve_env`
+    takes), before any work: ``ValueError`` (``ImportError`` for EnvPool when it is not installed)
+    saying what to use instead.
+
+    >>> check_backend("fused", "lunarlander")
+    Traceback (most recent call last):
+    ...
+    ValueError: backend='fused' runs the registry's ...; lunarlander has no fused kernel, use backend='auto'
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    resolved = resolve_env(env)
+    spec = resolved.spec
+    if resolved.kind != "registry" and backend != "auto":
+        raise ValueError(f"{spec.name} is not a registry env: it runs on its own implementation, "
+                         f"backend must be 'auto', got {backend!r}")
+    if backend == "envpool":
+        import_envpool()  # a clear ImportError with the install command
+        if not envpool_has(spec.gym_id):
+            raise ValueError(f"EnvPool has no {spec.gym_id!r} ({spec.name}); use backend='auto' "
+                             "or 'gym' for this env")
+    if backend == "fused" and spec.name not in _fused.ENV_IDS:
+        raise ValueError(f"backend='fused' runs the registry's {', '.join(sorted(_fused.ENV_IDS))}; "
+                         f"{spec.name} has no fused kernel, use backend='auto'")
+
+
 def evaluate(
     policy,
     env_name: str,
@@ -189,7 +216,9 @@ def evaluate(
         backend: ``"auto"`` (``"fused"`` for a float32 ``TreePolicy`` on a torch env when the C
             compiler is there, else torch where it exists, else gym), ``"torch"``, ``"fused"``
             (the torch backend's episodes, each run in C; it may end an episode differently where
-            libm's and torch's ``sin``/``cos`` differ in the last bit of a chaotic trajectory),
+            libm's and torch's ``sin``/``cos`` differ in the last bit of a chaotic trajectory, or
+            where a projection lies within float32 rounding of its threshold: the kernel projects
+            in float64),
             ``"gym"`` (``gym.make`` envs
             with their ``TimeLimit``: gymnasium's own physics and reward, the yardstick for
             oracles) or ``"envpool"`` (EnvPool's C++ implementation of the env's gymnasium id,
@@ -230,25 +259,18 @@ def evaluate(
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
     if vectorization not in VECTORIZATIONS:
         raise ValueError(f"vectorization must be one of {VECTORIZATIONS}, got {vectorization!r}")
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    if resolved.kind != "registry" and backend != "auto":
-        raise ValueError(f"{spec.name} is not a registry env: it runs on its own implementation, "
-                         f"backend must be 'auto', got {backend!r}")
-    if backend == "envpool":
-        import_envpool()  # a clear ImportError with the install command
-        if not envpool_has(spec.gym_id):
-            raise ValueError(f"EnvPool has no {spec.gym_id!r} ({spec.name}); use backend='auto' "
-                             "or 'gym' for this env")
+    check_backend(backend, resolved)
     fused = None
     if backend in ("auto", "fused") and resolved.kind == "registry" and torch.device(device).type == "cpu":
         fused = _fused.fused_policy(policy, spec.name)
     if backend == "fused":
         if fused is None:
+            why = (f"the env is not a registry env ({resolved.kind})" if resolved.kind != "registry"
+                   else f"device={device!r}; the kernel runs on the CPU"
+                   if torch.device(device).type != "cpu" else _fused.why_not(policy, spec.name))
             raise ValueError(
                 f"backend='fused' runs a TreePolicy of a float32 tree (or 1-D ensemble) on the CPU, "
-                f"on one of {sorted(_fused.ENV_IDS)}; got a {type(policy).__name__} on "
-                f"{spec.name} (device {device}). Use backend='auto' or 'torch'")
+                f"on one of {sorted(_fused.ENV_IDS)}; here {why}. Use backend='auto' or 'torch'")
         if _fused.load() is None:
             raise RuntimeError(f"backend='fused': the compiled rollout kernel is unavailable "
                                f"({_fused.unavailable_reason()}); {_native.FIX}, or use "

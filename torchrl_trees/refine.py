@@ -37,7 +37,7 @@ from torchrl_trees._seeds import derive_seed
 from torchrl_trees._threads import torch_threads
 from torchrl_trees.collectors.options import check_bool, check_int, check_number
 from torchrl_trees.envs import make_env, resolve_env
-from torchrl_trees.evaluation import evaluate
+from torchrl_trees.evaluation import check_backend, evaluate
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 
 __all__ = ["GenerationRecord", "RefineOptions", "RefineResult", "TreeCodec", "free_parameters", "refine",
@@ -432,6 +432,7 @@ def refine(
     )  # checks every value
     resolved = resolve_env(env)
     spec = resolved.spec
+    check_backend(backend, resolved)
     if not isinstance(tree, ObliqueTree):
         raise TypeError(f"tree must be an ObliqueTree, got {type(tree).__name__}")
     if len(tree.ensemble_shape):

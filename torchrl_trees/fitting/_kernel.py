@@ -236,7 +236,11 @@ def route(x: torch.Tensor, counts: torch.Tensor, w: torch.Tensor, t: torch.Tenso
     lib = lib or load()
     if lib is None:
         raise KernelUnavailable(unavailable_reason())
-    x, w, t = x.contiguous(), w.contiguous(), t.contiguous()
+    x, w, t = x.float().contiguous(), w.float().contiguous(), t.float().contiguous()
+    if x.shape[1] != w.shape[1] or w.shape[0] != counts.numel() or t.shape != (w.shape[0],) \
+            or int(counts.sum()) != x.shape[0]:
+        raise ValueError(f"route: x {tuple(x.shape)}, w {tuple(w.shape)}, t {tuple(t.shape)} and "
+                         f"counts summing to {int(counts.sum())} do not fit")
     right = torch.empty(x.shape[0], dtype=torch.bool)
     offsets = _offsets(counts)  # held in a name: a temporary's memory is freed before the call
     lib.opct_route(x.data_ptr(), offsets.data_ptr(), w.data_ptr(), t.data_ptr(), w.shape[0], w.shape[1],
@@ -270,8 +274,15 @@ def child_stats(counts: torch.Tensor, right: torch.Tensor, *, k: int, y: torch.T
     count = torch.empty(2 * g, dtype=torch.int64)
     mean = torch.empty(2 * g, k, dtype=torch.float64)
     std = torch.empty(2 * g, k, dtype=torch.float64)
-    keep = [t.contiguous() if t is not None else None for t in (y, smp, labels, right)]
-    y, smp, labels, right = keep
+    y = None if y is None else y.double().contiguous()
+    smp = None if smp is None else smp.to(torch.int64).contiguous()
+    labels = None if labels is None else labels.to(torch.int64).contiguous()
+    right = right.to(torch.bool).contiguous()
+    if int(counts.sum()) != right.numel() or (labels is None) == (y is None or smp is None) \
+            or (labels is not None and labels.numel() != right.numel()) \
+            or (smp is not None and (smp.numel() != right.numel() or y.shape[1] != k)):
+        raise ValueError("child_stats: give y and smp (regression) or labels (classes), one per row "
+                         f"of counts (summing to {int(counts.sum())}), right {tuple(right.shape)}")
     offsets = _offsets(counts)
     lib.opct_child_stats(None if y is None else y.data_ptr(), k, None if smp is None else smp.data_ptr(),
                          None if labels is None else labels.data_ptr(), offsets.data_ptr(),
@@ -285,7 +296,12 @@ def partition(order: torch.Tensor, counts: torch.Tensor, right: torch.Tensor, co
     lib = lib or load()
     if lib is None:
         raise KernelUnavailable(unavailable_reason())
-    order, right = order.contiguous(), right.contiguous()
+    order, right = order.to(torch.int64).contiguous(), right.to(torch.bool).contiguous()
+    if not (int(counts.sum()) == order.numel() == right.numel() == int(counts_next.sum())
+            and counts_next.numel() == 2 * counts.numel()):
+        raise ValueError(f"partition: {order.numel()} rows, counts summing to {int(counts.sum())}, "
+                         f"{right.numel()} flags and children counts summing to {int(counts_next.sum())} "
+                         "must agree")
     out = torch.empty_like(order)
     out_mod = torch.empty_like(order)
     offsets, next_offsets = _offsets(counts), _offsets(counts_next)
