@@ -291,3 +291,26 @@ def test_a_forked_child_runs_on_threads_of_its_own():
         if child.is_alive():
             child.kill()
     assert got == (returns.tolist(), lengths.tolist())
+
+
+def test_fused_takes_exactly_the_action_encodings_the_torch_env_takes():
+    from torchrl.data import Bounded, Categorical, OneHot
+
+    tree = controller("cartpole")
+    # float32 indices: the torch env refuses them, and so does auto (it does not run them fused)
+    floats = TreePolicy(tree, Categorical(2, dtype=torch.float32))
+    assert _fused.fused_policy(floats, "cartpole") is None
+    assert "int64 indices" in _fused.why_not(floats, "cartpole")
+    with pytest.raises(ValueError, match="integer indices"):
+        evaluate(floats, "cartpole", episodes=3, seed=0, progress=False)
+    # one-hot actions (TorchRL's default spec is bool) encode the same index
+    onehot = TreePolicy(tree, OneHot(2))
+    assert _fused.fused_policy(onehot, "cartpole") is not None
+    got = evaluate(onehot, "cartpole", episodes=10, seed=0)
+    ref = evaluate(onehot, "cartpole", episodes=10, seed=0, backend="torch", progress=False)
+    assert torch.equal(got.returns, ref.returns) and torch.equal(got.lengths, ref.lengths)
+    # a float64 continuous spec narrower than the env's bounds: the policy's clip, then the env's
+    narrow = TreePolicy(controller("pendulum"), Bounded(low=-0.7, high=1.3, shape=(1,), dtype=torch.float64))
+    got = evaluate(narrow, "pendulum", episodes=10, seed=0)
+    ref = evaluate(narrow, "pendulum", episodes=10, seed=0, backend="torch", progress=False)
+    torch.testing.assert_close(got.returns, ref.returns, rtol=1e-9, atol=1e-9)
