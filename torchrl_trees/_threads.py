@@ -8,15 +8,32 @@ from collections.abc import Iterator
 
 import torch
 
-__all__ = ["available_cpus", "torch_threads"]
+__all__ = ["THREADS_VARIABLE", "available_cpus", "torch_threads"]
+
+
+#: caps the threads of the compiled kernels (OPCT fit, fused rollout) and EnvPool, e.g. to 1 when a
+#: local sweep runs one job per core; the results do not depend on it
+THREADS_VARIABLE = "TORCHRL_TREES_THREADS"
 
 
 def available_cpus() -> int:
-    """The CPUs this process may run on (its affinity mask where the OS has one, else the CPU count)."""
+    """The threads the library's own parallel work may use: the CPUs this process may run on (its
+    affinity mask where the OS has one, else the CPU count), at most ``$TORCHRL_TREES_THREADS``.
+
+    >>> available_cpus() >= 1
+    True
+    """
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cpus = max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):  # no affinity API (macOS, Windows)
-        return max(1, os.cpu_count() or 1)
+        cpus = max(1, os.cpu_count() or 1)
+    cap = os.environ.get(THREADS_VARIABLE, "").strip()
+    if not cap:
+        return cpus
+    if not cap.isdigit() or int(cap) < 1:
+        raise ValueError(f"{THREADS_VARIABLE}={cap!r}: set it to a whole number of threads >= 1 "
+                         "(or unset it to use every CPU this process may run on)")
+    return min(cpus, int(cap))
 
 
 @contextlib.contextmanager
