@@ -50,17 +50,17 @@ __all__ = ["FIX", "FLAGS", "LIBS", "Kernel", "KernelUnavailable", "build", "cach
            "load", "optimise"]
 
 MAX_WIDTH = 64  # D + 1 and K must fit the kernel's stack arrays
-ABI_VERSION = 5  # opct_abi_version() of the source this module drives
+ABI_VERSION = 6  # opct_abi_version() of the source this module drives
 _ERRORS = {1: "out of memory", 2: "invalid arguments"}
 
 
 def _declare(lib: ctypes.CDLL) -> None:
     p, i64, dbl = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
-    lib.opct_optimise.argtypes = [p] * 10 + [i64] * 4 + [dbl] * 6 + [ctypes.c_int, dbl]
+    lib.opct_optimise.argtypes = [p] * 10 + [i64] * 4 + [dbl] * 6 + [ctypes.c_int, dbl, p]
     lib.opct_optimise.restype = ctypes.c_int
     lib.opct_sigmoid.argtypes = [p, p, i64]
     lib.opct_sigmoid.restype = None
-    lib.opct_route.argtypes = [p, p, p, p, i64, i64, p]
+    lib.opct_route.argtypes = [p, p, p, p, p, i64, i64, p]
     lib.opct_route.restype = None
     lib.opct_child_stats.argtypes = [p, i64, p, p, p, p, i64, p, p, p]
     lib.opct_child_stats.restype = None
@@ -162,12 +162,15 @@ def optimise(
     labels: torch.Tensor | None = None,
     init: bool = True,
     n_threads: int | None = None,
+    rows: torch.Tensor | None = None,
     lib: ctypes.CDLL | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Optimise the splits of ``G`` nodes whose samples are contiguous row ranges.
 
     Args:
-        x: raw inputs ``[M, D]`` sorted by node; each node standardises its own.
+        x: raw inputs ``[M, D]`` sorted by node; each node standardises its own. With ``rows``
+            (``[M]``, sorted by node), sample ``i`` is row ``rows[i]`` of ``x [N, D]`` and of ``ys``
+            (``labels`` stay one per sample): no gathered copy of the inputs.
         counts: samples per node ``[G]``.
         wb: ``[G, D+1]`` initial weights; with ``init=True`` the raw ``N(0, eps)`` draws, and each
             node sets its bias to minus the median projection and L2-normalises (spyct's init).
@@ -199,8 +202,14 @@ def optimise(
     hyper = (int(hp["max_iter"]), float(hp["lr"]), 1.0 / float(hp["C"]), float(hp["tol"]),
              float(hp["eps"]), float(hp["adam_beta1"]), float(hp["adam_beta2"]), int(init),
              float(hp.get("score_tol", 0.0)))
+    if rows is not None:
+        rows = rows.to(torch.int64).contiguous()
+        if rows.numel() != int(offsets[-1]) or (rows.numel() and not (
+                0 <= int(rows.min()) and int(rows.max()) < x.shape[0])):
+            raise ValueError(f"rows must hold one row of x (of {x.shape[0]}) per sample "
+                             f"({int(offsets[-1])}), got {rows.numel()}")
     shared = (x.data_ptr(), ys.data_ptr() if labels is None else None,
-              None if labels is None else labels.data_ptr())
+              None if labels is None else labels.data_ptr(), None if rows is None else rows.data_ptr())
 
     def run(g0: int, g1: int) -> int:
         def at(t: torch.Tensor, per_node: int) -> int:  # pointer to node g0's row of t
@@ -208,7 +217,7 @@ def optimise(
 
         return lib.opct_optimise(
             shared[0], at(x_mean, d1 - 1), at(x_std, d1 - 1), shared[1], shared[2], at(mean, k),
-            at(std, k), at(offsets, 1), at(wb, d1), at(iters, 1), g1 - g0, d1, k, *hyper,
+            at(std, k), at(offsets, 1), at(wb, d1), at(iters, 1), g1 - g0, d1, k, *hyper, shared[3],
         )
 
     n_threads = torch.get_num_threads() if n_threads is None else n_threads
@@ -226,25 +235,30 @@ def optimise(
 
 
 def route(x: torch.Tensor, counts: torch.Tensor, w: torch.Tensor, t: torch.Tensor,
-          lib: ctypes.CDLL | None = None) -> torch.Tensor:
-    """``right [M]``: ``x_i · w_g > t_g`` for the rows of each node ``g`` (float32, rows sorted by node).
+          rows: torch.Tensor | None = None, lib: ctypes.CDLL | None = None) -> torch.Tensor:
+    """``right [M]``: ``x_i · w_g > t_g`` for the samples of each node ``g`` (float32, sorted by node).
 
     Args:
-        x: ``float32 [M, D]`` sorted by node, ``counts [G]`` rows each; ``w float32 [G, D]``,
+        x: ``float32 [M, D]`` sorted by node, ``counts [G]`` samples each (or, with ``rows [M]``,
+            sample ``i`` is row ``rows[i]`` of ``x [N, D]``); ``w float32 [G, D]``,
             ``t float32 [G]``. The same floats as ``opct._ordered_dot(x, w[node]) > t[node]``.
     """
     lib = lib or load()
     if lib is None:
         raise KernelUnavailable(unavailable_reason())
     x, w, t = x.float().contiguous(), w.float().contiguous(), t.float().contiguous()
+    m = int(counts.sum())
+    if rows is not None:
+        rows = rows.to(torch.int64).contiguous()
     if x.shape[1] != w.shape[1] or w.shape[0] != counts.numel() or t.shape != (w.shape[0],) \
-            or int(counts.sum()) != x.shape[0]:
-        raise ValueError(f"route: x {tuple(x.shape)}, w {tuple(w.shape)}, t {tuple(t.shape)} and "
-                         f"counts summing to {int(counts.sum())} do not fit")
-    right = torch.empty(x.shape[0], dtype=torch.bool)
+            or (rows is None and m != x.shape[0]) or (rows is not None and (rows.numel() != m or (
+                m and not (0 <= int(rows.min()) and int(rows.max()) < x.shape[0])))):
+        raise ValueError(f"route: x {tuple(x.shape)}, w {tuple(w.shape)}, t {tuple(t.shape)}, rows "
+                         f"{None if rows is None else tuple(rows.shape)} and counts summing to {m} do not fit")
+    right = torch.empty(m, dtype=torch.bool)
     offsets = _offsets(counts)  # held in a name: a temporary's memory is freed before the call
-    lib.opct_route(x.data_ptr(), offsets.data_ptr(), w.data_ptr(), t.data_ptr(), w.shape[0], w.shape[1],
-                   right.data_ptr())
+    lib.opct_route(x.data_ptr(), None if rows is None else rows.data_ptr(), offsets.data_ptr(),
+                   w.data_ptr(), t.data_ptr(), w.shape[0], w.shape[1], right.data_ptr())
     return right
 
 

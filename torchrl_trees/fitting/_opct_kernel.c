@@ -41,7 +41,7 @@
 enum { OPCT_OK = 0, OPCT_NO_MEMORY = 1, OPCT_BAD_ARGUMENT = 2 };
 
 /* the interface version _kernel.py checks after loading a cached library */
-int opct_abi_version(void) { return 5; }
+int opct_abi_version(void) { return 6; }
 
 /* ------------------------------------------------------------------ allocation (with a test hook) */
 static _Atomic int64_t live_allocs = 0;   /* buffers currently allocated by this library */
@@ -191,7 +191,7 @@ INLINE void pass2(int64_t np, int64_t d1, const float *xt, const float *r, const
 /* ------------------------------------------------------------------ one node */
 typedef struct {
     const float *x, *ys, *lmean, *lstd;
-    const int64_t *labels;
+    const int64_t *labels, *rows; /* rows: the row of x (and ys) of each sample, or NULL: itself */
     int64_t d1, k, max_iter;
     float lr, reg, tol, eps, b1, b2;
     double score_tol; /* > 0: also stop when the soft-split score stalls (see SCORE_PATIENCE) */
@@ -207,6 +207,8 @@ CLONES static int node(const problem *P, int64_t g, int64_t base, int64_t n, dou
                 float *wb, int64_t *iters) {
     const int64_t d1 = P->d1, k = P->k, dx = d1 - 1;
     const float *x = P->x, *ys = P->ys;
+    const int64_t *rows = P->rows;
+#define ROW(i) (rows ? rows[base + (i)] : base + (i))
     const int64_t *labels = P->labels;
     const float lr = P->lr, reg = P->reg, tol = P->tol, eps = P->eps, b1 = P->b1, b2 = P->b2;
     int status = OPCT_NO_MEMORY;
@@ -232,10 +234,10 @@ CLONES static int node(const problem *P, int64_t g, int64_t base, int64_t n, dou
      * std 1, so features of any scale stay usable) and append the bias column */
     for (int64_t d = 0; d < dx; ++d) {
         double mu = 0.0, var = 0.0;
-        for (int64_t i = 0; i < n; ++i) mu += x[(base + i) * dx + d];
+        for (int64_t i = 0; i < n; ++i) mu += x[ROW(i) * dx + d];
         mu /= (double)(n > 0 ? n : 1);
         for (int64_t i = 0; i < n; ++i) {
-            const double v = x[(base + i) * dx + d] - mu;
+            const double v = x[ROW(i) * dx + d] - mu;
             var += v * v;
         }
         double sdv = sqrt(var / (double)(n > 0 ? n : 1));
@@ -243,7 +245,7 @@ CLONES static int node(const problem *P, int64_t g, int64_t base, int64_t n, dou
         xmean[g * dx + d] = mu;
         xstd[g * dx + d] = sdv;
         const float muf = (float)mu, sdf = (float)sdv;
-        for (int64_t i = 0; i < n; ++i) xt[d * np + i] = (x[(base + i) * dx + d] - muf) / sdf;
+        for (int64_t i = 0; i < n; ++i) xt[d * np + i] = (x[ROW(i) * dx + d] - muf) / sdf;
     }
     for (int64_t i = 0; i < n; ++i) xt[dx * np + i] = 1.0f;
     if (labels) {
@@ -253,7 +255,7 @@ CLONES static int node(const problem *P, int64_t g, int64_t base, int64_t n, dou
     } else {
         for (int64_t c = 0; c < k; ++c) {
             const float mu = P->lmean[g * k + c], sdf = P->lstd[g * k + c];
-            for (int64_t i = 0; i < n; ++i) yt[c * np + i] = (ys[(base + i) * k + c] - mu) / sdf;
+            for (int64_t i = 0; i < n; ++i) yt[c * np + i] = (ys[ROW(i) * k + c] - mu) / sdf;
         }
     }
     const float *mean = labels ? P->lmean + g * k : NULL, *sd = labels ? P->lstd + g * k : NULL;
@@ -376,6 +378,7 @@ CLONES static int node(const problem *P, int64_t g, int64_t base, int64_t n, dou
         for (int64_t d = 0; d < d1; ++d) w[d] += delta[d];
         if (step / ((float)d1 * lr) < tol) break;
     }
+#undef ROW
     for (int64_t d = 0; d < d1; ++d) wb[g * d1 + d] = w[d];
     iters[g] = it;
     status = OPCT_OK;
@@ -394,7 +397,8 @@ done:
  * the outputs of the nodes not reached are left as they were).
  *
  * x:       [M, d1 - 1] row-major raw inputs, nodes are contiguous row ranges; each node standardises
- *          them (mean 0, population std 1, exactly constant -> std 1) and appends the bias column
+ *          them (mean 0, population std 1, exactly constant -> std 1) and appends the bias column;
+ *          with rows != NULL, sample i of the nodes is row rows[i] of x (and of ys), x [N, d1 - 1]
  * xmean, xstd: [G, d1 - 1] out: the standardisation of each node (float64)
  * ys:      [M, k] raw targets (dense path) or NULL; standardised with tmean/tstd [G, k]
  * labels:  [M] class ids in [0, k) (label path) or NULL; then ys = (onehot - tmean) / tstd
@@ -404,14 +408,16 @@ done:
  *          weights
  * iters:   [G] out: iterations run
  * score_tol: 0: spyct's stopping rule only; > 0: also stop a node whose score stalls
+ * rows:    [M] or NULL (see x); labels stay one per sample
  */
 int opct_optimise(const float *x, double *xmean, double *xstd, const float *ys, const int64_t *labels,
                   const float *lmean, const float *lstd, const int64_t *offsets, float *wb,
                   int64_t *iters, int64_t n_seg, int64_t d1, int64_t k, int64_t max_iter, double lr,
-                  double reg, double tol, double eps, double b1, double b2, int init, double score_tol) {
+                  double reg, double tol, double eps, double b1, double b2, int init, double score_tol,
+                  const int64_t *rows) {
     if (d1 < 1 || d1 > MAX_WIDTH || k < 1 || k > MAX_WIDTH || n_seg < 0 || (!ys && !labels))
         return OPCT_BAD_ARGUMENT;
-    const problem P = {x, ys, lmean, lstd, labels, d1, k, max_iter, (float)lr, (float)reg,
+    const problem P = {x, ys, lmean, lstd, labels, rows, d1, k, max_iter, (float)lr, (float)reg,
                        (float)tol, (float)eps, (float)b1, (float)b2, score_tol, init};
     fenv_t env;
     fegetenv(&env);
@@ -425,11 +431,12 @@ int opct_optimise(const float *x, double *xmean, double *xstd, const float *ys, 
     return status;
 }
 
-/* The hard split of every row: right[i] = (x_i . w_g > t_g) for the rows [offsets[g], offsets[g+1])
- * of node g (x [M, d] sorted by node, w [G, d], t [G]), the products and their sum in float32,
- * added left to right: opct.py's _ordered_dot, without gathering a weight row per sample. */
-void opct_route(const float *x, const int64_t *offsets, const float *w, const float *t, int64_t n_seg,
-                int64_t d, uint8_t *right) {
+/* The hard split of every sample: right[i] = (x_i . w_g > t_g) for the samples [offsets[g],
+ * offsets[g+1]) of node g (x [M, d] sorted by node, or with rows != NULL sample i is row rows[i] of
+ * x; w [G, d], t [G]), the products and their sum in float32, added left to right: opct.py's
+ * _ordered_dot, without gathering a weight row per sample. */
+void opct_route(const float *x, const int64_t *rows, const int64_t *offsets, const float *w,
+                const float *t, int64_t n_seg, int64_t d, uint8_t *right) {
     fenv_t env;
     fegetenv(&env);
     fesetenv(FE_DFL_ENV);
@@ -437,7 +444,7 @@ void opct_route(const float *x, const int64_t *offsets, const float *w, const fl
         const float *wg = w + g * d;
         const float tg = t[g];
         for (int64_t i = offsets[g]; i < offsets[g + 1]; ++i) {
-            const float *xi = x + i * d;
+            const float *xi = x + (rows ? rows[i] : i) * d;
             float p = xi[0] * wg[0];
             for (int64_t j = 1; j < d; ++j) p = p + xi[j] * wg[j];
             right[i] = p > tg;

@@ -622,7 +622,7 @@ def _fit_opct(
                 cseg = _take(remap, _take(seg, pos))
                 smp_c = _take(smp, pos)
             ccount = counts[cand_ids]
-            xr = _take(x, smp_c)
+            xr = None if c_rows else _take(x, smp_c)  # the C path reads x's rows through smp_c
             cls_c = None if labels is None else (cls if pos is None else _take(cls, pos))
             ys_std = torch.where(y_std[cand_ids] < floor, unit, y_std[cand_ids]).to(dt)
             ys_mean = y_mean[cand_ids].to(dt)
@@ -630,14 +630,14 @@ def _fit_opct(
             wb = draws.reshape(n_seg, d_feat + 1)[cand_ids].clone()
             wb[:, -1] = 0.0
             # the rows each node learns its split on: all, or a subsample of a large node's
-            lx, lseg, lcount, lsmp, lcls = xr, cseg, ccount, smp_c, cls_c
+            lseg, lcount, lsmp, lcls = cseg, ccount, smp_c, cls_c
             limit = hp["split_subsample"]
             if (limit and int(ccount.max()) > limit) or not use_c:
                 cseg = _segments(ccount) if cseg is None else cseg
             if limit and int(ccount.max()) > limit:
                 node_seeds = [[seeds[c // width], level, c % width] for c in cand_ids.tolist()]
                 rows = _split_rows(ccount, limit, node_seeds)
-                lx, lseg, lsmp = _take(xr, rows), _take(cseg, rows), _take(smp_c, rows)
+                lseg, lsmp = _take(cseg, rows), _take(smp_c, rows)
                 lcls = _take(cls_c, rows) if labels is not None else None
                 lcount = ccount.clamp(max=limit)
                 # a subsampled node standardises its targets with the subsample's statistics
@@ -649,12 +649,18 @@ def _fit_opct(
                 big = (ccount > limit)[:, None]
                 ys_mean = torch.where(big, sub_mean.to(dt), ys_mean)
                 ys_std = torch.where(big, torch.where(sub_std < floor, unit, sub_std).to(dt), ys_std)
-            if use_c:
+            if c_rows:  # the kernel reads the samples' rows of x and y itself
+                tgt = dict(labels=lcls) if labels is not None else dict(ys=y)
+                threads = _kernel_threads_for(kernel_threads, lsmp.shape[0])
+                wb, iters, x_mean, x_std = _kernel.optimise(x, lcount, wb, hp, mean=ys_mean, std=ys_std,
+                                                            n_threads=threads, rows=lsmp, **tgt)
+            elif use_c:
                 tgt = dict(labels=lcls) if labels is not None else dict(ys=_take(y, lsmp))
-                threads = _kernel_threads_for(kernel_threads, lx.shape[0])
-                wb, iters, x_mean, x_std = _kernel.optimise(lx, lcount, wb, hp, mean=ys_mean, std=ys_std,
-                                                            n_threads=threads, **tgt)
+                threads = _kernel_threads_for(kernel_threads, lsmp.shape[0])
+                wb, iters, x_mean, x_std = _kernel.optimise(_take(x, lsmp), lcount, wb, hp, mean=ys_mean,
+                                                            std=ys_std, n_threads=threads, **tgt)
             else:
+                lx = _take(x, lsmp)
                 wb, iters, x_mean, x_std = _torch_node_splits(lx, lseg, lcount, wb, hp, ys_mean, ys_std,
                                                               _take(y, lsmp) if labels is None else None,
                                                               lcls)
@@ -667,7 +673,7 @@ def _fit_opct(
             # hard split with the ObliqueTree rule, right iff w·x > t (its batched routing may round
             # differently for a sample within float32 rounding of the hyperplane)
             if c_rows:
-                right = _kernel.route(xr, ccount, w_raw, t_raw)
+                right = _kernel.route(x, ccount, w_raw, t_raw, rows=smp_c)
                 ch_count, ch_mean, ch_std = _kernel.child_stats(
                     ccount, right, k=k_out, **(dict(labels=cls_c) if labels is not None else dict(y=yd, smp=smp_c)))
             else:
