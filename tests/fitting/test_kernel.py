@@ -58,18 +58,21 @@ def run_level(lib, x, counts, wb, labels3, dense, n_threads=1):
 # ---------------------------------------------------------------------------------- same floats
 @needs_kernel
 def test_kernel_floats_do_not_depend_on_the_instruction_set(tmp_path):
-    """The loaded library (AVX2 clone on AVX2 CPUs), an SSE2-only build and a build for this CPU
+    """The loaded library (AVX-512 or AVX2 clone where the CPU has them), an SSE2-only build and a build for this CPU
     (-march=native: AVX-512 where it exists) give bit-identical results. A build with FMA
     contraction (what -ffp-contract=off prevents) does not, which shows the comparison can fail."""
     problem = level_problem()
     reference = run_level(_kernel.load(), *problem)
     variants = {"sse2": ("-DOPCT_NO_CLONES",), "native": ("-DOPCT_NO_CLONES", "-march=native"),
+                "avx2": ("-DOPCT_NO_CLONES", "-mavx2"),
                 "fma": ("-DOPCT_NO_CLONES", "-march=native", "-ffp-contract=fast")}
     paths = {k: tmp_path / f"{k}.so" for k in variants}
+    if platform.machine() not in ("x86_64", "AMD64"):
+        del variants["avx2"], paths["avx2"]
     with concurrent.futures.ThreadPoolExecutor(3) as pool:
         list(pool.map(lambda k: _kernel.compile_to(_kernel.compiler(), paths[k], _kernel.FLAGS + variants[k]),
                       variants))
-    for name in ("sse2", "native"):
+    for name in (k for k in variants if k != "fma"):
         assert torch.equal(run_level(_kernel.open_library(paths[name]), *problem), reference), name
     has_fma = "fma" in Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else False
     if has_fma and platform.machine() in ("x86_64", "AMD64"):
