@@ -21,14 +21,13 @@ import concurrent.futures
 import ctypes
 import functools
 import itertools
-import os
 import warnings
 from pathlib import Path
 
 import torch
 
 from torchrl_trees import _native
-from torchrl_trees._threads import available_cpus
+from torchrl_trees._threads import available_cpus, thread_pool
 
 __all__ = ["ENV_IDS", "build", "fused_policy", "load", "run", "step", "why_not"]
 
@@ -159,14 +158,7 @@ def _spec(env_name: str):
 
 
 def _pool(n_threads: int) -> concurrent.futures.ThreadPoolExecutor:
-    """A pool of ``n_threads`` threads of this process (a forked child, whose copy of the parent's
-    pool has no threads, gets its own)."""
-    return _process_pool(n_threads, os.getpid())
-
-
-@functools.cache
-def _process_pool(n_threads: int, pid: int) -> concurrent.futures.ThreadPoolExecutor:
-    return concurrent.futures.ThreadPoolExecutor(n_threads, thread_name_prefix="tree-rollout")
+    return thread_pool(n_threads, "tree-rollout")
 
 
 def run(

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
+import functools
 import os
 from collections.abc import Iterator
 
 import torch
 
-__all__ = ["THREADS_VARIABLE", "available_cpus", "torch_threads"]
+__all__ = ["THREADS_VARIABLE", "available_cpus", "thread_pool", "torch_threads"]
 
 
 #: caps the threads of the compiled kernels (OPCT fit, fused rollout) and EnvPool, e.g. to 1 when a
@@ -58,3 +60,15 @@ def torch_threads(num_threads: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+def thread_pool(n_threads: int, name: str) -> concurrent.futures.ThreadPoolExecutor:
+    """A pool of ``n_threads`` threads named ``name``, kept for this process (the compiled kernels
+    release the GIL). Keyed by pid: a forked child, whose copy of the parent's pool has no threads,
+    gets its own."""
+    return _process_pool(n_threads, name, os.getpid())
+
+
+@functools.cache
+def _process_pool(n_threads: int, name: str, pid: int) -> concurrent.futures.ThreadPoolExecutor:
+    return concurrent.futures.ThreadPoolExecutor(n_threads, thread_name_prefix=name)

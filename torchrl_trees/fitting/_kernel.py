@@ -37,7 +37,6 @@ import concurrent.futures
 import ctypes
 import functools
 import itertools
-import os
 import warnings
 from pathlib import Path
 
@@ -45,6 +44,7 @@ import torch
 
 from torchrl_trees import _native
 from torchrl_trees._native import FIX, FLAGS, LIBS, Kernel, KernelUnavailable, cache_dir, compiler
+from torchrl_trees._threads import thread_pool
 
 __all__ = ["FIX", "FLAGS", "LIBS", "Kernel", "KernelUnavailable", "build", "cache_dir", "compiler",
            "load", "optimise"]
@@ -126,14 +126,7 @@ def unavailable_reason() -> str | None:
 
 
 def _pool(n_threads: int) -> concurrent.futures.ThreadPoolExecutor:
-    """A pool of ``n_threads`` threads of this process (a forked child, whose copy of the parent's
-    pool has no threads, gets its own)."""
-    return _process_pool(n_threads, os.getpid())
-
-
-@functools.cache
-def _process_pool(n_threads: int, pid: int) -> concurrent.futures.ThreadPoolExecutor:
-    return concurrent.futures.ThreadPoolExecutor(n_threads, thread_name_prefix="opct-kernel")
+    return thread_pool(n_threads, "opct-kernel")
 
 
 def _chunks(offsets: list[int], n_chunks: int) -> list[tuple[int, int]]:
