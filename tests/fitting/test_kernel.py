@@ -67,8 +67,9 @@ def test_kernel_floats_do_not_depend_on_the_instruction_set(tmp_path):
                 "avx2": ("-DOPCT_NO_CLONES", "-mavx2"),
                 "fma": ("-DOPCT_NO_CLONES", "-march=native", "-ffp-contract=fast")}
     paths = {k: tmp_path / f"{k}.so" for k in variants}
-    if platform.machine() not in ("x86_64", "AMD64"):
-        del variants["avx2"], paths["avx2"]
+    cpu_flags = Path("/proc/cpuinfo").read_text().split() if Path("/proc/cpuinfo").exists() else []
+    if platform.machine() not in ("x86_64", "AMD64") or "avx2" not in cpu_flags:
+        del variants["avx2"], paths["avx2"]  # an AVX2 build would not run here
     with concurrent.futures.ThreadPoolExecutor(3) as pool:
         list(pool.map(lambda k: _kernel.compile_to(_kernel.compiler(), paths[k], _kernel.FLAGS + variants[k]),
                       variants))
