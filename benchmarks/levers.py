@@ -21,6 +21,7 @@ commands are in ``docs/results/README.md``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 from collections import defaultdict
 
@@ -58,6 +59,8 @@ def main() -> None:
                 continue
             method = grid.methods[0]
             entry = grid.min_depth(env, method, "solved")
+            if entry.depth is not None and set(range(1, entry.depth)) - set(grid.depths[env]):
+                entry = dataclasses.replace(entry, flagged=True)  # a shallower depth was not run
             entries[label].append(entry)
             at = grid.runs_of(env, method, entry.depth) if entry.depth is not None else []
             tests = [r.test_return for r in at]
