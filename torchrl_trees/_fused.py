@@ -84,6 +84,14 @@ def load() -> ctypes.CDLL | None:
     return _loaded()[0]
 
 
+def _required() -> ctypes.CDLL:
+    """The loaded library; :class:`~torchrl_trees._native.KernelUnavailable` (with the reason) without one."""
+    lib = load()
+    if lib is None:
+        raise _native.KernelUnavailable(unavailable_reason())
+    return lib
+
+
 def unavailable_reason() -> str | None:
     """Why :func:`load` returned None (None when it is loaded)."""
     return _loaded()[1]
@@ -184,9 +192,7 @@ def run(
         They are written to an ``[n, max_steps, D]`` buffer up to :data:`PADDED_BYTES`; beyond,
         the episodes run twice (lengths first), so memory stays what the observations need.
     """
-    lib = load()
-    if lib is None:
-        raise _native.KernelUnavailable(unavailable_reason())
+    lib = _required()
     weight, threshold, leaf_action = arrays
     env = ENV_IDS[env_name]
     n, dim, n_trees = init.shape[0], lib.rollout_obs_dim(env), weight.shape[0]
@@ -254,9 +260,7 @@ def step(env_name: str, states: torch.Tensor, actions: torch.Tensor, fresh: torc
 
     Returns ``(next_states float64 [n, S], rewards float64 [n], terminated bool [n], obs float32 [n, D])``.
     """
-    lib = load()
-    if lib is None:
-        raise _native.KernelUnavailable(unavailable_reason())
+    lib = _required()
     env = ENV_IDS[env_name]
     states = states.to(torch.float64).clone().contiguous()
     n = states.shape[0]

@@ -120,6 +120,14 @@ def load() -> ctypes.CDLL | None:
     return None if kernel is None else kernel.lib
 
 
+def _required(lib: ctypes.CDLL | None = None) -> ctypes.CDLL:
+    """``lib``, else the loaded kernel; :class:`KernelUnavailable` (with the reason) without one."""
+    lib = lib or load()
+    if lib is None:
+        raise KernelUnavailable(unavailable_reason())
+    return lib
+
+
 def unavailable_reason() -> str | None:
     """Why :func:`load` returned None (None when the kernel is loaded)."""
     return _loaded()[1]
@@ -176,14 +184,12 @@ def optimise(
     Returns:
         ``(wb [G, D+1], iterations [G], x_mean [G, D] float64, x_std [G, D] float64)``.
     """
-    lib = lib or load()
-    if lib is None:
-        raise KernelUnavailable(unavailable_reason())
+    lib = _required(lib)
     x = x.detach().float().contiguous()
     wb = wb.detach().float().clone().contiguous()
     n_seg, d1 = wb.shape
     k = mean.shape[1]
-    offsets = torch.cat([counts.new_zeros(1), counts.cumsum(0)]).to(torch.int64).contiguous()
+    offsets = _offsets(counts)
     iters = torch.zeros(n_seg, dtype=torch.int64)
     x_mean = torch.zeros(n_seg, d1 - 1, dtype=torch.float64)
     x_std = torch.ones(n_seg, d1 - 1, dtype=torch.float64)
@@ -236,9 +242,7 @@ def route(x: torch.Tensor, counts: torch.Tensor, w: torch.Tensor, t: torch.Tenso
             sample ``i`` is row ``rows[i]`` of ``x [N, D]``); ``w float32 [G, D]``,
             ``t float32 [G]``. The same floats as ``opct._ordered_dot(x, w[node]) > t[node]``.
     """
-    lib = lib or load()
-    if lib is None:
-        raise KernelUnavailable(unavailable_reason())
+    lib = _required(lib)
     x, w, t = x.float().contiguous(), w.float().contiguous(), t.float().contiguous()
     m = int(counts.sum())
     if rows is not None:
@@ -274,9 +278,7 @@ def child_stats(counts: torch.Tensor, right: torch.Tensor, *, k: int, y: torch.T
         (or class frequencies ``f`` and ``sqrt(f (1 - f))``), the same floats as
         ``opct._segment_stats`` (``opct._class_frequencies``).
     """
-    lib = lib or load()
-    if lib is None:
-        raise KernelUnavailable(unavailable_reason())
+    lib = _required(lib)
     g = counts.numel()
     count = torch.empty(2 * g, dtype=torch.int64)
     mean = torch.empty(2 * g, k, dtype=torch.float64)
@@ -300,9 +302,7 @@ def child_stats(counts: torch.Tensor, right: torch.Tensor, *, k: int, y: torch.T
 def partition(order: torch.Tensor, counts: torch.Tensor, right: torch.Tensor, counts_next: torch.Tensor,
               n: int, lib: ctypes.CDLL | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """``opct._stable_partition(order, counts, right, counts_next)`` and that order modulo ``n``."""
-    lib = lib or load()
-    if lib is None:
-        raise KernelUnavailable(unavailable_reason())
+    lib = _required(lib)
     order, right = order.to(torch.int64).contiguous(), right.to(torch.bool).contiguous()
     if not (int(counts.sum()) == order.numel() == right.numel() == int(counts_next.sum())
             and counts_next.numel() == 2 * counts.numel()):
