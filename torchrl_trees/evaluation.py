@@ -261,13 +261,13 @@ def evaluate(
         raise ValueError(f"vectorization must be one of {VECTORIZATIONS}, got {vectorization!r}")
     check_backend(backend, resolved)
     fused = None
-    if backend in ("auto", "fused") and resolved.kind == "registry" and torch.device(device).type == "cpu":
+    on_cpu = torch.device(device).type == "cpu"
+    if backend in ("auto", "fused") and resolved.kind == "registry" and on_cpu:
         fused = _fused.fused_policy(policy, spec.name)
-    if backend == "fused":
+    if backend == "fused":  # check_backend refused it for envs outside the registry
         if fused is None:
-            why = (f"the env is not a registry env ({resolved.kind})" if resolved.kind != "registry"
-                   else f"device={device!r}; the kernel runs on the CPU"
-                   if torch.device(device).type != "cpu" else _fused.why_not(policy, spec.name))
+            why = (_fused.why_not(policy, spec.name) if on_cpu
+                   else f"device={device!r}; the kernel runs on the CPU")
             raise ValueError(
                 f"backend='fused' runs a TreePolicy of a float32 tree (or 1-D ensemble) on the CPU, "
                 f"on one of {sorted(_fused.ENV_IDS)}; here {why}. Use backend='auto' or 'torch'")
