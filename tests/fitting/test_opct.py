@@ -2,6 +2,7 @@
 one-node splitter, brute-force leaf statistics, and the batched-vs-one-at-a-time contract."""
 
 import functools
+import math
 
 import numpy as np
 import pytest
@@ -369,6 +370,7 @@ def backends_agree(a: ObliqueTree, b: ObliqueTree, x: torch.Tensor, k: int) -> b
             and float(rel.quantile(0.95)) < 1e-4 and float(rel.max()) < 0.1)
 
 
+@pytest.mark.cpu_sensitive
 @pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")
 @pytest.mark.parametrize("kind", ["two classes", "three classes", "one target", "two targets"])
 def test_c_and_torch_backends_grow_the_same_tree_up_to_summation_order(kind):
@@ -474,6 +476,7 @@ def test_the_c_partition_equals_a_stable_sort_by_child_and_keeps_the_sample_ids(
     assert torch.equal(got, expected) and torch.equal(mod, expected % 7)
 
 
+@pytest.mark.cpu_sensitive
 @pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")
 def test_the_c_routing_and_child_statistics_equal_plain_float_arithmetic():
     g = torch.Generator().manual_seed(1)
@@ -509,9 +512,13 @@ def test_the_c_routing_and_child_statistics_equal_plain_float_arithmetic():
         n_c = int((child == c).sum())
         expected = torch.bincount(labels[child == c], minlength=3).double() / max(n_c, 1)
         assert int(count[c]) == n_c and torch.equal(freq[c], expected)
-        assert torch.equal(spread[c], (expected * (1 - expected)).sqrt())
+        # math.sqrt is IEEE's correctly rounded square root on every CPU; torch's vectorised
+        # sqrt (AVX2 / AVX-512 paths) may differ from it in the last bit
+        spread_ref = torch.tensor([math.sqrt(f * (1 - f)) for f in expected.tolist()], dtype=torch.float64)
+        assert torch.equal(spread[c], spread_ref)
 
 
+@pytest.mark.cpu_sensitive
 @pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")
 @pytest.mark.parametrize("task", ["classification", "regression"])
 def test_the_c_bookkeeping_grows_the_same_trees_as_the_torch_bookkeeping(monkeypatch, task):
