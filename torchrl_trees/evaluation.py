@@ -374,9 +374,38 @@ def _evaluate_fused(spec, arrays, episodes, seed, record, n_threads):
     return result
 
 
+def _check_env_output(spec, obs: torch.Tensor, reward: torch.Tensor | None, active: torch.Tensor,
+                      step: int) -> None:
+    """Refuse observations of the wrong size and non-finite observations or rewards, naming the env.
+
+    A tree routes NaN to the left at every node and a NaN reward makes every return NaN: either
+    would silently give meaningless results, so the env that produced them is named instead.
+    """
+    dim = len(spec.observation_names)
+    if obs.shape[-1] != dim:
+        raise ValueError(f"env {spec.name!r} returned observations of shape {tuple(obs.shape[1:])} at step "
+                         f"{step}; its observation space says ({dim},). Fix the env's observations or "
+                         "its observation_space")
+    where = "reset" if step == 0 else f"step {step}"
+    bad = active & ~torch.isfinite(obs).all(-1)
+    if bool(bad.any()):
+        i = int(bad.nonzero()[0])
+        raise ValueError(f"env {spec.name!r} returned a non-finite observation at {where} of "
+                         f"{int(bad.sum())} episode(s) (first: {obs[i].tolist()}); trees and oracles "
+                         "cannot act on NaN or inf. Fix the env, or wrap it with a transform that "
+                         "imputes those values")
+    if reward is not None:
+        bad = active & ~torch.isfinite(reward)
+        if bool(bad.any()):
+            raise ValueError(f"env {spec.name!r} returned a non-finite reward ({float(reward[bad][0])}) at "
+                             f"{where} of {int(bad.sum())} episode(s): every return would be NaN. "
+                             "Fix the env's reward")
+
+
 def _rollout(stepper, act, n, spec, record, progress, desc):
     obs = stepper.reset()
     active = torch.ones(n, dtype=torch.bool)
+    _check_env_output(spec, obs, None, active, 0)
     returns = torch.zeros(n, dtype=torch.float64)
     lengths = torch.zeros(n, dtype=torch.int64)
     obs_list, active_list = [], []
@@ -388,6 +417,7 @@ def _rollout(stepper, act, n, spec, record, progress, desc):
                 active_list.append(active.clone())
             action = act(obs, active)
             obs, reward, done = stepper.step(action, active)
+            _check_env_output(spec, obs, reward, active, int(lengths.max()) + 1)
             returns += torch.where(active, reward, 0.0)
             lengths += active
             active &= ~done

@@ -104,6 +104,13 @@ class EpisodeSampler(SamplerBase):
                     step[t] = step_in_episode
                     step_in_episode = torch.where(done[t], 0, step_in_episode + 1)
                 flat = batch.reshape(-1)[:remaining]
+                finite = torch.isfinite(flat["observation"]).all(-1)
+                if not bool(finite.all()):
+                    raise ValueError(
+                        f"env {self.spec.name!r} returned non-finite observations in {int((~finite).sum())} "
+                        f"of {finite.numel()} oracle steps (first: {flat['observation'][~finite][0].tolist()}); "
+                        "trees and oracles cannot act on NaN or inf. Fix the env, or wrap it with a "
+                        "transform that imputes those values")
                 samples = TensorDict(
                     observation=flat["observation"].to(torch.float32),
                     action=check_action(self.spec, flat["action"], flat.batch_size),
