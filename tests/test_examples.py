@@ -159,6 +159,7 @@ def test_an_sb3_checkpoint_is_the_oracle(tmp_path):
 @pytest.mark.parametrize(("overrides", "message"), [
     (["depth=0"], "depth must be an integer >= 1"),  # every option: tests/test_configs.py
     (["env=cartpole", "oracle=td3"], "the shipped cartpole oracle is PPO, not TD3"),
+    (["+eval_episode=10"], "unknown option 'eval_episode' (added by '+eval_episode=10')"),  # a typo, added
 ])
 def test_bad_config_fails_with_a_clear_message_and_leaves_nothing(overrides, message, tmp_path):
     run_dir = tmp_path / "run"

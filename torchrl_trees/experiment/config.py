@@ -24,6 +24,7 @@ from torchrl_trees.refine import refine_options
 
 __all__ = [
     "NOT_RESULT_KEYS",
+    "check_added_keys",
     "close_logger",
     "config_hash",
     "distill_kwargs",
@@ -90,6 +91,39 @@ def safe_name(text: str) -> str:
 
 
 OmegaConf.register_new_resolver("safe_name", safe_name, replace=True)
+
+
+FREE_FORM_KEYS = ("tree.params", "refine", "grid")
+"""Config nodes whose keys are open (fitter hyperparameters, refinement options, grid lists):
+``+tree.params.kernel_threads=1`` may add a key there, checked by their consumers."""
+
+
+def check_added_keys(overrides: list[str], groups: set[str] | frozenset[str] = frozenset()) -> None:
+    """Refuse command-line overrides that add a key (``+foo=1``, ``++foo=1``) the config tree lacks.
+
+    Hydra's struct mode refuses ``foo=1`` for an unknown ``foo``, but ``+`` adds any key, so a typo
+    such as ``+eval_episode=10`` would be silently ignored. Adding is allowed only to a config group
+    (``+experiment=quick``; ``groups``) and under :data:`FREE_FORM_KEYS`.
+
+    >>> check_added_keys(["depth=2", "+tree.params.kernel_threads=1"])
+    >>> check_added_keys(["+foo=1"])
+    Traceback (most recent call last):
+    ...
+    ValueError: unknown option 'foo' (added by '+foo=1'): ...
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    for override in OverridesParser.create().parse_overrides(list(overrides)):
+        if not (override.is_add() or override.is_force_add()):
+            continue
+        key = override.key_or_group
+        if key.split(".")[0] in groups or key.split("@")[0] in groups:
+            continue
+        if any(key == k or key.startswith(k + ".") for k in FREE_FORM_KEYS):
+            continue
+        raise ValueError(f"unknown option {key!r} (added by {override.input_line!r}): the config has no such "
+                         "key, so it would be ignored. Drop the '+' to have a typo refused, or see "
+                         "`--cfg job` for the options and `--help` for the config groups")
 
 
 def env_from_config(cfg: DictConfig):

@@ -13,6 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_trees._io import atomic_write
 from torchrl_trees.distillation import DistillResult, distill
 from torchrl_trees.experiment.config import (
+    check_added_keys,
     close_logger,
     config_hash,
     distill_kwargs,
@@ -68,6 +69,7 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
     """
     output_dir = Path(output_dir)
     try:
+        _check_command_line()
         kwargs = distill_kwargs(cfg)
         digest = config_hash(cfg)
         oracle = load_oracle_from_config(cfg)
@@ -90,6 +92,16 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
         paths["summary"] = result.save_summary(output_dir, config_hash=digest)  # last: complete
     logger.info("wrote %s", ", ".join(str(p) for p in paths.values()))
     return RunOutcome(output_dir, result.summary() | {"config_hash": digest}, result)
+
+
+def _check_command_line() -> None:
+    """Under Hydra: refuse ``+key=value`` overrides that add keys the config tree does not have."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        hydra_cfg = HydraConfig.get()
+        groups = {str(k).split("/")[0] for k in hydra_cfg.runtime.choices}
+        check_added_keys(list(hydra_cfg.overrides.task), groups)
 
 
 def one_line(summary: dict[str, Any]) -> str:
