@@ -117,6 +117,7 @@ def gym_episode(name, state, tree):
             return total, len(visited), np.stack(visited)
 
 
+@pytest.mark.cpu_sensitive
 @pytest.mark.parametrize("name", ENV_NAMES)
 def test_fused_episodes_equal_gymnasium_from_the_same_states(name):
     trees = ensemble(name)
@@ -146,6 +147,7 @@ def _libm(fn):
     return lambda t: torch.tensor([fn(v) for v in t.reshape(-1).tolist()], dtype=t.dtype).reshape(t.shape)
 
 
+@pytest.mark.cpu_sensitive
 @pytest.mark.parametrize("name", ENV_NAMES)
 def test_one_step_equals_the_torch_envs_dynamics_bit_for_bit_with_the_same_sin_and_cos(name, monkeypatch):
     env = make_env(name, batch_size=1000, backend="torch", seed=3)
@@ -203,6 +205,7 @@ def test_fused_evaluation_equals_the_torch_backend(name):
     assert got.observations.shape[0] == int(got.lengths.sum())
 
 
+@pytest.mark.cpu_sensitive
 def test_threads_and_the_recording_mode_do_not_change_a_bit(monkeypatch):
     name = "cartpole_swingup"
     arrays = _fused.fused_policy(TreePolicy(ensemble(name), make_env(name)), name)

@@ -56,6 +56,7 @@ def run_level(lib, x, counts, wb, labels3, dense, n_threads=1):
 
 
 # ---------------------------------------------------------------------------------- same floats
+@pytest.mark.cpu_sensitive
 @needs_kernel
 def test_kernel_floats_do_not_depend_on_the_instruction_set(tmp_path):
     """The loaded library (AVX-512 or AVX2 clone where the CPU has them), an SSE2-only build and a build for this CPU
@@ -80,6 +81,7 @@ def test_kernel_floats_do_not_depend_on_the_instruction_set(tmp_path):
         assert not torch.equal(run_level(_kernel.open_library(paths["fma"]), *problem), reference)
 
 
+@pytest.mark.cpu_sensitive
 @needs_kernel
 def test_threads_split_nodes_without_changing_a_float():
     problem = level_problem(1)

@@ -26,6 +26,7 @@ def polar_reference(seed: int, n: int) -> list[float]:
     return out[:n]
 
 
+@pytest.mark.cpu_sensitive
 def test_draws_are_the_polar_method_and_these_exact_bits():
     z = standard_normal([pcg(0)], 1001)[0]
     np.testing.assert_allclose(z, polar_reference(0, 1001), rtol=1e-14, atol=0)
@@ -52,6 +53,7 @@ def test_each_row_depends_only_on_its_own_generator():
     assert standard_normal([pcg(0)], 0).shape == (1, 0)
 
 
+@pytest.mark.cpu_sensitive
 @pytest.mark.parametrize("scale", [1e-300, 1e-5, 0.5, 0.70710678, 0.9999, 1.0])
 def test_own_log_is_within_a_few_ulps_of_libm(scale):
     s = scale * (1.0 - 0.5 * pcg(3).random(10_000))

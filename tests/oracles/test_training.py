@@ -108,6 +108,7 @@ def _pinned_run(name, directory, recorder=None):
     return path, best
 
 
+@pytest.mark.cpu_sensitive
 @pytest.mark.parametrize("name", sorted(PIN_CASES))
 def test_tiny_run_gives_the_pinned_weights_and_records_its_evaluation(name, tmp_path):
     recorder = {}
