@@ -94,7 +94,7 @@ def _check_torch_file_size(source: Any, *, what: str, limit: int) -> None:
         check_file_size(source, limit=limit, what=what)
     elif hasattr(source, "getbuffer") and source.getbuffer().nbytes > limit:
         raise UntrustedInputError(f"{_name(source)} is {source.getbuffer().nbytes:,} bytes, more than "
-                                  f"the {limit:,} bytes a {what} may have")
+                                  f"the {limit:,} bytes {_a(what)} may have")
     try:
         with zipfile.ZipFile(source) as archive:
             declared = sum(info.file_size for info in archive.infolist())
@@ -105,7 +105,7 @@ def _check_torch_file_size(source: Any, *, what: str, limit: int) -> None:
             source.seek(0)
     if declared > limit:
         raise UntrustedInputError(f"{_describe(source)}: its archive members declare {declared:,} bytes "
-                                  f"uncompressed, more than the {limit:,} bytes a {what} may have")
+                                  f"uncompressed, more than the {limit:,} bytes {_a(what)} may have")
 
 
 def _first_line(err: BaseException) -> str:
@@ -126,6 +126,11 @@ class UntrustedInputError(ValueError):
     """A file is larger, deeper or denser than this library accepts; the message says which limit."""
 
 
+def _a(what: str) -> str:
+    """``what`` with its indefinite article ("an ObliqueTree file", "a summary")."""
+    return f"{'an' if what[:1].lower() in 'aeiou' else 'a'} {what}"
+
+
 def _name(source: Any) -> str:
     """A human name for a path or an open file (never ``<_io.BytesIO object at 0x…>``)."""
     name = getattr(source, "name", source)
@@ -137,7 +142,7 @@ def check_file_size(path: str | os.PathLike, *, limit: int, what: str) -> int:
     size = os.stat(path).st_size
     if size > limit:
         raise UntrustedInputError(f"{_name(path)} is {size:,} bytes, more than the {limit:,} bytes "
-                                  f"a {what} may have; is it the right file?")
+                                  f"{_a(what)} may have; is it the right file?")
     return size
 
 
@@ -147,7 +152,7 @@ def read_bounded(path: str | os.PathLike, *, limit: int, what: str) -> bytes:
     with open(path, "rb") as f:
         data = f.read(limit + 1)
     if len(data) > limit:  # the file grew between stat and read
-        raise UntrustedInputError(f"{_name(path)} holds more than the {limit:,} bytes a {what} may have")
+        raise UntrustedInputError(f"{_name(path)} holds more than the {limit:,} bytes {_a(what)} may have")
     return data
 
 
@@ -161,12 +166,12 @@ def read_zip_member(archive, member: str, *, limit: int, what: str) -> bytes:
     info = archive.getinfo(member)
     if info.file_size > limit:
         raise UntrustedInputError(f"{source}: member {member!r} declares {info.file_size:,} bytes "
-                                  f"uncompressed, more than the {limit:,} bytes a {what} may have")
+                                  f"uncompressed, more than the {limit:,} bytes {_a(what)} may have")
     with archive.open(info) as f:
         data = f.read(limit + 1)
     if len(data) > limit:
         raise UntrustedInputError(f"{source}: member {member!r} decompresses to more than the "
-                                  f"{limit:,} bytes a {what} may have (its header says {info.file_size:,})")
+                                  f"{limit:,} bytes {_a(what)} may have (its header says {info.file_size:,})")
     return data
 
 
@@ -218,11 +223,11 @@ def check_dense_tensors(obj: Any, *, source: Any, what: str, max_numel: int, _ke
         numel = obj.numel()
         if numel > max_numel:
             raise UntrustedInputError(f"{_name(source)}: tensor {_key or '<root>'} of shape {tuple(obj.shape)} "
-                                      f"has {numel:,} elements, more than the {max_numel:,} a {what} may have")
+                                      f"has {numel:,} elements, more than the {max_numel:,} {_a(what)} may have")
         if numel and obj.untyped_storage().nbytes() < numel * obj.element_size():
             raise UntrustedInputError(f"{_name(source)}: tensor {_key or '<root>'} of shape {tuple(obj.shape)} "
-                                      "is a broadcast view (stride 0) of a smaller storage; a "
-                                      f"{what} stores every element")
+                                      "is a broadcast view (stride 0) of a smaller storage; "
+                                      f"{_a(what)} stores every element")
     elif isinstance(obj, dict):
         for k, v in obj.items():
             check_dense_tensors(v, source=source, what=what, max_numel=max_numel, _key=f"{_key}.{k}" if _key else str(k))

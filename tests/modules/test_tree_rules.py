@@ -108,5 +108,7 @@ def test_ensembles_must_be_split_first():
 
 
 def test_odd_feature_names_cannot_break_the_generated_code():
-    tree = ObliqueTree(torch.ones(1, 2), torch.zeros(1), torch.eye(2), feature_names=['a"""b', "c\\nd\n"])
+    tree = ObliqueTree(torch.ones(1, 2), torch.zeros(1), torch.eye(2), feature_names=['a"""b', "c\\nd"])
+    assert compile_policy(tree)([1.0, 0.0]) == 1
+    tree.feature_names = ('a"""b', "c\\nd\n")  # a newline the constructor refuses, set afterwards
     assert compile_policy(tree)([1.0, 0.0]) == 1

@@ -2,18 +2,37 @@
 the tree as if/else text, Graphviz DOT and a dependency-free Python function.
 
 Pass-through nodes (``w = 0``) never appear: the child they send everything to takes their place.
+
+Names are escaped in every format, whatever the tree was built from: in the rules (text, and the
+DOT labels and explanations built from them) a name that is not plain printable text is shown as
+its Python ``repr`` (``'a\\nb'``), so no name can start a line; DOT labels are quoted with ``\\`` and
+``"`` escaped; the Python code takes its identifiers from nothing but ``x[j]`` and shows the names
+only in its docstring, escaped as in a string literal. The exports refuse trees with NaN or
+infinite values and trees with more than :data:`MAX_EXPORT_NODES` visible nodes.
 """
 
 from __future__ import annotations
 
+import keyword
+import math
 from dataclasses import dataclass
+
+import torch
 
 from torchrl_trees.modules.tree import ObliqueTree
 
 __all__ = [
-    "VisibleNode", "leaf_label", "split_rule", "tree_to_dot", "tree_to_python", "tree_to_text",
-    "visible_nodes",
+    "MAX_EXPORT_NODES", "VisibleNode", "leaf_label", "split_rule", "tree_to_dot", "tree_to_python",
+    "tree_to_text", "visible_nodes",
 ]
+
+MAX_EXPORT_NODES = 2**13 - 1
+"""Most visible nodes (real splits plus reachable leaves) ``to_text``, ``to_python`` and ``to_dot``
+export: those of a full depth-12 tree, the deepest distillation fits. A full depth-16 listing would
+be 200,000 lines (and take seconds to minutes to write); for such a tree use a shallower one or its
+tensors."""
+
+_DOT_KEYWORDS = frozenset({"node", "edge", "graph", "digraph", "subgraph", "strict"})
 
 
 def _single(tree: ObliqueTree, what: str) -> None:
@@ -22,6 +41,49 @@ def _single(tree: ObliqueTree, what: str) -> None:
     if len(tree.ensemble_shape):
         raise ValueError(f"{what} needs a single tree; this is an ensemble of shape "
                          f"{tuple(tree.ensemble_shape)}: select one member with tree[e]")
+
+
+def _non_finite(what: str, field: str, where: str, value: float) -> ValueError:
+    return ValueError(f"{what}: the tree's {field} at {where} is {value}; a tree with NaN or infinite "
+                      "weights, thresholds or leaf values has no rules to export (refit it, or fix its "
+                      "tensors)")
+
+
+def _exportable(tree: ObliqueTree, what: str) -> None:
+    """A single tree with finite values and at most :data:`MAX_EXPORT_NODES` visible nodes."""
+    _single(tree, what)
+    for field, tensor, unit in (("weight", tree.weight, "node"), ("threshold", tree.threshold, "node"),
+                                ("leaf_value", tree.leaf_value, "leaf")):
+        bad = ~torch.isfinite(tensor.detach())
+        if bool(bad.any()):
+            row = int(bad.reshape(tensor.shape[0], -1).any(-1).to(torch.uint8).argmax())
+            value = next(v for v in torch.as_tensor(tensor[row]).reshape(-1).tolist() if not math.isfinite(v))
+            raise _non_finite(what, field, f"{unit} {row}", value)
+    real, _, leaves = tree._reachable()
+    visible = int(real.sum()) + int(leaves.sum())
+    if visible > MAX_EXPORT_NODES:
+        raise ValueError(f"{what}: this depth-{tree.depth} tree has {visible:,} visible nodes (real splits and "
+                         f"reachable leaves), more than the {MAX_EXPORT_NODES:,} (a full depth-12 tree) an "
+                         "export may hold, as no one could read it: export a shallower tree, or use its "
+                         "tensors (tree.weight, tree.threshold, tree.leaf_value) directly")
+
+
+def _shown(name: str) -> str:
+    """A name as the rules show it: itself if plain printable text, else its ``repr`` (one line, visible escapes)."""
+    return name if name and name.isprintable() else repr(name)
+
+
+def _escape_chars(text: str, specials: dict[str, str], other: str) -> str:
+    """``text`` with each special character replaced and every other non-printable one as ``other + escape``."""
+    out = []
+    for c in text:
+        if c in specials:
+            out.append(specials[c])
+        elif not c.isprintable():
+            out.append(other + c.encode("unicode_escape").decode("ascii")[1:])
+        else:
+            out.append(c)
+    return "".join(out)
 
 
 @dataclass(frozen=True)
@@ -82,6 +144,8 @@ def visible_nodes(tree: ObliqueTree) -> list[VisibleNode]:
 
 
 def _fmt(precision: int):
+    if not isinstance(precision, int) or isinstance(precision, bool) or precision < 1:
+        raise ValueError(f"precision must be a positive int (significant digits), got {precision!r}")
     return f"{{:.{precision}g}}".format
 
 
@@ -96,14 +160,18 @@ def split_rule(tree: ObliqueTree, node: int, precision: int = 4) -> str:
         '0.25*position - velocity <= 0.05'
     """
     _single(tree, "split_rule")
-    names = tree.feature_names or tuple(f"x[{j}]" for j in range(tree.n_features))
+    names = tuple(map(_shown, tree.feature_names or ())) or tuple(f"x[{j}]" for j in range(tree.n_features))
     weight = tree.weight[node].detach().cpu().tolist()
+    threshold = float(tree.threshold[node])
+    for field, value in (*(("weight", w) for w in weight), ("threshold", threshold)):
+        if not math.isfinite(value):
+            raise _non_finite("split_rule", field, f"node {node}", value)
     scale = max(abs(w) for w in weight)
     if scale == 0:
         raise ValueError(f"node {node} is a pass-through node (w = 0); it has no rule")
     fmt = _fmt(precision)
     w_node = [w / scale for w in weight]
-    t_node = float(tree.threshold[node]) / scale
+    t_node = threshold / scale
     used = [j for j, w in enumerate(w_node) if w != 0]
     if len(used) == 1 and w_node[used[0]] < 0:  # -x <= t  <=>  x >= -t
         return f"{names[used[0]]} >= {fmt(-t_node + 0.0)}"
@@ -128,16 +196,21 @@ def leaf_label(tree: ObliqueTree, leaf: int, precision: int = 4) -> str:
     """
     _single(tree, "leaf_label")
     value = tree.leaf_value[leaf].detach().cpu()
+    bad = next((v for v in value.tolist() if not math.isfinite(v)), None)
+    if bad is not None:
+        raise _non_finite("leaf_label", "leaf_value", f"leaf {leaf}", bad)
+    fmt = _fmt(precision)
     if tree.kind == "classification":
         a = int(value.argmax())
-        return f"action = {a}" + (f" ({tree.action_names[a]})" if tree.action_names else "")
-    fmt = _fmt(precision)
-    names = f"  # {', '.join(tree.action_names)}" if tree.action_names else ""
+        return f"action = {a}" + (f" ({_shown(tree.action_names[a])})" if tree.action_names else "")
+    names = f"  # {', '.join(map(_shown, tree.action_names))}" if tree.action_names else ""
     return f"action = [{', '.join(fmt(v) for v in value.tolist())}]{names}"
 
 
 def _quote(text: str) -> str:
-    return '"' + text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    """A DOT quoted string showing ``text``: ``\\`` and ``"`` escaped, a newline as DOT's ``\\n`` line
+    break, any other non-printable character as visible text (``\\x0d``)."""
+    return '"' + _escape_chars(text, {"\\": "\\\\", '"': '\\"', "\n": "\\n"}, "\\\\") + '"'
 
 
 def tree_to_dot(tree: ObliqueTree, precision: int = 4, name: str = "tree") -> str:
@@ -162,9 +235,9 @@ def tree_to_dot(tree: ObliqueTree, precision: int = 4, name: str = "tree") -> st
           n0 -> n2 [label="no"];
         }
     """
-    _single(tree, "to_dot")
-    if not name.isidentifier():
-        raise ValueError(f"name must be an identifier (a DOT graph id), got {name!r}")
+    _exportable(tree, "to_dot")
+    if not isinstance(name, str) or not name.isascii() or not name.isidentifier() or name.lower() in _DOT_KEYWORDS:
+        raise ValueError(f"name must be an ASCII identifier other than a DOT keyword (a DOT graph id), got {name!r}")
     nodes = visible_nodes(tree)
     lines = [f"digraph {name} {{", '  node [shape=box, fontname="Helvetica", fontsize=10];']
     for v in nodes:
@@ -182,9 +255,8 @@ def tree_to_dot(tree: ObliqueTree, precision: int = 4, name: str = "tree") -> st
 
 def tree_to_text(tree: ObliqueTree, precision: int = 4) -> str:
     """The implementation of :meth:`ObliqueTree.to_text`."""
-    _single(tree, "to_text")
-    if not isinstance(precision, int) or precision < 1:
-        raise ValueError(f"precision must be a positive int, got {precision!r}")
+    _exportable(tree, "to_text")
+    _fmt(precision)
     lines = []
     for v in visible_nodes(tree):
         if v.branch == "right":
@@ -199,9 +271,9 @@ def tree_to_text(tree: ObliqueTree, precision: int = 4) -> str:
 
 def tree_to_python(tree: ObliqueTree, name: str = "policy") -> str:
     """The implementation of :meth:`ObliqueTree.to_python`."""
-    _single(tree, "to_python")
-    if not name.isidentifier():
-        raise ValueError(f"name must be a Python identifier, got {name!r}")
+    _exportable(tree, "to_python")
+    if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name):
+        raise ValueError(f"name must be a Python identifier (not a keyword), got {name!r}")
     weight = tree.weight.detach().cpu().double().tolist()
     threshold = tree.threshold.detach().cpu().double().tolist()
     leaves = tree.leaf_value.detach().cpu()
@@ -216,8 +288,9 @@ def tree_to_python(tree: ObliqueTree, name: str = "policy") -> str:
             return f"return {int(leaves[index].argmax())}"
         return f"return {[float(v) for v in leaves[index].double().tolist()]!r}"
 
-    # names only appear in the docstring: keep them from closing it or breaking lines
-    shown = [n.replace("\\", "/").replace('"', "'").replace("\n", " ") for n in names]
+    # names only appear in the docstring, escaped as in a string literal: none can close it or
+    # break its line, and the docstring reads them as the rules show them
+    shown = [_escape_chars(_shown(n), {"\\": "\\\\", '"': '\\"'}, "\\") for n in names]
     out = "an action index" if tree.kind == "classification" else f"a list of {tree.n_outputs} floats"
     lines = [
         f"def {name}(x):",

@@ -5,12 +5,13 @@ from __future__ import annotations
 import functools
 import math
 import os
+import unicodedata
 from collections.abc import Sequence
 
 import torch
 from torch import nn
 
-__all__ = ["ObliqueTree"]
+__all__ = ["MAX_NAME_LENGTH", "ObliqueTree"]
 
 # Hard routing, by size (measured by benchmarks/tree_inference.py, whose columns force each path):
 # a few rows walk a Python list of all-node decisions; up to 16 rows of shallow trees take the
@@ -25,6 +26,38 @@ _PYTHON_WALK_MAX_ROWS = 4
 # Batches of at most this many rows of trees up to this depth use the walk-free path matrix.
 _PATH_MATRIX_MAX_ROWS = 16
 _PATH_MATRIX_MAX_DEPTH = 8
+
+MAX_NAME_LENGTH = 256
+"""Longest feature or action name (in characters) an :class:`ObliqueTree` accepts. Names appear in
+every rule of the text, DOT and Python exports, so a megabyte name in a tree file would make a
+depth-12 listing gigabytes long."""
+
+# Characters no name may hold: controls (newlines, tabs, NUL, ...), line/paragraph separators and
+# lone surrogates (which no UTF-8 file can hold), and the bidirectional overrides and isolates that
+# make text display in another order than it reads ("Trojan Source").
+_FORBIDDEN_CATEGORIES = frozenset({"Cc", "Cs", "Zl", "Zp"})
+_BIDI_CONTROLS = frozenset("\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+
+
+def _check_names(names: Sequence[str] | None, what: str, expected: int, count: str) -> tuple[str, ...] | None:
+    """``names`` as a tuple of ``expected`` strings, refused if one could forge a line of the exports."""
+    if names is None:
+        return None
+    if isinstance(names, str | bytes):
+        raise TypeError(f"{what} must be a sequence of names, not a single {type(names).__name__} ({names!r:.60})")
+    names = tuple(str(n) for n in names)
+    if len(names) != expected:
+        raise ValueError(f"{len(names)} {what.replace('_', ' ')} for {expected} {count}")
+    for i, n in enumerate(names):
+        if len(n) > MAX_NAME_LENGTH:
+            raise ValueError(f"{what}[{i}] is {len(n):,} characters long, more than the {MAX_NAME_LENGTH} "
+                             f"a name may have ({n[:40]!r}...)")
+        bad = next((c for c in n if unicodedata.category(c) in _FORBIDDEN_CATEGORIES or c in _BIDI_CONTROLS), None)
+        if bad is not None:
+            raise ValueError(f"{what}[{i}] = {n!r} holds the control character {bad!r} "
+                             f"(U+{ord(bad):04X}); names may not hold line breaks, tabs or other "
+                             "control characters, which would forge lines in the exported rules")
+    return names
 
 
 @functools.lru_cache(maxsize=64)
@@ -56,6 +89,8 @@ class ObliqueTree(nn.Module):
         kind: ``"classification"`` or ``"regression"``.
         feature_names: optional names of the ``D`` observation features.
         action_names: optional names of the ``K`` outputs (classes or action dimensions).
+            Names are at most :data:`MAX_NAME_LENGTH` characters and hold no control characters
+            (newlines, tabs, ...); the exports escape whatever else they need to.
 
     The tensors are copied into parameters with ``requires_grad=False``; call
     ``tree.requires_grad_(True)`` to train them through the soft mode (``forward(x, temperature=τ)``).
@@ -113,17 +148,15 @@ class ObliqueTree(nn.Module):
         if not (weight.dtype == threshold.dtype == leaf_value.dtype):
             raise TypeError(f"weight, threshold and leaf_value must share a dtype, got {weight.dtype}, "
                             f"{threshold.dtype}, {leaf_value.dtype}")
-        if feature_names is not None and len(feature_names) != weight.shape[-1]:
-            raise ValueError(f"{len(feature_names)} feature names for {weight.shape[-1]} features")
-        if action_names is not None and len(action_names) != leaf_value.shape[-1]:
-            raise ValueError(f"{len(action_names)} action names for {leaf_value.shape[-1]} outputs")
+        feature_names = _check_names(feature_names, "feature_names", weight.shape[-1], "features")
+        action_names = _check_names(action_names, "action_names", leaf_value.shape[-1], "outputs")
         self.weight = nn.Parameter(weight.detach().clone(), requires_grad=False)
         self.threshold = nn.Parameter(threshold.detach().clone(), requires_grad=False)
         self.leaf_value = nn.Parameter(leaf_value.detach().clone(), requires_grad=False)
         self.kind = kind
         self.depth = depth
-        self.feature_names = tuple(str(n) for n in feature_names) if feature_names is not None else None
-        self.action_names = tuple(str(n) for n in action_names) if action_names is not None else None
+        self.feature_names = feature_names
+        self.action_names = action_names
 
     # ------------------------------------------------------------------ shapes
     @property
@@ -561,19 +594,33 @@ class ObliqueTree(nn.Module):
         save_tree(self, path)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, map_location: str | torch.device = "cpu") -> ObliqueTree:
+    def load(cls, path: str | os.PathLike, map_location: str | torch.device = "cpu", *,
+             max_depth: int | None = None) -> ObliqueTree:
         """Read a tree written by :meth:`save`.
 
         Loading uses ``torch.load(..., weights_only=True)``: no arbitrary object is ever unpickled.
+        A file is treated as untrusted: it is refused, before anything large is allocated, if it is
+        over 64 MiB, holds broadcast (stride-0) tensors, declares or holds a tree deeper than
+        ``max_depth``, holds more than 2**24 tensor elements or 2**16 ensemble members, holds NaN
+        or infinite values, or holds names the constructor refuses (see
+        :mod:`torchrl_trees.modules._persistence`).
+
+        Args:
+            path: the file.
+            map_location: where the tensors go (as in ``torch.load``).
+            max_depth: the deepest tree accepted, default
+                :data:`~torchrl_trees.modules._persistence.MAX_LOAD_DEPTH` (12, the deepest tree
+                distillation fits); raise it only for a file you trust.
 
         Raises:
             FileNotFoundError: ``path`` does not exist.
-            ValueError: the file is corrupt, not a ``torch.save`` file, or not an ObliqueTree file
-                (or from a newer, unknown format version).
+            ValueError: the file is corrupt, not a ``torch.save`` file, not an ObliqueTree file
+                (or from a newer, unknown format version), or beyond one of the limits above (the
+                message names the file, the field and the limit).
         """
         from torchrl_trees.modules._persistence import load_tree
 
-        return load_tree(path, map_location=map_location)
+        return load_tree(path, map_location=map_location, max_depth=max_depth)
 
     def extra_repr(self) -> str:
         ens = f", ensemble={tuple(self.ensemble_shape)}" if self.ensemble_shape else ""
