@@ -10,6 +10,31 @@ Environment:
     ``TORCHRL_TREES_CC``: the compiler (default ``$CC``, else ``cc``).
     ``TORCHRL_TREES_CACHE``: where built libraries go (default ``$XDG_CACHE_HOME/torchrl_trees``,
     else ``~/.cache/torchrl_trees``).
+
+What is loaded (``dlopen`` runs the library's code in this process, so the cache is trusted code):
+
+* Who may write the cache: a library is loaded only when nobody but you and root can replace it.
+  The library must be a regular file (not a link) owned by you or root and not writable by group
+  or others; the cache directory and every directory above it must be owned by you or root and
+  not writable by group or others, except that a directory with the sticky bit (like ``/tmp``)
+  may be writable by all, since there only a file's owner can rename or delete it. Group write
+  is fine where the group is the owner's private group (same name, no other member, no ACL).
+  A cache that fails this check is not used (a warning names the directory and the fix: ``chmod
+  go-w DIR``, or another ``TORCHRL_TREES_CACHE``): the libraries are built in a private per-user
+  cache, ``torchrl_trees-<uid>`` (mode 0700) in ``$TMPDIR`` or ``/tmp``, and without a compiler
+  the pure-torch paths run. A single library that fails it is rebuilt (or refused without one).
+* What is verified: every built library ends with a record of the SHA-256 and length of the bytes
+  before it (:func:`seal`; the dynamic loader ignores bytes past the file's last segment). One
+  file, not a sidecar: a single atomic rename publishes library and checksum together.
+  A library whose record is missing or does not match (truncated by a partial copy, overwritten,
+  or built by an older version without a record) is not loaded: with a compiler it is rebuilt in
+  place, without one the callers warn that it is damaged and run their pure-torch paths. A library
+  that passes the check but still fails to load (another architecture) is rebuilt once.
+* The checksum only catches accidents: whoever can write the file can also write a matching
+  record. The ownership and permission check is what keeps other users' code out.
+* Builds are atomic: the compiler writes a temporary file in the cache, which is sealed, synced
+  and renamed onto the library's name, so concurrent processes (on one or many hosts) see either
+  no library or a whole one, and two of them building at once do not disturb each other.
 """
 
 from __future__ import annotations
@@ -22,9 +47,19 @@ import os
 import platform
 import secrets
 import shutil
+import stat
+import struct
 import subprocess
+import tempfile
+import warnings
 from collections.abc import Callable
 from pathlib import Path
+
+try:
+    import grp
+    import pwd
+except ImportError:  # not POSIX
+    grp = pwd = None
 
 #: compiler flags: optimised, IEEE-exact (no fast-math, no FMA contraction, no CPU-specific ISA)
 FLAGS = ("-O3", "-std=c11", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-trapping-math")
@@ -35,6 +70,12 @@ FIX = (
     "build it ahead of time with `python -m torchrl_trees.fitting` (on a cluster: on a login node, "
     "into a TORCHRL_TREES_CACHE directory the compute nodes share)"
 )
+
+#: the record :func:`seal` appends to a built library: a marker, the SHA-256 and the length of the
+#: library's bytes before the record
+SEAL_MAGIC = b"\0torchrl_trees sealed library v1\0"
+_SEAL = struct.Struct(f"<{len(SEAL_MAGIC)}s32sQ")
+_warned: set[str] = set()  # the unsafe caches warned about in this process
 
 
 class KernelUnavailable(RuntimeError):
@@ -74,6 +115,12 @@ def cache_dir() -> Path:
     return Path(base) / "torchrl_trees"
 
 
+def private_cache_dir() -> Path:
+    """The per-user fallback cache for when :func:`cache_dir` is writable by others."""
+    uid = os.geteuid() if hasattr(os, "geteuid") else 0
+    return Path(tempfile.gettempdir()) / f"torchrl_trees-{uid}"
+
+
 def compiler() -> str | None:
     """The compiler's path: ``$TORCHRL_TREES_CC``, ``$CC`` or ``cc``; None when not found."""
     cc = os.environ.get("TORCHRL_TREES_CC") or os.environ.get("CC") or "cc"
@@ -103,25 +150,226 @@ def library_path(source: Source, cc_identity: str, flags: tuple[str, ...] = FLAG
     return (cache or cache_dir()) / f"{source.stem}-{source_key(source, flags)}-{cc_tag}.so"
 
 
+# ---------------------------------------------------------------------------------- trust
+def _private_group(gid: int, uid: int) -> bool:
+    """Whether group ``gid`` is user ``uid``'s private group (same name, no other member)."""
+    if grp is None:
+        return False
+    try:
+        group, user = grp.getgrgid(gid), pwd.getpwuid(uid)
+    except KeyError:
+        return False
+    return group.gr_name == user.pw_name and user.pw_gid == gid and set(group.gr_mem) <= {user.pw_name}
+
+
+def _has_acl(target: Path | int) -> bool:
+    """Whether the file (a path or an open descriptor) has a POSIX access ACL (Linux)."""
+    try:
+        return "system.posix_acl_access" in os.listxattr(target)
+    except (OSError, AttributeError):
+        return False
+
+
+def _who_else_can_write(st: os.stat_result, target: Path | int) -> str | None:
+    """Why someone other than you or root can write this file or directory; None when nobody can.
+
+    Group write is fine where the group is the owner's private group and no ACL names others (with
+    an ACL the group bits are its mask: some named user or group may write).
+    """
+    me, why = os.geteuid(), []
+    if st.st_uid not in (me, 0):
+        why.append(f"is owned by uid {st.st_uid}, not by you (uid {me}) or root")
+    if st.st_mode & stat.S_IWOTH or (st.st_mode & stat.S_IWGRP and (
+            not _private_group(st.st_gid, st.st_uid) or _has_acl(target))):
+        why.append(f"is writable by {'others' if st.st_mode & stat.S_IWOTH else 'its group'} "
+                   f"(mode {stat.S_IMODE(st.st_mode):o})")
+    return " and ".join(why) or None
+
+
+def unsafe_directory(path: Path) -> tuple[Path, str] | None:
+    """``(directory, why)`` when someone other than you or root could replace a file in ``path``.
+
+    Checks ``path`` and every directory above it, by its name and with symbolic links resolved;
+    directories not there yet are skipped (:func:`compile_to` creates them, mode 0755 or less). A
+    writable directory with the sticky bit passes: only a file's owner can replace the file in it,
+    so what lies in it is checked by owner (:func:`library_problem`).
+    """
+    if not hasattr(os, "geteuid"):  # no POSIX owners to check
+        return None
+    chain = []
+    for p in (Path(os.path.abspath(path)), Path(os.path.realpath(path))):
+        chain += [*reversed(p.parents), p]
+    for d in dict.fromkeys(chain):
+        try:
+            st = os.stat(d)
+        except FileNotFoundError:
+            continue
+        except OSError as err:
+            return d, f"cannot be inspected ({err})"
+        if not stat.S_ISDIR(st.st_mode):
+            return d, "is not a directory"
+        why = _who_else_can_write(st, d)
+        if why and not (st.st_mode & stat.S_ISVTX and st.st_uid in (os.geteuid(), 0)):
+            return d, why
+    return None
+
+
+def _fix(directory: Path, why: str) -> str:
+    """How to make ``directory`` (which ``why``) safe."""
+    steps = ["make it owned by you or root"] if "owned by" in why else []
+    if "writable" in why:
+        steps.append(f"`chmod go-w {directory}`")
+    return " and ".join(steps) or "make it a directory only you (or root) can write"
+
+
+def usable_cache() -> Path:
+    """:func:`cache_dir`, or when others could write there the private cache (warned once per directory).
+
+    Raises :class:`KernelUnavailable` when the private cache is not safe either.
+    """
+    shared = cache_dir()
+    problem = unsafe_directory(shared)
+    if problem is None:
+        return shared
+    d, why = problem
+    private = private_cache_dir()
+    try:
+        _make_dirs(private.parent)
+        os.mkdir(private, 0o700)
+    except OSError:  # there already (then it must pass the check), or cannot be made (says the check)
+        pass
+    private_problem = unsafe_directory(private)
+    if private_problem is not None:
+        raise KernelUnavailable(
+            f"the library cache {shared} is unsafe ({d} {why}; to use it, {_fix(d, why)}), and so is "
+            f"the private fallback {private} ({private_problem[0]} {private_problem[1]}); set "
+            "TORCHRL_TREES_CACHE to a directory only you can write")
+    if str(shared) not in _warned:
+        _warned.add(str(shared))
+        warnings.warn(
+            f"torchrl_trees does not load compiled libraries from the cache {shared}: {d} {why}, so "
+            f"someone else could replace them with their code. It uses the private cache {private} "
+            f"instead. To use {shared}, {_fix(d, why)}, or set TORCHRL_TREES_CACHE to a directory "
+            "only you can write.", RuntimeWarning, stacklevel=2)
+    return private
+
+
+# ---------------------------------------------------------------------------------- integrity
+def seal(path: Path) -> None:
+    """Append the record of the SHA-256 and length of ``path``'s bytes to it and sync it to disk."""
+    fd = os.open(path, os.O_RDWR | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0))
+    with os.fdopen(fd, "r+b") as f:
+        data = f.read()
+        f.write(_SEAL.pack(SEAL_MAGIC, hashlib.sha256(data).digest(), len(data)))
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _integrity_problem(data: bytes) -> str | None:
+    n = len(data) - _SEAL.size
+    if n <= 0 or data[n:n + len(SEAL_MAGIC)] != SEAL_MAGIC:
+        return ("is damaged: it has no checksum record at its end (truncated or overwritten, e.g. by "
+                "a partial copy, or built by an older torchrl_trees)")
+    _, digest, size = _SEAL.unpack_from(data, n)
+    if size != n:
+        return f"is damaged: {n} bytes where its checksum record says {size}"
+    if hashlib.sha256(memoryview(data)[:n]).digest() != digest:
+        return "is damaged: its bytes do not match their SHA-256 checksum"
+    return None
+
+
+def library_problem(path: Path) -> str | None:
+    """Why the library at ``path`` must not be loaded (missing, replaceable by others, damaged); None if fine.
+
+    The trust check (:func:`unsafe_directory` on its directory; the file itself a regular file,
+    owned by you or root, not writable by group or others) comes first; then the bytes are checked
+    against the record :func:`seal` appended. The checksum catches truncated or overwritten files,
+    not an attacker: whoever can write the file can write a matching record, which is why the
+    trust check must pass.
+    """
+    problem = unsafe_directory(path.parent)
+    if problem is not None:
+        d, why = problem
+        return f"lies in {d}, which {why} (so someone else could replace it; to fix it, {_fix(d, why)})"
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        return "is missing"
+    except OSError as err:  # e.g. a symbolic link (O_NOFOLLOW)
+        return f"cannot be opened as a regular file ({err})"
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            return "is not a regular file"
+        why = _who_else_can_write(st, fd) if hasattr(os, "geteuid") else None
+        if why:
+            return f"{why}, so someone else could replace its code"
+        data = f.read()
+    return _integrity_problem(data)
+
+
+# ---------------------------------------------------------------------------------- build and load
+def _make_dirs(path: Path) -> None:
+    """``mkdir -p`` with mode 0755 (less with the umask) for every directory it creates."""
+    missing = []
+    while not path.exists():
+        missing.append(path)
+        if path.parent == path:
+            break
+        path = path.parent
+    for d in reversed(missing):
+        try:
+            os.mkdir(d, 0o755)
+        except FileExistsError:
+            pass
+
+
+def _sync_directory(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
 def compile_to(source: Source, cc: str, out: Path, flags: tuple[str, ...] = FLAGS) -> None:
-    """Compile ``source`` to ``out`` atomically (concurrent builds of the same file are safe)."""
-    out.parent.mkdir(parents=True, exist_ok=True)
+    """Compile ``source`` to ``out`` atomically (concurrent builds of the same file are safe).
+
+    The compiler writes a temporary file next to ``out``, which gets mode 0755 and its checksum
+    record (:func:`seal`), is synced and renamed onto ``out``: readers see no library or a whole one.
+    """
+    _make_dirs(out.parent)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
         subprocess.run([cc, *flags, str(source.path), "-o", str(tmp), *LIBS], check=True,
                        capture_output=True, text=True, timeout=300)
+        os.chmod(tmp, 0o755)  # whatever the umask: not writable by group or others
+        seal(tmp)
         os.replace(tmp, out)  # atomic: readers see no library or a whole one
+        _sync_directory(out.parent)
     except subprocess.CalledProcessError as err:
         raise KernelUnavailable(f"{cc} failed to compile {source.path.name}: "
                                 f"{err.stderr.strip()[-800:]}") from err
     except (OSError, subprocess.SubprocessError) as err:
-        raise KernelUnavailable(f"running {cc} failed: {err}") from err
+        raise KernelUnavailable(f"building {out} with {cc} failed: {err}") from err
     finally:
         tmp.unlink(missing_ok=True)
 
 
 def open_library(source: Source, path: Path) -> ctypes.CDLL:
-    """Load a built library and declare its functions; KernelUnavailable if it does not fit."""
+    """Load a built library and declare its functions; KernelUnavailable if it does not fit.
+
+    Nothing is loaded unless :func:`library_problem` finds no problem with the file.
+    """
+    problem = library_problem(path)
+    if problem is not None:
+        raise KernelUnavailable(f"not loading {path}: it {problem}")
     try:
         lib = ctypes.CDLL(str(path))
         version = getattr(lib, source.abi_symbol)()
@@ -133,36 +381,70 @@ def open_library(source: Source, path: Path) -> ctypes.CDLL:
     return lib
 
 
-def prebuilt(source: Source, flags: tuple[str, ...] = FLAGS) -> Path | None:
-    """The newest cached library of this source and flags, by any compiler."""
-    found = glob.glob(str(cache_dir() / f"{source.stem}-{source_key(source, flags)}-*.so"))
-    return Path(max(found, key=os.path.getmtime)) if found else None
+def prebuilt_candidates(source: Source, flags: tuple[str, ...] = FLAGS,
+                        cache: Path | None = None) -> list[tuple[Path, str | None]]:
+    """The cached libraries of this source and flags by any compiler, newest first, each with
+    :func:`library_problem`'s verdict (None: it may be loaded)."""
+    found = glob.glob(str((cache or cache_dir()) / f"{source.stem}-{source_key(source, flags)}-*.so"))
+    def mtime(p: str) -> float:
+        try:
+            return os.stat(p, follow_symlinks=False).st_mtime
+        except OSError:  # removed meanwhile (library_problem says so)
+            return 0.0
+
+    found.sort(key=mtime, reverse=True)
+    return [(Path(p), library_problem(Path(p))) for p in found]
+
+
+def prebuilt(source: Source, flags: tuple[str, ...] = FLAGS, cache: Path | None = None) -> Path | None:
+    """The newest cached library of this source and flags, by any compiler, that may be loaded."""
+    return next((p for p, problem in prebuilt_candidates(source, flags, cache) if problem is None), None)
+
+
+def _compiled(source: Source, cc: str, cache: Path, force: bool) -> Kernel:
+    ident = identity(cc)
+    path = library_path(source, ident, cache=cache)
+    built = force or library_problem(path) is not None  # missing, damaged or replaceable: (re)build
+    if built:
+        compile_to(source, cc, path)
+    try:
+        lib = open_library(source, path)
+    except KernelUnavailable:
+        if built:
+            raise
+        compile_to(source, cc, path)  # it passed the checks but does not load (another machine's): once
+        built, lib = True, open_library(source, path)
+    return Kernel(lib, path, cc, ident.splitlines()[0] if ident else "", built)
 
 
 def build(source: Source, force: bool = False) -> Kernel:
     """Find the library in the cache or compile it; raises :class:`KernelUnavailable` with the reason.
 
-    With a compiler the library is keyed by the compiler's identity (rebuilt with ``force``);
-    without one, or when compiling fails, a library of the same source built by any compiler
-    (e.g. on a login node) is used.
+    With a compiler the library is keyed by the compiler's identity (rebuilt with ``force``, or when
+    it is damaged or fails to load); without one, or when compiling fails, a library of the same
+    source built by any compiler (e.g. on a login node) is used, if it passes
+    :func:`library_problem`'s checks. The cache is :func:`usable_cache`'s.
     """
+    cache = usable_cache()
     cc = compiler()
     reason = "no C compiler found (looked for $TORCHRL_TREES_CC, $CC, cc)"
     if cc is not None:
         try:
-            ident = identity(cc)
-            path = library_path(source, ident)
-            built = force or not path.exists()
-            if built:
-                compile_to(source, cc, path)
-            return Kernel(open_library(source, path), path, cc, ident.splitlines()[0] if ident else "",
-                          built)
+            return _compiled(source, cc, cache, force)
         except (KernelUnavailable, OSError, subprocess.SubprocessError) as err:
             reason = str(err)
     try:
-        path = prebuilt(source)
+        candidates = prebuilt_candidates(source, cache=cache)
     except OSError as err:  # the source itself is unreadable
         raise KernelUnavailable(f"{reason}; cannot read {source.path}: {err}") from err
-    if path is None:
-        raise KernelUnavailable(f"{reason}; no prebuilt {source.stem} in {cache_dir()}")
-    return Kernel(open_library(source, path), path, None, None, False)
+    refused = [f"{path} {problem}" for path, problem in candidates if problem is not None]
+    for path in (p for p, problem in candidates if problem is None):
+        try:
+            return Kernel(open_library(source, path), path, None, None, False)
+        except KernelUnavailable as err:
+            refused.append(str(err))
+    if not refused:
+        raise KernelUnavailable(f"{reason}; no prebuilt {source.stem} in {cache}")
+    raise KernelUnavailable(
+        f"{reason}; the cached library cannot be used and is not rebuilt here: {'; '.join(refused)}. "
+        "Rebuild it with `python -m torchrl_trees.fitting --force` on a machine with a compiler")
