@@ -106,6 +106,12 @@ class Source:
     abi_symbol: str
     abi_version: int
     declare: Callable[[ctypes.CDLL], None]
+    extra_flags: Callable[[], tuple[str, ...]] = tuple
+    """Flags added to :data:`FLAGS` when this source is built (read at build time: e.g. the OPCT
+    kernel's forced instruction set, ``TORCHRL_TREES_KERNEL_ISA``); part of the cache key."""
+
+    def flags(self) -> tuple[str, ...]:
+        return FLAGS + tuple(self.extra_flags())
 
 
 def cache_dir() -> Path:
@@ -403,16 +409,17 @@ def prebuilt(source: Source, flags: tuple[str, ...] = FLAGS, cache: Path | None 
 
 def _compiled(source: Source, cc: str, cache: Path, force: bool) -> Kernel:
     ident = identity(cc)
-    path = library_path(source, ident, cache=cache)
+    flags = source.flags()
+    path = library_path(source, ident, flags, cache=cache)
     built = force or library_problem(path) is not None  # missing, damaged or replaceable: (re)build
     if built:
-        compile_to(source, cc, path)
+        compile_to(source, cc, path, flags)
     try:
         lib = open_library(source, path)
     except KernelUnavailable:
         if built:
             raise
-        compile_to(source, cc, path)  # it passed the checks but does not load (another machine's): once
+        compile_to(source, cc, path, flags)  # it passed the checks but does not load (another machine's): once
         built, lib = True, open_library(source, path)
     return Kernel(lib, path, cc, ident.splitlines()[0] if ident else "", built)
 
@@ -434,7 +441,7 @@ def build(source: Source, force: bool = False) -> Kernel:
         except (KernelUnavailable, OSError, subprocess.SubprocessError) as err:
             reason = str(err)
     try:
-        candidates = prebuilt_candidates(source, cache=cache)
+        candidates = prebuilt_candidates(source, source.flags(), cache=cache)
     except OSError as err:  # the source itself is unreadable
         raise KernelUnavailable(f"{reason}; cannot read {source.path}: {err}") from err
     refused = [f"{path} {problem}" for path, problem in candidates if problem is not None]

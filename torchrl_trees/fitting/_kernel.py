@@ -37,6 +37,8 @@ import concurrent.futures
 import ctypes
 import functools
 import itertools
+import os
+import platform
 import warnings
 from pathlib import Path
 
@@ -66,12 +68,44 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.opct_child_stats.restype = None
     lib.opct_partition.argtypes = [p, p, p, i64, p, i64, p, p]
     lib.opct_partition.restype = None
+    lib.opct_isa.restype = ctypes.c_int
     lib.opct_debug_live_allocations.restype = i64
     lib.opct_debug_fail_allocations_after.argtypes = [i64]
 
 
+ISA_FLAGS = {"auto": (), "sse2": ("-DOPCT_NO_CLONES",), "avx2": ("-DOPCT_NO_CLONES", "-mavx2"),
+             "avx512": ("-DOPCT_NO_CLONES", "-mavx512f")}
+"""``TORCHRL_TREES_KERNEL_ISA``: ``auto`` (default) builds the node loop for AVX-512, AVX2 and SSE2
+and runs the best the CPU has; the others build only that one variant, so that one CPU can run
+what another would (``tests/test_cpu_independence.py``). Every variant computes the same floats."""
+_ISA_CODES = {0: "auto", 1: "sse2", 2: "avx2", 512: "avx512"}
+
+
+def isa_flags() -> tuple[str, ...]:
+    """The extra build flags ``TORCHRL_TREES_KERNEL_ISA`` asks for (refusing what this CPU cannot run)."""
+    isa = os.environ.get("TORCHRL_TREES_KERNEL_ISA", "auto").strip().lower() or "auto"
+    if isa not in ISA_FLAGS:
+        raise ValueError(f"TORCHRL_TREES_KERNEL_ISA={isa!r}; valid values are {', '.join(ISA_FLAGS)}")
+    if isa in ("avx2", "avx512"):
+        cpuinfo = Path("/proc/cpuinfo")
+        flags = set(cpuinfo.read_text().split()) if cpuinfo.exists() else set()
+        needed = {"avx2": "avx2", "avx512": "avx512f"}[isa]
+        if platform.machine() not in ("x86_64", "AMD64") or needed not in flags:
+            raise ValueError(f"TORCHRL_TREES_KERNEL_ISA={isa}: this CPU cannot run {isa} code "
+                             f"(no {needed!r} in /proc/cpuinfo); unset it or use sse2")
+    elif isa == "sse2" and platform.machine() not in ("x86_64", "AMD64"):
+        return ("-DOPCT_NO_CLONES",)  # the portable build: the only one there is off x86
+    return ISA_FLAGS[isa]
+
+
 SOURCE = _native.Source(Path(__file__).with_name("_opct_kernel.c"), "opct_kernel",
-                        "opct_abi_version", ABI_VERSION, _declare)
+                        "opct_abi_version", ABI_VERSION, _declare, isa_flags)
+
+
+def isa() -> str:
+    """Which node-loop variant the loaded kernel runs: ``"auto"`` (the clones) or the one it was
+    built for (``"sse2"``, ``"avx2"``, ``"avx512"``); see :data:`ISA_FLAGS`."""
+    return _ISA_CODES[int(_required().opct_isa())]
 
 
 def source_key(flags: tuple[str, ...] = FLAGS) -> str:

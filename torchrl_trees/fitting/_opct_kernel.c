@@ -30,6 +30,7 @@
 #if defined(__x86_64__) && defined(__linux__) && defined(__GLIBC__) && !defined(OPCT_NO_CLONES) && \
     ((defined(__clang__) && __clang_major__ >= 14) || (!defined(__clang__) && __GNUC__ >= 6))
 #define CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
+#define CLONES_ON 1
 #else
 #define CLONES
 #endif
@@ -43,6 +44,20 @@ enum { OPCT_OK = 0, OPCT_NO_MEMORY = 1, OPCT_BAD_ARGUMENT = 2 };
 
 /* the interface version _kernel.py checks after loading a cached library */
 int opct_abi_version(void) { return 6; }
+
+/* which node-loop variant this build holds: 0 = the target clones (the best the CPU has, picked
+ * at load time), else the one instruction set it was compiled for (TORCHRL_TREES_KERNEL_ISA) */
+int opct_isa(void) {
+#if defined(CLONES_ON)
+    return 0;
+#elif defined(__AVX512F__)
+    return 512;
+#elif defined(__AVX2__)
+    return 2;
+#else
+    return 1;
+#endif
+}
 
 /* ------------------------------------------------------------------ allocation (with a test hook) */
 static _Atomic int64_t live_allocs = 0;   /* buffers currently allocated by this library */
