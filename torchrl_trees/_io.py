@@ -133,7 +133,7 @@ def _a(what: str) -> str:
 
 def _name(source: Any) -> str:
     """A human name for a path or an open file (never ``<_io.BytesIO object at 0x…>``)."""
-    name = getattr(source, "name", source)
+    name = source if isinstance(source, str | os.PathLike) else getattr(source, "name", source)
     return repr(str(name)) if isinstance(name, str | os.PathLike) else f"<{type(source).__name__}>"
 
 
@@ -189,7 +189,7 @@ def loads_json(text: str | bytes, *, source: Any, what: str, max_depth: int = JS
             raise UntrustedInputError(f"{_name(source)}: the {what} is not UTF-8 text ({err})") from None
     if _json_depth_exceeds(text, max_depth):
         raise UntrustedInputError(f"{_name(source)}: the {what} nests deeper than {max_depth} levels; "
-                                  "it is not a file this library wrote")
+                                  "refused before parsing it")
     return json.loads(text)
 
 

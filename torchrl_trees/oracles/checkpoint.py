@@ -14,22 +14,28 @@ The shipped ones live in ``torchrl_trees/oracles/zoo/<env>.pt``.
 from __future__ import annotations
 
 import os
+from itertools import pairwise
 from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule
 
-from torchrl_trees._io import atomic_write, safe_torch_load
+from torchrl_trees._io import MiB, atomic_write, safe_torch_load
 from torchrl_trees.envs.registry import ENVS, EnvSpec, get_spec
 from torchrl_trees.oracles.actor import env_action_spec, oracle_actor
 from torchrl_trees.oracles.networks import OracleNet
 
-__all__ = ["BENCHMARK_SEED", "MIN_RETURNS", "ZOO_DIR", "load_checkpoint", "load_oracle", "save_checkpoint",
-           "zoo_path"]
+__all__ = ["BENCHMARK_SEED", "MAX_CHECKPOINT_BYTES", "MAX_HIDDEN_LAYERS", "MIN_RETURNS", "ZOO_DIR",
+           "load_checkpoint", "load_oracle", "save_checkpoint", "zoo_path"]
 
 FORMAT = "torchrl_trees.oracle"
 VERSION = 1
 ZOO_DIR = Path(__file__).resolve().parent / "zoo"
+# A checkpoint file may be hostile: it is bounded before torch reads it (the shipped ones take under
+# 300 kB; an OracleNet of 2 x 1024 hidden units about 5 MB), and its architecture may not declare
+# more weights than the file stores (so OracleNet(**architecture) allocates no more than that).
+MAX_CHECKPOINT_BYTES = 64 * MiB
+MAX_HIDDEN_LAYERS = 64
 
 # The minimum mean return over 100 unseen-seed episodes a shipped oracle must reach: the level of the
 # paper's own oracles measured with gymnasium 1.4, or of an SB3 TD3 for pendulum.
@@ -102,8 +108,9 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"oracle checkpoint {str(path)!r} does not exist")
-    ckpt = safe_torch_load(path, what="oracle checkpoint (re-create it with examples/train_oracle.py "
-                                      "or save_checkpoint())")
+    ckpt = safe_torch_load(str(path), max_bytes=MAX_CHECKPOINT_BYTES,
+                           what="oracle checkpoint (re-create it with examples/train_oracle.py "
+                                "or save_checkpoint())")
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise ValueError(
             f"{str(path)!r} is a torch file but not a torchrl_trees oracle checkpoint "
@@ -114,6 +121,22 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     missing = {"env", "algorithm", "architecture", "state_dict", "metadata"} - set(ckpt)
     if missing:
         raise ValueError(f"{str(path)!r} lacks the checkpoint entries {sorted(missing)}")
+    state_dict, arch = ckpt["state_dict"], ckpt["architecture"]
+    if not isinstance(state_dict, dict) or not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state_dict.items()
+    ):
+        raise ValueError(f"{str(path)!r}: its state_dict is not a mapping of names to tensors")
+    if not isinstance(arch, dict):
+        raise ValueError(f"{str(path)!r}: its architecture is not a mapping (OracleNet's arguments)")
+    for key, tensor in state_dict.items():
+        if tensor.is_floating_point() or tensor.is_complex():
+            bad = int((~torch.isfinite(tensor)).sum())
+            if bad:
+                raise ValueError(
+                    f"{str(path)!r}: tensor {key!r} of its state_dict holds {bad:,} non-finite value(s) "
+                    f"(NaN or inf) among its {tensor.numel():,}; the training diverged or the file is "
+                    "corrupt, and the oracle's actions would be meaningless"
+                )
     return ckpt
 
 
@@ -176,6 +199,7 @@ def load_oracle(
             f"{str(path)!r}: architecture obs_dim={arch.get('obs_dim')} does not match "
             f"{spec.name!r} (D={spec.observation_dim})"
         )
+    _check_architecture_size(path, arch, ckpt["state_dict"])
     try:
         net = OracleNet(**arch)
         net.load_state_dict(ckpt["state_dict"])
@@ -184,6 +208,31 @@ def load_oracle(
     actor = oracle_actor(net, target).to(device)
     actor.oracle_info = {k: ckpt[k] for k in ("env", "algorithm", "architecture", "metadata")}
     return actor
+
+
+def _check_architecture_size(path, arch: dict, state_dict: dict) -> None:
+    """Refuse an architecture that declares more weights than the file stores, before building it.
+
+    ``OracleNet(hidden=[10**9])`` would allocate gigabytes that ``load_state_dict`` then refuses.
+    """
+    hidden = arch.get("hidden", (256, 256))  # OracleNet's default
+    widths = [arch.get("obs_dim"), *hidden, arch.get("out_dim")] if isinstance(hidden, list | tuple) else None
+    if widths is None or len(widths) > MAX_HIDDEN_LAYERS + 2 or not all(
+        isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths
+    ):
+        shown = repr(hidden) if len(repr(hidden)) < 200 else f"{repr(hidden)[:200]}..."
+        raise ValueError(
+            f"{str(path)!r}: architecture hidden={shown} (obs_dim={arch.get('obs_dim')!r}, "
+            f"out_dim={arch.get('out_dim')!r}) is not a list of at most {MAX_HIDDEN_LAYERS} "
+            "(MAX_HIDDEN_LAYERS) positive layer widths"
+        )
+    declared = sum(a * b + b for a, b in pairwise(widths))
+    stored = sum(t.numel() for t in state_dict.values())
+    if declared > stored:
+        raise ValueError(
+            f"{str(path)!r}: weights do not match the stored architecture: it declares "
+            f"{declared:,} weights but the file stores {stored:,} (checked before building it)"
+        )
 
 
 def _check_same_spaces(path, trained: EnvSpec, target: EnvSpec) -> None:

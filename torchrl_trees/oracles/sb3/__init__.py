@@ -24,6 +24,12 @@ policies (sb3-contrib ``RecurrentPPO``), dict / tuple observations, ``MultiDiscr
 ``MultiBinary`` actions, and other sb3-contrib policies (QR-DQN, TQC, ...). Observation
 normalisation statistics (RL Zoo's ``vecnormalize.pkl``) are a pickle and are not read: pass them
 as ``obs_normalization`` (see :func:`from_sb3`).
+
+The zip and the ``.npz`` may come from anywhere: every size is bounded before it is allocated (the
+file, each archive member's declared and decompressed size, the JSON nesting, the spaces' shapes;
+see the ``MAX_*`` constants of ``torchrl_trees.oracles.sb3._archive``), and NaN / inf weights or
+statistics are refused, each with an :class:`SB3FormatError` (a ``ValueError``) naming the file,
+the member or field and the limit.
 """
 
 from __future__ import annotations
@@ -153,8 +159,9 @@ def from_sb3(
         (``"sb3-ppo"``, ...), ``architecture`` and ``metadata`` like :func:`load_oracle`'s.
 
     Raises:
-        FileNotFoundError, SB3FormatError (a ``ValueError``): not an SB3 checkpoint, or an
-        unsupported policy (CNN, recurrent, dict observations, ...).
+        FileNotFoundError, SB3FormatError (a ``ValueError``): not an SB3 checkpoint, an
+        unsupported policy (CNN, recurrent, dict observations, ...), a file or field over one of
+        the size bounds (see the module docstring), or NaN / inf weights.
         ValueError: the checkpoint's spaces do not match ``env``'s.
 
     Example:

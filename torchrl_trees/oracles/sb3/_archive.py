@@ -1,14 +1,19 @@
 """Reading a Stable-Baselines3 ``.zip`` without unpickling: its spaces from the JSON ``data`` file,
-its policy family from the tensor names of ``policy.pth`` (``torch.load(weights_only=True)``)."""
+its policy family from the tensor names of ``policy.pth`` (``torch.load(weights_only=True)``).
+
+The zip may be hostile: every size is bounded before it is allocated (the ``MAX_*`` constants
+below) and a refusal is an :class:`SB3FormatError` naming the file, the member or field, and the
+limit.
+"""
 
 from __future__ import annotations
 
 import io
-import json
 import logging
 import math
 import re
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,9 +21,18 @@ from typing import Any
 import numpy as np
 import torch
 
-from torchrl_trees._io import safe_torch_load
+from torchrl_trees._io import (
+    MiB,
+    UntrustedInputError,
+    check_file_size,
+    loads_json,
+    read_zip_member,
+    safe_torch_load,
+)
 
-__all__ = ["ACTOR_CRITIC", "DQN", "SAC", "TD3", "SB3Checkpoint", "SB3FormatError", "read_sb3"]
+__all__ = ["ACTOR_CRITIC", "DQN", "MAX_DATA_BYTES", "MAX_DISCRETE_ACTIONS", "MAX_POLICY_BYTES",
+           "MAX_SPACE_DIMS", "MAX_SPACE_ELEMENTS", "MAX_ZIP_BYTES", "MAX_ZIP_DIRECTORY_BYTES", "SAC",
+           "TD3", "SB3Checkpoint", "SB3FormatError", "read_sb3"]
 
 logger = logging.getLogger(__name__)
 
@@ -26,6 +40,21 @@ logger = logging.getLogger(__name__)
 ACTOR_CRITIC, DQN, TD3, SAC = "actor_critic", "dqn", "td3", "sac"
 # Values at or beyond float32's largest finite number stand for "unbounded" in gym spaces.
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+# Bounds on an untrusted SB3 zip, each checked before the bytes or arrays are allocated. Generous
+# for MLP policies of MuJoCo / Atari-RAM size: their policy.pth is a few MB, their 'data' JSON well
+# under 1 MB, their spaces a few hundred elements (flattened Atari frames: about 1e5).
+MAX_ZIP_BYTES = 256 * MiB  # the whole .zip file (policy.pth + optimizer state + data + ...)
+MAX_ZIP_DIRECTORY_BYTES = 1 * MiB  # its central directory (SB3 writes 6 entries, about 500 bytes)
+MAX_DATA_BYTES = 16 * MiB  # the JSON 'data' member, uncompressed
+MAX_POLICY_BYTES = 64 * MiB  # the 'policy.pth' member, uncompressed (and each of its tensors)
+MAX_VERSION_BYTES = 4096  # the '_stable_baselines3_version' member
+MAX_SPACE_DIMS = 4  # dimensions of an observation / action space's shape
+MAX_SPACE_ELEMENTS = 1_000_000  # elements of an observation / action space (product of the shape)
+MAX_DISCRETE_ACTIONS = 1_000_000  # n of a Discrete action space
+# A Box's low / high written as text: at most this many characters per element (float32's
+# "-3.4028235e+38" and numpy's separators take under 30).
+_MAX_CHARS_PER_ELEMENT = 64
 
 
 class SB3FormatError(ValueError):
@@ -97,7 +126,10 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
     Raises:
         FileNotFoundError: ``path`` does not exist.
         SB3FormatError: the file is not an SB3 checkpoint, or holds a policy or space this module
-            does not support (the message says which and what is supported).
+            does not support (the message says which and what is supported), or exceeds a bound
+            (``MAX_ZIP_BYTES``, ``MAX_DATA_BYTES``, ``MAX_POLICY_BYTES``, ``MAX_SPACE_DIMS``,
+            ``MAX_SPACE_ELEMENTS``, ...; checked before the memory is allocated), or holds NaN /
+            inf weights. The message names the file, the member or field, and the limit.
 
     Example:
         >>> read_sb3("mc_dqn.zip").family  # doctest: +SKIP
@@ -106,39 +138,60 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no SB3 checkpoint at {str(path)!r}: the file does not exist")
+    try:
+        check_file_size(str(path), limit=MAX_ZIP_BYTES,
+                        what="Stable-Baselines3 checkpoint (MAX_ZIP_BYTES)")
+    except UntrustedInputError as err:
+        raise SB3FormatError(str(err)) from None
     if not zipfile.is_zipfile(path):
         raise SB3FormatError(
             f"{str(path)!r} is not a Stable-Baselines3 checkpoint: SB3 saves a .zip archive "
             "(model.save('name') writes name.zip); this file is not a zip archive"
         )
-    with zipfile.ZipFile(path) as archive:
+    check_zip_directory(path, limit=MAX_ZIP_DIRECTORY_BYTES,
+                        what="Stable-Baselines3 checkpoint (MAX_ZIP_DIRECTORY_BYTES)",
+                        error=SB3FormatError)
+    try:
+        archive = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as err:
+        raise SB3FormatError(f"{str(path)!r}: unreadable zip archive ({err})") from None
+    with archive:
         names = set(archive.namelist())
         missing = [m for m in ("data", "policy.pth") if m not in names]
         if missing:
             raise SB3FormatError(
                 f"{str(path)!r} is not a Stable-Baselines3 checkpoint: the archive lacks "
-                f"{' and '.join(missing)} (found: {', '.join(sorted(names)) or 'nothing'})"
+                f"{' and '.join(missing)} (found: {_short(', '.join(sorted(names)) or 'nothing')})"
             )
+        raw = _member(archive, path, "data", MAX_DATA_BYTES, "Stable-Baselines3 'data' member (MAX_DATA_BYTES)")
         try:
-            data = json.loads(archive.read("data").decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as err:
+            data = loads_json(raw.decode("utf-8"), source=str(path), what="'data' member (JSON)")
+        except UntrustedInputError as err:  # nested deeper than JSON_MAX_DEPTH
+            raise SB3FormatError(str(err)) from None
+        except (ValueError, RecursionError) as err:  # not UTF-8, JSONDecodeError, over-long integers
             raise SB3FormatError(
-                f"{str(path)!r}: the archive's 'data' member is not JSON ({err}); "
+                f"{str(path)!r}: the archive's 'data' member is not JSON ({_short(str(err))}); "
                 "it does not look like a Stable-Baselines3 checkpoint"
             ) from None
+        del raw
+        blob = _member(archive, path, "policy.pth", MAX_POLICY_BYTES,
+                       "Stable-Baselines3 'policy.pth' (MAX_POLICY_BYTES)")
+        buffer = io.BytesIO(blob)
+        buffer.name = "policy.pth"  # messages name the member, not "<BytesIO>"
         try:
-            state_dict = safe_torch_load(io.BytesIO(archive.read("policy.pth")),
-                                         what="set of plain tensors ('policy.pth' of an SB3 zip)")
+            state_dict = safe_torch_load(buffer, what="set of plain tensors (an SB3 policy's weights)",
+                                         max_bytes=MAX_POLICY_BYTES)
         except ValueError as err:
             raise SB3FormatError(f"{str(path)!r}: {err}") from None
-        version = (
-            archive.read("_stable_baselines3_version").decode().strip()
-            if "_stable_baselines3_version" in names
-            else "unknown"
-        )
+        del blob, buffer
+        version = "unknown"
+        if "_stable_baselines3_version" in names:
+            version = _member(archive, path, "_stable_baselines3_version", MAX_VERSION_BYTES,
+                              "Stable-Baselines3 version string").decode("utf-8", "replace").strip()
     if not isinstance(data, dict) or not isinstance(state_dict, dict):
         raise SB3FormatError(f"{str(path)!r}: unexpected content; not a Stable-Baselines3 checkpoint")
-    state_dict = {k: v for k, v in state_dict.items() if isinstance(v, torch.Tensor)}
+    state_dict = {k: v for k, v in state_dict.items() if isinstance(k, str) and isinstance(v, torch.Tensor)}
+    _check_finite(state_dict, path)
 
     policy_class = _policy_class_name(data.get("policy_class"))
     obs_space = _space(data, "observation_space", path)
@@ -157,13 +210,18 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
     n_actions = action_low = action_high = None
     if act_space["type"] == "Discrete":
         try:
-            n_actions = int(act_space["n"])
-            start = int(act_space.get("start", 0))
+            n_actions = _integer(act_space["n"])
+            start = _integer(act_space.get("start", 0))
         except (KeyError, TypeError, ValueError):
             raise SB3FormatError(
                 f"{str(path)!r}: cannot read the Discrete action space's n / start "
-                f"(found {act_space.get('n')!r}, {act_space.get('start')!r})"
+                f"(found {_short(act_space.get('n'))}, {_short(act_space.get('start'))})"
             ) from None
+        if not 1 <= n_actions <= MAX_DISCRETE_ACTIONS:
+            raise SB3FormatError(
+                f"{str(path)!r}: action_space.n = {_short(n_actions)} is not between 1 and "
+                f"{MAX_DISCRETE_ACTIONS:,} (MAX_DISCRETE_ACTIONS)"
+            )
         if start != 0:
             raise SB3FormatError(
                 f"{str(path)!r}: Discrete action space with start={start} is not supported "
@@ -194,7 +252,7 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
     extractor = policy_kwargs.get("features_extractor_class")
     if extractor is not None and "FlattenExtractor" not in str(extractor):
         raise SB3FormatError(
-            f"{str(path)!r}: custom features extractor {extractor} is not supported; "
+            f"{str(path)!r}: custom features extractor {_short(extractor)} is not supported; "
             "from_sb3 imports MLP policies on flat observations (FlattenExtractor)"
         )
     return SB3Checkpoint(
@@ -213,6 +271,77 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
         use_sde=bool(data.get("use_sde", False)),
         state_dict=state_dict,
     )
+
+
+def check_zip_directory(path: Path, *, limit: int, what: str, error: type[Exception] = UntrustedInputError) -> None:
+    """Refuse a zip whose central directory exceeds ``limit`` bytes, before ``zipfile`` parses it.
+
+    ``zipfile.ZipFile`` builds one ``ZipInfo`` (some 400 bytes) per entry of the directory: a
+    256 MB file of empty entries costs gigabytes. The size is read from the end-of-directory record.
+    """
+    end_record = getattr(zipfile, "_EndRecData", None)  # the stdlib's own reader of that record
+    if end_record is None:  # pragma: no cover - every CPython 3.x has it
+        return
+    with open(path, "rb") as f:
+        record = end_record(f)
+    if record is None:
+        return  # not a zip: the caller's is_zipfile / ZipFile refuses it
+    size = record[getattr(zipfile, "_ECD_SIZE", 5)]
+    entries = record[getattr(zipfile, "_ECD_ENTRIES_TOTAL", 4)]
+    if size > limit:
+        raise error(f"{str(path)!r}: its zip directory takes {size:,} bytes ({entries:,} entries), more "
+                    f"than the {limit:,} bytes a {what} may have; is it the right file?")
+
+
+def _member(archive: zipfile.ZipFile, path: Path, member: str, limit: int, what: str) -> bytes:
+    """``read_zip_member`` with every failure as an :class:`SB3FormatError` naming file and member."""
+    try:
+        return read_zip_member(archive, member, limit=limit, what=what)
+    except UntrustedInputError as err:
+        raise SB3FormatError(str(err)) from None
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, RuntimeError, NotImplementedError,
+            ValueError) as err:  # bad CRC (a header lying about the size), corrupt stream, encryption
+        raise SB3FormatError(
+            f"{str(path)!r}: cannot read member {member!r} of the archive: {type(err).__name__}: "
+            f"{_short(str(err))}; the zip is corrupt or was not written by Stable-Baselines3"
+        ) from None
+
+
+def _check_finite(state_dict: dict[str, torch.Tensor], path: Path) -> None:
+    """Refuse NaN / inf weights: such a policy predicts garbage (e.g. always action 0)."""
+    for key, tensor in state_dict.items():
+        if not (tensor.is_floating_point() or tensor.is_complex()):
+            continue
+        bad = int((~torch.isfinite(tensor)).sum())
+        if bad:
+            raise SB3FormatError(
+                f"{str(path)!r}: tensor {key!r} of member 'policy.pth' holds {bad:,} non-finite "
+                f"value(s) (NaN or inf) among its {tensor.numel():,}; the model diverged or the file is "
+                "corrupt, and its actions would be meaningless"
+            )
+
+
+def _short(value: Any, limit: int = 120) -> str:
+    """``repr(value)`` cut to ``limit`` characters (values read from the file can be huge)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**limit:
+        return f"<an integer of more than {limit} digits>"
+    text = value if isinstance(value, str) and not isinstance(value, bool) else repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text):,} characters)"
+
+
+def _integer(value: Any) -> int:
+    """An integer read from the JSON: an ``int``, an integral ``float`` or decimal text (``"2"``)."""
+    if isinstance(value, bool):
+        raise TypeError("a boolean is not a count")
+    if isinstance(value, int):
+        return value
+    if isinstance(value, float):
+        if not value.is_integer():
+            raise ValueError(f"{value!r} is not an integer")
+        return int(value)
+    if isinstance(value, str) and len(value) <= 32:
+        return int(value.strip())
+    raise TypeError(f"{_short(value)} is not an integer")
 
 
 def _algorithm(data: dict, family: str) -> str:
@@ -243,30 +372,68 @@ def _space(data: dict, key: str, path: Path) -> dict[str, Any]:
             f"{str(path)!r}: the 'data' file has no readable {key!r}; not a Stable-Baselines3 "
             "model checkpoint"
         )
-    match = re.search(r"'([\w.]+)'", entry[":type:"])
-    space = {k.lstrip("_"): v for k, v in entry.items() if not k.startswith(":")}
-    space["type"] = match.group(1).rsplit(".", 1)[-1] if match else entry[":type:"]
+    kind = str(entry[":type:"])[:1000]
+    match = re.search(r"'([\w.]+)'", kind)
+    space = {str(k).lstrip("_"): v for k, v in entry.items() if not str(k).startswith(":")}
+    space["type"] = match.group(1).rsplit(".", 1)[-1] if match else _short(kind)
     return space
 
 
 def _shape(space: dict, path: Path, key: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(n) for n in space["shape"])
-    except (KeyError, TypeError, ValueError):
-        raise SB3FormatError(
-            f"{str(path)!r}: cannot read the shape of {key} (found {space.get('shape')!r})"
-        ) from None
+    """The space's shape: at most ``MAX_SPACE_DIMS`` positive integers, ``MAX_SPACE_ELEMENTS`` in all."""
+    raw = space.get("shape")
+    where = f"{str(path)!r}: {key}.shape"
+    if not isinstance(raw, list | tuple):
+        raise SB3FormatError(f"{where}: cannot read the shape of {key} (found {_short(repr(raw))}); "
+                             "expected a list of dimensions")
+    if len(raw) > MAX_SPACE_DIMS:
+        raise SB3FormatError(f"{where} has {len(raw):,} dimensions, more than the {MAX_SPACE_DIMS} "
+                             "(MAX_SPACE_DIMS) an SB3 space may have here")
+    dims = []
+    for n in raw:
+        try:
+            if isinstance(n, str):  # SB3 writes the dimensions as JSON numbers
+                raise TypeError(n)
+            dim = _integer(n)
+        except (TypeError, ValueError):
+            raise SB3FormatError(f"{where}: dimension {_short(repr(n))} is not an integer "
+                                 f"(found {_short(repr(raw))})") from None
+        if dim < 1:
+            raise SB3FormatError(f"{where}: dimension {dim} of {_short(repr(raw))} is not positive")
+        if dim > MAX_SPACE_ELEMENTS:
+            raise SB3FormatError(f"{where}: dimension {_short(dim)} is more than the "
+                                 f"{MAX_SPACE_ELEMENTS:,} elements (MAX_SPACE_ELEMENTS) an SB3 space "
+                                 "may have here")
+        dims.append(dim)
+    size = math.prod(dims)
+    if size > MAX_SPACE_ELEMENTS:
+        raise SB3FormatError(f"{where} = {tuple(dims)} has {size:,} elements, more than the "
+                             f"{MAX_SPACE_ELEMENTS:,} (MAX_SPACE_ELEMENTS) an SB3 space may have here")
+    return tuple(dims)
 
 
-def _parse_array(text: Any) -> np.ndarray | None:
-    """``str(np.ndarray)`` (or a number / list) -> float64 array; ``None`` if summarised."""
-    if isinstance(text, (int, float)):
+def _parse_array(text: Any, size: int) -> np.ndarray | None:
+    """``str(np.ndarray)`` (or a number / list) -> float64 array; ``None`` if summarised or unreadable.
+
+    ``size`` (the space's element count) bounds the work: longer text or lists are unreadable.
+    """
+    if isinstance(text, bool):
+        return None
+    if isinstance(text, int | float):
         return np.asarray([float(text)])
     if isinstance(text, list):
-        return np.asarray(text, dtype=np.float64).ravel()
-    if not isinstance(text, str) or "..." in text:
+        if len(text) > size:
+            return None
+        try:
+            arr = np.asarray(text, dtype=np.float64).ravel()
+        except (TypeError, ValueError, OverflowError):
+            return None
+        return arr if arr.size <= size else None
+    if not isinstance(text, str) or "..." in text or len(text) > _MAX_CHARS_PER_ELEMENT * size + 64:
         return None
     tokens = text.replace("[", " ").replace("]", " ").replace(",", " ").split()
+    if len(tokens) > size:
+        return None
     try:
         return np.asarray([float(t) for t in tokens], dtype=np.float64)
     except ValueError:
@@ -274,25 +441,32 @@ def _parse_array(text: Any) -> np.ndarray | None:
 
 
 def _bounds(space: dict, shape: tuple[int, ...], path: Path, key: str, *, strict: bool):
-    """Read ``low`` / ``high`` of a Box of ``shape`` (``low_repr`` as fall-back)."""
+    """Read ``low`` / ``high`` of a Box of ``shape`` (``low_repr`` as fall-back).
+
+    ``strict`` (action spaces): unreadable or NaN bounds, or ``low > high``, raise; otherwise
+    (observation spaces) they are treated as unbounded with a warning.
+    """
+    size = math.prod(shape)
     out = []
     for name in ("low", "high"):
-        arr = _parse_array(space.get(name))
+        arr = _parse_array(space.get(name), size)
         if arr is None:
-            arr = _parse_array(space.get(f"{name}_repr"))
-        size = math.prod(shape)
+            arr = _parse_array(space.get(f"{name}_repr"), size)
         if arr is not None and arr.size == 1:
             arr = np.full(size, arr.item())
-        if arr is None or arr.size != size:
+        if arr is None or arr.size != size or np.isnan(arr).any():
             if strict:
                 raise SB3FormatError(
-                    f"{str(path)!r}: cannot read {key}.{name} (found {space.get(name)!r}); "
+                    f"{str(path)!r}: cannot read {key}.{name} (found {_short(space.get(name))}); "
                     f"the bounds of a Box action space are needed to rescale actions"
                 )
             logger.warning("%s: %s.%s unreadable; treating it as unbounded", path, key, name)
             arr = np.full(size, -math.inf if name == "low" else math.inf)
         arr = np.where(arr >= _FLOAT32_MAX, math.inf, np.where(arr <= -_FLOAT32_MAX, -math.inf, arr))
         out.append(arr.reshape(shape))
+    if strict and (out[0] > out[1]).any():
+        raise SB3FormatError(f"{str(path)!r}: {key} has low > high ({_short(out[0].tolist())} > "
+                             f"{_short(out[1].tolist())})")
     return out[0], out[1]
 
 

@@ -17,6 +17,7 @@ from torchrl_trees.oracles.sb3._archive import (
     TD3,
     SB3Checkpoint,
     SB3FormatError,
+    _short,
 )
 from torchrl_trees.oracles.sb3._normalization import normalization
 
@@ -97,20 +98,42 @@ def _mlp(
             raise SB3FormatError(
                 f"{prefix}{i}.weight has shape {tuple(weight.shape)}, expected [*, {width}]"
             )
-        layers.append(_linear(weight, bias))
+        layers.append(_linear(weight, bias, f"{prefix}{i}"))
         width = weight.shape[0]
         if final_activation or n < len(idx) - 1:
             layers.append(copy.deepcopy(activation))
     return layers, width
 
 
-def _linear(weight: torch.Tensor, bias: torch.Tensor | None) -> nn.Linear:
+def _linear(weight: torch.Tensor, bias: torch.Tensor | None, name: str = "layer") -> nn.Linear:
+    if weight.ndim != 2:
+        raise SB3FormatError(f"{name}.weight has shape {tuple(weight.shape)}, expected a matrix [out, in]")
+    if bias is not None and tuple(bias.shape) != (weight.shape[0],):
+        raise SB3FormatError(
+            f"{name}.bias has shape {tuple(bias.shape)}, expected ({weight.shape[0]},) like its weight"
+        )
     layer = nn.Linear(weight.shape[1], weight.shape[0], bias=bias is not None)
     with torch.no_grad():
         layer.weight.copy_(weight)
         if bias is not None:
             layer.bias.copy_(bias)
     return layer
+
+
+def _is_matrix(weight: torch.Tensor | None, width: int) -> bool:
+    """Whether ``weight`` is a Linear layer's ``[out, width]`` matrix."""
+    return weight is not None and weight.ndim == 2 and weight.shape[1] == width
+
+
+def _clip_mean(value, ckpt: SB3Checkpoint) -> float:
+    """SAC gSDE's ``clip_mean``: a finite positive number."""
+    try:
+        bound = float(value)
+    except (TypeError, ValueError):
+        bound = float("nan")
+    if not (np.isfinite(bound) and bound > 0):
+        raise SB3FormatError(f"{ckpt.path}: clip_mean must be a finite positive number, got {_short(value)}")
+    return bound
 
 
 class SB3PolicyNet(nn.Module):
@@ -184,7 +207,7 @@ def build_net(
         >>> net(torch.zeros(7, 3)).shape  # doctest: +SKIP
         torch.Size([7, 1])
     """
-    sd, kw, family = ckpt.state_dict, ckpt.policy_kwargs, ckpt.family
+    kw, family = ckpt.policy_kwargs, ckpt.family
     if activation is not None:
         act, source = _activation(activation), "argument"
     elif "activation_fn" in kw:
@@ -195,6 +218,23 @@ def build_net(
         "%s: SB3 %s %s (%s), activation %s (%s)",
         ckpt.path, ckpt.sb3_version, ckpt.policy_class, family, type(act).__name__, source,
     )
+    try:
+        body, squash = _body(ckpt, act, squash_output, clip_mean)
+    except SB3FormatError as err:  # name the file in every message
+        if str(ckpt.path) in str(err):
+            raise
+        raise SB3FormatError(f"{str(ckpt.path)!r}: {err}") from None
+    net = SB3PolicyNet(
+        body, ckpt.observation_shape, squash=squash, low=ckpt.action_low, high=ckpt.action_high,
+        normalization=normalization(obs_normalization, ckpt.observation_dim),
+    )
+    return net.eval()
+
+
+def _body(ckpt: SB3Checkpoint, act: nn.Module, squash_output: bool | None,
+          clip_mean: float | None) -> tuple[nn.Module, bool]:
+    """The network from the tensors (see :func:`build_net`) and whether its output is squashed."""
+    sd, kw, family = ckpt.state_dict, ckpt.policy_kwargs, ckpt.family
     d = ckpt.observation_dim
     squash = False
     if family == DQN:
@@ -206,12 +246,12 @@ def build_net(
         layers, width = _mlp(sd, "actor.latent_pi.", d, act, final_activation=True)
         gsde_clip = "actor.mu.0.weight" in sd  # gSDE: mu = Sequential(Linear, Hardtanh(±clip))
         prefix = "actor.mu.0." if gsde_clip else "actor.mu."
-        if f"{prefix}weight" not in sd or sd[f"{prefix}weight"].shape[1] != width:
+        if not _is_matrix(sd.get(f"{prefix}weight"), width):
             raise SB3FormatError(f"{ckpt.path}: SAC actor.mu missing or not {width} inputs wide")
-        mu = _linear(sd[f"{prefix}weight"], sd.get(f"{prefix}bias"))
+        mu = _linear(sd[f"{prefix}weight"], sd.get(f"{prefix}bias"), prefix[:-1])
         layers.append(mu)
         if gsde_clip:
-            bound = float(clip_mean if clip_mean is not None else kw.get("clip_mean", 2.0))
+            bound = _clip_mean(clip_mean if clip_mean is not None else kw.get("clip_mean", 2.0), ckpt)
             layers.append(nn.Hardtanh(-bound, bound))
         out = mu.out_features
         squash = True  # SAC's squashed Gaussian: mode = tanh(mean), then unscaled
@@ -219,9 +259,9 @@ def build_net(
         layers, width = _mlp(sd, "mlp_extractor.shared_net.", d, act, final_activation=True)
         pi, width = _mlp(sd, "mlp_extractor.policy_net.", width, act, final_activation=True)
         layers += pi
-        if "action_net.weight" not in sd or sd["action_net.weight"].shape[1] != width:
+        if not _is_matrix(sd.get("action_net.weight"), width):
             raise SB3FormatError(f"{ckpt.path}: action_net missing or not {width} inputs wide")
-        layers.append(_linear(sd["action_net.weight"], sd.get("action_net.bias")))
+        layers.append(_linear(sd["action_net.weight"], sd.get("action_net.bias"), "action_net"))
         out = sd["action_net.weight"].shape[0]
         if not ckpt.discrete:
             wanted = kw.get("squash_output", False) if squash_output is None else squash_output
@@ -244,9 +284,4 @@ def build_net(
             f"{ckpt.path}: a squashed ({family}) policy needs finite action bounds to rescale "
             f"its actions, got [{ckpt.action_low.tolist()}, {ckpt.action_high.tolist()}]"
         )
-    body = nn.Sequential(*layers) if layers else nn.Identity()
-    net = SB3PolicyNet(
-        body, ckpt.observation_shape, squash=squash, low=ckpt.action_low, high=ckpt.action_high,
-        normalization=normalization(obs_normalization, d),
-    )
-    return net.eval()
+    return (nn.Sequential(*layers) if layers else nn.Identity()), squash
