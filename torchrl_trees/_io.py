@@ -139,7 +139,12 @@ def _name(source: Any) -> str:
 
 def check_file_size(path: str | os.PathLike, *, limit: int, what: str) -> int:
     """Refuse a file over ``limit`` bytes before reading any of it; return its size."""
-    size = os.stat(path).st_size
+    import stat
+
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):  # a FIFO or device would block or never end
+        raise UntrustedInputError(f"{_name(path)} is not a regular file; {_a(what)} is one")
+    size = st.st_size
     if size > limit:
         raise UntrustedInputError(f"{_name(path)} is {size:,} bytes, more than the {limit:,} bytes "
                                   f"{_a(what)} may have; is it the right file?")

@@ -34,7 +34,7 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from torchrl_trees._io import atomic_write
+from torchrl_trees._io import MiB, atomic_write, loads_json, read_bounded
 
 __all__ = ["PROGRESS_FILE", "SweepProgress", "count_summaries", "format_duration", "sweep_values"]
 
@@ -42,6 +42,9 @@ logger = logging.getLogger(__name__)
 
 PROGRESS_FILE = "progress.json"
 JOBS_FILE = "progress.jobs"  # run directories of the jobs of the current sweep that ended, one per line
+PROGRESS_MAX_BYTES = 1 * MiB  # progress.json: a few numbers
+JOBS_MAX_BYTES = 64 * MiB  # progress.jobs: one path per job (a 100,000-job sweep of 500-character paths: 50 MB)
+_MAX_RUNS = 10**9  # progress.json's "total" and "done" above this are not this library's
 
 
 def sweep_values(values: Any) -> str:
@@ -91,9 +94,13 @@ def _append_line(path: Path, line: str) -> None:
 def _finished_summaries(sweep_dir: Path) -> list[float]:
     """The ``summary.json`` modification times of the run directories listed in ``progress.jobs``."""
     try:
-        listed = set((sweep_dir / JOBS_FILE).read_text().splitlines())
+        data = read_bounded(str(sweep_dir / JOBS_FILE), limit=JOBS_MAX_BYTES, what="sweep job list")
     except OSError:
         return []
+    except ValueError as err:  # UntrustedInputError: larger than any sweep writes
+        logger.warning("not counting the finished runs: %s", err)
+        return []
+    listed = set(data.decode("utf-8", errors="replace").splitlines())
     times = []
     for run_dir in listed:
         try:
@@ -199,7 +206,7 @@ class SweepProgress(Callback):
         eta = None
         if total is not None and elapsed is not None and new > 0:
             eta = max(total - done, 0) * elapsed / new
-        state.update(done=done, elapsed_s=elapsed, eta_s=eta, updated=time.time())
+        state.update(total=total, done=done, elapsed_s=elapsed, eta_s=eta, updated=time.time())
         self._write(sweep_dir, state)
         share = "" if not total else f" ({100 * done / total:.1f}%)"
         return (
@@ -209,10 +216,30 @@ class SweepProgress(Callback):
 
     @staticmethod
     def _read(sweep_dir: Path) -> dict[str, Any]:
+        """``progress.json``'s ``total`` and ``started``, where present and sane (else left out)."""
+        path = sweep_dir / PROGRESS_FILE
         try:
-            return json.loads((sweep_dir / PROGRESS_FILE).read_text())
-        except (OSError, ValueError):
+            state = loads_json(read_bounded(str(path), limit=PROGRESS_MAX_BYTES, what="sweep progress file"),
+                               source=str(path), what="sweep progress file")
+        except OSError:
             return {}
+        except ValueError as err:  # not JSON, too large, too deep: start the progress afresh
+            logger.warning("ignoring %s: %s", path, err)
+            return {}
+        if not isinstance(state, dict):
+            logger.warning("ignoring %s: it holds a JSON %s, not an object", path, type(state).__name__)
+            return {}
+        kept: dict[str, Any] = {}
+        total, started = state.get("total"), state.get("started")
+        if total is None or (isinstance(total, int) and not isinstance(total, bool) and 0 <= total <= _MAX_RUNS):
+            kept["total"] = total
+        else:
+            logger.warning("ignoring %s: 'total' must be null or an integer in 0..%d", path, _MAX_RUNS)
+        if isinstance(started, int | float) and not isinstance(started, bool) and math.isfinite(started):
+            kept["started"] = float(started)
+        elif started is not None:
+            logger.warning("ignoring %s: 'started' must be a finite number (seconds since the epoch)", path)
+        return kept
 
     @staticmethod
     def _write(sweep_dir: Path, state: dict[str, Any]) -> None:

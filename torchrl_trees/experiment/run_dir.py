@@ -11,7 +11,6 @@ config hash. :func:`claim_run_dir` decides, for a directory and a config hash, b
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import os
 import shutil
@@ -20,18 +19,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from torchrl_trees._io import MiB, loads_json, read_bounded
+
 try:  # POSIX: an advisory lock that the kernel drops when the process dies
     import fcntl
 except ImportError:  # pragma: no cover - Windows: no lock, the other rules still hold
     fcntl = None
 
-__all__ = ["RUN_ARTIFACTS", "RunDirectoryError", "claim_run_dir", "discard_unused_run_dir", "read_summary"]
+__all__ = ["RUN_ARTIFACTS", "SUMMARY_MAX_BYTES", "RunDirectoryError", "claim_run_dir", "discard_unused_run_dir",
+           "read_summary"]
 
 logger = logging.getLogger(__name__)
 
 RUN_ARTIFACTS = ("tree.pt", "tree.txt", "config.yaml", "summary.json", "tensorboard", "csv")
 """What a run writes into its directory besides Hydra's ``.hydra/`` and the job log; the only
 entries removed when an incomplete run is started again (never anything else of the directory)."""
+
+
+SUMMARY_MAX_BYTES = 4 * MiB
+"""A ``summary.json`` larger than this (a real one is a few kB) is not a summary of this library's."""
 
 
 class RunDirectoryError(RuntimeError):
@@ -42,19 +48,27 @@ def read_summary(directory: str | os.PathLike, config_hash: str | None = None) -
     """The summary of the complete run in ``directory``, or ``None`` when it is not complete.
 
     With ``config_hash``, a summary recording another hash raises :class:`RunDirectoryError`: the
-    directory's files belong to another config. Read results only through this check.
+    directory's files belong to another config. Read results only through this check. A summary
+    that is not a JSON object, is over :data:`SUMMARY_MAX_BYTES` or nests deeper than 32 levels
+    raises :class:`RunDirectoryError` too (never overwritten: remove it to redo the run).
     """
     path = Path(directory) / "summary.json"
     if not path.is_file():
         return None
     try:
-        summary = json.loads(path.read_text())
-    except ValueError as err:
-        raise RunDirectoryError(f"{path} is not valid JSON ({err}); remove it to redo the run") from err
+        summary = loads_json(read_bounded(str(path), limit=SUMMARY_MAX_BYTES, what="summary.json"),
+                             source=str(path), what="summary.json")
+    except ValueError as err:  # JSONDecodeError, UntrustedInputError (too large, too deep, not UTF-8)
+        raise RunDirectoryError(f"{path} is not a readable summary ({err}); remove it to redo the run") from err
+    if not isinstance(summary, dict):
+        raise RunDirectoryError(f"{path} holds a JSON {type(summary).__name__}, not a run summary (an "
+                                "object); remove it to redo the run")
     found = summary.get("config_hash")
     if config_hash is not None and found != config_hash:
+        shown = found if isinstance(found, str) else repr(found)
+        shown = shown if len(shown) <= 64 else f"{shown[:64]}..."  # a summary's value, cut
         raise RunDirectoryError(
-            f"{directory} already holds a complete run of another config (config hash {found}, "
+            f"{directory} already holds a complete run of another config (config hash {shown}, "
             f"this one is {config_hash}); refusing to overwrite it: choose another hydra.run.dir / "
             "hydra.sweep.dir, or remove that directory"
         )

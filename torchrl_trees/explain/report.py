@@ -16,7 +16,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+from tensordict.nn import TensorDictModuleBase
 
+from torchrl_trees import _markdown as md
 from torchrl_trees._io import atomic_write
 from torchrl_trees._threads import torch_threads
 from torchrl_trees.evaluation import evaluate
@@ -44,6 +46,8 @@ from torchrl_trees.modules._rules import leaf_label, split_rule, visible_nodes
 __all__ = ["ExplainResult", "explain_run"]
 
 logger = logging.getLogger(__name__)
+
+_RULE_CHARS = 2000  # a rule or leaf label in explain.md is cut beyond this many characters
 
 
 @dataclass
@@ -84,6 +88,7 @@ def explain_run(
     dpi: int = 100,
     progress: bool = True,
     num_threads: int | None = 1,
+    oracle: str | os.PathLike | TensorDictModuleBase | None = None,
 ) -> ExplainResult:
     """Explain the tree of a finished run: decision surfaces, the tree drawn, hyperplane distances,
     sensitivity, compactness, disagreement with the oracle and feature importance.
@@ -104,6 +109,10 @@ def explain_run(
         progress: progress bars on the rollouts.
         num_threads: torch intra-op threads while explaining (restored afterwards; ``None``: leave
             as is). The rollouts are many small tensor ops, for which one thread is fastest.
+        oracle: the oracle to compare the tree with: a loaded actor, a checkpoint (``.pt``) or an
+            SB3 ``.zip``. Default: the env's shipped oracle when ``summary.json`` names none, or
+            the file it names if that lies inside ``run_dir``; a summary naming a file elsewhere
+            is refused (see :func:`~torchrl_trees.explain.run.load_oracle_of`), so pass it here.
 
     Returns:
         An :class:`ExplainResult`.
@@ -117,22 +126,22 @@ def explain_run(
         return _explain(run_dir, episodes=episodes, resolution=resolution, features=features,
                         episode=episode, max_distance_nodes=max_distance_nodes,
                         sensitivity_step=sensitivity_step, threshold_mode=threshold_mode,
-                        tensorboard=tensorboard, dpi=dpi, progress=progress)
+                        tensorboard=tensorboard, dpi=dpi, progress=progress, oracle=oracle)
 
 
 def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_nodes, sensitivity_step,
-             threshold_mode, tensorboard, dpi, progress) -> ExplainResult:
+             threshold_mode, tensorboard, dpi, progress, oracle) -> ExplainResult:
     _check("resolution", resolution, 2)
     _check("max_distance_nodes", max_distance_nodes, 1)
     _check("dpi", dpi, 10)
     if episodes is not None:
         _check("episodes", episodes, 1)
-    run = load_run(run_dir)
+    if threshold_mode not in ("shift", "scale"):
+        raise ValueError(f"threshold_mode must be 'shift' or 'scale', got {threshold_mode!r}")
+    run = load_run(run_dir, oracle=oracle)
     episodes = episodes or run.test_episodes
     if episode is not None and not (isinstance(episode, int) and 0 <= episode < episodes):
         raise ValueError(f"episode must be an int in 0..{episodes - 1}, got {episode!r}")
-    if threshold_mode not in ("shift", "scale"):
-        raise ValueError(f"threshold_mode must be 'shift' or 'scale', got {threshold_mode!r}")
     out = run.run_dir / "explain"
     out.mkdir(parents=True, exist_ok=True)
     result = ExplainResult(run_dir=run.run_dir, out_dir=out)
@@ -156,7 +165,7 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
                                record_observations=True, progress=progress)
     visited, oracle_visited = tree_eval.observations, oracle_eval.observations
     r_tree, r_oracle = float(tree_eval.mean_return[0]), float(oracle_eval.mean_return[0])
-    algorithm = getattr(run.oracle, "oracle_info", {}).get("algorithm", "oracle").upper()
+    algorithm = str(getattr(run.oracle, "oracle_info", {}).get("algorithm", "oracle")).upper()
     tree_name = f"tree (depth {tree.depth})"
     notes: dict[str, str] = {}
 
@@ -246,11 +255,12 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
 def _markdown(run: ExplainRun, episodes, r_tree, r_oracle, algorithm, slice_, result, notes, panels,
               share, node_visits, node_rate, importance, real, timings) -> str:
     tree, spec, s = run.tree, run.spec, run.summary
-    names = spec.observation_names
+    names = [md.text(n) for n in spec.observation_names]
+    method = md.text(f"{s.get('sampler') or '?'}+{s.get('tree') or '?'}".upper())
+    algorithm = md.text(algorithm)
     oracle_params = sum(p.numel() for p in run.oracle.parameters())
     lines = [
-        f"# {spec.name}: {s.get('sampler', '?').upper()}+{s.get('tree', '?').upper()} tree of depth "
-        f"{tree.depth}, seed {s['seed']}",
+        f"# {md.text(spec.name)}: {method} tree of depth {tree.depth}, seed {int(s['seed'])}",
         "",
         f"Tree: mean return **{r_tree:.2f}** over {episodes} test episodes; oracle ({algorithm}) "
         f"**{r_oracle:.2f}** on the same episodes; solved at {spec.reward_threshold:g}.",
@@ -260,7 +270,7 @@ def _markdown(run: ExplainRun, episodes, r_tree, r_oracle, algorithm, slice_, re
         "![decision surfaces](decision_surface.png)",
         "",
         "Colour: the action each agent takes at that state; black dots: the states it visited in the "
-        "test episodes" + (f" ({slice_.caption}; the dots are projected onto the slice)." if slice_.held
+        "test episodes" + (f" ({md.text(slice_.caption)}; the dots are projected onto the slice)." if slice_.held
                            else "."),
         "",
         "## The tree",
@@ -303,9 +313,7 @@ def _markdown(run: ExplainRun, episodes, r_tree, r_oracle, algorithm, slice_, re
         "",
         "The tree as code (`tree.to_python()`):",
         "",
-        "```python",
-        tree.to_python().rstrip(),
-        "```",
+        md.code_block(tree.to_python().rstrip(), "python"),
         "",
         "## Where tree and oracle disagree",
         "",
@@ -324,7 +332,8 @@ def _markdown(run: ExplainRun, episodes, r_tree, r_oracle, algorithm, slice_, re
             continue
         what = leaf_label(tree, v.leaf(n), 3) if v.is_leaf else split_rule(tree, v.index, 3)
         name = f"leaf {v.leaf(n)}" if v.is_leaf else f"#{v.index}"
-        lines.append(f"| {name} | `{what}` | {int(node_visits[v.index])} | {float(node_rate[v.index]):.1%} |")
+        lines.append(f"| {name} | {md.code(what, table=True, limit=_RULE_CHARS)} | {int(node_visits[v.index])} "
+                     f"| {float(node_rate[v.index]):.1%} |")
     if real:
         lines += [
             "",
@@ -347,7 +356,7 @@ def _markdown(run: ExplainRun, episodes, r_tree, r_oracle, algorithm, slice_, re
         "",
         "| step | seconds |",
         "|---|---|",
-        *[f"| {k} | {v:.2f} |" for k, v in timings.items()],
+        *[f"| {md.text(k)} | {v:.2f} |" for k, v in timings.items()],
         "",
     ]
     return "\n".join(lines)

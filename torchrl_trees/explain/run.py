@@ -1,20 +1,49 @@
-"""A finished run directory, loaded for explaining: its tree, summary, environment, oracle, test episodes."""
+"""A finished run directory, loaded for explaining: its tree, summary, environment, oracle, test episodes.
+
+A run directory may come from anywhere (a shared sweep, a downloaded archive), so its files are
+untrusted input: ``summary.json`` is read bounded (:data:`SUMMARY_MAX_BYTES`, 32 levels of nesting)
+and every field the explainer uses is checked against an explicit range (:data:`LIMITS`) before
+anything is allocated. The oracle is one of
+
+* the ``oracle`` the caller passes (a checkpoint path, an SB3 ``.zip`` or a loaded actor);
+* else, when ``summary.json`` names none (``config.oracle.path: null``), the env's shipped oracle;
+* else the file ``config.oracle.path`` names, only if it is a regular file inside the run
+  directory (or among the shipped oracles) of at most :data:`ORACLE_MAX_BYTES`.
+
+A path to anywhere else is refused, with a message saying how to pass the oracle: a summary could
+otherwise make the explainer open any file on this machine (a multi-GB file, a FIFO that blocks,
+someone else's checkpoint silently standing in for the run's oracle).
+"""
 
 from __future__ import annotations
 
-import json
+import math
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from tensordict.nn import TensorDictModuleBase
 
+from torchrl_trees._io import MiB, UntrustedInputError, check_file_size, loads_json, read_bounded
 from torchrl_trees.distillation import derive_seed
-from torchrl_trees.envs import EnvSpec, get_spec, make_env
+from torchrl_trees.envs import ENVS, EnvSpec, get_spec, make_env
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 
-__all__ = ["ExplainRun", "find_runs", "load_oracle_of", "load_run"]
+__all__ = ["LIMITS", "ORACLE_MAX_BYTES", "SUMMARY_MAX_BYTES", "ExplainRun", "find_runs", "load_oracle_of",
+           "load_run", "read_run_summary"]
+
+SUMMARY_MAX_BYTES = 4 * MiB
+"""A ``summary.json`` larger than this is refused unread (a real one is a few kB)."""
+ORACLE_MAX_BYTES = 64 * MiB
+"""The largest oracle file a summary may name (the shipped ones are under 4 MB)."""
+LIMITS = {"seed": (-(2**63), 2**63 - 1), "test_episodes": (1, 10_000)}
+"""The inclusive range of each integer field of ``summary.json`` the explainer reads."""
+_NAME = r"[A-Za-z0-9_-]{1,40}"  # sampler, tree
+_ALGORITHM = r"[A-Za-z0-9_.+-]{1,40}"  # config.oracle.algorithm
+_ACTIVATION = r"[A-Za-z0-9_.]{1,60}"  # config.oracle.activation (sb3)
+_PATH_CHARS = 4096
 
 
 @dataclass
@@ -24,7 +53,7 @@ class ExplainRun:
     Attributes:
         run_dir: the run directory (holds ``tree.pt`` and ``summary.json``).
         tree: the distilled tree (single tree).
-        summary: the parsed ``summary.json``.
+        summary: the parsed ``summary.json`` (its fields checked by :func:`read_run_summary`).
         spec: the environment's :class:`~torchrl_trees.envs.EnvSpec`.
         oracle: the oracle actor the tree was distilled from.
         action_spec: the environment's action spec (for :class:`~torchrl_trees.modules.TreePolicy`).
@@ -46,30 +75,198 @@ class ExplainRun:
         return TreePolicy(self.tree if tree is None else tree, self.action_spec)
 
 
-def load_oracle_of(summary: dict[str, Any]) -> TensorDictModuleBase:
-    """The oracle a run's ``summary.json`` names (``config["oracle"]``; ``path: null`` = the shipped one).
+def _show(value: Any, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters: a message never repeats an 8 MB string."""
+    if isinstance(value, str) and len(value) > limit:
+        return f"{value[:limit]!r}... ({len(value):,} characters)"
+    if isinstance(value, dict | list):
+        return f"a JSON {'object' if isinstance(value, dict) else 'array'} of {len(value):,} entries"
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text):,} characters)"
 
-    ``algorithm: sb3`` imports the Stable-Baselines3 ``.zip`` at ``path`` (its other entries are
-    passed to :func:`~torchrl_trees.oracles.from_sb3`); otherwise ``path`` is a checkpoint of
-    ``examples/train_oracle.py`` or, when null, the env's shipped oracle.
+
+class _Fields:
+    """Checked reads of one decoded ``summary.json``; each refusal names the file, field and limit."""
+
+    def __init__(self, data: Any, source: Any) -> None:
+        self.source = str(source)
+        if not isinstance(data, dict):
+            raise self.error("<root>", f"must be a JSON object, got {_show(data)}")
+        self.data = data
+
+    def error(self, field: str, what: str) -> UntrustedInputError:
+        return UntrustedInputError(f"{self.source!r}: field {field!r} {what}; is it a run summary?")
+
+    def get(self, field: str) -> Any:
+        """The value at the dotted ``field`` (``None`` where it or an object above it is absent or null)."""
+        node: Any = self.data
+        for part in field.split("."):
+            if node is None:
+                return None
+            if not isinstance(node, dict):
+                raise self.error(field, f"lies in {_show(node)}, not in an object")
+            node = node.get(part)
+        return node
+
+    def integer(self, field: str) -> int:
+        value, (low, high) = self.get(field), LIMITS[field]
+        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+            raise self.error(field, f"must be an integer in {low}..{high}, got {_show(value)}")
+        return value
+
+    def name(self, field: str, pattern: str, *, optional: bool = True) -> str | None:
+        value = self.get(field)
+        if value is None and optional:
+            return None
+        if not isinstance(value, str) or not re.fullmatch(pattern, value):
+            raise self.error(field, f"must be {'null or ' if optional else ''}a name matching {pattern}, "
+                                    f"got {_show(value)}")
+        return value
+
+    def path(self, field: str) -> str | None:
+        value = self.get(field)
+        if value is None or value == "":
+            return None
+        if not isinstance(value, str) or len(value) > _PATH_CHARS or "\x00" in value:
+            raise self.error(field, f"must be null or a path of at most {_PATH_CHARS} characters, "
+                                    f"got {_show(value)}")
+        return value
+
+    def flag(self, field: str) -> bool | None:
+        value = self.get(field)
+        if value is not None and not isinstance(value, bool):
+            raise self.error(field, f"must be null, true or false, got {_show(value)}")
+        return value
+
+    def number(self, field: str) -> float | None:
+        value = self.get(field)
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise self.error(field, f"must be null or a finite number, got {_show(value)}")
+        return float(value)
+
+
+def read_run_summary(path: str | os.PathLike) -> dict[str, Any]:
+    """A run's ``summary.json``, read bounded and with every field the explainer uses checked.
+
+    Refused (:class:`~torchrl_trees._io.UntrustedInputError`, a ``ValueError``, naming the file,
+    the field and the limit): a file over :data:`SUMMARY_MAX_BYTES` or nested deeper than 32
+    levels; ``env`` not a registry env; ``seed`` or ``test_episodes`` not an integer in its range
+    of :data:`LIMITS`; ``sampler``, ``tree`` or ``config.oracle.algorithm`` not a plain name;
+    ``config.oracle``'s path and options not of their types.
     """
-    env = get_spec(summary["env"]).name
-    oracle_cfg = dict((summary.get("config") or {}).get("oracle") or {})
-    path = oracle_cfg.get("path")
-    if oracle_cfg.get("algorithm") == "sb3":
-        from torchrl_trees.oracles import from_sb3
+    path = Path(path)
+    if not path.is_file():
+        raise UntrustedInputError(f"{str(path)!r} is not a regular file")
+    name = str(path)  # not the Path: the messages would name only its last part
+    data = loads_json(read_bounded(name, limit=SUMMARY_MAX_BYTES, what="run summary (summary.json)"),
+                      source=name, what="run summary (summary.json)")
+    fields = _Fields(data, path)
+    env = fields.get("env")
+    if not isinstance(env, str) or env not in ENVS:
+        raise fields.error("env", f"must be one of {', '.join(sorted(ENVS))}, got {_show(env)}")
+    fields.integer("seed")
+    fields.integer("test_episodes")
+    fields.name("sampler", _NAME)
+    fields.name("tree", _NAME)
+    for field in ("config", "config.oracle"):
+        if fields.get(field) is not None and not isinstance(fields.get(field), dict):
+            raise fields.error(field, f"must be null or an object, got {_show(fields.get(field))}")
+    fields.name("config.oracle.algorithm", _ALGORITHM)
+    fields.path("config.oracle.path")
+    fields.name("config.oracle.activation", _ACTIVATION)
+    fields.flag("config.oracle.squash_output")
+    fields.number("config.oracle.clip_mean")
+    fields.path("config.oracle.obs_normalization")
+    return data
 
-        if not path:
-            raise ValueError("the run's oracle is an SB3 model but summary.json names no oracle path")
-        options = {k: v for k, v in oracle_cfg.items() if k not in ("algorithm", "path")}
-        return from_sb3(os.path.expanduser(path), env=env, **options)
+
+def _summary_file(value: str, *, field: str, run_dir: Path | None, source: str) -> Path:
+    """A file named by ``summary.json``: allowed only inside ``run_dir`` or the shipped oracles."""
+    from torchrl_trees.oracles import ZOO_DIR
+
+    path = Path(os.path.expanduser(value))
+    resolved = path.resolve()
+    roots = [ZOO_DIR.resolve()] + ([run_dir.resolve()] if run_dir is not None else [])
+    if not any(resolved.is_relative_to(root) for root in roots):
+        raise UntrustedInputError(
+            f"{source!r}: field {field!r} names {_show(value)}, outside the run directory; the "
+            "explainer opens no file a summary points to elsewhere: pass the oracle yourself, "
+            "explain_run(run_dir, oracle=PATH_OR_ACTOR)")
+    if not resolved.is_file():
+        raise FileNotFoundError(f"{source!r}: field {field!r} names {_show(value)}, which is not a "
+                                "regular file")
+    check_file_size(str(resolved), limit=ORACLE_MAX_BYTES, what=f"file named by {field}")
+    return resolved
+
+
+def load_oracle_of(summary: dict[str, Any], *, oracle: str | os.PathLike | TensorDictModuleBase | None = None,
+                   run_dir: str | os.PathLike | None = None) -> TensorDictModuleBase:
+    """The oracle of a run: ``oracle`` if given, else the one its ``summary.json`` names, within bounds.
+
+    Args:
+        summary: the run's summary (as :func:`read_run_summary` returns it).
+        oracle: the caller's oracle: a loaded actor, a registry env's name (its shipped oracle), a
+            checkpoint of ``examples/train_oracle.py`` (``.pt``) or a Stable-Baselines3 ``.zip`` (imported with the summary's checked
+            ``config.oracle`` options). Trusted: loaded wherever it lies.
+        run_dir: the run directory; a path in ``summary.json`` (``config.oracle.path``, an SB3
+            ``obs_normalization`` file; a relative one is taken from the current directory, as
+            the run took it) is opened only if it lies inside it (or among the shipped oracles),
+            symbolic links resolved, and is a regular file of at most :data:`ORACLE_MAX_BYTES`;
+            ``None``: no such path is opened.
+
+    Without ``oracle``, ``config.oracle.path: null`` loads the env's shipped oracle.
+    """
+    if isinstance(oracle, TensorDictModuleBase):
+        return oracle
+    source = str(Path(run_dir) / "summary.json") if run_dir is not None else "summary.json"
+    fields = _Fields(summary, source)
+    env = fields.get("env")
+    if not isinstance(env, str) or env not in ENVS:
+        raise fields.error("env", f"must be one of {', '.join(sorted(ENVS))}, got {_show(env)}")
+    algorithm = fields.name("config.oracle.algorithm", _ALGORITHM)
+    run_dir = Path(run_dir) if run_dir is not None else None
+
+    def named(field: str) -> Path | None:
+        value = fields.path(field)
+        return None if value is None else _summary_file(value, field=field, run_dir=run_dir, source=source)
+
+    if isinstance(oracle, str) and oracle in ENVS:
+        from torchrl_trees.oracles import load_oracle
+
+        return load_oracle(oracle, env=env)  # a shipped oracle, by its env's name
+    if oracle is not None:
+        path = Path(os.path.expanduser(oracle))
+    elif fields.path("config.oracle.path") is not None:
+        path = named("config.oracle.path")
+    else:
+        path = None
+    if algorithm == "sb3" or (path is not None and path.suffix == ".zip"):
+        if path is None:
+            raise ValueError(f"{source!r}: the run's oracle is an SB3 model but the summary names no "
+                             "oracle path; pass it: explain_run(run_dir, oracle=PATH)")
+        if path.suffix != ".pt":
+            from torchrl_trees.oracles import from_sb3
+
+            return from_sb3(path, env=env, activation=fields.name("config.oracle.activation", _ACTIVATION),
+                            squash_output=fields.flag("config.oracle.squash_output"),
+                            clip_mean=fields.number("config.oracle.clip_mean"),
+                            obs_normalization=None if (norm := named("config.oracle.obs_normalization")) is None
+                            else str(norm))
     from torchrl_trees.oracles import load_oracle
 
-    return load_oracle(os.path.expanduser(path) if path else env, env=env)
+    return load_oracle(env if path is None else path, env=env)
 
 
-def load_run(run_dir: str | os.PathLike) -> ExplainRun:
+def load_run(run_dir: str | os.PathLike, *,
+             oracle: str | os.PathLike | TensorDictModuleBase | None = None) -> ExplainRun:
     """Load a finished run directory (written by ``examples/iter.py``, ``eps.py``, ``bb.py``).
+
+    Args:
+        run_dir: the run directory (``summary.json`` and ``tree.pt``).
+        oracle: the oracle to compare with (see :func:`load_oracle_of`); default: the one the
+            summary names, if it is the shipped one or a file inside ``run_dir``.
 
     Example:
         >>> run = load_run("outputs/mountaincar/iter-opct-d1-s0/2025-01-01_00-00-00")  # doctest: +SKIP
@@ -83,10 +280,7 @@ def load_run(run_dir: str | os.PathLike) -> ExplainRun:
             f"{str(run_dir)!r} is not a finished run directory (missing {', '.join(missing)}); "
             "pass the directory a distillation run (examples/iter.py) wrote"
         )
-    summary = json.loads((run_dir / "summary.json").read_text())
-    for key in ("env", "seed", "test_episodes"):
-        if key not in summary:
-            raise ValueError(f"{str(run_dir / 'summary.json')!r} lacks {key!r}; is it a run summary?")
+    summary = read_run_summary(run_dir / "summary.json")
     spec = get_spec(summary["env"])
     tree = ObliqueTree.load(run_dir / "tree.pt")
     if len(tree.ensemble_shape):
@@ -95,9 +289,10 @@ def load_run(run_dir: str | os.PathLike) -> ExplainRun:
         raise ValueError(f"the tree reads {tree.n_features} features but {spec.name} has "
                          f"{spec.observation_dim} observations")
     return ExplainRun(
-        run_dir=run_dir, tree=tree, summary=summary, spec=spec, oracle=load_oracle_of(summary),
+        run_dir=run_dir, tree=tree, summary=summary, spec=spec,
+        oracle=load_oracle_of(summary, oracle=oracle, run_dir=run_dir),
         action_spec=make_env(spec.name).action_spec, test_seed=derive_seed(summary["seed"], "test"),
-        test_episodes=int(summary["test_episodes"]),
+        test_episodes=summary["test_episodes"],
     )
 
 

@@ -9,16 +9,19 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from torchrl_trees import _markdown as md
 from torchrl_trees._io import atomic_write
 from torchrl_trees.report.figures import figure2
 from torchrl_trees.report.grid import Grid
-from torchrl_trees.report.summaries import Run, Sweep, load_sweep
+from torchrl_trees.report.summaries import Run, Sweep, load_sweep, method_name
 from torchrl_trees.report.tables import figure_table, table2, table3, table4
 
 __all__ = ["oracle_facts", "write_report"]
 
 logger = logging.getLogger(__name__)
 
+_PATH_CHARS = 1000  # paths and skip reasons are cut beyond this many characters, settings beyond 2000
+_SETTING_CHARS = 2000
 _GRID_KEYS = {"env", "sampler", "tree", "depth", "seed", "oracle", "config_hash"}
 
 DEFINITIONS = """\
@@ -44,12 +47,17 @@ DEFINITIONS = """\
 
 
 def oracle_facts(runs: Iterable[Run]) -> tuple[dict[str, int | None], dict[str, str | None]]:
-    """Per env, the oracle's parameter count and algorithm.
+    """Per env, the oracle's parameter count and algorithm, from the summaries.
 
-    From the summaries' ``oracle_parameters`` where present, else by loading the oracle the runs
-    used (``config.oracle.path``, or the shipped one) and counting its parameters; ``None`` where
-    it cannot be loaded (a user's checkpoint that is not on this machine, an SB3 import).
+    ``oracle_parameters`` and ``config.oracle.algorithm`` where the summaries record them. Where
+    they do not, and the runs used the env's shipped oracle (a registry env, ``config.oracle.path``
+    null), its parameters are counted from the checkpoint shipped with this package. An oracle
+    file a summary names is never opened: a summary may come from anywhere, and its path could
+    name any file on this machine (a multi-GB file, a FIFO, someone else's checkpoint); such an
+    env's count is ``None`` (printed ``—``).
     """
+    from torchrl_trees.envs import ENVS
+
     first: dict[str, Run] = {}
     for run in runs:
         first.setdefault(run.env, run)
@@ -60,11 +68,16 @@ def oracle_facts(runs: Iterable[Run]) -> tuple[dict[str, int | None], dict[str, 
         params[env] = run.oracle_parameters
         if params[env] is not None or algorithms[env] == "sb3":
             continue
-        path = run.oracle.get("path")
+        if run.oracle.get("path") is not None:
+            logger.info("%s: not counting the parameters of the oracle its summaries name (%s); "
+                        "the report opens no file a summary points to", env, run.path)
+            continue
+        if env not in ENVS:
+            continue
         try:
             from torchrl_trees.oracles import load_oracle
 
-            actor = load_oracle(os.path.expanduser(path) if path else env, env=env)
+            actor = load_oracle(env)  # a registry name: the checkpoint shipped with the package
         except (FileNotFoundError, ValueError, RuntimeError, KeyError) as err:
             logger.warning("cannot count the %s oracle's parameters: %s", env, err)
             continue
@@ -96,16 +109,18 @@ def _save_png(fig, path: Path) -> None:
 
 
 def _markdown(sweep: Sweep, grid: Grid, oracle_params, oracle_algorithms, figure: str) -> str:
+    """The report's text; every string from the summaries (names, paths, messages) is escaped."""
     common, differ = _settings(sweep.runs)
     lines = [
         "# Distillation report",
         "",
-        f"Read **{len(sweep.runs)} runs** (`summary.json` files) from the sweep `{sweep.root}`; "
+        f"Read **{len(sweep.runs)} runs** (`summary.json` files) from the sweep "
+        f"{md.code(sweep.root, limit=_PATH_CHARS)}; "
         f"ignored **{len(sweep.incomplete)} incomplete run directories** (no `summary.json`) and "
         f"skipped **{len(sweep.problems)} summaries** (listed at the end).",
         "",
-        f"Envs: {', '.join(grid.envs) or '—'}. Methods: "
-        f"{', '.join(f'{s.upper()}+{t.upper()}' for s, t in grid.methods) or '—'}.",
+        f"Envs: {', '.join(md.text(e) for e in grid.envs) or '—'}. Methods: "
+        f"{', '.join(md.text(method_name(s, t)) for s, t in grid.methods) or '—'}.",
         "",
         "## Definitions",
         "",
@@ -118,7 +133,7 @@ def _markdown(sweep: Sweep, grid: Grid, oracle_params, oracle_algorithms, figure
         for env in grid.envs:
             oracle = grid.oracle_return[env]
             lines += [
-                f"### {env}", "",
+                f"### {md.text(env)}", "",
                 f"Threshold {grid.threshold[env]:g}; oracle return "
                 f"{'—' if oracle is None else f'{oracle:.2f}'}; seeds {grid.seeds[env]}.", "",
                 figure_table(grid, env), "",
@@ -139,15 +154,16 @@ def _markdown(sweep: Sweep, grid: Grid, oracle_params, oracle_algorithms, figure
                   "parameters: mean over seeds at the solved depth of Table 2a (test return).", "",
                   table4(grid, oracle_params, oracle_algorithms), ""]
         lines += ["## Settings", "", "Shared by all runs: " + (", ".join(
-            f"`{k}={v}`" for k, v in sorted(common.items())) or "—") + "."]
+            md.code(f"{k}={v}", limit=_SETTING_CHARS) for k, v in sorted(common.items())) or "—") + "."]
         if differ:
             lines += ["", "**Runs differ in** (the tables mix them): " + "; ".join(
-                f"`{k}` ∈ {v}" for k, v in sorted(differ.items())) + "."]
+                f"{md.code(k)} ∈ {md.code(v, limit=_SETTING_CHARS)}" for k, v in sorted(differ.items())) + "."]
         lines += [""]
     if sweep.problems or sweep.incomplete:
         lines += ["## Skipped", ""]
-        lines += [f"- `{p}`: {reason}" for p, reason in sweep.problems]
-        lines += [f"- `{p}`: incomplete (no summary.json)" for p in sweep.incomplete]
+        lines += [f"- {md.code(p, limit=_PATH_CHARS)}: {md.text(reason, limit=_PATH_CHARS)}"
+                  for p, reason in sweep.problems]
+        lines += [f"- {md.code(p, limit=_PATH_CHARS)}: incomplete (no summary.json)" for p in sweep.incomplete]
         lines += [""]
     return "\n".join(lines)
 

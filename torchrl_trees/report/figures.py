@@ -10,6 +10,11 @@ from torchrl_trees.report.summaries import method_name
 __all__ = ["figure2"]
 
 
+def _plain(name: str) -> str:
+    """A name as matplotlib text, never mathtext (a ``$`` pair in a name would be parsed as TeX)."""
+    return name.replace("$", r"\$")
+
+
 def figure2(grid: Grid, value: str = "test"):
     """One subplot per env: mean ± std over seeds of the ``value`` return vs depth, per method.
 
@@ -38,7 +43,7 @@ def figure2(grid: Grid, value: str = "test"):
             mean = [math.nan if c is None else c.mean for c in cells]
             std = [0.0 if c is None or c.std is None else c.std for c in cells]
             colour = colours[method]
-            ax.plot(depths, mean, "-", color=colour, label=method_name(*method))
+            ax.plot(depths, mean, "-", color=colour, label=_plain(method_name(*method)))
             ax.fill_between(depths, [m - s for m, s in zip(mean, std, strict=True)],
                             [m + s for m, s in zip(mean, std, strict=True)], color=colour, alpha=0.15)
             for d, c in zip(depths, cells, strict=True):
@@ -51,7 +56,7 @@ def figure2(grid: Grid, value: str = "test"):
         if grid.oracle_return[env] is not None:
             ax.axhline(grid.oracle_return[env], color="orange", linestyle="--", linewidth=1.2,
                        label="oracle")
-        ax.set_title(env)
+        ax.set_title(_plain(env))
         ax.set_xlabel("depth")
         ax.set_ylabel(f"{value} return")
         ax.set_xticks(depths)

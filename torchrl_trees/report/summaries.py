@@ -3,25 +3,46 @@
 A run directory is complete when its ``summary.json`` exists (it is written last). A directory with
 Hydra's ``.hydra/`` but no summary, or an empty leaf directory, is an incomplete run: counted and
 ignored. A summary that is not JSON or lacks a field the report needs is a problem: listed, skipped.
+
+A summary may come from anywhere (a shared sweep, a downloaded archive), so it is read as untrusted
+input: at most :data:`SUMMARY_MAX_BYTES` bytes, nested at most 32 levels, names matching
+:data:`NAME_PATTERN`, integers in the ranges of :data:`LIMITS`. A summary outside them is a problem
+like any other (skipped with a warning naming the file, the field and the limit), never a crash.
+Nothing a summary names (an oracle checkpoint, a path) is opened.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["REFINED", "Run", "Sweep", "load_sweep", "method_name"]
+from torchrl_trees._io import MiB, loads_json, read_bounded
+
+__all__ = ["LIMITS", "NAME_PATTERN", "REFINED", "SUMMARY_MAX_BYTES", "Run", "Sweep", "load_sweep",
+           "method_name", "parse_summary"]
 
 logger = logging.getLogger(__name__)
 
 _NUMBERS = ("reward_threshold", "test_return_mean", "selection_return")
 _TIMES = ("fitting", "evaluation", "labelling", "total")
 _HISTORY_TIMES = ("fit_time", "eval_time", "label_time")
+
+SUMMARY_MAX_BYTES = 4 * MiB
+"""A ``summary.json`` larger than this is skipped unread (a real one is a few kB)."""
+
+NAME_PATTERN = r"[A-Za-z0-9_.:/-]{1,100}"
+"""What an env name (``env``) must match: a registry name or a gymnasium id such as ``ALE/Pong-v5``."""
+_METHOD_PATTERN = r"[A-Za-z0-9_-]{1,40}"  # sampler and tree names: iter, eps, bb; opct, cart
+_ALGORITHM_PATTERN = r"[A-Za-z0-9_.+-]{1,40}"  # config.oracle.algorithm: ppo, td3, sb3, sb3-ppo
+
+LIMITS = {"depth": (1, 64), "seed": (-(2**63), 2**63 - 1), "n_parameters": (0, 10**12),
+          "oracle_parameters": (0, 10**12), "history": (0, 100_000)}
+"""The inclusive range of each integer field (``history``: its number of iterations)."""
 
 
 REFINED = "+r"
@@ -110,26 +131,41 @@ class Sweep:
     problems: list[tuple[Path, str]]
 
 
+def _show(value: Any, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters: a message never repeats an 8 MB string."""
+    if isinstance(value, str) and len(value) > limit:
+        return f"{value[:limit]!r}... ({len(value):,} characters)"
+    if isinstance(value, dict | list):
+        return f"a JSON {'object' if isinstance(value, dict) else 'array'} of {len(value):,} entries"
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text):,} characters)"
+
+
 def _number(summary: dict, key: str, *, optional: bool = False) -> float | None:
     value = summary.get(key)
     if value is None and optional:
         return None
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{key!r} must be a finite number, got {value!r}")
+        raise ValueError(f"{key!r} must be a finite number, got {_show(value)}")
     return float(value)
 
 
-def _integer(summary: dict, key: str) -> int:
+def _integer(summary: dict, key: str, *, optional: bool = False) -> int | None:
     value = summary.get(key)
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{key!r} must be an integer, got {value!r}")
+    if value is None and optional:
+        return None
+    low, high = LIMITS[key]
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ValueError(f"{key!r} must be an integer in {low}..{high}, got {_show(value)}")
     return value
 
 
-def _string(summary: dict, key: str) -> str:
+def _string(summary: dict, key: str, pattern: str = _METHOD_PATTERN, *, optional: bool = False) -> str | None:
     value = summary.get(key)
-    if not isinstance(value, str) or not value:
-        raise ValueError(f"{key!r} must be a non-empty string, got {value!r}")
+    if value is None and optional:
+        return None
+    if not isinstance(value, str) or not re.fullmatch(pattern, value):
+        raise ValueError(f"{key!r} must be a name matching {pattern}, got {_show(value)}")
     return value
 
 
@@ -143,17 +179,26 @@ def parse_summary(summary: Any, path: Path) -> Run:
     history = summary.get("history")
     if not isinstance(history, list):
         raise ValueError(f"'history' must be a list of iterations, got {type(history).__name__}")
+    if len(history) > LIMITS["history"][1]:
+        raise ValueError(f"'history' has {len(history):,} iterations, more than the "
+                         f"{LIMITS['history'][1]:,} a summary may have")
     iteration_times = []
     for i, item in enumerate(history):
         if not isinstance(item, dict):
-            raise ValueError(f"history[{i}] must be an object, got {item!r}")
-        iteration_times.append(tuple(_number(item, k) for k in _HISTORY_TIMES))
+            raise ValueError(f"history[{i}] must be an object, got {_show(item)}")
+        try:
+            iteration_times.append(tuple(_number(item, k) for k in _HISTORY_TIMES))
+        except ValueError as err:
+            raise ValueError(f"history[{i}]: {err}") from None
     config = summary.get("config") if isinstance(summary.get("config"), dict) else {}
     oracle = config.get("oracle") if isinstance(config.get("oracle"), dict) else {}
-    oracle_parameters = summary.get("oracle_parameters")
+    try:
+        _string(oracle, "algorithm", _ALGORITHM_PATTERN, optional=True)
+    except ValueError as err:
+        raise ValueError(f"config.oracle.{err}") from None
     return Run(
         path=path,
-        env=_string(summary, "env"),
+        env=_string(summary, "env", NAME_PATTERN),
         sampler=_string(summary, "sampler"),
         tree=_string(summary, "tree"),
         depth=_integer(summary, "depth"),
@@ -165,11 +210,20 @@ def parse_summary(summary: Any, path: Path) -> Run:
         n_parameters=_integer(summary, "n_parameters"),
         wall_time={k: _number(wall, k) for k in _TIMES},
         iteration_times=tuple(iteration_times),
-        oracle_parameters=oracle_parameters if isinstance(oracle_parameters, int) else None,
+        oracle_parameters=_integer(summary, "oracle_parameters", optional=True),
         oracle=oracle,
         config=config,
         refined=config.get("refine") is not None,
     )
+
+
+def _read(path: Path) -> Any:
+    """The decoded ``summary.json`` at ``path``: a regular file of at most :data:`SUMMARY_MAX_BYTES`."""
+    if not path.is_file():  # a FIFO or a device would block or never end
+        raise ValueError(f"{str(path)!r} is not a regular file")
+    name = str(path)  # not the Path: the messages would name only its last part
+    return loads_json(read_bounded(name, limit=SUMMARY_MAX_BYTES, what="summary.json"), source=name,
+                      what="summary.json")
 
 
 def load_sweep(root: str | os.PathLike, *, exclude: tuple[str | os.PathLike, ...] = ()) -> Sweep:
@@ -204,8 +258,8 @@ def load_sweep(root: str | os.PathLike, *, exclude: tuple[str | os.PathLike, ...
             subdirs[:] = []  # a run directory: its subfolders (TensorBoard events, .hydra) are its own
             path = here / "summary.json"
             try:
-                run = parse_summary(json.loads(path.read_text()), path)
-            except (OSError, UnicodeDecodeError, json.JSONDecodeError, ValueError) as err:
+                run = parse_summary(_read(path), path)
+            except (OSError, UnicodeDecodeError, ValueError) as err:  # JSONDecodeError, UntrustedInputError
                 problems.append((path, f"{type(err).__name__}: {err}"))
                 continue
             old = runs.get(run.key)

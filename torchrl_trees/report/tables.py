@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import re
 import statistics
 from collections.abc import Sequence
 
+from torchrl_trees import _markdown as md
 from torchrl_trees.envs import ENVS
 from torchrl_trees.report import paper
 from torchrl_trees.report.grid import Grid, column_sum
@@ -18,14 +20,32 @@ MISSING = "—"
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
     """A GitHub-flavoured Markdown table.
 
-    >>> print(markdown_table(["a", "b"], [[1, "x"]]))
+    Cells are Markdown already: escape names that came from files with
+    :func:`torchrl_trees._markdown.text` first. As a safeguard of the table's shape, a ``|`` that
+    is not escaped is escaped and line breaks become spaces, so a cell stays one cell.
+
+    >>> print(markdown_table(["a", "b"], [[1, "x|y"]]))
     | a | b |
     |---|---|
-    | 1 | x |
+    | 1 | x\\|y |
     """
-    lines = ["| " + " | ".join(map(str, header)) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(map(str, row)) + " |" for row in rows]
+    lines = ["| " + " | ".join(map(_cell, header)) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(map(_cell, row)) + " |" for row in rows]
     return "\n".join(lines)
+
+
+def _cell(value: object) -> str:
+    """``str(value)`` on one line, every ``|`` escaped (one already escaped stays as it is)."""
+    text = re.sub(r"[\x00-\x1f\x7f\u2028\u2029]", " ", str(value))
+    return re.sub(r"(?<!\\)((?:\\\\)*)\|", r"\1\\|", text)
+
+
+def _name(value: str) -> str:
+    return md.text(value)
+
+
+def _method(method) -> str:
+    return md.text(method_name(*method))
 
 
 def _ret(x: float | None) -> str:
@@ -41,7 +61,7 @@ def figure_table(grid: Grid, env: str, value: str = "test") -> str:
 
     A cell with fewer seeds than the env's grid reads ``mean ± std (n=2/3)``; a missing one ``—``.
     """
-    header = ["depth", *(method_name(*m) for m in grid.methods)]
+    header = ["depth", *(_method(m) for m in grid.methods)]
     rows = []
     for depth in grid.depths[env]:
         row: list[object] = [depth]
@@ -62,11 +82,11 @@ def table2(grid: Grid, criterion: str, value: str = "test") -> str:
     published = paper.TABLE_2A if criterion == "solved" else paper.TABLE_2B
     header = ["env"]
     for method in grid.methods:  # a paper column beside each method the paper has
-        header += [method_name(*method)] + ([f"{method_name(*method)} (paper)"]
-                                            if method in paper.PAPER_METHODS else [])
+        header += [_method(method)] + ([f"{_method(method)} (paper)"]
+                                       if method in paper.PAPER_METHODS else [])
     rows, ours, theirs = [], {m: [] for m in grid.methods}, {m: [] for m in grid.methods}
     for env in grid.envs:
-        row: list[object] = [env]
+        row: list[object] = [_name(env)]
         for method in grid.methods:
             entry = grid.min_depth(env, method, criterion, value)
             ours[method].append(entry)
@@ -119,7 +139,7 @@ def table3(grid: Grid) -> str:
                     all_depths.append(sum(totals))
             published = paper.TABLE_3.get((env, method[0])) if method[1] == "opct" else None
             rows.append([
-                env, method_name(*method), len(runs), _sec(wall["total"]), _sec(wall["fitting"]),
+                _name(env), _method(method), len(runs), _sec(wall["total"]), _sec(wall["fitting"]),
                 _sec(wall["evaluation"]), _sec(wall["labelling"]),
                 f"{statistics.fmean(len(r.iteration_times) for r in runs):.3g}",
                 *(_sec(x) for x in iteration), _sec(_mean(all_depths)),
@@ -155,9 +175,9 @@ def table4(grid: Grid, oracle_parameters: dict[str, int | None],
                 params = f"{statistics.fmean(counts):.1f}"
             n_oracle = oracle_parameters.get(env)
             rows.append([
-                env, len(ENVS[env].observation_names) if env in ENVS else MISSING,
-                oracle_algorithms.get(env) or MISSING,
-                MISSING if n_oracle is None else n_oracle, method_name(*method),
+                _name(env), len(ENVS[env].observation_names) if env in ENVS else MISSING,
+                _name(oracle_algorithms.get(env) or MISSING),
+                MISSING if n_oracle is None else n_oracle, _method(method),
                 entry, params,
                 *((MISSING,) * 4 if published is None else published[1:]),
             ])
