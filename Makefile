@@ -1,13 +1,14 @@
 # Two commands get you going on a fresh machine with nothing but Python 3.11:
-#   make demo   - distil the Pendulum oracle into a depth-5 oblique tree
+#   make demo   - distil the Pendulum oracle into a depth-5 oblique tree (the torchrl-trees command)
 #   make test   - run the test suite
+# make wheel builds dist/torchrl_trees-*.whl: configs, shipped oracles and C sources included.
 # Both create .venv from constraints.txt (exact tested pins, CPU torch) when it is absent.
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench clean-venv
+.PHONY: demo test test-slow lint bench wheel clean-venv
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,7 +18,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) examples/iter.py env=pendulum depth=5
+	$(VENV)/bin/torchrl-trees distill env=pendulum depth=5
 
 test: $(STAMP)
 	$(PY) -m ruff check .
@@ -31,6 +32,9 @@ bench: $(STAMP)
 	$(PY) benchmarks/opct_fit.py
 	$(PY) benchmarks/evaluation.py
 	$(PY) benchmarks/oracles.py
+
+wheel: $(STAMP)
+	$(PY) -m pip wheel --no-deps --no-build-isolation -w dist .
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

@@ -124,7 +124,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     tree_kwargs = {k: float(v) if "." in v or "e" in v else int(v) for k, v in (kv.split("=") for kv in args.opct)}
-    paper = OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "experiment" / "paper.yaml"))
+    paper = OmegaConf.to_container(OmegaConf.load(ROOT / "torchrl_trees" / "conf" / "experiment" / "paper.yaml"))
     samp = paper["sampler"]
     iterations = 2 if args.quick else samp["iterations"]
     n_trees, episodes = paper["tree"]["n_trees"], paper["eval_episodes"]

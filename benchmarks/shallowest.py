@@ -33,7 +33,7 @@ from torchrl_trees.refine import RefineOptions, refine_options
 
 RUNS = ["acrobot:1", "cartpole:1", "mountaincar:1", "mountaincar_continuous:1", "pendulum:2",
         "cartpole_swingup:3"]
-SHALLOWEST_YAML = Path(__file__).resolve().parents[1] / "conf" / "experiment" / "shallowest.yaml"
+SHALLOWEST_YAML = Path(__file__).resolve().parents[1] / "torchrl_trees" / "conf" / "experiment" / "shallowest.yaml"
 
 
 def shallowest_options(env: str) -> RefineOptions:

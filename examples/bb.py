@@ -3,12 +3,12 @@
     python examples/bb.py env=pendulum depth=5
     python examples/bb.py -m env=cartpole,pendulum depth=1,2,3 seed=0,1
 
-Same options and outputs as examples/iter.py (conf/bb.yaml = conf/config.yaml with sampler=bb).
+Same options and outputs as examples/iter.py (torchrl_trees/conf/bb.yaml = config.yaml with sampler=bb).
 """
 
-from utils_distill import make_main
+from torchrl_trees.cli import hydra_app
 
-main = make_main("bb")
+main = hydra_app("bb")  # = torchrl-trees distill --config-name bb
 
 if __name__ == "__main__":
     main()

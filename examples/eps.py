@@ -3,12 +3,12 @@
     python examples/eps.py env=pendulum depth=5
     python examples/eps.py -m env=cartpole,pendulum depth=1,2,3 seed=0,1
 
-Same options and outputs as examples/iter.py (conf/eps.yaml = conf/config.yaml with sampler=eps).
+Same options and outputs as examples/iter.py (torchrl_trees/conf/eps.yaml = config.yaml with sampler=eps).
 """
 
-from utils_distill import make_main
+from torchrl_trees.cli import hydra_app
 
-main = make_main("eps")
+main = hydra_app("eps")  # = torchrl-trees distill --config-name eps
 
 if __name__ == "__main__":
     main()

@@ -6,11 +6,12 @@
 
 Results go to the Hydra run directory: tree.pt, tree.txt (the rules), summary.json, TensorBoard events.
 Every option: python examples/iter.py --help (config groups) and --cfg job (the composed config).
+The installed command runs the same application: torchrl-trees distill env=pendulum depth=5
 """
 
-from utils_distill import make_main
+from torchrl_trees.cli import hydra_app
 
-main = make_main("config")
+main = hydra_app("config")  # the app of `torchrl-trees distill`, with torchrl_trees/conf/config.yaml
 
 if __name__ == "__main__":
     main()

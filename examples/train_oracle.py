@@ -5,8 +5,8 @@
     python examples/train_oracle.py env=cartpole env.train.total_frames=20000 oracle.lr=1e-3
     python examples/train_oracle.py env=pendulum ship=true        # copy to torchrl_trees/oracles/zoo/
 
-Every option is documented in conf/train_oracle.yaml, conf/oracle/<algo>.yaml and conf/env/<env>.yaml
-(``--cfg job`` prints the composed config).
+Every option is documented in torchrl_trees/conf/: train_oracle.yaml, oracle/<algo>.yaml and
+env/<env>.yaml (``--cfg job`` prints the composed config).
 
 One loop serves PPO, DQN, TD3 and SAC: random warm-up frames (the frozen observation normalisation,
 and the first replay data), a collector, one update per batch, and an evaluation every
@@ -41,6 +41,7 @@ from train_oracle_utils import (
 )
 
 from torchrl_trees.envs import get_spec
+from torchrl_trees.experiment import CONF_DIR
 from torchrl_trees.oracles import MIN_RETURNS
 
 log = logging.getLogger("train_oracle")
@@ -107,7 +108,7 @@ def td3_step(learner, sample, hp: dict, step: int) -> dict:
 GRADIENT_STEPS = {"dqn": dqn_step, "sac": sac_step, "td3": td3_step}
 
 
-@hydra.main(config_path="../conf", config_name="train_oracle", version_base=None)
+@hydra.main(config_path=str(CONF_DIR), config_name="train_oracle", version_base=None)
 def main(cfg: DictConfig) -> float:
     """Train, benchmark and (with ``ship=true``) ship one oracle; return its benchmark mean."""
     torch.set_num_threads(int(cfg.num_threads))

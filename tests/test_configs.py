@@ -1,7 +1,6 @@
 """Every option of the config tree composes and translates into valid distill() arguments."""
 
 import itertools
-from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
@@ -10,9 +9,9 @@ from hydra.errors import ConfigCompositionException
 from torchrl_trees.collectors import BBOptions, EpsOptions, IterOptions
 from torchrl_trees.distillation import MAX_DEPTH
 from torchrl_trees.envs import ENVS
-from torchrl_trees.experiment import config_hash, distill_kwargs
+from torchrl_trees.experiment import CONF_DIR, config_hash, distill_kwargs
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = CONF_DIR
 
 
 def options(group):

@@ -19,7 +19,7 @@ from torchrl_trees import distill
 from torchrl_trees.collectors import BBOptions, EpsOptions, IterOptions
 from torchrl_trees.collectors.box import BoundingBoxSampler
 from torchrl_trees.collectors.episodes import EpisodeSampler
-from torchrl_trees.experiment import one_line
+from torchrl_trees.experiment import CONF_DIR, one_line
 from torchrl_trees.oracles import from_sb3, load_oracle
 
 REPO = Path(__file__).resolve().parents[1]
@@ -112,7 +112,7 @@ def test_hydra_custom_env_run_directory_and_pt_oracle(tmp_path):
 
     from torchrl_trees.experiment.config import distill_kwargs, load_oracle_from_config
 
-    with initialize_config_dir(str(REPO / "conf"), version_base=None):
+    with initialize_config_dir(str(CONF_DIR), version_base=None):
         cfg = compose("config", overrides=["env=custom", "env.id=ALE/Fake-v5"])
         assert cfg.env.name == "ALE_Fake-v5"
         cfg = compose("config", overrides=["env=custom", "env.id=CartPole-v0",

@@ -1,6 +1,5 @@
 """``env_backend`` / ``backend=``: one switch reaches every evaluation of a run, and null changes nothing."""
 
-from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
@@ -8,10 +7,10 @@ from omegaconf import open_dict
 
 from torchrl_trees import distillation, refine
 from torchrl_trees.collectors import IterOptions
-from torchrl_trees.experiment import config_hash, distill_kwargs
+from torchrl_trees.experiment import CONF_DIR, config_hash, distill_kwargs
 from torchrl_trees.oracles import load_oracle
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = CONF_DIR
 
 
 def test_env_backend_config_key_defaults_to_auto_and_keeps_the_hash():

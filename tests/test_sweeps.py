@@ -21,7 +21,7 @@ from torchrl_trees.sweeps import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-CONF = ROOT / "conf"
+CONF = ROOT / "torchrl_trees" / "conf"  # = torchrl_trees.experiment.CONF_DIR
 SHRUNK = ["grid.envs=[mountaincar]", "grid.depths=[1,2]", "grid.seeds=[0]",
           "grid.samplers=[iter,eps]", "grid.trees=[opct]"]
 

@@ -18,7 +18,7 @@ from torchrl_trees.collectors import IterOptions
 from torchrl_trees.distillation import RefineOptions, derive_seed, distill
 from torchrl_trees.envs import get_spec, make_env
 from torchrl_trees.evaluation import evaluate
-from torchrl_trees.experiment import distill_kwargs
+from torchrl_trees.experiment import CONF_DIR, distill_kwargs
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.oracles import load_oracle
 from torchrl_trees.report.grid import Grid
@@ -26,7 +26,7 @@ from torchrl_trees.report.summaries import load_sweep
 from torchrl_trees.report.tables import table2
 
 ROOT = Path(__file__).resolve().parents[2]
-CONF = ROOT / "conf"
+CONF = CONF_DIR
 SEED = 3
 QUICK = dict(depth=1, n_trees=2, sampler=IterOptions(n_base=1000, n_samp=200, iterations=1), eval_episodes=3,
              test_episodes=5, final_episodes=3, evaluate_oracle=False, seed=SEED, progress=False)

@@ -24,6 +24,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_trees.envs import ENVS
+from torchrl_trees.experiment import CONF_DIR
 from torchrl_trees.oracles.sb3 import SB3FormatError, from_sb3, read_sb3
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -464,7 +465,7 @@ def test_sb3_1x_spaces_are_read(tmp_path):
 def test_config_group_composes():
     from hydra import compose, initialize_config_dir
 
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         cfg = compose(config_name="config",
                       overrides=["oracle=sb3", f"oracle.path={zip_path('td3_pendulum')}"])
     assert cfg.oracle.algorithm == "sb3"

@@ -10,9 +10,10 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from torchrl_trees.envs import ENVS
+from torchrl_trees.experiment import CONF_DIR
 
 ROOT = Path(__file__).resolve().parents[2]
-CONF = ROOT / "conf"
+CONF = CONF_DIR
 if str(ROOT / "examples") not in sys.path:
     sys.path.insert(0, str(ROOT / "examples"))
 

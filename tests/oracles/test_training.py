@@ -16,6 +16,7 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 from torchrl_trees.envs import ENVS
+from torchrl_trees.experiment import CONF_DIR
 from torchrl_trees.oracles import OracleNet, load_checkpoint, load_oracle, save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -35,7 +36,7 @@ def _script():
 
 
 def _compose(overrides):
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         return compose(config_name="train_oracle", overrides=overrides)
 
 

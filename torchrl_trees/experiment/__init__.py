@@ -1,11 +1,14 @@
 """From a Hydra config (``conf/config.yaml``) to a finished, saved distillation run.
 
-The example scripts (``examples/iter.py``, ``eps.py``, ``bb.py``) are thin ``@hydra.main`` wrappers
-over :func:`run`; use it directly to drive runs from your own Hydra application. Importing this
-package registers the ``${config_hash:}`` resolver that names the run directories.
+The configs ship in the package (:data:`CONF_DIR`, ``torchrl_trees/conf/``). The ``torchrl-trees``
+command (:mod:`torchrl_trees.cli`) and the example scripts (``examples/iter.py``, ``eps.py``,
+``bb.py``) are thin ``@hydra.main`` wrappers over :func:`run`; use it directly to drive runs from
+your own Hydra application. Importing this package registers the ``${config_hash:}`` resolver that
+names the run directories.
 """
 
 from torchrl_trees.experiment.config import (
+    CONF_DIR,
     NOT_RESULT_KEYS,
     close_logger,
     config_hash,
@@ -23,6 +26,7 @@ from torchrl_trees.experiment.run_dir import (
 from torchrl_trees.experiment.runner import RunOutcome, one_line, run
 
 __all__ = [
+    "CONF_DIR",
     "NOT_RESULT_KEYS",
     "RUN_ARTIFACTS",
     "RunDirectoryError",

@@ -1,7 +1,8 @@
 """From a Hydra config (``conf/config.yaml``) to what a run needs: arguments, oracle, logger, hash.
 
-Importing this module registers the OmegaConf resolver ``${config_hash:}`` that names run
-directories after the config (``conf/config.yaml``'s ``hydra.run.dir`` and ``hydra.sweep.subdir``).
+The configs ship inside the package, in :data:`CONF_DIR` (``torchrl_trees/conf/``). Importing this
+module registers the OmegaConf resolver ``${config_hash:}`` that names run directories after the
+config (``conf/config.yaml``'s ``hydra.run.dir`` and ``hydra.sweep.subdir``).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import json
 import logging
 import os
 import re
+from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
@@ -23,6 +25,7 @@ from torchrl_trees.evaluation import BACKENDS
 from torchrl_trees.refine import refine_options
 
 __all__ = [
+    "CONF_DIR",
     "NOT_RESULT_KEYS",
     "check_added_keys",
     "close_logger",
@@ -35,6 +38,11 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+"""The Hydra config directory shipped in the package (``torchrl_trees/conf/``): ``config.yaml``,
+``eps.yaml``, ``bb.yaml`` (distillation), ``explain.yaml``, ``train_oracle.yaml`` and their groups.
+Pass it to ``hydra.main(config_path=str(CONF_DIR), ...)`` or ``hydra.initialize_config_dir``."""
 
 NOT_RESULT_KEYS = ("hydra", "logger", "progress", "num_threads", "grid")
 """Top-level config keys that cannot change a run's result (where it logs, what it shows, how many

@@ -59,9 +59,10 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
     ``summary.json`` (all atomically; the summary records ``config_hash``). A logger that fails
     costs its curves, never the results.
 
-    Example (``conf/`` of a clone of the repository):
+    Example (the packaged configs, :data:`~torchrl_trees.experiment.CONF_DIR`):
         >>> from hydra import compose, initialize_config_dir                 # doctest: +SKIP
-        >>> with initialize_config_dir("/abs/path/to/conf", version_base=None):  # doctest: +SKIP
+        >>> from torchrl_trees.experiment import CONF_DIR                    # doctest: +SKIP
+        >>> with initialize_config_dir(str(CONF_DIR), version_base=None):    # doctest: +SKIP
         ...     cfg = compose("config", overrides=["experiment=quick", "env=cartpole"])
         >>> outcome = run(cfg, "runs/cartpole")                              # doctest: +SKIP
         >>> outcome.skipped, outcome.summary["test_return_mean"]             # doctest: +SKIP

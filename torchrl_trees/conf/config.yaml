@@ -1,5 +1,6 @@
-# Distil a trained oracle into a decision tree: examples/iter.py (this file), eps.py, bb.py.
-#   python examples/iter.py env=pendulum depth=5
+# Distil a trained oracle into a decision tree: torchrl-trees distill and examples/iter.py (this file),
+# examples/eps.py (eps.yaml), bb.py (bb.yaml).
+#   torchrl-trees distill env=pendulum depth=5        # = python examples/iter.py env=pendulum depth=5
 #   python examples/iter.py -m env=cartpole,pendulum depth=1,2,3 seed=0,1
 defaults:
   - oracle: td3           # conf/oracle/*.yaml; each env/*.yaml selects its shipped oracle's algorithm

@@ -1,7 +1,7 @@
 # Explain finished runs: decision surfaces, the tree drawn, hyperplane distances, sensitivity,
 # compactness, disagreement with the oracle and feature importance, written to <run>/explain/.
-#   python examples/explain.py run_dir=outputs/mountaincar/iter-opct-d1-s0/<time>
-#   python examples/explain.py run_dir=multirun/<time>      # every run below a sweep directory
+#   torchrl-trees explain run_dir=outputs/mountaincar/iter-opct-d1-s0-<hash>   # = python examples/explain.py ...
+#   torchrl-trees explain run_dir=multirun/<time>      # every run below a sweep directory
 defaults:
   - override hydra/job_logging: stdout   # console only: no log file in the working directory
   - _self_
@@ -15,6 +15,8 @@ episode: null             # test episode of the distance plot (null: the median-
 max_distance_nodes: 7     # split nodes (breadth-first) that get a distance panel
 sensitivity_step: 10      # sensitivity grid step in percent, over -100 .. +200 %
 threshold_mode: shift     # shift: t + c*mean|w| (the paper's); scale: (1 + c)*t
+oracle: null              # the oracle to compare with (a checkpoint path or registry name; null: the
+                          #   shipped one, or the run's own file if it lies inside the run directory)
 tensorboard: true         # also log the figures to <run>/tensorboard
 dpi: 100                  # PNG resolution
 progress: true            # progress bars on the rollouts
@@ -25,6 +27,7 @@ hydra:
     dir: .                # write nothing beside the run's own explain/ directory
   output_subdir: null
   job:
+    name: explain         # as the script's name would give (torchrl-trees explain is no script)
     chdir: false
   job_logging:
     root:
