@@ -1,12 +1,15 @@
 """to_text and to_python: readable rules, and generated code that computes the same action."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
 from sklearn.tree import DecisionTreeClassifier
 from tree_reference import ref_leaf
 
-from torchrl_trees.modules import ObliqueTree
+from torchrl_trees.modules import ObliqueTree, export
 
 
 def compile_policy(tree):
@@ -112,3 +115,21 @@ def test_odd_feature_names_cannot_break_the_generated_code():
     assert compile_policy(tree)([1.0, 0.0]) == 1
     tree.feature_names = ('a"""b', "c\\nd\n")  # a newline the constructor refuses, set afterwards
     assert compile_policy(tree)([1.0, 0.0]) == 1
+
+
+def test_the_export_functions_import_no_tree_module_and_the_methods_delegate_to_them(tmp_path):
+    """``tree.py`` imports ``export`` (and the sklearn import), never the other way round: no cycle."""
+    code = ("import sys, torchrl_trees.modules.export, torchrl_trees.modules._sklearn_import; "
+            "print('torchrl_trees.modules.tree' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False"]
+    tree = ObliqueTree(torch.tensor([[0.5, -2.0]]), torch.tensor([0.1]), torch.eye(2), feature_names=["p", "v"])
+    assert export.to_text(tree, 2) == tree.to_text(2)
+    assert export.to_dot(tree, name="g") == tree.to_dot(name="g")
+    assert export.to_python(tree, "act") == tree.to_python("act")
+    export.save(tree, tmp_path / "t.pt")
+    arguments = export.read_tree_file(tmp_path / "t.pt")
+    assert arguments.pop("depth") == 1 and arguments["feature_names"] == ["p", "v"]
+    assert ObliqueTree(**arguments).to_text() == ObliqueTree.load(tmp_path / "t.pt").to_text() == tree.to_text()
+    with pytest.raises(TypeError, match="save expects an ObliqueTree, got dict"):
+        export.save({"weight": 1}, tmp_path / "u.pt")

@@ -18,13 +18,12 @@ import pytest
 import torch
 from tree_reference import ref_leaf
 
-from torchrl_trees.modules import ObliqueTree
-from torchrl_trees.modules import _persistence as persistence
-from torchrl_trees.modules._rules import (
+from torchrl_trees.modules import ObliqueTree, export
+from torchrl_trees.modules.export import (
     MAX_EXPORT_NODES,
     split_rule,
-    tree_to_dot,
-    tree_to_python,
+    to_dot,
+    to_python,
     visible_nodes,
 )
 
@@ -32,7 +31,7 @@ HOSTILE_NAMES = ["a\nroot: x <= 0", '"); import os; os.system("x") #', "<b>", "a
 
 
 def payload(weight, threshold, leaf_value, depth, **extra):
-    """A dict in the format ``save_tree`` writes."""
+    """A dict in the format ``export.save`` writes."""
     return {"format": "torchrl_trees.ObliqueTree", "version": 1, "kind": "regression", "depth": depth,
             "feature_names": None, "action_names": None, "weight": weight, "threshold": threshold,
             "leaf_value": leaf_value, **extra}
@@ -104,7 +103,7 @@ def test_hostile_files_are_refused_within_bounded_memory(tmp_path):
         assert message.startswith("ValueError: "), (key, message)
         assert files[key].name in message, (key, message)  # names the file
     # each names the field and the limit
-    elements = f"{persistence.MAX_TREE_FILE_BYTES:,}"
+    elements = f"{export.MAX_TREE_FILE_BYTES:,}"
     assert "tensor weight" in results["expanded20"] and elements in results["expanded20"]
     assert "tensor weight" in results["ensemble"] and elements in results["ensemble"]
     assert "broadcast view (stride 0)" in results["small_view"]
@@ -115,8 +114,8 @@ def test_hostile_files_are_refused_within_bounded_memory(tmp_path):
 def test_the_load_depth_limit_is_the_clis_limit():
     from torchrl_trees.distillation import MAX_DEPTH
 
-    assert persistence.MAX_LOAD_DEPTH == MAX_DEPTH == 12
-    assert persistence.MAX_TREE_FILE_BYTES == 64 << 20
+    assert export.MAX_LOAD_DEPTH == MAX_DEPTH == 12
+    assert export.MAX_TREE_FILE_BYTES == 64 << 20
 
 
 def test_deep_trees_are_refused_unless_allowed(tmp_path):
@@ -152,11 +151,11 @@ def test_element_ensemble_and_file_size_limits(tmp_path, monkeypatch):
                                          r"of 70,000 trees, more than the 65,536"):
         ObliqueTree.load(path)
     path = write(tmp_path / "big.pt", *dense(3, dim=10), depth=3)
-    monkeypatch.setattr(persistence, "MAX_LOAD_ELEMENTS", 50)
+    monkeypatch.setattr(export, "MAX_LOAD_ELEMENTS", 50)
     with pytest.raises(ValueError, match=r"big\.pt: tensors 'weight', 'threshold' and 'leaf_value' hold 85 "
                                          "elements, more than the 50"):
         ObliqueTree.load(path)
-    monkeypatch.setattr(persistence, "MAX_TREE_FILE_BYTES", 1000)
+    monkeypatch.setattr(export, "MAX_TREE_FILE_BYTES", 1000)
     with pytest.raises(ValueError, match=r"big\.pt' is [\d,]+ bytes, more than the 1,000 bytes"):
         ObliqueTree.load(path)
 
@@ -165,9 +164,9 @@ def test_element_ensemble_and_file_size_limits(tmp_path, monkeypatch):
 
 def test_exports_refuse_trees_with_too_many_visible_nodes():
     deep = ObliqueTree(*dense(13))
-    for export in (deep.to_text, deep.to_python, deep.to_dot):
+    for to_format in (deep.to_text, deep.to_python, deep.to_dot):
         with pytest.raises(ValueError, match=r"16,383 visible nodes .* more than the 8,191 .* shallower tree"):
-            export()
+            to_format()
     # what counts is what is shown: a deep tree with few real splits exports
     sparse = ObliqueTree(*dense(2)).with_depth(13)
     assert len(sparse.to_text().splitlines()) == 3 + 3 + 4  # splits, else lines, leaves
@@ -199,9 +198,9 @@ def test_non_finite_files_are_refused_naming_the_tensor(tmp_path, field, value):
     tree = ObliqueTree(**tensors)
     with pytest.raises(ValueError, match=r"cannot save this tree to .*non-finite"):
         tree.save(tmp_path / "out.pt")
-    for export in (tree.to_text, tree.to_python, tree.to_dot):
+    for to_format in (tree.to_text, tree.to_python, tree.to_dot):
         with pytest.raises(ValueError, match=rf"the tree's {field} at (node|leaf) [0-9]+ is {value}; .* no rules"):
-            export()
+            to_format()
 
 
 def compile_policy(source, name="policy"):
@@ -346,11 +345,11 @@ def test_dot_escapes_every_non_printable_character():
     assert re.search(rf"label={DOT_STRING}\];", dot.splitlines()[2])
 
 
-@pytest.mark.parametrize(("export", "name"), [(tree_to_python, "if"), (tree_to_python, "a b"),
-                                              (tree_to_dot, "node"), (tree_to_dot, "Graph"), (tree_to_dot, "grüne")])
-def test_export_names_must_be_valid_identifiers(export, name):
+@pytest.mark.parametrize(("to_format", "name"), [(to_python, "if"), (to_python, "a b"),
+                                                 (to_dot, "node"), (to_dot, "Graph"), (to_dot, "grüne")])
+def test_export_names_must_be_valid_identifiers(to_format, name):
     with pytest.raises(ValueError, match="identifier"):
-        export(ObliqueTree(*dense(1)), name=name)
+        to_format(ObliqueTree(*dense(1)), name=name)
 
 
 def test_plain_names_are_shown_as_they_are():

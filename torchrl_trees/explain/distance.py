@@ -19,7 +19,7 @@ from torchrl_trees.envs import EnvSpec
 from torchrl_trees.explain._style import CONTINUOUS_CMAP, action_cmap, figure
 from torchrl_trees.explain.routing import hyperplane_distance, node_paths
 from torchrl_trees.modules import ObliqueTree
-from torchrl_trees.modules._rules import visible_nodes
+from torchrl_trees.modules.export import visible_nodes
 
 __all__ = ["plot_distances", "split_nodes"]
 

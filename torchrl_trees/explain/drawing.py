@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 from torchrl_trees.envs import EnvSpec
 from torchrl_trees.explain._style import ACTION_COLORS, CONTINUOUS_CMAP, figure
 from torchrl_trees.modules import ObliqueTree
-from torchrl_trees.modules._rules import leaf_label, split_rule, visible_nodes
+from torchrl_trees.modules.export import leaf_label, split_rule, visible_nodes
 
 __all__ = ["plot_tree"]
 

@@ -41,7 +41,7 @@ from torchrl_trees.explain.surface import (
     plot_disagreement_map,
     policy_actions,
 )
-from torchrl_trees.modules._rules import leaf_label, split_rule, visible_nodes
+from torchrl_trees.modules.export import leaf_label, split_rule, visible_nodes
 
 __all__ = ["ExplainResult", "explain_run"]
 

@@ -1,4 +1,5 @@
-"""Build an :class:`ObliqueTree` from a fitted scikit-learn decision tree, with identical predictions."""
+"""The :class:`~torchrl_trees.modules.ObliqueTree` arguments of a fitted scikit-learn decision tree
+(identical predictions), for ``ObliqueTree.from_sklearn``; no import of the tree module."""
 
 from __future__ import annotations
 
@@ -7,9 +8,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from torchrl_trees.modules.tree import ObliqueTree
-
-__all__ = ["tree_from_sklearn"]
+__all__ = ["read_sklearn_tree"]
 
 
 def _round_down_to_float32(t: np.ndarray) -> np.ndarray:
@@ -20,15 +19,15 @@ def _round_down_to_float32(t: np.ndarray) -> np.ndarray:
     return t32
 
 
-def tree_from_sklearn(
+def read_sklearn_tree(
     estimator,
     *,
     depth: int | None = None,
     n_classes: int | None = None,
     feature_names: Sequence[str] | None = None,
     action_names: Sequence[str] | None = None,
-) -> ObliqueTree:
-    """The implementation of :meth:`ObliqueTree.from_sklearn`."""
+) -> dict:
+    """The constructor arguments :meth:`ObliqueTree.from_sklearn` builds its tree from."""
     from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
 
     if not isinstance(estimator, DecisionTreeClassifier | DecisionTreeRegressor):
@@ -93,11 +92,6 @@ def tree_from_sklearn(
             position = ours - (2**level - 1)
             span = 2 ** (depth - level)
             leaf_value[position * span : (position + 1) * span] = node_values[sk_node]
-    return ObliqueTree(
-        torch.from_numpy(weight),
-        torch.from_numpy(threshold),
-        torch.from_numpy(leaf_value),
-        kind="classification" if classification else "regression",
-        feature_names=feature_names,
-        action_names=action_names,
-    )
+    return {"weight": torch.from_numpy(weight), "threshold": torch.from_numpy(threshold),
+            "leaf_value": torch.from_numpy(leaf_value), "kind": "classification" if classification else "regression",
+            "feature_names": feature_names, "action_names": action_names}

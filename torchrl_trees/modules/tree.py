@@ -11,6 +11,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from torchrl_trees.modules import _sklearn_import, export
+
 __all__ = ["MAX_NAME_LENGTH", "ObliqueTree"]
 
 # Hard routing, by size (measured by benchmarks/tree_inference.py, whose columns force each path):
@@ -501,15 +503,11 @@ class ObliqueTree(nn.Module):
             else:
                 action = 1 (right)
         """
-        from torchrl_trees.modules._rules import tree_to_text
+        return export.to_text(self, precision)
 
-        return tree_to_text(self, precision=precision)
-
-    def to_dot(self, precision: int = 4) -> str:
-        """Graphviz DOT text of the tree (see :func:`torchrl_trees.modules._rules.tree_to_dot`)."""
-        from torchrl_trees.modules._rules import tree_to_dot
-
-        return tree_to_dot(self, precision=precision)
+    def to_dot(self, precision: int = 4, name: str = "tree") -> str:
+        """Graphviz DOT text of the tree (see :func:`torchrl_trees.modules.export.to_dot`)."""
+        return export.to_dot(self, precision, name)
 
     def to_python(self, name: str = "policy") -> str:
         """Source code of a dependency-free function ``name(x) -> action`` computing the tree's action.
@@ -528,9 +526,7 @@ class ObliqueTree(nn.Module):
             >>> namespace["act"]([1.0, 0.0]), namespace["act"]([0.0, 1.0])
             (1, 0)
         """
-        from torchrl_trees.modules._rules import tree_to_python
-
-        return tree_to_python(self, name=name)
+        return export.to_python(self, name)
 
     # ------------------------------------------------------------------ construction & persistence
     @classmethod
@@ -570,10 +566,8 @@ class ObliqueTree(nn.Module):
             >>> bool((tree.predict_action(torch.from_numpy(X)).numpy() == clf.predict(X)).all())
             True
         """
-        from torchrl_trees.modules._sklearn_import import tree_from_sklearn
-
-        return tree_from_sklearn(estimator, depth=depth, n_classes=n_classes,
-                                 feature_names=feature_names, action_names=action_names)
+        return cls(**_sklearn_import.read_sklearn_tree(estimator, depth=depth, n_classes=n_classes,
+                                                       feature_names=feature_names, action_names=action_names))
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the tree to ``path`` (a ``torch.save`` file holding only tensors, strings and ints).
@@ -589,9 +583,7 @@ class ObliqueTree(nn.Module):
             >>> bool((ObliqueTree.load(path).weight == tree.weight).all())
             True
         """
-        from torchrl_trees.modules._persistence import save_tree
-
-        save_tree(self, path)
+        export.save(self, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: str | torch.device = "cpu", *,
@@ -603,13 +595,13 @@ class ObliqueTree(nn.Module):
         over 64 MiB, holds broadcast (stride-0) tensors, declares or holds a tree deeper than
         ``max_depth``, holds more than 2**24 tensor elements or 2**16 ensemble members, holds NaN
         or infinite values, or holds names the constructor refuses (see
-        :mod:`torchrl_trees.modules._persistence`).
+        :func:`torchrl_trees.modules.export.read_tree_file`).
 
         Args:
             path: the file.
             map_location: where the tensors go (as in ``torch.load``).
             max_depth: the deepest tree accepted, default
-                :data:`~torchrl_trees.modules._persistence.MAX_LOAD_DEPTH` (12, the deepest tree
+                :data:`~torchrl_trees.modules.export.MAX_LOAD_DEPTH` (12, the deepest tree
                 distillation fits); raise it only for a file you trust.
 
         Raises:
@@ -618,9 +610,15 @@ class ObliqueTree(nn.Module):
                 (or from a newer, unknown format version), or beyond one of the limits above (the
                 message names the file, the field and the limit).
         """
-        from torchrl_trees.modules._persistence import load_tree
-
-        return load_tree(path, map_location=map_location, max_depth=max_depth)
+        arguments = export.read_tree_file(path, map_location, max_depth)
+        depth = arguments.pop("depth")
+        try:
+            tree = cls(**arguments)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path}: inconsistent ObliqueTree file: {err}") from err
+        if tree.depth != depth:
+            raise ValueError(f"{path}: stored depth {depth} disagrees with the tensors' depth {tree.depth}")
+        return tree
 
     def extra_repr(self) -> str:
         ens = f", ensemble={tuple(self.ensemble_shape)}" if self.ensemble_shape else ""

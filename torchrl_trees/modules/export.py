@@ -1,29 +1,48 @@
-"""Reading a tree: its visible structure (real splits, reachable leaves), each rule worded once, and
-the tree as if/else text, Graphviz DOT and a dependency-free Python function.
+"""Exporting a tree, as free functions in the style of scikit-learn's ``tree/_export.py``: its visible
+structure (real splits, reachable leaves), each rule worded once, the tree as if/else text, Graphviz
+DOT and a dependency-free Python function, and its file (:func:`save`, :func:`read_tree_file`).
+:class:`~torchrl_trees.modules.ObliqueTree`'s ``to_text``, ``to_dot``, ``to_python``, ``save`` and
+``load`` delegate here; this module reads a tree only through its attributes (``weight``,
+``threshold``, ``leaf_value``, ``depth``, ``kind``, ``feature_names``, ...) and never imports
+:mod:`torchrl_trees.modules.tree`, which imports it.
 
 Pass-through nodes (``w = 0``) never appear: the child they send everything to takes their place.
-
 Names are escaped in every format, whatever the tree was built from: in the rules (text, and the
 DOT labels and explanations built from them) a name that is not plain printable text is shown as
 its Python ``repr`` (``'a\\nb'``), so no name can start a line; DOT labels are quoted with ``\\`` and
 ``"`` escaped; the Python code takes its identifiers from nothing but ``x[j]`` and shows the names
 only in its docstring, escaped as in a string literal. The exports refuse trees with NaN or
 infinite values and trees with more than :data:`MAX_EXPORT_NODES` visible nodes.
+
+A tree file is untrusted input (it may come from anyone's run directory). :func:`read_tree_file`
+bounds it before anything large is allocated: the file size (:data:`MAX_TREE_FILE_BYTES`), broadcast
+(stride-0) tensors (refused by :func:`~torchrl_trees._io.safe_torch_load`), the depth both as the
+stored ``depth`` field and as the tensors' shapes (:data:`MAX_LOAD_DEPTH`), the tensors' elements
+(:data:`MAX_LOAD_ELEMENTS`) and ensemble members (:data:`MAX_LOAD_TREES`); it refuses NaN and
+infinite values, and the constructor refuses names that hold control characters. Every refusal is a
+``ValueError`` naming the file, the field and the limit.
 """
 
 from __future__ import annotations
 
 import keyword
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
-from torchrl_trees.modules.tree import ObliqueTree
+from torchrl_trees._io import MiB, atomic_write, safe_torch_load
+
+if TYPE_CHECKING:
+    from torchrl_trees.modules.tree import ObliqueTree
 
 __all__ = [
-    "MAX_EXPORT_NODES", "VisibleNode", "leaf_label", "split_rule", "tree_to_dot", "tree_to_python",
-    "tree_to_text", "visible_nodes",
+    "FORMAT", "MAX_EXPORT_NODES", "MAX_LOAD_DEPTH", "MAX_LOAD_ELEMENTS", "MAX_LOAD_TREES", "MAX_TREE_FILE_BYTES",
+    "VERSION", "VisibleNode", "leaf_label", "read_tree_file", "save", "split_rule", "to_dot", "to_python",
+    "to_text", "visible_nodes",
 ]
 
 MAX_EXPORT_NODES = 2**13 - 1
@@ -32,12 +51,37 @@ export: those of a full depth-12 tree, the deepest distillation fits. A full dep
 be 200,000 lines (and take seconds to minutes to write); for such a tree use a shallower one or its
 tensors."""
 
+FORMAT = "torchrl_trees.ObliqueTree"
+VERSION = 1
+
+MAX_LOAD_DEPTH = 12
+"""Deepest tree :func:`read_tree_file` accepts by default: the deepest tree distillation fits
+(:data:`torchrl_trees.distillation.MAX_DEPTH`, the CLI's limit). A complete depth-``d`` tree has
+``2**d - 1`` nodes, and its exports and explanations touch each one: a depth-16 tree's listing is
+200,000 lines and the explainer does not finish. ``ObliqueTree.load(path, max_depth=...)`` raises
+the limit for a file one trusts."""
+
+MAX_LOAD_ELEMENTS = 1 << 24
+"""Most tensor elements (weight, threshold and leaf values together) a tree file may hold: 64 MiB of
+float32, e.g. a depth-12 tree of 4,000 features or 500 depth-12 trees of 8 features."""
+
+MAX_LOAD_TREES = 1 << 16
+"""Most ensemble members a tree file may hold."""
+
+MAX_TREE_FILE_BYTES = 64 * MiB
+"""Largest tree file read (checked before reading, and against the archive's declared sizes)."""
+
 _DOT_KEYWORDS = frozenset({"node", "edge", "graph", "digraph", "subgraph", "strict"})
 
 
-def _single(tree: ObliqueTree, what: str) -> None:
-    if not isinstance(tree, ObliqueTree):
+def _tree(tree: ObliqueTree, what: str) -> None:
+    """Refuse anything but a tree (duck-typed: its three tensors)."""
+    if not all(isinstance(getattr(tree, key, None), torch.Tensor) for key in ("weight", "threshold", "leaf_value")):
         raise TypeError(f"{what} expects an ObliqueTree, got {type(tree).__name__}")
+
+
+def _single(tree: ObliqueTree, what: str) -> None:
+    _tree(tree, what)
     if len(tree.ensemble_shape):
         raise ValueError(f"{what} needs a single tree; this is an ensemble of shape "
                          f"{tuple(tree.ensemble_shape)}: select one member with tree[e]")
@@ -117,7 +161,7 @@ def visible_nodes(tree: ObliqueTree) -> list[VisibleNode]:
     listed, and that child takes its place.
 
     Example:
-        >>> import torch
+        >>> from torchrl_trees.modules import ObliqueTree
         >>> tree = ObliqueTree(torch.tensor([[1.0], [0.0], [2.0]]), torch.zeros(3), torch.randn(4, 1))
         >>> [(v.index, v.is_leaf, v.parent, v.branch) for v in visible_nodes(tree)]
         [(0, False, None, None), (3, True, 0, 'left'), (2, False, 0, 'right'), (5, True, 2, 'left'), (6, True, 2, 'right')]
@@ -150,10 +194,10 @@ def _fmt(precision: int):
 
 
 def split_rule(tree: ObliqueTree, node: int, precision: int = 4) -> str:
-    """The rule of split ``node`` as :meth:`ObliqueTree.to_text` words it (``w·x <= t``, largest ``|w_i|`` = 1).
+    """The rule of split ``node`` as :func:`to_text` words it (``w·x <= t``, largest ``|w_i|`` = 1).
 
     Example:
-        >>> import torch
+        >>> from torchrl_trees.modules import ObliqueTree
         >>> tree = ObliqueTree(torch.tensor([[0.5, -2.0]]), torch.tensor([0.1]), torch.eye(2),
         ...                    feature_names=["position", "velocity"])
         >>> split_rule(tree, 0)
@@ -185,10 +229,10 @@ def split_rule(tree: ObliqueTree, node: int, precision: int = 4) -> str:
 
 
 def leaf_label(tree: ObliqueTree, leaf: int, precision: int = 4) -> str:
-    """The action of leaf ``leaf`` as ``to_text`` words it (``action = 2 (accelerate right)``).
+    """The action of leaf ``leaf`` as :func:`to_text` words it (``action = 2 (accelerate right)``).
 
     Example:
-        >>> import torch
+        >>> from torchrl_trees.modules import ObliqueTree
         >>> tree = ObliqueTree(torch.ones(1, 1), torch.zeros(1), torch.tensor([[0.25], [1.5]]),
         ...                    kind="regression", action_names=["torque"])
         >>> leaf_label(tree, 1)
@@ -213,19 +257,19 @@ def _quote(text: str) -> str:
     return '"' + _escape_chars(text, {"\\": "\\\\", '"': '\\"', "\n": "\\n"}, "\\\\") + '"'
 
 
-def tree_to_dot(tree: ObliqueTree, precision: int = 4, name: str = "tree") -> str:
+def to_dot(tree: ObliqueTree, precision: int = 4, name: str = "tree") -> str:
     """Graphviz DOT text of a single tree: one line per real split and per reachable leaf, one per edge.
 
-    Splits are boxes labelled with their rule (as in :meth:`ObliqueTree.to_text`), leaves are
-    rounded, filled boxes labelled with their action; the edge to the left child is labelled
-    ``yes`` (the rule holds), the one to the right child ``no``. Render with Graphviz
+    Splits are boxes labelled with their rule (as in :func:`to_text`), leaves are rounded, filled
+    boxes labelled with their action; the edge to the left child is labelled ``yes`` (the rule
+    holds), the one to the right child ``no``. ``name`` is the graph id. Render with Graphviz
     (``dot -Tpng tree.dot -o tree.png``) or any DOT viewer; nothing here needs Graphviz installed.
 
     Example:
-        >>> import torch
+        >>> from torchrl_trees.modules import ObliqueTree
         >>> tree = ObliqueTree(torch.tensor([[0.5, -2.0]]), torch.tensor([0.1]), torch.eye(2),
         ...                    feature_names=["position", "velocity"], action_names=["left", "right"])
-        >>> print(tree.to_dot(), end="")
+        >>> print(to_dot(tree), end="")
         digraph tree {
           node [shape=box, fontname="Helvetica", fontsize=10];
           n0 [label="#0\\n0.25*position - velocity <= 0.05"];
@@ -253,8 +297,8 @@ def tree_to_dot(tree: ObliqueTree, precision: int = 4, name: str = "tree") -> st
     return "\n".join(lines) + "\n"
 
 
-def tree_to_text(tree: ObliqueTree, precision: int = 4) -> str:
-    """The implementation of :meth:`ObliqueTree.to_text`."""
+def to_text(tree: ObliqueTree, precision: int = 4) -> str:
+    """Indented if/else rules of a single tree: see :meth:`ObliqueTree.to_text`."""
     _exportable(tree, "to_text")
     _fmt(precision)
     lines = []
@@ -269,8 +313,8 @@ def tree_to_text(tree: ObliqueTree, precision: int = 4) -> str:
     return "\n".join(lines)
 
 
-def tree_to_python(tree: ObliqueTree, name: str = "policy") -> str:
-    """The implementation of :meth:`ObliqueTree.to_python`."""
+def to_python(tree: ObliqueTree, name: str = "policy") -> str:
+    """Source of a dependency-free function ``name(x) -> action``: see :meth:`ObliqueTree.to_python`."""
     _exportable(tree, "to_python")
     if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name):
         raise ValueError(f"name must be a Python identifier (not a keyword), got {name!r}")
@@ -309,3 +353,123 @@ def tree_to_python(tree: ObliqueTree, name: str = "policy") -> str:
         else:
             lines.append(f"{pad}if not ({projection(v.index)} > {threshold[v.index]!r}):")
     return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------- files
+def _check_finite(tensors: dict, what: str) -> None:
+    """Refuse NaN or infinite weights, thresholds or leaf values, naming the tensor and one position."""
+    for key in ("weight", "threshold", "leaf_value"):
+        t = tensors[key].detach()
+        bad = ~torch.isfinite(t)
+        if bool(bad.any()):
+            first = int(bad.reshape(-1).to(torch.uint8).argmax())  # no index list of every bad element
+            pos = tuple(int(i) for i in torch.unravel_index(torch.tensor(first), t.shape))
+            raise ValueError(f"{what}: tensor {key!r} holds {int(bad.sum()):,} non-finite values "
+                             f"({float(t[pos])} at index {pos}); a tree's weights, thresholds and "
+                             "leaf values must all be finite")
+
+
+def save(tree: ObliqueTree, path: str | os.PathLike) -> None:
+    """Write ``tree`` to ``path`` atomically: see :meth:`ObliqueTree.save`.
+
+    A tree holding NaN or infinite values is refused (:func:`read_tree_file` would refuse the file).
+    """
+    _tree(tree, "save")
+    path = Path(path)
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "kind": tree.kind,
+        "depth": tree.depth,
+        "feature_names": list(tree.feature_names) if tree.feature_names is not None else None,
+        "action_names": list(tree.action_names) if tree.action_names is not None else None,
+        "weight": tree.weight.detach().cpu().clone(),
+        "threshold": tree.threshold.detach().cpu().clone(),
+        "leaf_value": tree.leaf_value.detach().cpu().clone(),
+    }
+    _check_finite(payload, f"cannot save this tree to {path}")
+    atomic_write(path, lambda f: torch.save(payload, f))
+
+
+def _names(value, what: str, path) -> list[str] | None:
+    if value is None:
+        return None
+    if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+        raise ValueError(f"{path}: inconsistent ObliqueTree file: '{what}' must be a list of strings or None, "
+                         f"got {type(value).__name__}")
+    return list(value)
+
+
+def _check_bounds(payload: dict, path: Path, max_depth: int) -> None:
+    """The stored depth and the tensors' shapes, within the limits, before any tree is built."""
+    depth = payload["depth"]
+    if not isinstance(depth, int) or isinstance(depth, bool):
+        raise ValueError(f"{path}: field 'depth' is a {type(depth).__name__}, not an int; the file is damaged")
+    if depth > max_depth:
+        raise ValueError(f"{path}: field 'depth' is {depth}, deeper than the {max_depth} levels a loaded tree "
+                         f"may have (a depth-d tree has 2**d - 1 nodes); use a shallower tree, or pass "
+                         "max_depth=... to ObliqueTree.load if you trust this file")
+    weight, threshold, leaf_value = payload["weight"], payload["threshold"], payload["leaf_value"]
+    if weight.ndim < 2 or leaf_value.ndim < 2:
+        return  # ObliqueTree's own shape checks word this
+    n_nodes, n_leaves = weight.shape[-2], leaf_value.shape[-2]
+    if max(n_nodes, n_leaves - 1).bit_length() > max_depth:
+        raise ValueError(f"{path}: tensor 'weight' of shape {tuple(weight.shape)} and 'leaf_value' of shape "
+                         f"{tuple(leaf_value.shape)} hold {n_nodes:,} nodes and {n_leaves:,} leaves, a tree "
+                         f"deeper than the field 'depth' limit of {max_depth} levels ({2**max_depth - 1:,} "
+                         "nodes); pass max_depth=... to ObliqueTree.load if you trust this file")
+    members = math.prod(weight.shape[:-2])
+    if members > MAX_LOAD_TREES:
+        raise ValueError(f"{path}: tensor 'weight' of shape {tuple(weight.shape)} holds an ensemble of "
+                         f"{members:,} trees, more than the {MAX_LOAD_TREES:,} a tree file may hold")
+    total = weight.numel() + threshold.numel() + leaf_value.numel()
+    if total > MAX_LOAD_ELEMENTS:
+        raise ValueError(f"{path}: tensors 'weight', 'threshold' and 'leaf_value' hold {total:,} elements, "
+                         f"more than the {MAX_LOAD_ELEMENTS:,} a tree file may hold")
+
+
+def read_tree_file(path: str | os.PathLike, map_location: str | torch.device = "cpu",
+                   max_depth: int | None = None) -> dict:
+    """The checked contents of a file :func:`save` wrote, for :meth:`ObliqueTree.load`.
+
+    Returns the constructor's arguments (``weight``, ``threshold``, ``leaf_value``, ``kind``,
+    ``feature_names``, ``action_names``) and the stored ``depth``, which the tree built from them
+    must have. ``max_depth`` defaults to :data:`MAX_LOAD_DEPTH`; the other limits are in the module
+    docstring.
+
+    Example:
+        >>> import tempfile, os
+        >>> from torchrl_trees.modules import ObliqueTree
+        >>> path = os.path.join(tempfile.mkdtemp(), "tree.pt")
+        >>> save(ObliqueTree(torch.randn(3, 2), torch.randn(3), torch.randn(4, 1)), path)
+        >>> sorted(read_tree_file(path)), read_tree_file(path)["depth"]
+        (['action_names', 'depth', 'feature_names', 'kind', 'leaf_value', 'threshold', 'weight'], 2)
+    """
+    path = Path(path)
+    if max_depth is None:
+        max_depth = MAX_LOAD_DEPTH
+    if not isinstance(max_depth, int) or isinstance(max_depth, bool) or max_depth < 1:
+        raise ValueError(f"max_depth must be a positive int, got {max_depth!r}")
+    if not path.is_file():
+        raise FileNotFoundError(f"no tree file at {path}")
+    payload = safe_torch_load(path, what="ObliqueTree file", map_location=map_location,
+                              max_bytes=MAX_TREE_FILE_BYTES)
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise ValueError(f"{path} is a torch file but not an ObliqueTree file (no format={FORMAT!r} "
+                         "marker); was it written by ObliqueTree.save?")
+    version = payload.get("version")
+    if not isinstance(version, int) or version > VERSION:
+        raise ValueError(f"{path} has ObliqueTree format version {version!r}; this library reads "
+                         f"versions <= {VERSION}. Upgrade torchrl-trees.")
+    missing = [k for k in ("kind", "depth", "weight", "threshold", "leaf_value") if k not in payload]
+    if missing:
+        raise ValueError(f"{path}: ObliqueTree file lacks {missing}; the file is damaged")
+    for key in ("weight", "threshold", "leaf_value"):
+        if not isinstance(payload[key], torch.Tensor):
+            raise ValueError(f"{path}: '{key}' is a {type(payload[key]).__name__}, not a tensor")
+    if not isinstance(payload["kind"], str):
+        raise ValueError(f"{path}: field 'kind' is a {type(payload['kind']).__name__}, not a string")
+    _check_bounds(payload, path, max_depth)
+    _check_finite(payload, str(path))
+    return {**{k: payload[k] for k in ("weight", "threshold", "leaf_value", "kind", "depth")},
+            **{k: _names(payload.get(k), k, path) for k in ("feature_names", "action_names")}}
