@@ -38,11 +38,11 @@ from torchrl_trees.collectors import (
 )
 from torchrl_trees.collectors.options import check_bool, check_int, check_positive
 from torchrl_trees.envs import EnvSpec, get_spec, make_env, resolve_env
-from torchrl_trees.evaluation import check_backend, evaluate
 from torchrl_trees.fitting import fit_cart, fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.refine import RefineOptions, RefineResult, free_parameters, refine_options
 from torchrl_trees.refine import refine as refine_tree
+from torchrl_trees.rollout import check_backend, episodes_backend, evaluate
 
 __all__ = [
     "MAX_DEPTH",
@@ -368,7 +368,7 @@ def distill(
         num_threads: torch intra-op threads during the run (restored afterwards; ``None``: leave
             as is). The work is many small tensor ops, for which one thread is fastest.
         backend: the env backend of every evaluation (selection, test, oracle, refinement):
-            ``"auto"`` or any backend of :func:`~torchrl_trees.evaluation.evaluate`, e.g.
+            ``"auto"`` or any backend of :func:`~torchrl_trees.rollout.evaluate`, e.g.
             ``"envpool"`` for a much faster LunarLander (EnvPool's simulation, not gymnasium's).
             ``"fused"`` (what ``"auto"`` picks for the trees on the six torch envs) evaluates the
             trees in C and the oracle on the torch env, on the same episodes.
@@ -514,9 +514,9 @@ def distill(
                 seed=test_seed, record_observations=False, progress=False, backend=backend)
         oracle_returns = None
         if evaluate_oracle:
-            oracle_returns = evaluate(  # "fused" runs trees only; "torch" has its episodes
+            oracle_returns = evaluate(  # on the trees' test episodes, whichever runner runs it
                 oracle, resolved, episodes=test_episodes, seed=test_seed, record_observations=False,
-                progress=progress, backend="torch" if backend == "fused" else backend,
+                progress=progress, backend=episodes_backend(backend, oracle, resolved),
             ).returns.reshape(-1)
         times["evaluation"] += time.perf_counter() - t0
         times["total"] = time.perf_counter() - start

@@ -37,8 +37,8 @@ from torchrl_trees._seeds import derive_seed
 from torchrl_trees._threads import torch_threads
 from torchrl_trees.collectors.options import check_bool, check_int, check_number
 from torchrl_trees.envs import make_env, resolve_env
-from torchrl_trees.evaluation import check_backend, evaluate
 from torchrl_trees.modules import ObliqueTree, TreePolicy
+from torchrl_trees.rollout import check_backend, evaluate
 
 __all__ = ["GenerationRecord", "RefineOptions", "RefineResult", "TreeCodec", "free_parameters", "refine",
            "refine_options"]
@@ -408,7 +408,7 @@ def refine(
         logger_: an optional ``torchrl.record.loggers`` logger (scalars under ``refine/``).
         progress: show a progress bar over generations.
         num_threads: torch intra-op threads during the run (``None``: leave as is).
-        backend: the env backend of every evaluation (see :func:`~torchrl_trees.evaluation.evaluate`).
+        backend: the env backend of every evaluation (see :func:`~torchrl_trees.rollout.evaluate`).
 
     The settings from ``generations`` to ``restarts`` are :class:`RefineOptions`'s fields, checked
     by it before any work: ``refine(tree, env, seed=s, **dataclasses.asdict(options))``.

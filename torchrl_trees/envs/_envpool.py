@@ -1,6 +1,6 @@
 """``EnvPoolPool``: ``N`` EnvPool envs, each running one episode, stepped only while unfinished.
 
-The envpool backend of :func:`torchrl_trees.evaluation.evaluate` (private: use ``evaluate(...,
+The pool of :class:`~torchrl_trees.rollout.EnvPoolRunner` (private: use ``evaluate(...,
 backend="envpool")``). EnvPool (``pip install "torchrl-trees[envpool]"``) steps its envs in C++
 threads, several times faster than gymnasium for Box2D's LunarLander. Like
 :class:`~torchrl_trees.envs._gym_pool.GymEnvPool` it has no seeding rule of its own: env ``i``

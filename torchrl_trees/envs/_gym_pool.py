@@ -1,8 +1,8 @@
 """``GymEnvPool``: many gymnasium envs, each running one episode, stepped only while unfinished.
 
-The gym backend of :func:`torchrl_trees.evaluation.evaluate` (private: use ``evaluate(...,
+The pool of :class:`~torchrl_trees.rollout.GymRunner` (private: use ``evaluate(...,
 backend="gym")``). It has no seeding rule of its own: env ``i`` is reset with the seed ``seeds[i]`` it
-is given (``evaluate`` derives them from its ``seed``).
+is given (the runner's :func:`~torchrl_trees.rollout.episode_seeds`).
 
 A gymnasium vector env steps every sub-env on every call: with autoreset disabled it refuses to step
 a finished one, with autoreset it starts new episodes nobody asked for. Evaluating ``N`` episodes of

@@ -1,0 +1,39 @@
+"""``GymRunner`` (``backend="gym"``): ``T × E`` gymnasium envs, registry ids and user factories alike."""
+
+from __future__ import annotations
+
+import os
+
+from torchrl_trees.envs._gym_pool import GymEnvPool
+from torchrl_trees.rollout.loop import NumpyPool, SteppedRunner
+from torchrl_trees.rollout.runner import episode_seeds
+
+__all__ = ["GymRunner"]
+
+
+class GymRunner(SteppedRunner):
+    """``n = T × E`` ``gym.make`` envs (time limit included) in a :class:`~torchrl_trees.envs._gym_pool.GymEnvPool`,
+    of which only the unfinished ones step: gymnasium's own physics and reward, the yardstick for oracles.
+
+    Env ``t·E + e`` is reset with ``seed=episode_seeds(seed, E)[e]``. A registry env is built from its
+    gymnasium id (``importing torchrl_trees.envs`` registered CartPole-SwingUp), a user's gymnasium
+    env (:func:`~torchrl_trees.envs.resolve_env`) by its ``make_one``. ``vectorization="async"``
+    steps them in ``num_workers`` processes (default one per core).
+
+    Example:
+        >>> from torchrl_trees import load_oracle
+        >>> from torchrl_trees.envs import resolve_env
+        >>> GymRunner().run(load_oracle("cartpole"), resolve_env("cartpole"), episodes=2, seed=0).returns
+        tensor([[500., 500.]], dtype=torch.float64)
+    """
+
+    name = "gym"
+
+    def supports_env(self, env):
+        return None if env.kind in ("registry", "gym") else f"{env.spec.name} is not a gymnasium env"
+
+    def start(self, env, n, episodes, seed, *, num_workers, vectorization, **_):
+        workers = 0 if vectorization == "sync" else num_workers or min(os.cpu_count() or 1, n)
+        source = env.spec.gym_id if env.kind == "registry" else env.make_one
+        pool = GymEnvPool(source, episode_seeds(seed, episodes).tolist() * (n // episodes), num_workers=workers)
+        return NumpyPool(pool, env.spec, n, as_list=env.spec.discrete)  # Python ints: cheapest Discrete.contains
