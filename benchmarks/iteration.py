@@ -49,11 +49,11 @@ from opct_fit import SPYCT_MS
 
 from torchrl_trees import distill, evaluate, load_oracle
 from torchrl_trees._seeds import derive_seed
-from torchrl_trees._threads import available_cpus
 from torchrl_trees.collectors import IterOptions
 from torchrl_trees.envs import ENVS, make_env
 from torchrl_trees.fitting import fit_opct, tree_seeds
 from torchrl_trees.modules import ObliqueTree, TreePolicy
+from torchrl_trees.native.threads import available_cpus
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the shallowest depth at which the paper's ITER + OPCT solves each env (its Table 2)

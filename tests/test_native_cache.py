@@ -1,4 +1,4 @@
-"""The compiled-library cache (``torchrl_trees/_native.py``) loads only verified libraries that
+"""The compiled-library cache (``torchrl_trees/native/build.py``) loads only verified libraries that
 nobody else could have replaced: a truncated or overwritten library is rebuilt (or, without a
 compiler, refused with a warning naming it), never loaded; a cache that others can write is not
 used. Every load runs in a subprocess: loading a damaged library can kill the process (SIGBUS)."""
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_trees import _native
 from torchrl_trees.fitting import _kernel
+from torchrl_trees.native import build as _native
 
 ROOT = Path(__file__).resolve().parents[1]
 OTHER_UID = 12345  # a user who is not us (and not root)
@@ -158,7 +158,7 @@ def test_without_a_compiler_a_damaged_library_is_named_and_torch_runs(tmp_path, 
     assert report["weights"] == report["torch_weights"] and report["agree"] == 1.0
     (warning,) = [w for w in report["warnings"] if "pure-torch" in w]
     assert f"{path} is damaged" in warning and "no C compiler" in warning, warning
-    assert "python -m torchrl_trees.fitting --force" in warning
+    assert "python -m torchrl_trees.native --force" in warning
     assert path.read_bytes() == before  # left for a machine with a compiler to replace
 
 

@@ -5,8 +5,8 @@ import os
 import pytest
 import torch
 
-from torchrl_trees import _fused
-from torchrl_trees._threads import THREADS_VARIABLE, available_cpus
+from torchrl_trees.native import rollout as _fused
+from torchrl_trees.native.threads import THREADS_VARIABLE, available_cpus
 
 
 def affinity() -> int:

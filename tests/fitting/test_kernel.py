@@ -18,6 +18,7 @@ import torch
 
 from torchrl_trees.fitting import OPCT_DEFAULTS, _kernel, fit_opct
 from torchrl_trees.fitting.__main__ import main as cli_main
+from torchrl_trees.native.__main__ import main as native_cli_main
 
 needs_kernel = pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")
 ROOT = Path(__file__).resolve().parents[2]
@@ -281,7 +282,7 @@ def test_without_compiler_or_prebuilt_kernel_fit_opct_warns_once_and_uses_torch(
     mine = [w for w in caught if "pure-torch path" in str(w.message)]
     assert len(mine) == 1 and mine[0].category is RuntimeWarning
     text = str(mine[0].message)
-    for part in ("no C compiler", "apt-get install gcc", "TORCHRL_TREES_CC", "python -m torchrl_trees.fitting"):
+    for part in ("no C compiler", "apt-get install gcc", "TORCHRL_TREES_CC", "python -m torchrl_trees.native"):
         assert part in text, part
     b = fit_opct(x, y, depth=2, seed=0, backend="torch")
     assert torch.equal(a.weight, b.weight) and torch.equal(a.leaf_value, b.leaf_value)
@@ -307,25 +308,31 @@ def test_cli_reports_the_library_and_its_self_check(capsys):
     assert cli_main([]) == 0
     out = capsys.readouterr().out
     assert str(_kernel.cache_dir()) in out and "-ffp-contract=off" in out
+    assert out.count(": ok") == 4 and "FAILED" not in out and "rollout" not in out  # the fitter's only
+    assert native_cli_main([]) == 0  # both kernels
+    out = capsys.readouterr().out
     assert out.count(": ok") == 5 and "FAILED" not in out  # 4 fits, and the rollout kernel's step
-    assert "rollout:  " in out and "200 of 200 next states equal gymnasium's" in out
+    assert "opct:     " in out and "rollout:  " in out and "200 of 200 next states equal gymnasium's" in out
 
 
-def test_cli_fails_with_the_fix_when_no_kernel_can_be_had(monkeypatch, tmp_path, capsys, no_kernel_loaded):
+@pytest.mark.parametrize("cli", [cli_main, native_cli_main])
+def test_cli_fails_with_the_fix_when_no_kernel_can_be_had(monkeypatch, tmp_path, capsys, no_kernel_loaded, cli):
     monkeypatch.setenv("TORCHRL_TREES_CACHE", str(tmp_path))
     monkeypatch.setenv("TORCHRL_TREES_CC", str(tmp_path / "no-such-cc"))
-    assert cli_main(["--no-check"]) == 1
+    assert cli(["--no-check"]) == 1
     out = capsys.readouterr().out
     assert "FAILED" in out and "apt-get install gcc" in out
 
 
 @needs_kernel
-def test_python_dash_m_runs_the_cli():
+@pytest.mark.parametrize("package", ["fitting", "native"])
+def test_python_dash_m_runs_the_cli(package):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    res = subprocess.run([sys.executable, "-m", "torchrl_trees.fitting", "--no-check"], env=env,
+    res = subprocess.run([sys.executable, "-m", f"torchrl_trees.{package}", "--no-check"], env=env,
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
-    assert "kernel:" in res.stdout and "found in the cache" in res.stdout
+    assert "opct:" in res.stdout and "found in the cache" in res.stdout
+    assert ("rollout:" in res.stdout) == (package == "native")
 
 
 # A fit on data made with exact arithmetic only (PCG64 uniforms, + - *, comparisons): class

@@ -25,7 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from torchrl_trees._threads import available_cpus
+from torchrl_trees.native.threads import available_cpus
 
 __all__ = ["INSTALL_HINT", "EnvPoolPool", "envpool_has", "import_envpool"]
 

@@ -58,7 +58,9 @@ def f32(x: torch.Tensor) -> torch.Tensor:
 class BatchedEnv(EnvBase):
     """Base class: a batch of ``B`` copies of one environment of :data:`torchrl_trees.envs.ENVS`.
 
-    Subclasses set ``name`` (registry key) and ``state_dim`` and implement
+    Subclasses set ``name`` (registry key), ``state_dim`` and, where ``native/rollout.c`` runs the
+    env, ``native_id`` (its id there; checked against ``state_dim`` and the registry's dims when the
+    kernel loads), and implement
     ``_sample_state(shape) -> float64 [*shape, S]``, ``_observe(state) -> float32 [*, D]`` and
     ``_dynamics(state, action, fresh) -> (next_state, reward float64 [*b], terminated bool [*b])``
     for any batch ``[*b]`` of states (the env may pass a subset of its envs), where ``fresh [*b]`` is
@@ -82,6 +84,7 @@ class BatchedEnv(EnvBase):
 
     name: ClassVar[str]
     state_dim: ClassVar[int]
+    native_id: ClassVar[int | None] = None
     batch_locked = True
     _supports_set_state = True
 

@@ -54,6 +54,7 @@ class CartPoleTorchEnv(BatchedEnv):
     """
 
     name = "cartpole"
+    native_id = 1
     state_dim = 4
     gravity = 9.8
     masscart = 1.0
@@ -110,6 +111,7 @@ class PendulumTorchEnv(BatchedEnv):
     """
 
     name = "pendulum"
+    native_id = 5
     state_dim = 2
     max_speed = 8
     max_torque = 2.0
@@ -170,6 +172,7 @@ class MountainCarTorchEnv(_MountainCarTrack):
     """
 
     name = "mountaincar"
+    native_id = 3
     goal_position = 0.5
     force = 0.001
     gravity = 0.0025
@@ -200,6 +203,7 @@ class MountainCarContinuousTorchEnv(_MountainCarTrack):
     """
 
     name = "mountaincar_continuous"
+    native_id = 4
     min_action = -1.0
     max_action = 1.0
     goal_position = 0.45
@@ -256,6 +260,7 @@ class AcrobotTorchEnv(BatchedEnv):
     """
 
     name = "acrobot"
+    native_id = 0
     state_dim = 4
     dt = 0.2
     LINK_LENGTH_1 = 1.0

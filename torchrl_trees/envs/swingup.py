@@ -131,6 +131,7 @@ class CartPoleSwingUpTorchEnv(BatchedEnv):
     """
 
     name = "cartpole_swingup"
+    native_id = 2
     state_dim = 4
     params = SwingUpParams()
 

@@ -25,7 +25,7 @@ set torch dispatches to (``ATEN_CPU_CAPABILITY`` default / avx2 / avx512 are com
 ``n_threads > 1`` splits the nodes of a level between threads (each node is computed the same
 way wherever it runs), which ctypes allows by releasing the GIL.
 
-Environment (the build machinery is shared with the other C sources, see ``torchrl_trees/_native.py``):
+Environment (the build machinery is shared with the other C sources, see ``torchrl_trees/native/build.py``):
     ``TORCHRL_TREES_CC``: the compiler (default ``$CC``, else ``cc``).
     ``TORCHRL_TREES_CACHE``: where built libraries go (default ``$XDG_CACHE_HOME/torchrl_trees``,
     else ``~/.cache/torchrl_trees``).
@@ -44,11 +44,11 @@ from pathlib import Path
 
 import torch
 
-from torchrl_trees import _native
-from torchrl_trees._native import FIX, FLAGS, LIBS, Kernel, KernelUnavailable, cache_dir, compiler
-from torchrl_trees._threads import thread_pool
+from torchrl_trees.native import build as _native
+from torchrl_trees.native.build import FIX, FLAGS, Kernel, KernelUnavailable, cache_dir, compiler
+from torchrl_trees.native.threads import thread_pool
 
-__all__ = ["FIX", "FLAGS", "LIBS", "Kernel", "KernelUnavailable", "build", "cache_dir", "compiler",
+__all__ = ["FIX", "FLAGS", "Kernel", "KernelUnavailable", "build", "cache_dir", "compiler",
            "load", "optimise"]
 
 MAX_WIDTH = 64  # D + 1 and K must fit the kernel's stack arrays

@@ -30,11 +30,11 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from torchrl_trees._threads import available_cpus, torch_threads
 from torchrl_trees.fitting import _kernel
 from torchrl_trees.fitting._inputs import as_observations, as_targets, check_common
 from torchrl_trees.fitting.seeds import standard_normal, tree_seeds
 from torchrl_trees.modules import ObliqueTree
+from torchrl_trees.native.threads import available_cpus, torch_threads
 
 __all__ = ["OPCT_DEFAULTS", "fit_opct"]
 

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_trees import _fused, _native
 from torchrl_trees.envs import make_env
+from torchrl_trees.native import build as _native
+from torchrl_trees.native import rollout as _fused
 from torchrl_trees.rollout.result import EvaluationResult
 from torchrl_trees.rollout.runner import Runner
 
@@ -14,7 +15,7 @@ __all__ = ["FusedRunner"]
 
 class FusedRunner(Runner):
     """A float32 :class:`~torchrl_trees.modules.TreePolicy` (or 1-D ensemble) on the CPU, each episode
-    start to finish in the C kernel of :mod:`torchrl_trees._fused` (observe, route, step), split
+    start to finish in the C kernel of :mod:`torchrl_trees.native.rollout` (observe, route, step), split
     between ``num_workers`` threads: 9-38x faster than the batched torch step, whose cost is op
     dispatch (``benchmarks/evaluation.py``).
 

@@ -1,4 +1,4 @@
-"""The fused tree rollout (``_fused_kernel.c``): observe, route, step in one C loop per episode.
+"""The fused tree rollout (``rollout.c``): observe, route, step in one C loop per episode.
 
 :func:`torchrl_trees.evaluation.evaluate` uses it (``backend="fused"``, and under ``"auto"`` when it
 applies) for a :class:`~torchrl_trees.modules.TreePolicy` on a registry env with a pure-torch
@@ -11,8 +11,10 @@ bit, or where a projection ``w·x`` lies within float32 rounding of its threshol
 float64); in the chaotic envs (Acrobot, CartPole-SwingUp) such an ulp can change how an episode
 ends. The tests bound how often, and check the returns' distributions against the torch backend.
 
-The library is built like the OPCT kernel (see ``torchrl_trees/_native.py``); without a compiler
-``"auto"`` uses the torch backend.
+The library is built like the OPCT kernel (:mod:`torchrl_trees.native.build`); without a compiler
+``"auto"`` uses the torch backend. Each torch env the kernel runs declares its id there
+(``BatchedEnv.native_id``); loading checks the kernel's env of that id against the torch env (name,
+dims, action type) and raises :class:`~torchrl_trees.native.build.KernelMismatch` where they differ.
 """
 
 from __future__ import annotations
@@ -26,16 +28,17 @@ from pathlib import Path
 
 import torch
 
-from torchrl_trees import _native
-from torchrl_trees._threads import available_cpus, thread_pool
+from torchrl_trees.envs.factory import TORCH_ENVS
+from torchrl_trees.envs.registry import get_spec
+from torchrl_trees.native import build as _native
+from torchrl_trees.native.threads import available_cpus, thread_pool
 
-__all__ = ["ENV_IDS", "build", "fused_policy", "load", "run", "step", "why_not"]
+__all__ = ["CONTINUOUS", "ENV_IDS", "build", "fused_policy", "load", "run", "step", "why_not"]
 
-ABI_VERSION = 2
-#: registry name -> the kernel's env id
-ENV_IDS = {"acrobot": 0, "cartpole": 1, "cartpole_swingup": 2, "mountaincar": 3,
-           "mountaincar_continuous": 4, "pendulum": 5}
-CONTINUOUS = ("mountaincar_continuous", "pendulum")
+ABI_VERSION = 3  # rollout_abi_version() of the source this module drives
+#: registry name -> the kernel's env id, as the torch envs declare them (``BatchedEnv.native_id``)
+ENV_IDS = {name: cls.native_id for name, cls in TORCH_ENVS.items() if cls.native_id is not None}
+CONTINUOUS = tuple(name for name in ENV_IDS if not get_spec(name).discrete)
 #: episodes per thread below which splitting the work does not pay
 MIN_EPISODES_PER_THREAD = 16
 #: observations are recorded into an [n, max_steps, D] buffer up to this size, beyond it by a first
@@ -51,11 +54,40 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.compact_rows.restype = None
     lib.env_step.argtypes = [c_int, i64, p, p, p, p, p, p, p]
     lib.env_step.restype = c_int
-    lib.rollout_state_dim.argtypes = lib.rollout_obs_dim.argtypes = [c_int]
+    lib.rollout_env.argtypes = [c_int] + [ctypes.POINTER(c_int)] * 3
+    lib.rollout_env.restype = ctypes.c_char_p
 
 
-SOURCE = _native.Source(Path(__file__).with_name("_fused_kernel.c"), "fused_kernel",
-                        "rollout_abi_version", ABI_VERSION, _declare)
+def _dims(env_name: str) -> tuple[int, int]:
+    """``(state_dim, observation_dim)`` as the torch env declares them (checked against the kernel)."""
+    return TORCH_ENVS[env_name].state_dim, get_spec(env_name).observation_dim
+
+
+def _check(lib: ctypes.CDLL) -> None:
+    """Raise :class:`~torchrl_trees.native.build.KernelMismatch` unless the kernel's env of each id
+    in :data:`ENV_IDS` is the torch env that declares it: same name, dims and action type."""
+    out = [ctypes.c_int() for _ in range(3)]
+    fields, kernel = ("name", "state_dim", "observation_dim", "continuous"), {}  # env id -> those, from C
+    while (name := lib.rollout_env(len(kernel), *map(ctypes.byref, out))) is not None:
+        kernel[len(kernel)] = (name.decode(), out[0].value, out[1].value, bool(out[2].value))
+    problems = [f"no torch env declares the kernel's env {i} ({kernel[i][0]})"
+                for i in sorted(kernel.keys() - ENV_IDS.values())]
+    for name, i in ENV_IDS.items():
+        if i not in kernel:
+            problems.append(f"{name} (native_id {i}): the kernel has no env {i} (it has 0 to {len(kernel) - 1})")
+            continue
+        problems += [f"{name} (native_id {i}): {field} is {ours!r} in Python, {theirs!r} in the kernel"
+                     for field, ours, theirs in zip(fields, (name, *_dims(name), name in CONTINUOUS), kernel[i],
+                                                    strict=True) if ours != theirs]
+    if problems:
+        raise _native.KernelMismatch(
+            f"the rollout kernel ({SOURCE.path.name}) does not match the torch envs: {'; '.join(problems)} "
+            "(Python declares name, native_id and state_dim on the env's class, observation_dim and discrete "
+            "in ENVS)")
+
+
+SOURCE = _native.Source(Path(__file__).with_name("rollout.c"), "fused_kernel",
+                        "rollout_abi_version", ABI_VERSION, _declare, check=_check)
 
 
 @functools.cache
@@ -67,7 +99,7 @@ def _loaded() -> tuple[ctypes.CDLL | None, str | None]:
 
 
 def build(force: bool = False) -> _native.Kernel:
-    """Find the library in the cache or compile it (raises :class:`~torchrl_trees._native.KernelUnavailable`)."""
+    """Find the library in the cache or compile it (raises :class:`~.build.KernelUnavailable`)."""
     return _native.build(SOURCE, force)
 
 
@@ -85,7 +117,7 @@ def load() -> ctypes.CDLL | None:
 
 
 def _required() -> ctypes.CDLL:
-    """The loaded library; :class:`~torchrl_trees._native.KernelUnavailable` (with the reason) without one."""
+    """The loaded library; :class:`~.build.KernelUnavailable` (with the reason) without one."""
     lib = load()
     if lib is None:
         raise _native.KernelUnavailable(unavailable_reason())
@@ -114,7 +146,7 @@ def why_not(policy, env_name: str) -> str | None:
     if tree.weight.dtype != torch.float32 or tree.weight.device.type != "cpu":
         return (f"the tree is {tree.weight.dtype} on {tree.weight.device}; the kernel runs float32 "
                 "trees on the CPU")
-    spec = _spec(env_name)
+    spec = get_spec(env_name)
     if tree.n_features != spec.observation_dim:
         return f"the tree reads {tree.n_features} features; {env_name} observes {spec.observation_dim}"
     if tree.n_outputs != (spec.n_actions if spec.discrete else spec.action_dim):
@@ -159,12 +191,6 @@ def fused_policy(policy, env_name: str) -> tuple[torch.Tensor, torch.Tensor, tor
     return weight.contiguous(), threshold.contiguous(), leaf_action.contiguous()
 
 
-def _spec(env_name: str):
-    from torchrl_trees.envs import get_spec
-
-    return get_spec(env_name)
-
-
 def _pool(n_threads: int) -> concurrent.futures.ThreadPoolExecutor:
     return thread_pool(n_threads, "tree-rollout")
 
@@ -194,17 +220,17 @@ def run(
     """
     lib = _required()
     weight, threshold, leaf_action = arrays
-    env = ENV_IDS[env_name]
-    n, dim, n_trees = init.shape[0], lib.rollout_obs_dim(env), weight.shape[0]
+    env, (state_dim, dim) = ENV_IDS[env_name], _dims(env_name)
+    n, n_trees = init.shape[0], weight.shape[0]
     depth = (weight.shape[1] + 1).bit_length() - 1
     # the kernel trusts these shapes: check them once
-    if (init.shape != (n_trees * episodes, lib.rollout_state_dim(env)) or weight.shape[2] != dim
+    if (init.shape != (n_trees * episodes, state_dim) or weight.shape[2] != dim
             or weight.dtype != torch.float32 or 2**depth - 1 != weight.shape[1]
             or threshold.shape != weight.shape[:2] or threshold.dtype != torch.float32
             or leaf_action.shape != (n_trees, 2**depth)
             or leaf_action.dtype != (torch.float32 if env_name in CONTINUOUS else torch.int64)):
         raise ValueError(
-            f"run({env_name!r}): expected init [T*E, {lib.rollout_state_dim(env)}] and fused_policy's "
+            f"run({env_name!r}): expected init [T*E, {state_dim}] and fused_policy's "
             f"arrays for {dim} features, got init {tuple(init.shape)}, weight {tuple(weight.shape)} "
             f"{weight.dtype}, threshold {tuple(threshold.shape)}, leaf_action "
             f"{tuple(leaf_action.shape)} {leaf_action.dtype} (episodes={episodes})")
@@ -261,11 +287,11 @@ def step(env_name: str, states: torch.Tensor, actions: torch.Tensor, fresh: torc
     Returns ``(next_states float64 [n, S], rewards float64 [n], terminated bool [n], obs float32 [n, D])``.
     """
     lib = _required()
-    env = ENV_IDS[env_name]
+    env, (state_dim, dim) = ENV_IDS[env_name], _dims(env_name)
     states = states.to(torch.float64).clone().contiguous()
     n = states.shape[0]
-    if states.ndim != 2 or states.shape[1] != lib.rollout_state_dim(env) or actions.numel() != n:
-        raise ValueError(f"step({env_name!r}): expected states [n, {lib.rollout_state_dim(env)}] and n "
+    if states.ndim != 2 or states.shape[1] != state_dim or actions.numel() != n:
+        raise ValueError(f"step({env_name!r}): expected states [n, {state_dim}] and n "
                          f"actions, got {tuple(states.shape)} and {tuple(actions.shape)}")
     if fresh is not None and fresh.numel() != n:
         raise ValueError(f"step({env_name!r}): fresh must have {n} entries, got {tuple(fresh.shape)}")
@@ -275,7 +301,7 @@ def step(env_name: str, states: torch.Tensor, actions: torch.Tensor, fresh: torc
                ).contiguous()
     rewards = torch.empty(n, dtype=torch.float64)
     terminated = torch.empty(n, dtype=torch.int64)
-    obs = torch.empty(n, lib.rollout_obs_dim(env), dtype=torch.float32)
+    obs = torch.empty(n, dim, dtype=torch.float32)
     code = lib.env_step(env, n, states.data_ptr(), None if continuous else actions.data_ptr(),
                         actions.data_ptr() if continuous else None, fresh.data_ptr(), rewards.data_ptr(),
                         terminated.data_ptr(), obs.data_ptr())

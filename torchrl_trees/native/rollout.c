@@ -1,6 +1,6 @@
 /* Fused rollouts of oblique decision trees on the registry's six classic-control envs: each episode
  * runs start to finish in a C loop (observe, route through the tree, step the dynamics), with no
- * per-step Python or tensor dispatch. Built and loaded by _fused.py; the reference is the batched
+ * per-step Python or tensor dispatch. Built and loaded by rollout.py; the reference is the batched
  * torch envs (torchrl_trees/envs/classic_control.py, swingup.py), whose step each function below
  * copies expression by expression: the same float64 operations in the same order, the same
  * float32 roundings (F32), the same constants. The torch envs in turn copy gymnasium's step.
@@ -26,17 +26,28 @@
 #error "the rollout kernel needs FLT_EVAL_METHOD == 0 (double arithmetic in double: SSE2, a 64-bit target)"
 #endif
 
-int rollout_abi_version(void) { return 2; }
+int rollout_abi_version(void) { return 3; }
 
-enum { ACROBOT = 0, CARTPOLE = 1, CARTPOLE_SWINGUP = 2, MOUNTAINCAR = 3, MOUNTAINCAR_CONTINUOUS = 4,
-       PENDULUM = 5, N_ENVS = 6 };
+/* The env ids (each torch env names its own: BatchedEnv.native_id) */
+enum { ACROBOT, CARTPOLE, CARTPOLE_SWINGUP, MOUNTAINCAR, MOUNTAINCAR_CONTINUOUS, PENDULUM, N_ENVS };
 enum { OK = 0, BAD_ARGUMENT = 2 };
+enum { MAX_STATE = 4, MAX_OBS = 6 }; /* the rollout's buffers */
 
-static const int STATE_DIM[N_ENVS] = {4, 4, 4, 2, 2, 2};
-static const int OBS_DIM[N_ENVS] = {6, 4, 5, 2, 2, 3};
+/* What the kernel implements: rollout.py checks each env against its torch env when it loads the
+ * library (name, BatchedEnv.state_dim, the registry's observation_dim and action type). */
+static const struct { const char *name; int state_dim, obs_dim, continuous; } ENVS[N_ENVS] = {
+    [ACROBOT] = {"acrobot", 4, 6, 0}, [CARTPOLE] = {"cartpole", 4, 4, 0},
+    [CARTPOLE_SWINGUP] = {"cartpole_swingup", 4, 5, 0}, [MOUNTAINCAR] = {"mountaincar", 2, 2, 0},
+    [MOUNTAINCAR_CONTINUOUS] = {"mountaincar_continuous", 2, 2, 1}, [PENDULUM] = {"pendulum", 2, 3, 1},
+};
 
-int rollout_state_dim(int env) { return env >= 0 && env < N_ENVS ? STATE_DIM[env] : -1; }
-int rollout_obs_dim(int env) { return env >= 0 && env < N_ENVS ? OBS_DIM[env] : -1; }
+/* Env `env`'s registry name, with its state and observation dims and whether its actions are
+ * float32 values (else int64 indices); NULL past the last env. */
+const char *rollout_env(int env, int *state_dim, int *obs_dim, int *continuous) {
+    if (env < 0 || env >= N_ENVS) return NULL;
+    *state_dim = ENVS[env].state_dim, *obs_dim = ENVS[env].obs_dim, *continuous = ENVS[env].continuous;
+    return ENVS[env].name;
+}
 
 /* round a double to the nearest float32, kept as a double (the torch envs' f32) */
 static inline double F32(double x) { return (double)(float)x; }
@@ -221,6 +232,18 @@ static void observe(int env, const double *s, float *obs) {
     }
 }
 
+/* one step of env `env` under action index a (discrete envs) or value u (continuous envs) */
+static inline void step(int env, double *s, int64_t a, float u, int fresh, double *reward, int *terminated) {
+    switch (env) {
+        case ACROBOT: acrobot_step(s, a, reward, terminated); break;
+        case CARTPOLE: cartpole_step(s, a, reward, terminated); break;
+        case CARTPOLE_SWINGUP: swingup_step(s, a, reward, terminated); break;
+        case MOUNTAINCAR: mountaincar_step(s, a, reward, terminated); break;
+        case MOUNTAINCAR_CONTINUOUS: mountaincar_continuous_step(s, u, fresh, reward, terminated); break;
+        default: pendulum_step(s, u, reward, terminated); break;
+    }
+}
+
 /* leaf of the complete tree (nodes breadth-first, right iff w.x > t) that x reaches */
 static inline int64_t leaf_of(const float *w, const float *t, int64_t n_nodes, int64_t dim, const float *x) {
     int64_t node = 0;
@@ -248,9 +271,9 @@ int tree_rollout(int env, int64_t begin, int64_t end, int64_t episodes, const do
     if (env < 0 || env >= N_ENVS || begin < 0 || end < begin || episodes < 1 || max_steps < 1 ||
         depth < 1 || depth > 30)
         return BAD_ARGUMENT;
-    const int continuous = env == MOUNTAINCAR_CONTINUOUS || env == PENDULUM;
+    const int continuous = ENVS[env].continuous;
     if (continuous ? leaf_value == NULL : leaf_index == NULL) return BAD_ARGUMENT;
-    const int64_t sdim = STATE_DIM[env], dim = OBS_DIM[env];
+    const int64_t sdim = ENVS[env].state_dim, dim = ENVS[env].obs_dim;
     const int64_t n_nodes = ((int64_t)1 << depth) - 1, n_leaves = n_nodes + 1;
     fenv_t fp;
     fegetenv(&fp);
@@ -258,8 +281,8 @@ int tree_rollout(int env, int64_t begin, int64_t end, int64_t episodes, const do
     for (int64_t i = begin; i < end; i++) {
         const int64_t tree = i / episodes;
         const float *w = weight + tree * n_nodes * dim, *t = threshold + tree * n_nodes;
-        double s[4];
-        float x[6];
+        double s[MAX_STATE];
+        float x[MAX_OBS];
         memcpy(s, init + i * sdim, (size_t)sdim * sizeof(double));
         observe(env, s, x);
         double ret = 0.0;
@@ -273,19 +296,8 @@ int tree_rollout(int env, int64_t begin, int64_t end, int64_t episodes, const do
             const int64_t leaf = leaf_of(w, t, n_nodes, dim, x);
             double reward;
             int terminated;
-            if (continuous) {
-                const float a = leaf_value[tree * n_leaves + leaf];
-                if (env == PENDULUM) pendulum_step(s, a, &reward, &terminated);
-                else mountaincar_continuous_step(s, a, fresh, &reward, &terminated);
-            } else {
-                const int64_t a = leaf_index[tree * n_leaves + leaf];
-                switch (env) {
-                    case ACROBOT: acrobot_step(s, a, &reward, &terminated); break;
-                    case CARTPOLE: cartpole_step(s, a, &reward, &terminated); break;
-                    case CARTPOLE_SWINGUP: swingup_step(s, a, &reward, &terminated); break;
-                    default: mountaincar_step(s, a, &reward, &terminated); break;
-                }
-            }
+            step(env, s, continuous ? 0 : leaf_index[tree * n_leaves + leaf],
+                 continuous ? leaf_value[tree * n_leaves + leaf] : 0.0f, fresh, &reward, &terminated);
             fresh = 0;
             ret += reward;
             len += 1;
@@ -315,25 +327,17 @@ void compact_rows(const float *padded, const int64_t *lengths, int64_t n, int64_
 int env_step(int env, int64_t n, double *states, const int64_t *action_index, const float *action_value,
              const int64_t *fresh, double *rewards, int64_t *terminated, float *obs) {
     if (env < 0 || env >= N_ENVS || n < 0) return BAD_ARGUMENT;
-    const int continuous = env == MOUNTAINCAR_CONTINUOUS || env == PENDULUM;
+    const int continuous = ENVS[env].continuous;
     if (continuous ? action_value == NULL : action_index == NULL) return BAD_ARGUMENT;
-    const int64_t sdim = STATE_DIM[env], dim = OBS_DIM[env];
+    const int64_t sdim = ENVS[env].state_dim, dim = ENVS[env].obs_dim;
     fenv_t fp;
     fegetenv(&fp);
     fesetenv(FE_DFL_ENV);
     for (int64_t i = 0; i < n; i++) {
         double *s = states + i * sdim;
         int term = 0;
-        switch (env) {
-            case ACROBOT: acrobot_step(s, action_index[i], rewards + i, &term); break;
-            case CARTPOLE: cartpole_step(s, action_index[i], rewards + i, &term); break;
-            case CARTPOLE_SWINGUP: swingup_step(s, action_index[i], rewards + i, &term); break;
-            case MOUNTAINCAR: mountaincar_step(s, action_index[i], rewards + i, &term); break;
-            case MOUNTAINCAR_CONTINUOUS:
-                mountaincar_continuous_step(s, action_value[i], (int)fresh[i], rewards + i, &term);
-                break;
-            default: pendulum_step(s, action_value[i], rewards + i, &term); break;
-        }
+        step(env, s, continuous ? 0 : action_index[i], continuous ? action_value[i] : 0.0f,
+             fresh != NULL && fresh[i] != 0, rewards + i, &term);
         terminated[i] = term;
         observe(env, s, obs + i * dim);
     }

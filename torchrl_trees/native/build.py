@@ -67,7 +67,7 @@ LIBS = ("-lm",)
 
 FIX = (
     "install a C compiler (e.g. `apt-get install gcc`) or set TORCHRL_TREES_CC=/path/to/cc; or "
-    "build it ahead of time with `python -m torchrl_trees.fitting` (on a cluster: on a login node, "
+    "build it ahead of time with `python -m torchrl_trees.native` (on a cluster: on a login node, "
     "into a TORCHRL_TREES_CACHE directory the compute nodes share)"
 )
 
@@ -80,6 +80,10 @@ _warned: set[str] = set()  # the unsafe caches warned about in this process
 
 class KernelUnavailable(RuntimeError):
     """A compiled library can neither be found in the cache nor built."""
+
+
+class KernelMismatch(RuntimeError):
+    """A library does not implement what the Python side declares: a bug, raised, never a fallback."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,7 +102,8 @@ class Source:
     """One C source: where it is, its cache name, and how to check and declare a loaded library.
 
     ``declare(lib)`` sets the functions' ``argtypes``/``restype``; ``abi_symbol()`` must return
-    ``abi_version`` (a library built from an older source is refused).
+    ``abi_version`` (a library built from an older source is refused); ``check(lib)`` then raises
+    :class:`KernelMismatch` where what the library says it implements is not what Python declares.
     """
 
     path: Path
@@ -109,6 +114,7 @@ class Source:
     extra_flags: Callable[[], tuple[str, ...]] = tuple
     """Flags added to :data:`FLAGS` when this source is built (read at build time: e.g. the OPCT
     kernel's forced instruction set, ``TORCHRL_TREES_KERNEL_ISA``); part of the cache key."""
+    check: Callable[[ctypes.CDLL], None] = lambda lib: None
 
     def flags(self) -> tuple[str, ...]:
         return FLAGS + tuple(self.extra_flags())
@@ -369,9 +375,9 @@ def compile_to(source: Source, cc: str, out: Path, flags: tuple[str, ...] = FLAG
 
 
 def open_library(source: Source, path: Path) -> ctypes.CDLL:
-    """Load a built library and declare its functions; KernelUnavailable if it does not fit.
-
-    Nothing is loaded unless :func:`library_problem` finds no problem with the file.
+    """Load a built library, declare and check its functions; KernelUnavailable if it does not fit
+    (KernelMismatch if it disagrees with the Python side). Nothing is loaded unless
+    :func:`library_problem` finds no problem with the file.
     """
     problem = library_problem(path)
     if problem is not None:
@@ -384,6 +390,7 @@ def open_library(source: Source, path: Path) -> ctypes.CDLL:
     if version != source.abi_version:
         raise KernelUnavailable(f"{path} has interface version {version}, expected {source.abi_version}")
     source.declare(lib)
+    source.check(lib)
     return lib
 
 
@@ -400,11 +407,6 @@ def prebuilt_candidates(source: Source, flags: tuple[str, ...] = FLAGS,
 
     found.sort(key=mtime, reverse=True)
     return [(Path(p), library_problem(Path(p))) for p in found]
-
-
-def prebuilt(source: Source, flags: tuple[str, ...] = FLAGS, cache: Path | None = None) -> Path | None:
-    """The newest cached library of this source and flags, by any compiler, that may be loaded."""
-    return next((p for p, problem in prebuilt_candidates(source, flags, cache) if problem is None), None)
 
 
 def _compiled(source: Source, cc: str, cache: Path, force: bool) -> Kernel:
@@ -454,4 +456,4 @@ def build(source: Source, force: bool = False) -> Kernel:
         raise KernelUnavailable(f"{reason}; no prebuilt {source.stem} in {cache}")
     raise KernelUnavailable(
         f"{reason}; the cached library cannot be used and is not rebuilt here: {'; '.join(refused)}. "
-        "Rebuild it with `python -m torchrl_trees.fitting --force` on a machine with a compiler")
+        "Rebuild it with `python -m torchrl_trees.native --force` on a machine with a compiler")
