@@ -12,7 +12,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from torchrl_trees.sweeps import (
+from torchrl_trees.experiment.sweeps import (
     PROGRESS_FILE,
     SweepProgress,
     _sweep_size,
@@ -130,7 +130,7 @@ def test_progress_counts_this_sweeps_runs_only(tmp_path, caplog):
                                            "runtime": {"output_dir": None if run_dir is None else str(run_dir)}}})
 
     progress = SweepProgress(total=3)
-    with caplog.at_level(logging.INFO, logger="torchrl_trees.sweeps"):
+    with caplog.at_level(logging.INFO, logger="torchrl_trees.experiment.sweeps"):
         progress.on_multirun_start(config())
         progress.on_job_end(config(sweep / "ours" / "done-before"), None)  # skipped: complete already
         assert "1/3 runs done" in caplog.text

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from torchrl_trees.experiment import RunDirectoryError, claim_run_dir, one_line, read_summary
+from torchrl_trees.experiment import RunDir, RunDirectoryError, one_line
 
 
 def complete(directory, config_hash):
@@ -15,20 +15,18 @@ def complete(directory, config_hash):
 
 def test_a_complete_run_of_the_same_config_is_skipped_untouched(tmp_path):
     complete(tmp_path, "aaaa0000")
-    with claim_run_dir(tmp_path, "aaaa0000") as claim:
-        assert claim.complete and claim.summary["depth"] == 3
+    with RunDir(tmp_path).claim("aaaa0000") as summary:
+        assert summary["depth"] == 3
     assert (tmp_path / "tree.pt").read_bytes() == b"tree"
 
 
 def test_another_configs_complete_run_is_refused_and_kept(tmp_path):
     complete(tmp_path, "aaaa0000")
     with pytest.raises(RunDirectoryError, match=r"another config .*aaaa0000.*bbbb1111"):
-        with claim_run_dir(tmp_path, "bbbb1111"):
+        with RunDir(tmp_path).claim("bbbb1111"):
             pytest.fail("claimed a directory holding another config's run")
     assert (tmp_path / "tree.pt").read_bytes() == b"tree"
-    with pytest.raises(RunDirectoryError):
-        read_summary(tmp_path, "bbbb1111")
-    assert read_summary(tmp_path, "aaaa0000")["depth"] == 3
+    assert RunDir(tmp_path).read_summary()["depth"] == 3
 
 
 def test_an_unfinished_run_is_cleaned_of_its_artefacts_only(tmp_path):
@@ -37,20 +35,20 @@ def test_an_unfinished_run_is_cleaned_of_its_artefacts_only(tmp_path):
     (tmp_path / "tensorboard" / "tensorboard").mkdir(parents=True)
     (tmp_path / "tensorboard" / "tensorboard" / "events.out.tfevents.1").write_text("old")
     (tmp_path / ".hydra").mkdir()
-    with claim_run_dir(tmp_path, "aaaa0000") as claim:
-        assert not claim.complete
+    with RunDir(tmp_path).claim("aaaa0000") as summary:
+        assert summary is None
         assert sorted(p.name for p in tmp_path.iterdir()) == [".hydra", "notes.md"]  # not the user's
 
 
 def test_a_directory_in_use_by_a_live_run_is_refused(tmp_path):
-    with claim_run_dir(tmp_path, "aaaa0000"):
+    with RunDir(tmp_path).claim("aaaa0000"):
         (tmp_path / "tree.pt").write_text("being written")
         with pytest.raises(RunDirectoryError, match="being written by another run"):
-            with claim_run_dir(tmp_path, "aaaa0000"):
+            with RunDir(tmp_path).claim("aaaa0000"):
                 pytest.fail("two runs hold one directory")
         assert (tmp_path / "tree.pt").read_text() == "being written"
-    with claim_run_dir(tmp_path, "aaaa0000") as claim:  # released when the first run ends
-        assert not claim.complete
+    with RunDir(tmp_path).claim("aaaa0000") as summary:  # released when the first run ends
+        assert summary is None
 
 
 SUMMARY = {"env": "cartpole", "sampler": "iter", "tree": "opct", "depth": 1, "seed": 0,

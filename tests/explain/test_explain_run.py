@@ -82,7 +82,7 @@ def test_the_script_explains_every_run_of_a_sweep(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     for run_dir in find_runs(sweep):
-        check_outputs(run_dir / "explain")
+        check_outputs(run_dir.path / "explain")
     assert proc.stdout.count("explain.md") == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep"]  # nothing beside the runs
     assert len(find_runs(sweep)) == 2  # the explain/ directories are not runs

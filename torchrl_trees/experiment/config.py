@@ -1,8 +1,8 @@
 """From a Hydra config (``conf/config.yaml``) to what a run needs: arguments, oracle, logger, hash.
 
-The configs ship inside the package, in :data:`CONF_DIR` (``torchrl_trees/conf/``). Importing this
-module registers the OmegaConf resolver ``${config_hash:}`` that names run directories after the
-config (``conf/config.yaml``'s ``hydra.run.dir`` and ``hydra.sweep.subdir``).
+The configs ship inside the package, in :data:`CONF_DIR` (``torchrl_trees/conf/``). The
+resolvers ``${config_hash:}`` and ``${safe_name:}`` (registered by :mod:`torchrl_trees.experiment`)
+name run directories after the config (``conf/config.yaml``'s ``hydra.run.dir``, ``sweep.subdir``).
 """
 
 from __future__ import annotations
@@ -86,9 +86,6 @@ def config_hash(cfg: DictConfig) -> str:
     return hashlib.blake2b(text.encode(), digest_size=4).hexdigest()
 
 
-OmegaConf.register_new_resolver("config_hash", lambda *, _root_: config_hash(_root_), replace=True)
-
-
 def safe_name(text: str) -> str:
     """``text`` as a directory name: every character but letters, digits, ``.``, ``_``, ``-`` -> ``_``.
 
@@ -96,9 +93,6 @@ def safe_name(text: str) -> str:
     'ALE_Pong-v5'
     """
     return re.sub(r"[^A-Za-z0-9._-]", "_", str(text)) or "custom"
-
-
-OmegaConf.register_new_resolver("safe_name", safe_name, replace=True)
 
 
 FREE_FORM_KEYS = ("tree.params", "refine", "grid")
@@ -186,9 +180,9 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         raise ValueError(f"env_backend={kwargs['backend']!r}: backend must be one of {BACKENDS}; "
                          "env_backend=null is 'auto' (gymnasium for LunarLander), env_backend=envpool "
                          "needs the envpool extra")
-    spec, _ = check_arguments(**kwargs)
-    if resolved.kind == "registry" and spec.reward_threshold == resolved.spec.reward_threshold:
-        kwargs["env"] = spec.name
+    check_arguments(**kwargs)
+    if cfg.env.get("id") is None:  # a registry group (env=cartpole) is passed by its name; env=custom
+        kwargs["env"] = resolved.spec.name  # resolved, with the threshold and step limit it asks for
     return kwargs
 
 

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_trees._io import atomic_write
 from torchrl_trees.distillation import DistillResult, distill
 from torchrl_trees.experiment.config import (
     check_added_keys,
@@ -20,7 +21,7 @@ from torchrl_trees.experiment.config import (
     load_oracle_from_config,
     make_logger,
 )
-from torchrl_trees.experiment.run_dir import claim_run_dir, discard_unused_run_dir
+from torchrl_trees.rundir import RunDir
 
 __all__ = ["RunOutcome", "one_line", "run"]
 
@@ -53,11 +54,11 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
     Every option is checked and the oracle loaded before anything is written. If ``output_dir``
     already holds this config's complete run (``summary.json`` with the same
     :func:`~torchrl_trees.experiment.config_hash`), nothing is run; another config's run there is
-    refused (:class:`~torchrl_trees.experiment.RunDirectoryError`); an unfinished one is removed
-    first. The run then writes, in this order, ``config.yaml`` (the resolved config, with its hash),
-    ``tree.pt``, ``tree.txt``, the logger's files (``tensorboard/`` events or ``csv/``) and, last,
-    ``summary.json`` (all atomically; the summary records ``config_hash``). A logger that fails
-    costs its curves, never the results.
+    refused (:class:`~torchrl_trees.rundir.RunDirectoryError`); an unfinished one is removed
+    first (:meth:`~torchrl_trees.rundir.RunDir.claim`). The run then writes, in this order,
+    ``config.yaml`` (the resolved config, with its hash), ``tree.pt``, ``tree.txt``, the logger's
+    files (``tensorboard/`` events or ``csv/``) and, last, ``summary.json`` (all atomically; the
+    summary records ``config_hash``). A logger that fails costs its curves, never the results.
 
     Example (the packaged configs, :data:`~torchrl_trees.experiment.CONF_DIR`):
         >>> from hydra import compose, initialize_config_dir                 # doctest: +SKIP
@@ -75,14 +76,15 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
         digest = config_hash(cfg)
         oracle = load_oracle_from_config(cfg)
     except Exception:
-        discard_unused_run_dir(output_dir)  # a refused config leaves no empty run directory
+        _discard_unused_run_dir(output_dir)  # a refused config leaves no empty run directory
         raise
-    with claim_run_dir(output_dir, digest) as claim:
-        if claim.complete:
+    run_dir = RunDir(output_dir)
+    with run_dir.claim(digest) as complete:
+        if complete is not None:
             logger.info("skipping %s, complete (config hash %s)", output_dir, digest)
-            return RunOutcome(output_dir, claim.summary, None)
-        text = f"# resolved config of this run; config hash {digest}\n" + OmegaConf.to_yaml(cfg, resolve=True)
-        atomic_write(output_dir / "config.yaml", lambda f: f.write(text), binary=False)
+            return RunOutcome(output_dir, complete, None)
+        run_dir.write_config(f"# resolved config of this run; config hash {digest}\n"
+                             + OmegaConf.to_yaml(cfg, resolve=True))
         logger_ = make_logger(cfg, output_dir)
         try:
             result = distill(oracle, logger_=logger_, **kwargs)
@@ -93,6 +95,29 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
         paths["summary"] = result.save_summary(output_dir, config_hash=digest)  # last: complete
     logger.info("wrote %s", ", ".join(str(p) for p in paths.values()))
     return RunOutcome(output_dir, result.summary() | {"config_hash": digest}, result)
+
+
+def _discard_unused_run_dir(directory: str | os.PathLike) -> None:
+    """Remove ``directory`` if it holds only what Hydra writes before a job starts.
+
+    For a config refused before any work: Hydra has already created its run directory with
+    ``.hydra/`` and an empty job log. A directory with anything else in it is left alone.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        return
+    entries = list(directory.iterdir())
+    hydra_only = all(
+        (p.name == ".hydra" and p.is_dir() and not p.is_symlink())
+        or (p.suffix == ".log" and p.is_file() and p.stat().st_size == 0)
+        for p in entries
+    )
+    if not hydra_only:
+        return
+    for p in entries:
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+    with contextlib.suppress(OSError):
+        directory.rmdir()
 
 
 def _check_command_line() -> None:

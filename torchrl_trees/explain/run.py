@@ -1,7 +1,7 @@
 """A finished run directory, loaded for explaining: its tree, summary, environment, oracle, test episodes.
 
 A run directory may come from anywhere (a shared sweep, a downloaded archive), so its files are
-untrusted input: ``summary.json`` is read bounded (:data:`SUMMARY_MAX_BYTES`, 32 levels of nesting)
+untrusted input: ``summary.json`` is read bounded (:meth:`~torchrl_trees.rundir.RunDir.read_summary`)
 and every field the explainer uses is checked against an explicit range (:data:`LIMITS`) before
 anything is allocated. The oracle is one of
 
@@ -26,16 +26,15 @@ from typing import Any
 
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_trees._io import MiB, UntrustedInputError, check_file_size, loads_json, read_bounded
+from torchrl_trees._io import MiB, UntrustedInputError, check_file_size
 from torchrl_trees.distillation import derive_seed
 from torchrl_trees.envs import ENVS, EnvSpec, get_spec, make_env
 from torchrl_trees.modules import ObliqueTree, TreePolicy
+from torchrl_trees.rundir import RunDir, find_runs
+from torchrl_trees.rundir import shown as _show
 
-__all__ = ["LIMITS", "ORACLE_MAX_BYTES", "SUMMARY_MAX_BYTES", "ExplainRun", "find_runs", "load_oracle_of",
-           "load_run", "read_run_summary"]
+__all__ = ["LIMITS", "ORACLE_MAX_BYTES", "ExplainRun", "find_runs", "load_oracle_of", "load_run"]
 
-SUMMARY_MAX_BYTES = 4 * MiB
-"""A ``summary.json`` larger than this is refused unread (a real one is a few kB)."""
 ORACLE_MAX_BYTES = 64 * MiB
 """The largest oracle file a summary may name (the shipped ones are under 4 MB)."""
 LIMITS = {"seed": (-(2**63), 2**63 - 1), "test_episodes": (1, 10_000)}
@@ -53,7 +52,7 @@ class ExplainRun:
     Attributes:
         run_dir: the run directory (holds ``tree.pt`` and ``summary.json``).
         tree: the distilled tree (single tree).
-        summary: the parsed ``summary.json`` (its fields checked by :func:`read_run_summary`).
+        summary: the parsed ``summary.json`` (its fields checked by :func:`load_run`).
         spec: the environment's :class:`~torchrl_trees.envs.EnvSpec`.
         oracle: the oracle actor the tree was distilled from.
         action_spec: the environment's action spec (for :class:`~torchrl_trees.modules.TreePolicy`).
@@ -73,16 +72,6 @@ class ExplainRun:
     def tree_policy(self, tree: ObliqueTree | None = None) -> TreePolicy:
         """``TreePolicy`` of ``tree`` (default: the run's tree) for this environment."""
         return TreePolicy(self.tree if tree is None else tree, self.action_spec)
-
-
-def _show(value: Any, limit: int = 60) -> str:
-    """``repr(value)``, cut to ``limit`` characters: a message never repeats an 8 MB string."""
-    if isinstance(value, str) and len(value) > limit:
-        return f"{value[:limit]!r}... ({len(value):,} characters)"
-    if isinstance(value, dict | list):
-        return f"a JSON {'object' if isinstance(value, dict) else 'array'} of {len(value):,} entries"
-    text = repr(value)
-    return text if len(text) <= limit else f"{text[:limit]}... ({len(text):,} characters)"
 
 
 class _Fields:
@@ -147,21 +136,14 @@ class _Fields:
         return float(value)
 
 
-def read_run_summary(path: str | os.PathLike) -> dict[str, Any]:
-    """A run's ``summary.json``, read bounded and with every field the explainer uses checked.
+def _check_summary(data: dict[str, Any], path: Path) -> dict[str, Any]:
+    """``data``, the ``summary.json`` at ``path``, with every field the explainer uses checked.
 
     Refused (:class:`~torchrl_trees._io.UntrustedInputError`, a ``ValueError``, naming the file,
-    the field and the limit): a file over :data:`SUMMARY_MAX_BYTES` or nested deeper than 32
-    levels; ``env`` not a registry env; ``seed`` or ``test_episodes`` not an integer in its range
-    of :data:`LIMITS`; ``sampler``, ``tree`` or ``config.oracle.algorithm`` not a plain name;
-    ``config.oracle``'s path and options not of their types.
+    the field and the limit): ``env`` not a registry env; ``seed`` or ``test_episodes`` not an
+    integer in its range of :data:`LIMITS`; ``sampler``, ``tree`` or ``config.oracle.algorithm``
+    not a plain name; ``config.oracle``'s path and options not of their types.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise UntrustedInputError(f"{str(path)!r} is not a regular file")
-    name = str(path)  # not the Path: the messages would name only its last part
-    data = loads_json(read_bounded(name, limit=SUMMARY_MAX_BYTES, what="run summary (summary.json)"),
-                      source=name, what="run summary (summary.json)")
     fields = _Fields(data, path)
     env = fields.get("env")
     if not isinstance(env, str) or env not in ENVS:
@@ -206,7 +188,7 @@ def load_oracle_of(summary: dict[str, Any], *, oracle: str | os.PathLike | Tenso
     """The oracle of a run: ``oracle`` if given, else the one its ``summary.json`` names, within bounds.
 
     Args:
-        summary: the run's summary (as :func:`read_run_summary` returns it).
+        summary: the run's summary (:attr:`ExplainRun.summary`).
         oracle: the caller's oracle: a loaded actor, a registry env's name (its shipped oracle), a
             checkpoint of ``examples/train_oracle.py`` (``.pt``) or a Stable-Baselines3 ``.zip`` (imported with the summary's checked
             ``config.oracle`` options). Trusted: loaded wherever it lies.
@@ -220,7 +202,7 @@ def load_oracle_of(summary: dict[str, Any], *, oracle: str | os.PathLike | Tenso
     """
     if isinstance(oracle, TensorDictModuleBase):
         return oracle
-    source = str(Path(run_dir) / "summary.json") if run_dir is not None else "summary.json"
+    source = str(RunDir(run_dir).summary_path) if run_dir is not None else "summary.json"
     fields = _Fields(summary, source)
     env = fields.get("env")
     if not isinstance(env, str) or env not in ENVS:
@@ -273,41 +255,24 @@ def load_run(run_dir: str | os.PathLike, *,
         >>> run.tree.depth, run.spec.name                                               # doctest: +SKIP
         (1, 'mountaincar')
     """
-    run_dir = Path(run_dir)
-    missing = [name for name in ("summary.json", "tree.pt") if not (run_dir / name).is_file()]
+    run = RunDir(run_dir)
+    missing = [path.name for path in (run.summary_path, run.tree_path) if not path.is_file()]
     if missing:
         raise FileNotFoundError(
-            f"{str(run_dir)!r} is not a finished run directory (missing {', '.join(missing)}); "
+            f"{str(run.path)!r} is not a finished run directory (missing {', '.join(missing)}); "
             "pass the directory a distillation run (examples/iter.py) wrote"
         )
-    summary = read_run_summary(run_dir / "summary.json")
+    summary = _check_summary(run.read_summary(), run.summary_path)
     spec = get_spec(summary["env"])
-    tree = ObliqueTree.load(run_dir / "tree.pt")
+    tree = run.tree()
     if len(tree.ensemble_shape):
-        raise ValueError(f"{str(run_dir / 'tree.pt')!r} holds an ensemble; a run's tree is a single tree")
+        raise ValueError(f"{str(run.tree_path)!r} holds an ensemble; a run's tree is a single tree")
     if tree.n_features != spec.observation_dim:
         raise ValueError(f"the tree reads {tree.n_features} features but {spec.name} has "
                          f"{spec.observation_dim} observations")
     return ExplainRun(
-        run_dir=run_dir, tree=tree, summary=summary, spec=spec,
-        oracle=load_oracle_of(summary, oracle=oracle, run_dir=run_dir),
+        run_dir=run.path, tree=tree, summary=summary, spec=spec,
+        oracle=load_oracle_of(summary, oracle=oracle, run_dir=run.path),
         action_spec=make_env(spec.name).action_spec, test_seed=derive_seed(summary["seed"], "test"),
         test_episodes=summary["test_episodes"],
     )
-
-
-def find_runs(path: str | os.PathLike) -> list[Path]:
-    """``path`` itself if it is a run directory, else every run directory (with a ``summary.json``) below it.
-
-    Example:
-        >>> import tempfile
-        >>> find_runs(tempfile.mkdtemp())
-        []
-    """
-    path = Path(path)
-    if not path.is_dir():
-        raise FileNotFoundError(f"{str(path)!r} is not a directory; pass a run or sweep directory")
-    if (path / "summary.json").is_file():
-        return [path]
-    return sorted(p.parent for p in path.rglob("summary.json")
-                  if "explain" not in p.parent.relative_to(path).parts)

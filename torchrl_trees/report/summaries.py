@@ -1,11 +1,11 @@
 """Reading a sweep: every ``summary.json`` under a directory, checked, as :class:`Run` records.
 
-A run directory is complete when its ``summary.json`` exists (it is written last). A directory with
-Hydra's ``.hydra/`` but no summary, or an empty leaf directory, is an incomplete run: counted and
+The run directories are :func:`~torchrl_trees.rundir.find_runs`'s: a complete run has its
+``summary.json``; an incomplete one (``.hydra/`` but no summary, an empty leaf) is counted and
 ignored. A summary that is not JSON or lacks a field the report needs is a problem: listed, skipped.
 
 A summary may come from anywhere (a shared sweep, a downloaded archive), so it is read as untrusted
-input: at most :data:`SUMMARY_MAX_BYTES` bytes, nested at most 32 levels, names matching
+input (:meth:`~torchrl_trees.rundir.RunDir.read_summary`: bounded), names matching
 :data:`NAME_PATTERN`, integers in the ranges of :data:`LIMITS`. A summary outside them is a problem
 like any other (skipped with a warning naming the file, the field and the limit), never a crash.
 Nothing a summary names (an oracle checkpoint, a path) is opened.
@@ -21,19 +21,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from torchrl_trees._io import MiB, loads_json, read_bounded
+from torchrl_trees.rundir import RunDir, find_runs
+from torchrl_trees.rundir import shown as _show
 
-__all__ = ["LIMITS", "NAME_PATTERN", "REFINED", "SUMMARY_MAX_BYTES", "Run", "Sweep", "load_sweep",
-           "method_name", "parse_summary"]
+__all__ = ["LIMITS", "NAME_PATTERN", "REFINED", "Run", "Sweep", "load_sweep", "method_name",
+           "parse_summary"]
 
 logger = logging.getLogger(__name__)
 
 _NUMBERS = ("reward_threshold", "test_return_mean", "selection_return")
 _TIMES = ("fitting", "evaluation", "labelling", "total")
 _HISTORY_TIMES = ("fit_time", "eval_time", "label_time")
-
-SUMMARY_MAX_BYTES = 4 * MiB
-"""A ``summary.json`` larger than this is skipped unread (a real one is a few kB)."""
 
 NAME_PATTERN = r"[A-Za-z0-9_.:/-]{1,100}"
 """What an env name (``env``) must match: a registry name or a gymnasium id such as ``ALE/Pong-v5``."""
@@ -131,16 +129,6 @@ class Sweep:
     problems: list[tuple[Path, str]]
 
 
-def _show(value: Any, limit: int = 60) -> str:
-    """``repr(value)``, cut to ``limit`` characters: a message never repeats an 8 MB string."""
-    if isinstance(value, str) and len(value) > limit:
-        return f"{value[:limit]!r}... ({len(value):,} characters)"
-    if isinstance(value, dict | list):
-        return f"a JSON {'object' if isinstance(value, dict) else 'array'} of {len(value):,} entries"
-    text = repr(value)
-    return text if len(text) <= limit else f"{text[:limit]}... ({len(text):,} characters)"
-
-
 def _number(summary: dict, key: str, *, optional: bool = False) -> float | None:
     value = summary.get(key)
     if value is None and optional:
@@ -217,17 +205,8 @@ def parse_summary(summary: Any, path: Path) -> Run:
     )
 
 
-def _read(path: Path) -> Any:
-    """The decoded ``summary.json`` at ``path``: a regular file of at most :data:`SUMMARY_MAX_BYTES`."""
-    if not path.is_file():  # a FIFO or a device would block or never end
-        raise ValueError(f"{str(path)!r} is not a regular file")
-    name = str(path)  # not the Path: the messages would name only its last part
-    return loads_json(read_bounded(name, limit=SUMMARY_MAX_BYTES, what="summary.json"), source=name,
-                      what="summary.json")
-
-
 def load_sweep(root: str | os.PathLike, *, exclude: tuple[str | os.PathLike, ...] = ()) -> Sweep:
-    """Read every ``summary.json`` under ``root`` (recursively).
+    """Read the ``summary.json`` of each run under ``root`` (:func:`~torchrl_trees.rundir.find_runs`).
 
     Args:
         root: a sweep directory (any tree of run directories) or one run directory.
@@ -243,42 +222,27 @@ def load_sweep(root: str | os.PathLike, *, exclude: tuple[str | os.PathLike, ...
         []
     """
     root = Path(root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"sweep directory {str(root)!r} does not exist (or is not a directory)")
-    skip = {Path(p).resolve() for p in exclude}
+    unfinished: list[RunDir] = []
     runs: dict[tuple, Run] = {}
-    incomplete: list[Path] = []
     problems: list[tuple[Path, str]] = []
-    for directory, subdirs, files in os.walk(root):
-        here = Path(directory)
-        if here.resolve() in skip:
-            subdirs[:] = []
+    for run_dir in find_runs(root, exclude=exclude, unfinished=unfinished):
+        path = run_dir.summary_path
+        try:
+            run = parse_summary(run_dir.read_summary(), path)
+        except (OSError, ValueError) as err:  # JSONDecodeError, UntrustedInputError
+            problems.append((path, f"{type(err).__name__}: {err}"))
             continue
-        if "summary.json" in files:
-            subdirs[:] = []  # a run directory: its subfolders (TensorBoard events, .hydra) are its own
-            path = here / "summary.json"
-            try:
-                run = parse_summary(_read(path), path)
-            except (OSError, UnicodeDecodeError, ValueError) as err:  # JSONDecodeError, UntrustedInputError
-                problems.append((path, f"{type(err).__name__}: {err}"))
-                continue
-            old = runs.get(run.key)
-            if old is not None:
-                newer, older = sorted([old, run], key=lambda r: r.path.stat().st_mtime, reverse=True)
-                problems.append((older.path, f"duplicate of {newer.path} (same env, method, depth, "
-                                             "seed); the newer one is used"))
-                run = newer
-            runs[run.key] = run
-            continue
-        visible = [s for s in subdirs if not s.startswith(".")]
-        if ".hydra" in subdirs or (here != root and not visible):
-            incomplete.append(here)
-            subdirs[:] = []
-        else:
-            subdirs[:] = sorted(visible)
+        old = runs.get(run.key)
+        if old is not None:
+            newer, older = sorted([old, run], key=lambda r: r.path.stat().st_mtime, reverse=True)
+            problems.append((older.path, f"duplicate of {newer.path} (same env, method, depth, "
+                                         "seed); the newer one is used"))
+            run = newer
+        runs[run.key] = run
+    incomplete = sorted(run_dir.path for run_dir in unfinished)
     if incomplete:
         logger.warning("%d incomplete run directories (no summary.json) ignored", len(incomplete))
     for path, reason in problems:
         logger.warning("skipped %s: %s", path, reason)
     ordered = sorted(runs.values(), key=lambda r: r.key)
-    return Sweep(root=root, runs=ordered, incomplete=sorted(incomplete), problems=problems)
+    return Sweep(root=root, runs=ordered, incomplete=incomplete, problems=problems)

@@ -17,7 +17,7 @@ grid:
 hydra:
   mode: MULTIRUN
   sweeper:
-    params:             # ${sweep:[a,b]} -> "a,b": the resolver lives in torchrl_trees/sweeps.py,
+    params:             # ${sweep:[a,b]} -> "a,b": torchrl_trees.experiment registers the resolver,
       env: ${sweep:${grid.envs}}          # imported by the callback below
       sampler: ${sweep:${grid.samplers}}
       tree: ${sweep:${grid.trees}}
@@ -25,7 +25,7 @@ hydra:
       seed: ${sweep:${grid.seeds}}
   callbacks:
     progress:           # logs "runs done/total, elapsed, ETA" after each job; <sweep dir>/progress.json
-      _target_: torchrl_trees.sweeps.SweepProgress
+      _target_: torchrl_trees.experiment.sweeps.SweepProgress
   job_logging:          # show the progress line on the console (the job's console shows warnings only)
     handlers:
       progress:
@@ -33,7 +33,7 @@ hydra:
         formatter: simple
         stream: ext://sys.stderr
     loggers:
-      torchrl_trees.sweeps:
+      torchrl_trees.experiment.sweeps:
         level: INFO
         handlers: [progress]
         propagate: false

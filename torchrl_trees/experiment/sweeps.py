@@ -2,7 +2,8 @@
 
 ``conf/grid/paper.yaml`` (what ``experiment=paper_grid`` selects) holds the paper's grid as lists,
 ``grid.envs``, ``grid.depths``, ``grid.seeds``, ``grid.samplers``, ``grid.trees``, and hands them to
-Hydra's basic sweeper through the ``sweep`` resolver registered here::
+Hydra's basic sweeper through the ``sweep`` resolver (:func:`sweep_values`, registered by
+:mod:`torchrl_trees.experiment` with ``config_hash`` and ``safe_name``)::
 
     hydra:
       sweeper:
@@ -10,8 +11,8 @@ Hydra's basic sweeper through the ``sweep`` resolver registered here::
           env: ${sweep:${grid.envs}}      # [mountaincar, pendulum] -> "mountaincar,pendulum"
 
 so ``grid.envs=[mountaincar,pendulum] grid.depths=[1,2,3]`` shrinks the grid from the command line.
-The resolver is registered when this module is imported; the config imports it by naming
-:class:`SweepProgress` in ``hydra.callbacks`` (Hydra instantiates callbacks before the sweeper).
+The config imports the package by naming :class:`SweepProgress` in ``hydra.callbacks`` (Hydra
+instantiates callbacks before the sweeper).
 
 :class:`SweepProgress` logs ``runs done / total`` and an ETA after every job. Each job that ends
 appends its run directory to ``<sweep dir>/progress.jobs`` (one short ``O_APPEND`` write, safe from
@@ -35,8 +36,9 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from torchrl_trees._io import MiB, atomic_write, loads_json, read_bounded
+from torchrl_trees.rundir import RunDir, find_runs
 
-__all__ = ["PROGRESS_FILE", "SweepProgress", "count_summaries", "format_duration", "sweep_values"]
+__all__ = ["PROGRESS_FILE", "SweepProgress", "format_duration", "sweep_values"]
 
 logger = logging.getLogger(__name__)
 
@@ -50,7 +52,7 @@ _MAX_RUNS = 10**9  # progress.json's "total" and "done" above this are not this 
 def sweep_values(values: Any) -> str:
     """The comma-separated sweep string Hydra's basic sweeper expects, from a list (or one value).
 
-    Registered as the OmegaConf resolver ``sweep``: ``${sweep:${grid.depths}}``.
+    The OmegaConf resolver ``sweep``: ``${sweep:${grid.depths}}``.
 
     >>> sweep_values([1, 2, 3])
     '1,2,3'
@@ -70,16 +72,6 @@ def sweep_values(values: Any) -> str:
         if not isinstance(v, str | int | float) or isinstance(v, bool) or "," in str(v):
             raise ValueError(f"grid values must be plain names or numbers, got {v!r} in {values!r}")
     return ",".join(str(v) for v in values)
-
-
-if not OmegaConf.has_resolver("sweep"):
-    OmegaConf.register_new_resolver("sweep", sweep_values)
-
-
-def count_summaries(sweep_dir: str | Path) -> int:
-    """How many finished runs (``summary.json`` files) lie anywhere under ``sweep_dir``."""
-    sweep_dir = Path(sweep_dir)
-    return sum(1 for _ in sweep_dir.rglob("summary.json")) if sweep_dir.is_dir() else 0
 
 
 def _append_line(path: Path, line: str) -> None:
@@ -104,7 +96,7 @@ def _finished_summaries(sweep_dir: Path) -> list[float]:
     times = []
     for run_dir in listed:
         try:
-            times.append((Path(run_dir) / "summary.json").stat().st_mtime)
+            times.append(RunDir(run_dir).summary_path.stat().st_mtime)
         except OSError:
             continue
     return times
@@ -150,12 +142,12 @@ class SweepProgress(Callback):
         hydra:
           callbacks:
             progress:
-              _target_: torchrl_trees.sweeps.SweepProgress
+              _target_: torchrl_trees.experiment.sweeps.SweepProgress
 
     ``on_multirun_start`` (the launching process) sizes the sweep, writes
     ``<sweep dir>/progress.json`` and starts an empty ``progress.jobs``; ``on_job_end`` (wherever
     the job ran) lists its run directory there, counts the listed directories with a
-    ``summary.json``, logs the progress line on the ``torchrl_trees.sweeps`` logger and rewrites
+    ``summary.json``, logs the progress line on this module's logger and rewrites
     ``progress.json`` with it. The ETA extrapolates the rate of runs finished since the start (runs
     a resumed sweep found complete and skipped do not count towards the rate).
 
@@ -170,10 +162,10 @@ class SweepProgress(Callback):
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
         total = self.total if self.total is not None else _sweep_size(config)
-        here = count_summaries(sweep_dir)
         state = {"total": total, "started": time.time()}
         self._write(sweep_dir, state)
         atomic_write(sweep_dir / JOBS_FILE, lambda f: None, binary=False)  # this sweep's jobs, none yet
+        here = sum(run.complete for run in find_runs(sweep_dir))
         logger.info(
             "sweep of %s runs into %s (%d finished runs already there)", "?" if total is None else total,
             sweep_dir, here,
