@@ -123,3 +123,15 @@ def test_hydra_custom_env_run_directory_and_pt_oracle(tmp_path):
         cfg = compose("config", overrides=["env=custom", "env.id=CartPole-v0"])
         with pytest.raises(Exception, match="path"):
             load_oracle_from_config(cfg)
+
+
+def test_hydra_custom_env_of_a_registry_id_keeps_its_threshold():
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_trees.experiment.config import distill_kwargs
+
+    with initialize_config_dir(str(CONF_DIR), version_base=None):
+        cfg = compose("config", overrides=["env=custom", "env.id=CartPole-v1", "env.reward_threshold=400"])
+        env = distill_kwargs(cfg)["env"]  # resolved once, as asked: not the registry's name (475)
+        assert (env.kind, env.spec.name, env.spec.reward_threshold) == ("registry", "cartpole", 400.0)
+        assert distill_kwargs(compose("config", overrides=["env=cartpole"]))["env"] == "cartpole"

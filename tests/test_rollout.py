@@ -11,8 +11,9 @@ import torch
 from tensordict.nn import TensorDictModule
 
 import torchrl_trees.evaluation
-from torchrl_trees import ObliqueTree, TreePolicy, _fused, make_env, rollout
+from torchrl_trees import ObliqueTree, TreePolicy, make_env, rollout
 from torchrl_trees.envs import ENVS
+from torchrl_trees.native import rollout as _fused
 from torchrl_trees.rollout import (
     AUTO,
     check_backend,

@@ -9,7 +9,6 @@ the selection return is biased upward (it is the maximum over all candidates), t
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
@@ -22,37 +21,42 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_trees._io import atomic_write
 from torchrl_trees._seeds import derive_seed
-from torchrl_trees._threads import torch_threads
 from torchrl_trees.collectors import (
     BBOptions,
-    BoundingBoxSampler,
-    EpisodeSampler,
     EpsOptions,
-    IterativeSampler,
     IterOptions,
     SamplerOptions,
     make_dataset_buffer,
     sampler_options,
 )
 from torchrl_trees.collectors.options import check_bool, check_int, check_positive
-from torchrl_trees.envs import EnvSpec, get_spec, make_env, resolve_env
+from torchrl_trees.envs import EnvSpec, get_spec
 from torchrl_trees.fitting import fit_cart, fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
-from torchrl_trees.refine import RefineOptions, RefineResult, free_parameters, refine_options
-from torchrl_trees.refine import refine as refine_tree
-from torchrl_trees.rollout import check_backend, episodes_backend, evaluate
+from torchrl_trees.native.threads import torch_threads
+from torchrl_trees.refine import (
+    RefineOptions,
+    RefineResult,
+    RunArguments,
+    _refine,
+    free_parameters,
+    refine_options,
+)
+from torchrl_trees.rollout import episodes_backend, evaluate
+from torchrl_trees.rundir import RunDir
 
 __all__ = [
     "MAX_DEPTH",
     "TREE_KINDS",
     "BBOptions",
+    "DistillArguments",
     "DistillResult",
     "EpsOptions",
     "IterOptions",
     "IterationRecord",
     "RefineOptions",
+    "RunArguments",
     "check_arguments",
     "check_positive",
     "derive_seed",
@@ -169,21 +173,14 @@ class DistillResult:
 
     def save_tree(self, directory: str | os.PathLike) -> dict[str, Path]:
         """Write ``tree.pt`` and ``tree.txt`` (the rules) into ``directory``, each atomically."""
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        paths = {"tree": directory / "tree.pt", "rules": directory / "tree.txt"}
-        self.tree.save(paths["tree"])
-        rules = self.tree.to_text() + "\n"
-        atomic_write(paths["rules"], lambda f: f.write(rules), binary=False)
-        return paths
+        return RunDir(directory).write_tree(self.tree)
 
     def save_summary(self, directory: str | os.PathLike, **extra: Any) -> Path:
         """Write ``summary.json`` (the summary and ``extra`` entries) into ``directory``, atomically.
 
         Strict JSON: a NaN or infinity anywhere raises ``ValueError`` instead of writing ``NaN``.
         """
-        text = json.dumps({**self.summary(), **json_ready(extra)}, indent=2, allow_nan=False) + "\n"
-        return atomic_write(Path(directory) / "summary.json", lambda f: f.write(text), binary=False)
+        return RunDir(directory).write_summary({**self.summary(), **json_ready(extra)})
 
     def save(self, directory: str | os.PathLike) -> dict[str, Path]:
         """Write ``tree.pt``, ``tree.txt`` and, last, ``summary.json`` into ``directory``, atomically.
@@ -223,89 +220,70 @@ on 2,000 samples took 8 s and 0.6 GB at depth 12, 124 s and 1.6 GB at depth 16; 
 of minutes and gigabytes in the first iteration. The paper's trees are 1 to 10 deep."""
 
 
-class _SafeLogger:
-    """Forwards to a ``torchrl.record.loggers`` logger; a failure is logged once and turns it off.
+@dataclass(frozen=True, eq=False)
+class DistillArguments(RunArguments):
+    """:func:`distill`'s arguments but the oracle, checked once before any work (``ValueError`` naming
+    the first bad one): the :class:`~torchrl_trees.refine.RunArguments` shared with
+    :func:`~torchrl_trees.refine.refine`, then distill's own; ``sampler`` becomes its options object,
+    ``refine`` its :class:`~torchrl_trees.refine.RefineOptions` or ``None``.
 
-    Results never depend on a logger: a backend that cannot take a call (a missing method, a full
-    disk) costs its curves, not the run.
+    Example:
+        >>> args = DistillArguments("cartpole", sampler="eps", depth=3)
+        >>> args.env.spec.name, args.sampler, args.refine
+        ('cartpole', EpsOptions(n_samples=30000), None)
     """
 
-    def __init__(self, logger_):
-        self.logger = logger_
+    sampler: str | SamplerOptions | dict[str, Any] = "iter"
+    tree: str = "opct"
+    depth: int = 5
+    n_trees: int = 10
+    eval_episodes: int = 100
+    test_episodes: int = 100
+    final_episodes: int = 100
+    evaluate_oracle: bool = True
+    tree_kwargs: dict[str, Any] | None = None
+    refine: RefineOptions | dict[str, Any] | None = None
 
-    def _call(self, what: str, fn) -> None:
-        if self.logger is None:
-            return
-        try:
-            fn(self.logger)
-        except Exception as err:  # any backend failure: keep the run, lose the curves
-            logger.warning("the %s logger failed on %s (%s: %s); its logging stops here, the "
-                           "run's results are unaffected", type(self.logger).__name__, what,
-                           type(err).__name__, err)
-            self.logger = None
+    def __post_init__(self):
+        super().__post_init__()
+        spec = self.env.spec
+        object.__setattr__(self, "sampler", sampler_options(self.sampler))
+        if self.tree not in TREE_KINDS:
+            raise ValueError(f"unknown tree kind {self.tree!r}; valid kinds are: {', '.join(TREE_KINDS)}")
+        check_int("depth", self.depth, minimum=1, maximum=MAX_DEPTH,
+                  why=f": a depth-d tree stores 2**d - 1 nodes of {spec.observation_dim} weights for each "
+                      f"of the {self.n_trees} candidates, and time and memory double with every level "
+                      f"(depth {MAX_DEPTH} is already 2**{MAX_DEPTH} = {2**MAX_DEPTH} leaves per tree; the "
+                      "paper's trees are 1 to 10 deep)")
+        check_positive(n_trees=self.n_trees, eval_episodes=self.eval_episodes, test_episodes=self.test_episodes)
+        check_int("final_episodes", self.final_episodes, minimum=0)
+        check_bool("evaluate_oracle", self.evaluate_oracle)
+        if self.tree_kwargs is not None and not isinstance(self.tree_kwargs, dict):
+            raise ValueError(f"tree_kwargs must be a dict of fitter hyperparameters, got {self.tree_kwargs!r}")
+        object.__setattr__(self, "tree_kwargs", dict(self.tree_kwargs or {}))
+        object.__setattr__(self, "refine", refine_options(self.refine))
+        self.sampler.check(spec, eval_episodes=self.eval_episodes)
 
-    def log_scalar(self, name: str, value: float, step: int | None = None) -> None:
-        """The ``torchrl.record.loggers`` method, so that this can stand in for the logger."""
-        self.scalars({name: value}, step)
-
-    def scalars(self, scalars: dict[str, float], step: int) -> None:
-        def log(lg):
-            for name, value in scalars.items():
-                lg.log_scalar(name, float(value), step=step)
-
-        self._call("log_scalar", log)
-
-    def text(self, name: str, text: str) -> None:
-        def log(lg):
-            experiment = getattr(lg, "experiment", None)
-            if hasattr(experiment, "add_text"):  # TensorBoard: a monospace block keeps the indentation
-                experiment.add_text(name, "    " + text.replace("\n", "\n    "))
-                if hasattr(experiment, "flush"):  # torchrl's CSV experiment has none
-                    experiment.flush()
-            elif hasattr(lg, "log_str"):
-                lg.log_str(name, text)
-
-        self._call("text", log)
+    def config(self) -> dict[str, Any]:
+        """The run's record (:attr:`DistillResult.config`)."""
+        spec, options = self.env.spec, self.sampler
+        config = self.tagged({
+            "env": spec.name, "sampler": options.name, "tree": self.tree, "depth": self.depth,
+            "n_trees": self.n_trees, "sampler_options": asdict(options), "eval_episodes": self.eval_episodes,
+            "test_episodes": self.test_episodes, "final_episodes": self.final_episodes,
+            "evaluate_oracle": self.evaluate_oracle, "seed": self.seed, "tree_kwargs": self.tree_kwargs,
+            "refine": None if self.refine is None else asdict(self.refine),
+        })
+        if self.env.kind != "registry":
+            config["env_spec"] = {"gym_id": spec.gym_id, "max_episode_steps": spec.max_episode_steps,
+                                  "reward_threshold": spec.reward_threshold}
+        return config
 
 
-def check_arguments(env, *, sampler, tree, depth, n_trees, eval_episodes, test_episodes,
-                     final_episodes, evaluate_oracle, seed, tree_kwargs, progress, num_threads,
-                     refine=None, backend="auto"):
-    """Check :func:`distill`'s arguments (all but the oracle and logger) before any work.
-
-    Raises ``ValueError`` (``KeyError`` for an unknown env) naming the first bad argument; returns
-    the env's :class:`~torchrl_trees.envs.EnvSpec` and the sampler's options object. ``env`` is
-    anything :func:`~torchrl_trees.envs.resolve_env` accepts; an unsupported env is refused here.
-    """
-    spec = resolve_env(env).spec
-    options = sampler_options(sampler)
-    if tree not in TREE_KINDS:
-        raise ValueError(f"unknown tree kind {tree!r}; valid kinds are: {', '.join(TREE_KINDS)}")
-    check_int("depth", depth, minimum=1, maximum=MAX_DEPTH,
-              why=f": a depth-d tree stores 2**d - 1 nodes of {spec.observation_dim} weights for each "
-                  f"of the {n_trees} candidates, and time and memory double with every level "
-                  f"(depth {MAX_DEPTH} is already 2**{MAX_DEPTH} = {2**MAX_DEPTH} leaves per tree; the "
-                  "paper's trees are 1 to 10 deep)")
-    check_positive(n_trees=n_trees, eval_episodes=eval_episodes, test_episodes=test_episodes)
-    check_int("final_episodes", final_episodes, minimum=0)
-    check_int("seed", seed)
-    check_bool("evaluate_oracle", evaluate_oracle)
-    check_bool("progress", progress)
-    check_backend(backend, env)
-    if num_threads is not None:
-        check_positive(num_threads=num_threads)
-    if tree_kwargs is not None and not isinstance(tree_kwargs, dict):
-        raise ValueError(f"tree_kwargs must be a dict of fitter hyperparameters, got {tree_kwargs!r}")
-    refine_options(refine)
-    if isinstance(options, IterOptions):
-        available = eval_episodes * spec.max_episode_steps
-        if options.n_samp > available:
-            raise ValueError(
-                f"n_samp={options.n_samp} exceeds the observations one evaluation can yield "
-                f"({eval_episodes} episodes x {spec.max_episode_steps} steps = {available}); "
-                "lower n_samp or raise eval_episodes"
-            )
-    return spec, options
+def check_arguments(env, **arguments) -> tuple[EnvSpec, SamplerOptions]:
+    """:class:`DistillArguments`' checks; returns the env's ``EnvSpec`` and the sampler's options."""
+    args = DistillArguments(env, **arguments)
+    return args.env.spec, args.sampler
 
 
 def distill(
@@ -355,25 +333,22 @@ def distill(
             candidates, which favours the luckiest). Not part of the paper; on pendulum at depth 5
             it lifted the mean test return over 5 seeds from -188 to -169.
         evaluate_oracle: also measure the oracle on the test episodes (for the summary).
-        seed: an integer that makes the run reproducible (same arguments and seed -> same tree).
         tree_kwargs: extra hyperparameters for the fitter (e.g. OPCT's ``C``, ``max_iter``).
         refine: refine the selected tree for return before the test
             (:func:`torchrl_trees.refine.refine` with these :class:`~torchrl_trees.refine.RefineOptions`,
             or a mapping of them, on its own episode seeds ``derive_seed(seed, "refine", ...)``);
             the test then measures the refined tree, and the selected tree before refinement on the
             same test episodes (``unrefined_test_returns``). ``None``: no refinement (the paper).
-        logger_: an optional ``torchrl.record.loggers`` logger for per-iteration scalars; a logger
-            that fails is reported with a warning and dropped, never fatal to the run.
-        progress: show a progress bar over iterations.
-        num_threads: torch intra-op threads during the run (restored afterwards; ``None``: leave
-            as is). The work is many small tensor ops, for which one thread is fastest.
+        seed, logger_, progress, num_threads: as in :class:`~torchrl_trees.refine.RunArguments`
+            (scalars per iteration, a progress bar over iterations).
         backend: the env backend of every evaluation (selection, test, oracle, refinement):
             ``"auto"`` or any backend of :func:`~torchrl_trees.rollout.evaluate`, e.g.
             ``"envpool"`` for a much faster LunarLander (EnvPool's simulation, not gymnasium's).
             ``"fused"`` (what ``"auto"`` picks for the trees on the six torch envs) evaluates the
             trees in C and the oracle on the torch env, on the same episodes.
 
-    Every argument is checked before any work starts (``ValueError`` naming it).
+    Every argument is checked before any work starts (:class:`DistillArguments`: ``ValueError``
+    naming it); ``env`` is resolved once, here, and every step after runs on the resolved env.
 
     Returns:
         A :class:`DistillResult`.
@@ -387,157 +362,136 @@ def distill(
         >>> result.tree.depth, len(result.history), result.dataset.numel()
         (1, 2, 1200)
     """
-    resolved = resolve_env(env)
-    spec, options = check_arguments(
-        resolved, sampler=sampler, tree=tree, depth=depth, n_trees=n_trees, eval_episodes=eval_episodes,
+    args = DistillArguments(
+        env, sampler=sampler, tree=tree, depth=depth, n_trees=n_trees, eval_episodes=eval_episodes,
         test_episodes=test_episodes, final_episodes=final_episodes, evaluate_oracle=evaluate_oracle,
-        seed=seed, tree_kwargs=tree_kwargs, progress=progress, num_threads=num_threads,
-        backend=backend,
+        seed=seed, tree_kwargs=tree_kwargs, refine=refine, logger_=logger_, progress=progress,
+        num_threads=num_threads, backend=backend,
     )
-    refine = refine_options(refine)
-    fit = TREE_KINDS[tree]
-    tree_kwargs = dict(tree_kwargs or {})
-    sink = _SafeLogger(logger_)
-    config = {
-        "env": spec.name, "sampler": options.name, "tree": tree, "depth": depth, "n_trees": n_trees,
-        "sampler_options": asdict(options), "eval_episodes": eval_episodes,
-        "test_episodes": test_episodes, "final_episodes": final_episodes,
-        "evaluate_oracle": evaluate_oracle, "seed": seed, "tree_kwargs": tree_kwargs,
-    }
-    config["refine"] = None if refine is None else asdict(refine)
-    if backend != "auto":
-        config["backend"] = backend
-    if resolved.kind != "registry":
-        config["env_spec"] = {"gym_id": spec.gym_id, "max_episode_steps": spec.max_episode_steps,
-                              "reward_threshold": spec.reward_threshold}
-    action_spec = make_env(spec.name).action_spec if resolved.kind == "registry" else resolved.action_spec
+    with torch_threads(num_threads):
+        return _distill(oracle, args)
+
+
+def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillResult:
+    """:func:`distill` on checked arguments."""
+    resolved, options, seed, backend, sink = args.env, args.sampler, args.seed, args.backend, args.sink
+    spec, action_spec, fit = resolved.spec, resolved.action_spec, TREE_KINDS[args.tree]
     times = {"fitting": 0.0, "evaluation": 0.0, "labelling": 0.0}
     start = time.perf_counter()
-    with torch_threads(num_threads):
-        # ---- initial data (line 1 of Algorithm 1; all of EPS and BB)
-        buffer = make_dataset_buffer(options.capacity)
-        t0 = time.perf_counter()
-        initial = _initial_sampler(oracle, resolved, options, seed=derive_seed(seed, "initial"), buffer=buffer)
-        for _ in initial:
-            pass
-        oracle_queries = initial.oracle_queries
-        times["labelling"] += time.perf_counter() - t0
-        iter_sampler = IterativeSampler(
-            oracle, n_samp=options.n_samp, only_disagreements=options.only_disagreements,
-            seed=derive_seed(seed, "choice"), replay_buffer=buffer, env=spec,
-        ) if isinstance(options, IterOptions) else None
-        record_visits = iter_sampler is not None
+    # ---- initial data (line 1 of Algorithm 1; all of EPS and BB)
+    buffer = make_dataset_buffer(options.capacity)
+    t0 = time.perf_counter()
+    initial = options.initial_data(oracle, resolved, seed=derive_seed(seed, "initial"), replay_buffer=buffer)
+    for _ in initial:
+        pass
+    times["labelling"] += time.perf_counter() - t0
+    more = options.iteration_data(oracle, resolved, seed=derive_seed(seed, "choice"), replay_buffer=buffer)
 
-        # ---- iterations 0 .. I_max
-        best: tuple[float, ObliqueTree, torch.Tensor | None] | None = None
-        finalists: list[ObliqueTree] = []  # the best candidate of every iteration
-        history: list[IterationRecord] = []
-        desc = f"{options.name.upper()} {tree.upper()} d={depth} {spec.name}"
-        bar = _progress(range(options.iterations + 1), progress, desc)
-        for i in bar:
-            data = buffer[:]
-            t0 = time.perf_counter()
-            candidates = _fit(fit, data, spec, depth=depth, n_trees=n_trees,
-                              seed=derive_seed(seed, "fit", i), **tree_kwargs)
-            fit_time = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            evaluation = evaluate(
-                TreePolicy(candidates, action_spec), resolved, episodes=eval_episodes,
-                seed=derive_seed(seed, "select", i), record_observations=record_visits,
-                progress=False, backend=backend,
-            )
-            eval_time = time.perf_counter() - t0
-            returns = evaluation.returns.double().mean(-1)  # [T]
-            j = int(returns.argmax())
-            finalists.append(candidates[j])
-            if best is None or returns[j] > best[0]:
-                visited = evaluation.member_observations(j) if record_visits else None
-                best = (float(returns[j]), candidates[j], visited)
-            label_time = 0.0
-            if iter_sampler is not None and i < options.iterations:
-                t0 = time.perf_counter()
-                iter_sampler.update_policy(TreePolicy(best[1], action_spec), best[2], iteration=i + 1)
-                next(iter(iter_sampler))
-                label_time = time.perf_counter() - t0
-            times["fitting"] += fit_time
-            times["evaluation"] += eval_time
-            times["labelling"] += label_time
-            record = IterationRecord(
-                iteration=i, candidate_returns=[float(r) for r in returns],
-                best_return=float(returns[j]), best_so_far_return=best[0],
-                dataset_size=data.numel(), fit_time=fit_time, eval_time=eval_time,
-                label_time=label_time,
-            )
-            history.append(record)
-            sink.scalars({
-                "return/best_of_iteration": record.best_return,
-                "return/best_so_far": record.best_so_far_return,
-                "return/candidates_mean": float(returns.mean()),
-                "dataset/size": record.dataset_size,
-                "time/fit": fit_time, "time/eval": eval_time, "time/label": label_time,
-            }, step=i)
-            if hasattr(bar, "set_postfix"):
-                bar.set_postfix(best=f"{record.best_so_far_return:.1f}", data=str(record.dataset_size))
-            logger.info("iteration %d: best %.2f, best so far %.2f, dataset %d",
-                        i, record.best_return, record.best_so_far_return, record.dataset_size)
-        if iter_sampler is not None:
-            oracle_queries += iter_sampler.oracle_queries
-
-        # ---- unbiased test of the returned tree (and of the oracle on the same episodes)
-        selection_return, best_tree, _ = best
-        if final_episodes and len(finalists) > 1:
-            # Re-select among the iterations' winners on fresh episodes: the winner of the running
-            # max over all candidates is the luckiest as much as the best (the winner's curse).
-            t0 = time.perf_counter()
-            final = evaluate(TreePolicy(ObliqueTree.stack(finalists), action_spec), resolved,
-                             episodes=final_episodes, seed=derive_seed(seed, "final"),
-                             record_observations=False, progress=False, backend=backend)
-            k = int(final.returns.double().mean(-1).argmax())
-            best_tree, selection_return = finalists[k], float(final.returns[k].double().mean())
-            times["evaluation"] += time.perf_counter() - t0
-        # ---- return-driven refinement of the selected tree, on its own episode seeds
-        unrefined_tree, unrefined_selection, refinement = best_tree, selection_return, None
-        if refine is not None:
-            refinement = _refine_selected(best_tree, resolved, refine, seed=seed, sink=sink,
-                                          progress=progress, times=times, cart=tree == "cart",
-                                          backend=backend)
-            if refinement is not None:
-                best_tree, selection_return = refinement.tree, refinement.refined_return
+    # ---- iterations 0 .. I_max
+    best: tuple[float, ObliqueTree, torch.Tensor | None] | None = None
+    finalists: list[ObliqueTree] = []  # the best candidate of every iteration
+    history: list[IterationRecord] = []
+    desc = f"{options.name.upper()} {args.tree.upper()} d={args.depth} {spec.name}"
+    bar = _progress(range(options.iterations + 1), args.progress, desc)
+    for i in bar:
+        data = buffer[:]
         t0 = time.perf_counter()
-        test_seed = derive_seed(seed, "test")
-        test = evaluate(TreePolicy(best_tree, action_spec), resolved, episodes=test_episodes,
-                        seed=test_seed, record_observations=False, progress=progress, backend=backend)
-        unrefined_test = None
-        if refine is not None:  # the selected tree before refinement, on the same test episodes
-            unrefined_test = test if refinement is None else evaluate(
-                TreePolicy(unrefined_tree, action_spec), spec.name, episodes=test_episodes,
-                seed=test_seed, record_observations=False, progress=False, backend=backend)
-        oracle_returns = None
-        if evaluate_oracle:
-            oracle_returns = evaluate(  # on the trees' test episodes, whichever runner runs it
-                oracle, resolved, episodes=test_episodes, seed=test_seed, record_observations=False,
-                progress=progress, backend=episodes_backend(backend, oracle, resolved),
-            ).returns.reshape(-1)
-        times["evaluation"] += time.perf_counter() - t0
-        times["total"] = time.perf_counter() - start
-        result = DistillResult(
-            tree=best_tree, selection_return=selection_return,
-            test_returns=test.returns.reshape(-1), oracle_returns=oracle_returns, history=history,
-            dataset=buffer[:], oracle_queries=oracle_queries, times=times, config=config,
-            env_spec=spec,
-            refinement=refinement,
-            unrefined_test_returns=None if unrefined_test is None else unrefined_test.returns.reshape(-1),
-            unrefined_selection_return=None if refine is None else unrefined_selection,
+        candidates = _fit(fit, data, spec, depth=args.depth, n_trees=args.n_trees,
+                          seed=derive_seed(seed, "fit", i), **args.tree_kwargs)
+        fit_time = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        evaluation = evaluate(
+            TreePolicy(candidates, action_spec), resolved, episodes=args.eval_episodes,
+            seed=derive_seed(seed, "select", i), record_observations=more is not None,
+            progress=False, backend=backend,
         )
+        eval_time = time.perf_counter() - t0
+        returns = evaluation.returns.double().mean(-1)  # [T]
+        j = int(returns.argmax())
+        finalists.append(candidates[j])
+        if best is None or returns[j] > best[0]:
+            visited = evaluation.member_observations(j) if more is not None else None
+            best = (float(returns[j]), candidates[j], visited)
+        label_time = 0.0
+        if more is not None and i < options.iterations:
+            t0 = time.perf_counter()
+            more.update_policy(TreePolicy(best[1], action_spec), best[2], iteration=i + 1)
+            next(iter(more))
+            label_time = time.perf_counter() - t0
+        times["fitting"] += fit_time
+        times["evaluation"] += eval_time
+        times["labelling"] += label_time
+        record = IterationRecord(
+            iteration=i, candidate_returns=[float(r) for r in returns],
+            best_return=float(returns[j]), best_so_far_return=best[0],
+            dataset_size=data.numel(), fit_time=fit_time, eval_time=eval_time,
+            label_time=label_time,
+        )
+        history.append(record)
+        sink.scalars({
+            "return/best_of_iteration": record.best_return,
+            "return/best_so_far": record.best_so_far_return,
+            "return/candidates_mean": float(returns.mean()),
+            "dataset/size": record.dataset_size,
+            "time/fit": fit_time, "time/eval": eval_time, "time/label": label_time,
+        }, step=i)
+        if hasattr(bar, "set_postfix"):
+            bar.set_postfix(best=f"{record.best_so_far_return:.1f}", data=str(record.dataset_size))
+        logger.info("iteration %d: best %.2f, best so far %.2f, dataset %d",
+                    i, record.best_return, record.best_so_far_return, record.dataset_size)
+    oracle_queries = initial.oracle_queries + (0 if more is None else more.oracle_queries)
+
+    # ---- unbiased test of the returned tree (and of the oracle on the same episodes)
+    selection_return, best_tree, _ = best
+    if args.final_episodes and len(finalists) > 1:
+        # Re-select among the iterations' winners on fresh episodes: the winner of the running
+        # max over all candidates is the luckiest as much as the best (the winner's curse).
+        t0 = time.perf_counter()
+        final = evaluate(TreePolicy(ObliqueTree.stack(finalists), action_spec), resolved,
+                         episodes=args.final_episodes, seed=derive_seed(seed, "final"),
+                         record_observations=False, progress=False, backend=backend)
+        k = int(final.returns.double().mean(-1).argmax())
+        best_tree, selection_return = finalists[k], float(final.returns[k].double().mean())
+        times["evaluation"] += time.perf_counter() - t0
+    # ---- return-driven refinement of the selected tree, on its own episode seeds
+    unrefined_tree, unrefined_selection, refinement = best_tree, selection_return, None
+    if args.refine is not None:
+        refinement = _refine_selected(best_tree, args, times=times)
+        if refinement is not None:
+            best_tree, selection_return = refinement.tree, refinement.refined_return
+    t0 = time.perf_counter()
+    test_seed, test_episodes = derive_seed(seed, "test"), args.test_episodes
+    test = evaluate(TreePolicy(best_tree, action_spec), resolved, episodes=test_episodes,
+                    seed=test_seed, record_observations=False, progress=args.progress, backend=backend)
+    unrefined_test = None
+    if args.refine is not None:  # the selected tree before refinement, on the same test episodes
+        unrefined_test = test if refinement is None else evaluate(
+            TreePolicy(unrefined_tree, action_spec), resolved, episodes=test_episodes,
+            seed=test_seed, record_observations=False, progress=False, backend=backend)
+    oracle_returns = None
+    if args.evaluate_oracle:
+        oracle_returns = evaluate(  # on the trees' test episodes, whichever runner runs it
+            oracle, resolved, episodes=test_episodes, seed=test_seed, record_observations=False,
+            progress=args.progress, backend=episodes_backend(backend, oracle, resolved),
+        ).returns.reshape(-1)
+    times["evaluation"] += time.perf_counter() - t0
+    times["total"] = time.perf_counter() - start
+    result = DistillResult(
+        tree=best_tree, selection_return=selection_return,
+        test_returns=test.returns.reshape(-1), oracle_returns=oracle_returns, history=history,
+        dataset=buffer[:], oracle_queries=oracle_queries, times=times, config=args.config(),
+        env_spec=spec,
+        refinement=refinement,
+        unrefined_test_returns=None if unrefined_test is None else unrefined_test.returns.reshape(-1),
+        unrefined_selection_return=None if args.refine is None else unrefined_selection,
+    )
     test_scalars = {"test/return_mean": result.test_return, "test/return_std": _std(result.test_returns)}
     sink.scalars({k: v for k, v in test_scalars.items() if v is not None}, step=options.iterations)
     sink.text("tree/rules", best_tree.to_text())
     return result
 
 
-def _refine_selected(tree: ObliqueTree, env, options: RefineOptions, *, seed: int, sink: _SafeLogger,
-                     progress: bool, times: dict[str, float], cart: bool,
-                     backend: str = "auto") -> RefineResult | None:
+def _refine_selected(tree: ObliqueTree, args: DistillArguments, *, times: dict[str, float]) -> RefineResult | None:
     """Refine the selected tree (``None``, with a warning, when it has too few free parameters).
 
     ``keep_sparsity=None`` means "as the fitter grew it": a CART tree stays axis-parallel, an OPCT
@@ -546,27 +500,19 @@ def _refine_selected(tree: ObliqueTree, env, options: RefineOptions, *, seed: in
     move its threshold).
     """
     times["refinement"] = 0.0
+    options = args.refine
     if options.keep_sparsity is None:
-        options = replace(options, keep_sparsity=cart)
+        options = replace(options, keep_sparsity=args.tree == "cart")
     n_free = free_parameters(tree, options.keep_sparsity)
     if n_free < 2:
         logger.warning("the selected tree has %d free parameter(s), too few to refine (CMA-ES needs 2); "
                        "it is tested as selected", n_free)
         return None
     t0 = time.perf_counter()
-    result = refine_tree(tree, env, seed=seed, logger_=sink, progress=progress, num_threads=None,
-                         backend=backend, **asdict(options))
+    result = _refine(tree, args, options)
     times["refinement"] = time.perf_counter() - t0
     return result
 
-
-def _initial_sampler(oracle, env, options: SamplerOptions, *, seed: int, buffer):
-    """The collector of the initial data: the box for BB, the oracle's episodes for EPS and ITER."""
-    if isinstance(options, BBOptions):
-        return BoundingBoxSampler(oracle, env, n_samples=options.n_samples,
-                                  iqr_factor=options.iqr_factor, seed=seed, replay_buffer=buffer)
-    n = options.n_base if isinstance(options, IterOptions) else options.n_samples
-    return EpisodeSampler(oracle, env, n_samples=n, seed=seed, replay_buffer=buffer)
 
 def _fit(fit, data: TensorDict, spec, *, depth: int, n_trees: int, seed: int, **kwargs) -> ObliqueTree:
     obs = data["observation"]

@@ -24,6 +24,7 @@ selection and test streams of :func:`torchrl_trees.distillation.distill`.
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections.abc import Mapping
@@ -34,16 +35,103 @@ import numpy as np
 import torch
 
 from torchrl_trees._seeds import derive_seed
-from torchrl_trees._threads import torch_threads
 from torchrl_trees.collectors.options import check_bool, check_int, check_number
-from torchrl_trees.envs import make_env, resolve_env
+from torchrl_trees.envs import resolve_env
 from torchrl_trees.modules import ObliqueTree, TreePolicy
+from torchrl_trees.native.threads import torch_threads
 from torchrl_trees.rollout import check_backend, evaluate
 
-__all__ = ["GenerationRecord", "RefineOptions", "RefineResult", "TreeCodec", "free_parameters", "refine",
-           "refine_options"]
+__all__ = ["GenerationRecord", "RefineOptions", "RefineResult", "RunArguments", "TreeCodec", "free_parameters",
+           "refine", "refine_options"]
 
 logger = logging.getLogger(__name__)
+
+
+class _SafeLogger:
+    """Forwards to a ``torchrl.record.loggers`` logger; a failure is logged once and turns it off.
+
+    Results never depend on a logger: a backend that cannot take a call (a missing method, a full
+    disk) costs its curves, not the run.
+    """
+
+    def __init__(self, logger_):
+        self.logger = logger_
+
+    def _call(self, what: str, fn) -> None:
+        if self.logger is None:
+            return
+        try:
+            fn(self.logger)
+        except Exception as err:  # any backend failure: keep the run, lose the curves
+            logger.warning("the %s logger failed on %s (%s: %s); its logging stops here, the "
+                           "run's results are unaffected", type(self.logger).__name__, what,
+                           type(err).__name__, err)
+            self.logger = None
+
+    def scalars(self, scalars: dict[str, float], step: int) -> None:
+        def log(lg):
+            for name, value in scalars.items():
+                lg.log_scalar(name, float(value), step=step)
+
+        self._call("log_scalar", log)
+
+    def text(self, name: str, text: str) -> None:
+        def log(lg):
+            experiment = getattr(lg, "experiment", None)
+            if hasattr(experiment, "add_text"):  # TensorBoard: a monospace block keeps the indentation
+                experiment.add_text(name, "    " + text.replace("\n", "\n    "))
+                if hasattr(experiment, "flush"):  # torchrl's CSV experiment has none
+                    experiment.flush()
+            elif hasattr(lg, "log_str"):
+                lg.log_str(name, text)
+
+        self._call("text", log)
+
+
+@dataclass(frozen=True, eq=False)
+class RunArguments:
+    """The arguments :func:`refine` and :func:`~torchrl_trees.distillation.distill` share (the tail of
+    their signatures), resolved and checked once, when made (``ValueError`` naming the first bad one).
+
+    Attributes:
+        env: anything :func:`~torchrl_trees.envs.resolve_env` takes, kept as its
+            :class:`~torchrl_trees.envs.ResolvedEnv`: the run resolves its env here, and only here.
+        seed: an integer that makes the run reproducible (same arguments and seed -> same tree).
+        logger_: a ``torchrl.record.loggers`` logger or ``None``, reached through :attr:`sink`.
+        progress: show progress bars.
+        num_threads: torch intra-op threads during the run (restored afterwards; ``None``: leave as
+            is). The work is many small tensor ops, for which one thread is fastest.
+        backend: the env backend of every evaluation (see :func:`~torchrl_trees.rollout.evaluate`).
+
+    Example:
+        >>> args = RunArguments("cartpole", seed=3, backend="gym")
+        >>> args.env.spec.name, args.tagged({"seed": args.seed})
+        ('cartpole', {'seed': 3, 'backend': 'gym'})
+    """
+
+    env: Any
+    seed: int = 0
+    logger_: Any = None
+    progress: bool = True
+    num_threads: int | None = 1
+    backend: str = "auto"
+
+    def __post_init__(self):
+        object.__setattr__(self, "env", resolve_env(self.env))
+        check_int("seed", self.seed)
+        check_bool("progress", self.progress)
+        check_backend(self.backend, self.env)
+        if self.num_threads is not None:
+            check_int("num_threads", self.num_threads, minimum=1)
+
+    @functools.cached_property
+    def sink(self) -> _SafeLogger:
+        """``logger_``, dropped with a warning at its first failure: never fatal to the run."""
+        return _SafeLogger(self.logger_)
+
+    def tagged(self, config: dict[str, Any]) -> dict[str, Any]:
+        """``config`` with ``backend`` added unless it is ``"auto"`` (a result's record of its run)."""
+        return config if self.backend == "auto" else {**config, "backend": self.backend}
 
 
 @dataclass(frozen=True)
@@ -405,13 +493,12 @@ def refine(
             to be axis-parallel (a depth-1 OPCT tree ``velocity <= t``) would then only move its
             thresholds: pass ``False`` to let them tilt (``distill`` passes what its fitter grew).
         restarts: restart CMA-ES from the incumbent when its stopping criteria fire.
-        logger_: an optional ``torchrl.record.loggers`` logger (scalars under ``refine/``).
-        progress: show a progress bar over generations.
-        num_threads: torch intra-op threads during the run (``None``: leave as is).
-        backend: the env backend of every evaluation (see :func:`~torchrl_trees.rollout.evaluate`).
+        logger_, progress, num_threads, backend: as in :class:`RunArguments` (scalars under
+            ``refine/``, a progress bar over generations).
 
     The settings from ``generations`` to ``restarts`` are :class:`RefineOptions`'s fields, checked
-    by it before any work: ``refine(tree, env, seed=s, **dataclasses.asdict(options))``.
+    by it before any work: ``refine(tree, env, seed=s, **dataclasses.asdict(options))``; ``env``,
+    ``seed`` and the last four are :class:`RunArguments`'s, checked by it.
 
     Returns:
         A :class:`RefineResult`; ``result.tree`` is a valid hard tree of ``tree``'s depth, with the
@@ -430,9 +517,9 @@ def refine(
         population=population, episodes=episodes, final_episodes=final_episodes, finalists=finalists,
         sigma=sigma, margin=margin, keep_sparsity=keep_sparsity, restarts=restarts,
     )  # checks every value
-    resolved = resolve_env(env)
-    spec = resolved.spec
-    check_backend(backend, resolved)
+    args = RunArguments(env, seed=seed, logger_=logger_, progress=progress, num_threads=num_threads,
+                        backend=backend)
+    spec = args.env.spec
     if not isinstance(tree, ObliqueTree):
         raise TypeError(f"tree must be an ObliqueTree, got {type(tree).__name__}")
     if len(tree.ensemble_shape):
@@ -441,32 +528,29 @@ def refine(
     if tree.n_features != spec.observation_dim:
         raise ValueError(f"the tree reads {tree.n_features} features but {spec.name} observations "
                          f"have {spec.observation_dim}")
-    action_spec = make_env(spec.name).action_spec if resolved.kind == "registry" else resolved.action_spec
-    TreePolicy(tree, action_spec)  # checks kind and the number of outputs against the env
-    config = {"env": spec.name, "seed": seed, **asdict(options)}
-    if backend != "auto":
-        config["backend"] = backend
-    keep_sparsity = _keep_sparsity(tree, keep_sparsity)
+    TreePolicy(tree, args.env.action_spec)  # checks kind and the number of outputs against the env
     n_free = free_parameters(tree, keep_sparsity)
     if n_free < 2:
         raise ValueError(f"the tree has {n_free} free parameter(s) and CMA-ES needs at least 2: "
                          "a deeper tree, or keep_sparsity=False, gives it more")
     with torch_threads(num_threads):
-        return _refine(tree, resolved, action_spec, config, keep_sparsity, logger_, progress, backend)
+        return _refine(tree, args, options)
 
 
-def _refine(tree, resolved, action_spec, config, keep_sparsity, logger_, progress,
-            backend="auto") -> RefineResult:
-    spec = resolved.spec
-    seed, episodes = config["seed"], config["episodes"]
+def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> RefineResult:
+    """:func:`refine` on checked arguments, in the caller's threads (``distill`` refines with its own)."""
+    spec, action_spec, seed, sink = args.env.spec, args.env.action_spec, args.seed, args.sink
+    config = args.tagged({"env": spec.name, "seed": seed, **asdict(options)})
+    keep_sparsity = _keep_sparsity(tree, options.keep_sparsity)
+    episodes = options.episodes
     start = time.perf_counter()
     env_steps = 0
 
     def run(trees: ObliqueTree, n_episodes: int, purpose, record: bool = False):
         nonlocal env_steps
-        result = evaluate(TreePolicy(trees, action_spec), resolved, episodes=n_episodes,
+        result = evaluate(TreePolicy(trees, action_spec), args.env, episodes=n_episodes,
                           seed=derive_seed(seed, "refine", purpose), record_observations=record,
-                          progress=False, backend=backend)
+                          progress=False, backend=args.backend)
         env_steps += int(result.lengths.sum())
         return result
 
@@ -492,7 +576,7 @@ def _refine(tree, resolved, action_spec, config, keep_sparsity, logger_, progres
     incumbents = [incumbent]
     history: list[GenerationRecord] = []
     bar = None
-    if progress:
+    if args.progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=config["generations"], desc=f"refine {spec.name} d={tree.depth}", unit="gen",
@@ -524,7 +608,7 @@ def _refine(tree, resolved, action_spec, config, keep_sparsity, logger_, progres
             wall_time=time.perf_counter() - start,
         )
         history.append(record)
-        _log_scalars(logger_, {
+        sink.scalars({
             "refine/best_return": record.best_return, "refine/mean_return": record.mean_return,
             "refine/search_mean_return": record.search_mean_return,
             "refine/incumbent_return": record.incumbent_return, "refine/sigma": record.sigma,
@@ -556,15 +640,9 @@ def _refine(tree, resolved, action_spec, config, keep_sparsity, logger_, progres
     wall = time.perf_counter() - start
     out = RefineResult(tree=best_tree, refined_return=float(final[k]), start_return=float(final[0]),
                        history=history, env_steps=env_steps, wall_time=wall, config=config)
-    _log_scalars(logger_, {"refine/start_return": out.start_return,
-                           "refine/refined_return": out.refined_return}, step=len(history))
+    sink.scalars({"refine/start_return": out.start_return, "refine/refined_return": out.refined_return},
+                 step=len(history))
     logger.info("refined %s: %.2f -> %.2f on %d fresh episodes (%d generations, %d env steps, %.1f s)",
                 spec.name, out.start_return, out.refined_return, config["final_episodes"], len(history),
                 env_steps, wall)
     return out
-
-
-def _log_scalars(logger_, scalars: dict[str, float], step: int) -> None:
-    if logger_ is not None:
-        for name, value in scalars.items():
-            logger_.log_scalar(name, float(value), step=step)

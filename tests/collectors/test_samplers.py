@@ -131,3 +131,43 @@ def test_label_chunks_match_one_call(cartpole_oracle):
     obs = torch.randn(1000, 4)
     td = TensorDict(observation=obs, batch_size=[1000])
     assert torch.equal(label(cartpole_oracle, obs, chunk=7), cartpole_oracle(td)["action"])
+
+
+def test_the_collector_contract_holds(cartpole_oracle):
+    eps = EpisodeSampler(cartpole_oracle, "cartpole", n_samples=1200, num_envs=2, seed=0)
+    bb = BoundingBoxSampler(cartpole_oracle, "cartpole", n_samples=250, batch_size=100, seed=0)
+    assert (len(eps), len(bb)) == (2, 3)  # TorchRL's ceil(total_frames / frames_per_batch) batches
+    assert [b.numel() for b in eps] == [1000, 200] and [b.numel() for b in bb] == [100, 100, 50]
+    # set_seed seeds the next pass; the same seed gives the same pass
+    first = eps.collect()
+    eps.set_seed(1)
+    other = eps.collect()
+    eps.set_seed(0)
+    assert not torch.equal(first["observation"], other["observation"])
+    assert torch.equal(first["observation"], eps.collect()["observation"])
+    box = bb.box.low.clone()
+    bb.set_seed(1)  # its box too comes from the new seed's oracle episodes
+    assert bb.box is None and bb.collect().numel() == 250 and not torch.equal(bb.box.low, box)
+    # state_dict holds what the next pass depends on: ITER's next choice included
+    pool = torch.randn(500, 4)
+    it = IterativeSampler(cartpole_oracle, n_samp=20, seed=0)
+    it.update_policy(cartpole_oracle, pool, iteration=1)
+    next(iter(it))
+    state = it.state_dict()
+    expected = next(iter(it))["observation"]
+    it.load_state_dict(state)
+    assert torch.equal(next(iter(it))["observation"], expected)
+    with pytest.raises(RuntimeError, match="Non-terminating"):
+        len(it)
+    with pytest.raises(TypeError, match="endless"):
+        it.collect()
+    # update_policy_weights_ loads new oracle weights in place; shutdown holds nothing to release
+    from torchrl_trees.oracles import oracle_actor
+
+    oracle = oracle_actor(torch.nn.Linear(4, 2), "cartpole")
+    sampler = EpisodeSampler(oracle, "cartpole", n_samples=10)
+    new = oracle_actor(torch.nn.Linear(4, 2), "cartpole")
+    sampler.update_policy_weights_(new)
+    assert torch.equal(oracle.module[0].weight, new.module[0].weight)
+    sampler.update_policy_weights_()  # nothing to do: the sampler calls the oracle module itself
+    sampler.shutdown()

@@ -124,8 +124,8 @@ def test_bad_arguments_fail_before_any_work(pendulum_oracle, kwargs, match, monk
     def boom(*a, **k):
         raise AssertionError("work started before the arguments were checked")
 
-    monkeypatch.setattr(d, "EpisodeSampler", boom)
-    monkeypatch.setattr(d, "make_env", boom)
+    monkeypatch.setattr(d, "make_dataset_buffer", boom)
+    monkeypatch.setattr(d, "evaluate", boom)
     with pytest.raises(ValueError, match=match):
         distill(pendulum_oracle, "pendulum", **kwargs)
 
@@ -212,3 +212,55 @@ def test_torchrl_csv_logger_receives_the_curves_and_the_rules(pendulum_oracle, t
 def test_unknown_env_lists_valid_names(pendulum_oracle):
     with pytest.raises(KeyError, match="valid names are"):
         distill(pendulum_oracle, "pendulm")
+
+
+def test_distill_and_refine_take_their_defaults_from_one_declaration():
+    import dataclasses
+    import inspect
+
+    from torchrl_trees.distillation import DistillArguments
+    from torchrl_trees.refine import RefineOptions, RunArguments, refine
+
+    def defaults(fn):
+        return {n: p.default for n, p in inspect.signature(fn).parameters.items() if p.default is not p.empty}
+
+    def fields(cls):
+        return {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+
+    assert defaults(distill) == fields(DistillArguments)
+    assert defaults(refine) == fields(RunArguments) | fields(RefineOptions)
+
+
+def test_a_fourth_sampler_is_one_options_class(pendulum_oracle):
+    """distill asks the options for their data and never for their type."""
+    import dataclasses
+    from typing import ClassVar
+
+    from torchrl_trees.collectors import SamplerBase, SamplerOptions
+    from torchrl_trees.collectors.base import as_samples
+
+    class Zeros(SamplerBase):  # the oracle's label of n all-zero observations
+        def __init__(self, oracle, n, replay_buffer):
+            super().__init__(oracle, total_frames=n, frames_per_batch=n, replay_buffer=replay_buffer)
+
+        def iterator(self):
+            obs = torch.zeros(self.total_frames, 3)
+            self.oracle_queries += self.total_frames
+            yield self._emit(as_samples(obs, label(self.oracle, obs, ENVS["pendulum"]), 0))
+
+    @dataclasses.dataclass(frozen=True)
+    class ZerosOptions(SamplerOptions):
+        name: ClassVar[str] = "zeros"
+        n_samples: int = 50
+
+        @property
+        def capacity(self):
+            return self.n_samples
+
+        def initial_data(self, oracle, env, *, seed, replay_buffer):
+            return Zeros(oracle, self.n_samples, replay_buffer)
+
+    result = distill(pendulum_oracle, "pendulum", **dict(TINY, sampler=ZerosOptions()))
+    assert result.dataset.numel() == 50 and not result.dataset["observation"].any()
+    assert len(result.history) == 1 and result.oracle_queries == 50
+    assert result.summary()["sampler"] == "zeros"

@@ -6,6 +6,7 @@ import logging
 import os
 import subprocess
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -16,7 +17,7 @@ import torchrl_trees.distillation as distillation
 import torchrl_trees.refine as refine_module
 from torchrl_trees.collectors import IterOptions
 from torchrl_trees.distillation import RefineOptions, derive_seed, distill
-from torchrl_trees.envs import get_spec, make_env
+from torchrl_trees.envs import make_env
 from torchrl_trees.evaluation import evaluate
 from torchrl_trees.experiment import CONF_DIR, distill_kwargs
 from torchrl_trees.modules import ObliqueTree, TreePolicy
@@ -136,9 +137,8 @@ def test_a_tree_too_small_to_refine_is_tested_as_selected(caplog):
     constant = ObliqueTree(torch.zeros(1, 3), torch.zeros(1), torch.ones(2, 1), kind="regression")
     times = {}
     with caplog.at_level(logging.WARNING, logger="torchrl_trees.distillation"):
-        out = distillation._refine_selected(constant, get_spec("pendulum"), REFINE, seed=0,
-                                            sink=distillation._SafeLogger(None), progress=False, times=times,
-                                            cart=False)
+        args = distillation.DistillArguments("pendulum", refine=REFINE, progress=False)
+        out = distillation._refine_selected(constant, args, times=times)
     assert out is None and times == {"refinement": 0.0}
     assert "too few to refine" in caplog.text
 
@@ -154,7 +154,7 @@ def test_bad_refine_options_are_refused_before_work(oracle, refine, match, monke
         raise AssertionError("work started before the options were checked")
 
     monkeypatch.setattr(distillation, "evaluate", no_work)
-    monkeypatch.setattr(distillation, "_initial_sampler", no_work)
+    monkeypatch.setattr(distillation, "make_dataset_buffer", no_work)
     with pytest.raises((ValueError, TypeError), match=match):
         distill(oracle, "mountaincar", refine=refine, **QUICK)
 
@@ -201,11 +201,11 @@ def test_refinement_keeps_the_fitters_family_not_the_trees_look(oracle, monkeypa
     monkeypatch.setattr(distillation, "_fit", lambda *a, n_trees, **k: ObliqueTree.stack([axis_parallel] * n_trees))
     seen = {}
 
-    def refine_spy(tree, env, **kwargs):
-        seen.update(kwargs)
-        return refine_module.refine(tree, env, **kwargs)
+    def refine_spy(tree, args, options):
+        seen.update(asdict(options))
+        return refine_module._refine(tree, args, options)
 
-    monkeypatch.setattr(distillation, "refine_tree", refine_spy)
+    monkeypatch.setattr(distillation, "_refine", refine_spy)
     result = distill(oracle, "mountaincar", tree=kind, refine=RefineOptions(generations=4, population=8,
                      episodes=5, final_episodes=5, sigma=0.5), **QUICK)
     assert seen["keep_sparsity"] is (kind == "cart")

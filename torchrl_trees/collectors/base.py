@@ -1,10 +1,9 @@
-"""What the three samplers share: the dataset buffer, oracle labelling, the collector boilerplate."""
+"""What every sampler shares: the dataset buffer, oracle labelling, the TorchRL collector contract."""
 
 from __future__ import annotations
 
 import logging
 from collections import OrderedDict
-from collections.abc import Iterator
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -96,19 +95,32 @@ def as_samples(observations: torch.Tensor, actions: torch.Tensor, iteration: int
 
 
 class SamplerBase(BaseCollector):
-    """A TorchRL collector that yields labelled distillation samples.
+    """A TorchRL collector of labelled samples (``"observation"``, ``"action"``: the oracle's label,
+    ``"iteration"``), each batch also written to ``replay_buffer`` when one is set.
 
-    Subclasses implement :meth:`iterator`. Iterating yields TensorDicts of batch ``[n]`` with keys
-    ``"observation"``, ``"action"`` and ``"iteration"``; with ``replay_buffer`` set, each batch is also
-    written to it (like TorchRL's collectors).
+    Its collector contract: iterating runs one pass, ``len()`` counts its batches (none for an
+    endless sampler, ``total_frames=-1``), :meth:`set_seed` seeds the next pass, :meth:`state_dict`
+    holds what the next pass depends on, :meth:`update_policy_weights_` loads oracle weights in
+    place, :meth:`shutdown` has nothing to release (a pass closes its env and TorchRL ``Collector``
+    when it ends or its iterator is closed). Subclasses implement :meth:`iterator`, reading
+    ``self.seed`` when a pass starts.
+
+    Example:
+        >>> from torchrl_trees.collectors import EpisodeSampler
+        >>> from torchrl_trees.oracles import load_oracle
+        >>> sampler = EpisodeSampler(load_oracle("cartpole"), "cartpole", n_samples=300, num_envs=3)
+        >>> len(sampler), sampler.collect().shape, sampler.state_dict()["frames_collected"]
+        (1, torch.Size([300]), 300)
     """
 
-    def __init__(self, oracle: TensorDictModuleBase, *, replay_buffer: ReplayBuffer | None = None):
+    def __init__(self, oracle: TensorDictModuleBase, *, seed: int = 0, total_frames: int = -1,
+                 frames_per_batch: int = 1, replay_buffer: ReplayBuffer | None = None):
         super().__init__()
         self.oracle = oracle
         self.replay_buffer = replay_buffer
-        self.total_frames = -1
-        self.requested_frames_per_batch = self.frames_per_batch = 0
+        self.set_seed(seed)
+        self.total_frames = int(total_frames)
+        self.requested_frames_per_batch = self.frames_per_batch = int(frames_per_batch)
         self.frames_collected = 0
         self.oracle_queries = 0  # observations the oracle was asked about (acting or labelling)
 
@@ -118,27 +130,35 @@ class SamplerBase(BaseCollector):
         self.frames_collected += samples.numel()
         return samples
 
-    def iterator(self) -> Iterator[TensorDictBase]:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def shutdown(self, timeout=None, close_env: bool = True, raise_on_error: bool = True) -> None:
-        """Nothing to release: samplers own no worker processes."""
+    def collect(self) -> TensorDict:
+        """One whole pass as one TensorDict (``total_frames`` samples)."""
+        if self.total_frames < 0:
+            raise TypeError(f"{type(self).__name__} is endless: draw batches with next(iter(sampler))")
+        return torch.cat(list(self), 0)
 
     def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        """Seed the next pass with ``seed``; returns it."""
         self.seed = int(seed)
         return self.seed
 
     def state_dict(self) -> OrderedDict:
-        return OrderedDict(frames_collected=self.frames_collected, seed=getattr(self, "seed", None))
+        return OrderedDict(seed=self.seed, frames_collected=self.frames_collected,
+                           oracle_queries=self.oracle_queries)
 
     def load_state_dict(self, state_dict: OrderedDict) -> None:
+        self.set_seed(state_dict["seed"])
         self.frames_collected = int(state_dict["frames_collected"])
-        if state_dict.get("seed") is not None:
-            self.seed = int(state_dict["seed"])
+        self.oracle_queries = int(state_dict["oracle_queries"])
 
-    def __len__(self) -> int:
-        # The number of batches is not fixed in advance (episodes end when they end).
-        raise TypeError(f"{type(self).__name__} has no fixed number of batches")
+    def update_policy_weights_(self, policy_or_weights=None) -> None:
+        """Load a module's (or a TensorDict of) weights into the oracle; ``None``: nothing to do."""
+        if policy_or_weights is not None:
+            weights = policy_or_weights if isinstance(policy_or_weights, TensorDictBase) else (
+                TensorDict.from_module(policy_or_weights))
+            weights.to_module(self.oracle)
+
+    def shutdown(self, timeout=None, close_env: bool = True, raise_on_error: bool = True) -> None:
+        """Nothing to release between passes."""
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(frames_collected={self.frames_collected})"

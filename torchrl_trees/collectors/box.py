@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from tensordict import TensorDict
@@ -13,9 +14,37 @@ from torchrl.data import ReplayBuffer
 
 from torchrl_trees.collectors.base import SamplerBase, as_samples, label
 from torchrl_trees.collectors.episodes import EpisodeSampler
+from torchrl_trees.collectors.options import SamplerOptions, check_int, check_number, check_positive
 from torchrl_trees.envs import EnvSpec, resolve_env
 
-__all__ = ["BoundingBox", "BoundingBoxSampler"]
+__all__ = ["BBOptions", "BoundingBox", "BoundingBoxSampler"]
+
+
+@dataclass(frozen=True)
+class BBOptions(SamplerOptions):
+    """BB: ``n_samples`` uniform points in the oracle's visited box widened by ``iqr_factor`` IQRs.
+
+    >>> BBOptions(iqr_factor=float("nan"))
+    Traceback (most recent call last):
+    ...
+    ValueError: iqr_factor must be a finite number, got nan
+    """
+
+    name: ClassVar[str] = "bb"
+    n_samples: int = 30_000
+    iqr_factor: float = 1.5
+
+    def __post_init__(self):
+        check_positive(n_samples=self.n_samples)
+        check_number("iqr_factor", self.iqr_factor, minimum=0)
+
+    @property
+    def capacity(self) -> int:
+        return self.n_samples
+
+    def initial_data(self, oracle, env, *, seed, replay_buffer) -> BoundingBoxSampler:
+        return BoundingBoxSampler(oracle, env, n_samples=self.n_samples, iqr_factor=self.iqr_factor, seed=seed,
+                                  replay_buffer=replay_buffer)
 
 
 @dataclass(frozen=True)
@@ -127,25 +156,24 @@ class BoundingBoxSampler(SamplerBase):
         iteration: int = 0,
         replay_buffer: ReplayBuffer | None = None,
     ):
-        super().__init__(oracle, replay_buffer=replay_buffer)
         self.env = resolve_env(env_name)
         self.spec = self.env.spec
-        if n_samples < 1:
-            raise ValueError(f"n_samples must be >= 1, got {n_samples}")
-        if iqr_factor < 0:
-            raise ValueError(f"iqr_factor must be >= 0, got {iqr_factor}")
-        self.n_samples = int(n_samples)
+        self.n_samples = check_int("n_samples", n_samples, minimum=1)
+        self.iqr_factor = check_number("iqr_factor", iqr_factor, minimum=0)
+        super().__init__(oracle, seed=seed, total_frames=n_samples, frames_per_batch=batch_size or n_samples,
+                         replay_buffer=replay_buffer)
         self.bound_samples = int(bound_samples or n_samples)
-        self.iqr_factor = float(iqr_factor)
-        self.seed = int(seed)
         self.num_envs = num_envs
-        self.batch_size = int(batch_size or n_samples)
         self.iteration = int(iteration)
-        self.total_frames = self.n_samples
         self.box: BoundingBox | None = None
 
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        """Seed the next pass, the oracle's episodes of its box included."""
+        self.box = None
+        return super().set_seed(seed)
+
     def fit_box(self) -> BoundingBox:
-        """Run the oracle's episodes and compute the box (done once, on first use)."""
+        """Run the oracle's episodes and compute the box (done once per seed, on first use)."""
         if self.box is None:
             visited = EpisodeSampler(
                 self.oracle, self.env, n_samples=self.bound_samples,
@@ -160,12 +188,8 @@ class BoundingBoxSampler(SamplerBase):
         generator = torch.Generator().manual_seed(self.seed)
         remaining = self.n_samples
         while remaining > 0:
-            n = min(self.batch_size, remaining)
+            n = min(self.frames_per_batch, remaining)
             obs = box.sample(n, generator)
             self.oracle_queries += n
             remaining -= n
             yield self._emit(as_samples(obs, label(self.oracle, obs, self.spec), self.iteration))
-
-    def collect(self) -> TensorDict:
-        """Run to completion and return all ``n_samples`` samples as one TensorDict."""
-        return torch.cat(list(self), 0)

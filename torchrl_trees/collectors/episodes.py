@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from tensordict import TensorDict
@@ -13,11 +15,36 @@ from torchrl.data import ReplayBuffer
 from torchrl.envs.utils import ExplorationType
 
 from torchrl_trees.collectors.base import SamplerBase
+from torchrl_trees.collectors.options import SamplerOptions, check_int, check_positive
 from torchrl_trees.envs import resolve_env
 from torchrl_trees.envs.actions import check_action
 from torchrl_trees.oracles.actor import follow_action_spec
 
-__all__ = ["EpisodeSampler"]
+__all__ = ["EpisodeSampler", "EpsOptions"]
+
+
+@dataclass(frozen=True)
+class EpsOptions(SamplerOptions):
+    """EPS: ``n_samples`` (``n_s``) observations of the oracle's own episodes; one iteration.
+
+    >>> EpsOptions(n_samples=0)
+    Traceback (most recent call last):
+    ...
+    ValueError: n_samples must be an integer >= 1, got 0
+    """
+
+    name: ClassVar[str] = "eps"
+    n_samples: int = 30_000
+
+    def __post_init__(self):
+        check_positive(n_samples=self.n_samples)
+
+    @property
+    def capacity(self) -> int:
+        return self.n_samples
+
+    def initial_data(self, oracle, env, *, seed, replay_buffer) -> EpisodeSampler:
+        return EpisodeSampler(oracle, env, n_samples=self.n_samples, seed=seed, replay_buffer=replay_buffer)
 
 
 class EpisodeSampler(SamplerBase):
@@ -65,25 +92,20 @@ class EpisodeSampler(SamplerBase):
         iteration: int = 0,
         replay_buffer: ReplayBuffer | None = None,
     ):
-        super().__init__(oracle, replay_buffer=replay_buffer)
         self.env = resolve_env(env_name)
         self.spec = self.env.spec
-        if n_samples < 1:
-            raise ValueError(f"n_samples must be >= 1, got {n_samples}")
+        self.n_samples = check_int("n_samples", n_samples, minimum=1)
         if num_envs is None:
             num_envs = min(256, math.ceil(n_samples / self.spec.max_episode_steps))
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.n_samples = int(n_samples)
-        self.num_envs = int(min(num_envs, n_samples))
-        self.seed = int(seed)
+        self.num_envs = min(check_int("num_envs", num_envs, minimum=1), n_samples)
+        steps = min(self.spec.max_episode_steps, math.ceil(self.n_samples / self.num_envs))
+        super().__init__(oracle, seed=seed, total_frames=self.n_samples, frames_per_batch=steps * self.num_envs,
+                         replay_buffer=replay_buffer)
         self.iteration = int(iteration)
-        self.total_frames = self.n_samples
 
     def iterator(self) -> Iterator[TensorDict]:
         env = self.env.make(batch_size=self.num_envs, seed=self.seed)
-        steps = min(self.spec.max_episode_steps, math.ceil(self.n_samples / self.num_envs))
-        frames_per_batch = steps * self.num_envs
+        frames_per_batch = self.frames_per_batch  # the frames of num_envs episodes (or of the budget)
         collector = Collector(
             env,
             follow_action_spec(self.oracle, self.spec, env.action_spec[0]),
@@ -126,7 +148,3 @@ class EpisodeSampler(SamplerBase):
                     break
         finally:
             collector.shutdown()
-
-    def collect(self) -> TensorDict:
-        """Run to completion and return all samples as one TensorDict of batch ``[n_samples]``."""
-        return torch.cat(list(self), 0)

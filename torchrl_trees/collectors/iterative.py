@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from tensordict import TensorDict
@@ -10,10 +13,61 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import ReplayBuffer
 
 from torchrl_trees.collectors.base import SamplerBase, as_samples, label
+from torchrl_trees.collectors.episodes import EpisodeSampler
+from torchrl_trees.collectors.options import SamplerOptions, check_bool, check_int, check_positive
 from torchrl_trees.envs import EnvSpec, resolve_env
 from torchrl_trees.envs.actions import check_action
 
-__all__ = ["IterativeSampler"]
+__all__ = ["IterOptions", "IterativeSampler"]
+
+
+@dataclass(frozen=True)
+class IterOptions(SamplerOptions):
+    """ITER (Algorithm 1): oracle episodes first, then the best tree's visits, relabelled.
+
+    Args:
+        n_base: ``n_b``, initial samples from the oracle's own episodes.
+        n_samp: samples added per iteration, drawn from the best tree's evaluation episodes.
+        iterations: ``I_max``; the loop runs iterations ``0 .. I_max``.
+        only_disagreements: the paper's variant that adds only samples where tree and oracle disagree.
+
+    >>> IterOptions(n_base=2000, iterations=2)
+    IterOptions(n_base=2000, n_samp=1000, iterations=2, only_disagreements=False)
+    >>> IterOptions().capacity
+    30000
+    """
+
+    name: ClassVar[str] = "iter"
+    n_base: int = 20_000
+    n_samp: int = 1_000
+    iterations: int = 10
+    only_disagreements: bool = False
+
+    def __post_init__(self):
+        check_positive(n_base=self.n_base, n_samp=self.n_samp)
+        check_int("iterations", self.iterations, minimum=0)
+        check_bool("only_disagreements", self.only_disagreements)
+
+    @property
+    def capacity(self) -> int:
+        """The largest dataset the run can reach: ``n_base + iterations * n_samp``."""
+        return self.n_base + self.iterations * self.n_samp
+
+    def check(self, spec: EnvSpec, *, eval_episodes: int) -> None:
+        available = eval_episodes * spec.max_episode_steps
+        if self.n_samp > available:
+            raise ValueError(
+                f"n_samp={self.n_samp} exceeds the observations one evaluation can yield "
+                f"({eval_episodes} episodes x {spec.max_episode_steps} steps = {available}); "
+                "lower n_samp or raise eval_episodes"
+            )
+
+    def initial_data(self, oracle, env, *, seed, replay_buffer) -> EpisodeSampler:
+        return EpisodeSampler(oracle, env, n_samples=self.n_base, seed=seed, replay_buffer=replay_buffer)
+
+    def iteration_data(self, oracle, env, *, seed, replay_buffer) -> IterativeSampler:
+        return IterativeSampler(oracle, n_samp=self.n_samp, only_disagreements=self.only_disagreements,
+                                seed=seed, replay_buffer=replay_buffer, env=env.spec)
 
 
 class IterativeSampler(SamplerBase):
@@ -60,22 +114,27 @@ class IterativeSampler(SamplerBase):
         replay_buffer: ReplayBuffer | None = None,
         env=None,
     ):
-        super().__init__(oracle, replay_buffer=replay_buffer)
         self.spec = None if env is None else env if isinstance(env, EnvSpec) else resolve_env(env).spec
-        if n_samp < 1:
-            raise ValueError(f"n_samp must be >= 1, got {n_samp}")
-        self.n_samp = int(n_samp)
+        self.n_samp = check_int("n_samp", n_samp, minimum=1)
+        self.generator = torch.Generator()
+        super().__init__(oracle, seed=seed, frames_per_batch=n_samp, replay_buffer=replay_buffer)  # endless
         self.only_disagreements = bool(only_disagreements)
         self.action_atol = float(action_atol)
-        self.generator = torch.Generator().manual_seed(int(seed))
-        self.seed = int(seed)
         self.policy: TensorDictModuleBase | None = None
         self.observations: torch.Tensor | None = None
         self.iteration = 0
 
     def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        """Restart the random choice from ``seed``."""
         self.generator.manual_seed(int(seed))
         return super().set_seed(seed)
+
+    def state_dict(self) -> OrderedDict:
+        return OrderedDict(**super().state_dict(), generator=self.generator.get_state())
+
+    def load_state_dict(self, state_dict: OrderedDict) -> None:
+        super().load_state_dict(state_dict)
+        self.generator.set_state(state_dict["generator"])
 
     def update_policy(
         self, policy: TensorDictModuleBase, observations: torch.Tensor, *, iteration: int

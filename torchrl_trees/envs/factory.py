@@ -147,7 +147,13 @@ class ResolvedEnv:
             a ``gymnasium.Env`` (``kind="gym"``) or a TorchRL ``EnvBase`` (``kind="torchrl"``);
             ``None`` for the registry (use :meth:`make`).
 
-    ``spec, factory = resolve_env(...)`` unpacks to the spec and :meth:`make`.
+    ``spec, factory = resolve_env(...)`` unpacks to the spec and :meth:`make`. Resolved once, it is
+    passed on: :func:`resolve_env` returns it as is, and :attr:`action_spec` is built once.
+
+    Example:
+        >>> env = resolve_env("cartpole")
+        >>> resolve_env(env) is env, env.kind, env.action_spec is env.action_spec
+        (True, 'registry', True)
     """
 
     spec: EnvSpec
@@ -184,9 +190,14 @@ class ResolvedEnv:
             env.set_seed(seed)
         return env
 
-    @property
+    @functools.cached_property
     def action_spec(self):
-        """The TorchRL action spec of one unbatched env (what a policy for it must write)."""
+        """The TorchRL action spec of one unbatched env (what a policy for it must write), built once
+        and shared (do not modify it): from the spec for the registry, else from one :meth:`make`."""
+        if self.kind == "registry":
+            from torchrl_trees.oracles.actor import default_action_spec  # what make_env's envs take
+
+            return default_action_spec(self.spec)
         env = self.make()
         try:
             return env.action_spec.clone()
@@ -208,7 +219,8 @@ def resolve_env(
             cartpole, ``"Acrobot-v1"`` its acrobot; other ids such as ``"LunarLanderContinuous-v3"``
             get a spec built from the env); a gymnasium ``Env`` instance; a TorchRL ``EnvBase``
             instance (``TransformedEnv`` stacks included) with ``batch_size=()``; a zero-argument
-            constructor of either; an :class:`EnvSpec` or a :class:`ResolvedEnv` (returned as is).
+            constructor of either; an :class:`EnvSpec`; a :class:`ResolvedEnv` (returned as is, at
+            no cost: the library's entry points resolve once and pass it on).
         reward_threshold: the mean return that counts as solved; default: the registry's, or the
             gymnasium spec's ``reward_threshold``; ``None`` if neither has one.
         max_episode_steps: the step limit; default: the registry's, gymnasium's ``TimeLimit``
@@ -230,6 +242,10 @@ def resolve_env(
         >>> factory(batch_size=3, seed=0).rollout(2)["observation"].shape
         torch.Size([3, 2, 8])
     """
+    if isinstance(env, ResolvedEnv):
+        if reward_threshold is None and max_episode_steps is None:
+            return env
+        raise ValueError(f"{env.spec.name} is already resolved: give its resolve_env call the overrides")
     if reward_threshold is not None:
         reward_threshold = float(reward_threshold)
         if not math.isfinite(reward_threshold):
@@ -238,8 +254,6 @@ def resolve_env(
         isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int) or max_episode_steps < 1
     ):
         raise ValueError(f"max_episode_steps must be an int >= 1 or None, got {max_episode_steps!r}")
-    if isinstance(env, ResolvedEnv):
-        return env
     if isinstance(env, EnvSpec):
         if env.registered:
             return _registry(env, reward_threshold, max_episode_steps)

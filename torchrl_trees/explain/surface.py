@@ -201,12 +201,12 @@ def decision_grid(policy, slice_: DecisionSlice, resolution: int = 200) -> Decis
     """The actions of ``policy`` on a ``resolution × resolution`` grid over ``slice_``.
 
     Example:
-        >>> from torchrl_trees.envs import get_spec, make_env
+        >>> from torchrl_trees.envs import resolve_env
         >>> from torchrl_trees.modules import TreePolicy
-        >>> spec = get_spec("mountaincar")
+        >>> env = resolve_env("mountaincar")
         >>> tree = ObliqueTree(torch.tensor([[0.0, 1.0]]), torch.zeros(1), torch.eye(3)[[0, 2]])
-        >>> s = choose_slice(tree, spec, torch.zeros(10, 2))
-        >>> grid = decision_grid(TreePolicy(tree, make_env("mountaincar").action_spec), s, resolution=4)
+        >>> s = choose_slice(tree, env.spec, torch.zeros(10, 2))
+        >>> grid = decision_grid(TreePolicy(tree, env.action_spec), s, resolution=4)
         >>> grid.actions                      # velocity > 0: accelerate right (2)
         tensor([[0, 0, 0, 0],
                 [0, 0, 0, 0],
