@@ -1,6 +1,6 @@
 """Time the evaluation of 10 depth-5 oblique trees × 100 episodes, three ways, in one run.
 
-(a) ``torchrl_trees.evaluation.evaluate`` with its default backend: for the six torch envs the
+(a) ``torchrl_trees.rollout.evaluate`` with its default backend: for the six torch envs the
     fused C rollout (each episode in one C loop, threads over episodes); LunarLander: 1000
     gymnasium envs stepped in one process, one batched tree call per step;
 (b) the reference implementation's way: a plain gymnasium loop, one env and one tree call per step
@@ -39,8 +39,8 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from torchrl_trees.envs import ENVS, TORCH_ENVS, make_env
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.modules.tree import ObliqueTree
+from torchrl_trees.rollout import evaluate
 
 try:
     from torchrl_trees.modules.policy import TreePolicy

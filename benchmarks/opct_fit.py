@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from torchrl_trees.fitting import _kernel, fit_cart, fit_opct
+from torchrl_trees.native import build as native
 
 # spyct (spyct-tstepi, one tree, 30k CartPole / Pendulum oracle samples) medians quoted in issue 4
 SPYCT_MS = {
@@ -155,8 +156,8 @@ def main() -> None:
     warm = (torch.randn(50, 3), torch.arange(50) % 2)
     fit_opct(*warm, depth=1, seed=0, backend=args.backend)  # builds the kernel once
     if args.backend != "torch":
-        kernel = _kernel.build()
-        print(f"kernel {kernel.path.name} ({kernel.compiler_version or 'prebuilt'}; {' '.join(_kernel.FLAGS)})")
+        kernel = native.build(_kernel.SOURCE)
+        print(f"kernel {kernel.path.name} ({kernel.compiler_version or 'prebuilt'}; {' '.join(native.FLAGS)})")
     fit_cart(*warm, depth=1, seed=0)
     print(
         f"{'env':9} {'depth':>5} {'T':>3} {'fitter':9} {'wall ms':>8} {'cpu ms':>7} {'score (best/mean)':>18} "

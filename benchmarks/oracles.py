@@ -18,7 +18,6 @@ import os
 import torch
 
 from torchrl_trees.envs import ENVS
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.oracles import (
     BENCHMARK_SEED,
     MIN_RETURNS,
@@ -26,6 +25,7 @@ from torchrl_trees.oracles import (
     load_oracle,
     zoo_path,
 )
+from torchrl_trees.rollout import evaluate
 
 
 def main() -> None:

@@ -22,10 +22,10 @@ import torch
 
 from torchrl_trees.distillation import derive_seed, distill
 from torchrl_trees.envs import ENVS, make_env
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.modules import TreePolicy
 from torchrl_trees.oracles import load_oracle
 from torchrl_trees.refine import refine
+from torchrl_trees.rollout import evaluate
 
 RUNS = ["pendulum:2", "mountaincar:1"]
 

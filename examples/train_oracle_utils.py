@@ -33,7 +33,6 @@ from train_oracle_shaping import check_shaping
 
 from torchrl_trees._io import atomic_write
 from torchrl_trees.envs import get_spec, make_env
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.oracles import (
     BENCHMARK_SEED,
     MIN_RETURNS,
@@ -45,6 +44,7 @@ from torchrl_trees.oracles import (
     zoo_path,
 )
 from torchrl_trees.oracles.networks import num_parameters
+from torchrl_trees.rollout import evaluate
 
 log = logging.getLogger("train_oracle")
 

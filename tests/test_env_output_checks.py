@@ -11,7 +11,7 @@ from tensordict.nn import TensorDictModule
 
 from torchrl_trees.collectors import EpisodeSampler
 from torchrl_trees.envs import resolve_env
-from torchrl_trees.evaluation import evaluate
+from torchrl_trees.rollout import evaluate
 
 
 class Faulty(gym.Env):

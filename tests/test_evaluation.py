@@ -8,7 +8,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from torchrl_trees.envs import ENVS, make_env
-from torchrl_trees.evaluation import EvaluationResult, evaluate, policy_ensemble_size
+from torchrl_trees.rollout import EvaluationResult, evaluate, policy_ensemble_size
 
 
 class LinearEnsemble(nn.Module):

@@ -25,7 +25,7 @@ from tensordict.nn import TensorDictModule
 from torchrl_trees import ObliqueTree, TreePolicy, evaluate, make_env
 from torchrl_trees.envs import ENVS, TORCH_ENVS
 from torchrl_trees.native import rollout as _fused
-from torchrl_trees.native.build import KernelMismatch
+from torchrl_trees.native.build import KernelMismatch, build
 
 pytestmark = pytest.mark.skipif(_fused.load() is None, reason="no C compiler for the fused kernel")
 
@@ -198,24 +198,24 @@ def test_the_load_refuses_a_kernel_that_does_not_implement_the_torch_envs_declar
     monkeypatch.setattr(CartPoleTorchEnv, "state_dim", 5)
     cartpole = "cartpole (native_id 1): state_dim is 5 in Python, 4 in the kernel"
     with pytest.raises(KernelMismatch, match=re.escape(cartpole)):
-        _fused.build()
+        build(_fused.SOURCE)
     # an error, not the torch fallback: load() and evaluate under "auto" raise it too
     monkeypatch.setattr(_fused, "_loaded", functools.cache(_fused._loaded.__wrapped__))
     with pytest.raises(KernelMismatch, match=re.escape(cartpole)):
         evaluate(TreePolicy(controller("mountaincar"), make_env("mountaincar")), "mountaincar", episodes=2, seed=0)
     monkeypatch.setattr(CartPoleTorchEnv, "state_dim", 4)
-    _fused.build()  # as declared again
+    build(_fused.SOURCE)  # as declared again
     # two envs with the same dims swapped: the names and action types tell them apart
     monkeypatch.setitem(_fused.ENV_IDS, "mountaincar", 4)
     with pytest.raises(KernelMismatch) as err:
-        _fused.build()
+        build(_fused.SOURCE)
     assert str(err.value).startswith(
         "the rollout kernel (rollout.c) does not match the torch envs: no torch env declares the kernel's env 3 "
         "(mountaincar); mountaincar (native_id 4): name is 'mountaincar' in Python, 'mountaincar_continuous' in "
         "the kernel; mountaincar (native_id 4): continuous is False in Python, True in the kernel (Python declares")
     monkeypatch.setitem(_fused.ENV_IDS, "mountaincar", 9)
     with pytest.raises(KernelMismatch, match=re.escape("mountaincar (native_id 9): the kernel has no env 9 (it has 0 to 5)")):
-        _fused.build()
+        build(_fused.SOURCE)
 
 
 @pytest.mark.parametrize("name", ENV_NAMES)

@@ -11,7 +11,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_trees.envs import ENVS, TORCH_ENVS, make_env
-from torchrl_trees.evaluation import evaluate
+from torchrl_trees.rollout import evaluate
 
 T, E, SEED = 4, 8, 7
 

@@ -134,8 +134,8 @@ def test_a_directory_holding_another_configs_run_is_refused(tmp_path):
 
 def test_an_sb3_checkpoint_is_the_oracle(tmp_path):
     from torchrl_trees.distillation import derive_seed
-    from torchrl_trees.evaluation import evaluate
     from torchrl_trees.oracles import from_sb3
+    from torchrl_trees.rollout import evaluate
 
     model = DATA / "a2c_cartpole.zip"  # a small SB3 A2C CartPole model shipped as a test fixture
     run_dir = tmp_path / "run"

@@ -14,12 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_trees.fitting import _kernel
 from torchrl_trees.native import build as _native
 
 ROOT = Path(__file__).resolve().parents[1]
 OTHER_UID = 12345  # a user who is not us (and not root)
-needs_compiler = pytest.mark.skipif(_kernel.compiler() is None, reason="no C compiler")
+needs_compiler = pytest.mark.skipif(_native.compiler() is None, reason="no C compiler")
 needs_root = pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0,
                                 reason="giving files to another user needs root")
 
@@ -87,7 +86,7 @@ def sha(path: Path) -> str:
 @pytest.fixture(scope="module")
 def pristine(tmp_path_factory):
     """A freshly built library (its name in a cache, its bytes) and the report of a run that loads it."""
-    if _kernel.compiler() is None:
+    if _native.compiler() is None:
         pytest.skip("no C compiler")
     base = tmp_path_factory.mktemp("pristine")
     rc, report = run(base / "cache", base)
@@ -168,7 +167,8 @@ def test_processes_repairing_the_same_library_at_once_both_get_a_whole_one(tmp_p
     os.truncate(path, 1000)
     env = {k: v for k, v in os.environ.items() if k not in ("CC", "TORCHRL_TREES_CC")}
     env.update(PYTHONPATH=str(ROOT), TORCHRL_TREES_CACHE=str(path.parent))
-    code = "from torchrl_trees.fitting import _kernel; k = _kernel.build(); print(k.built, k.lib.opct_abi_version())"
+    code = ("from torchrl_trees.fitting import _kernel; from torchrl_trees.native import build; "
+            "k = build.build(_kernel.SOURCE); print(k.built, k.lib.opct_abi_version())")
     procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for _ in range(2)]
     outs = [p.communicate(timeout=600) for p in procs]
@@ -183,7 +183,7 @@ def plant(path: Path, tmp_path: Path) -> Path:
     mark = tmp_path / "LOADED"
     src = tmp_path / "planted.c"
     src.write_text(f'#define MARK "{mark}"\n' + PLANTED)
-    subprocess.run([_kernel.compiler(), "-shared", "-fPIC", str(src), "-o", str(path)], check=True)
+    subprocess.run([_native.compiler(), "-shared", "-fPIC", str(src), "-o", str(path)], check=True)
     _native.seal(path)  # its checksum is right: only the ownership check keeps it out
     return mark
 

@@ -10,7 +10,7 @@ import torchrl_trees
 
 WHERE = {
     "distill": "torchrl_trees.distillation",
-    "evaluate": "torchrl_trees.evaluation",
+    "evaluate": "torchrl_trees.rollout",
     "fit_cart": "torchrl_trees.fitting.cart",
     "fit_opct": "torchrl_trees.fitting.opct",
     "from_sb3": "torchrl_trees.oracles",

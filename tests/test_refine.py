@@ -9,9 +9,9 @@ import torch
 import torchrl_trees.refine as refine_module
 from torchrl_trees.distillation import derive_seed
 from torchrl_trees.envs import make_env
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.refine import TreeCodec, refine
+from torchrl_trees.rollout import evaluate
 
 TINY = dict(generations=3, population=6, episodes=3, final_episodes=4, progress=False)
 

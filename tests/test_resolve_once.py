@@ -4,8 +4,8 @@ Counted in one ``distill`` (cartpole, ITER, two iterations, final re-selection):
 do work (``resolve_env`` of anything but an already resolved env) and batched torch envs built.
 Before, the same run resolved 1 time (2 with ``refine=``: the unrefined test resolved the env's
 *name* again, which crashed for any env outside the registry) and built 8 envs (14): one more per
-action spec read. Now: 1 resolution, and envs are built only to run episodes (one per evaluation
-for its initial states, one for the oracle's episodes): 7 (12 with ``refine=``).
+action spec read. Now: 1 resolution, and envs are built only to step episodes (the fused kernel's
+initial states are drawn without one): 2, or, without the kernel, one per evaluation: 7 (12).
 """
 
 from __future__ import annotations
@@ -19,11 +19,13 @@ from torchrl_trees import distill
 from torchrl_trees.collectors import IterOptions
 from torchrl_trees.envs import ResolvedEnv, factory, resolve_env
 from torchrl_trees.envs.batched import BatchedEnv
+from torchrl_trees.native import rollout as _fused
 from torchrl_trees.oracles import load_oracle
 
 QUICK = dict(sampler=IterOptions(n_base=500, n_samp=100, iterations=2), depth=2, n_trees=2, eval_episodes=2,
              test_episodes=2, final_episodes=2, progress=False)
 REFINE = {"generations": 2, "episodes": 2, "final_episodes": 2}
+KERNEL = _fused.load() is not None
 
 
 @pytest.fixture
@@ -53,11 +55,11 @@ def oracle():
     return load_oracle("cartpole")
 
 
-@pytest.mark.parametrize(("refine", "envs_built"), [(None, 7), (REFINE, 12)])
+@pytest.mark.parametrize(("refine", "envs_built"), [(None, 2 if KERNEL else 7), (REFINE, 2 if KERNEL else 12)])
 def test_one_distill_resolves_once_and_builds_envs_only_to_run_episodes(oracle, counts, refine, envs_built):
     distill(oracle, "cartpole", refine=refine, **QUICK)
     assert counts["resolve"] == 1  # before: 1 (2 with refine=)
-    assert counts["built"] <= envs_built  # before: 8 (14 with refine=)
+    assert counts["built"] <= envs_built  # before: 8 (14 with refine=), then 7 (12)
 
 
 def test_a_resolved_env_is_passed_on_not_resolved_again(oracle, counts):

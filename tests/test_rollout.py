@@ -10,7 +10,6 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 
-import torchrl_trees.evaluation
 from torchrl_trees import ObliqueTree, TreePolicy, make_env, rollout
 from torchrl_trees.envs import ENVS
 from torchrl_trees.native import rollout as _fused
@@ -138,9 +137,3 @@ def test_episode_seeds_is_the_only_seed_rule_in_the_rollout_package():
     derive = re.compile(r"SeedSequence|generate_state")
     users = {p.name for p in package.glob("*.py") if derive.search(p.read_text())}
     assert users == {"runner.py"}
-    assert not derive.search(Path(torchrl_trees.evaluation.__file__).read_text())
-
-
-def test_the_old_module_re_exports_the_same_objects():
-    for name in torchrl_trees.evaluation.__all__:
-        assert getattr(torchrl_trees.evaluation, name) is getattr(rollout, name)

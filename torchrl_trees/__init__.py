@@ -20,7 +20,7 @@ logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 _PUBLIC = {
     "distill": "torchrl_trees.distillation",
-    "evaluate": "torchrl_trees.evaluation",
+    "evaluate": "torchrl_trees.rollout",
     "fit_cart": "torchrl_trees.fitting",
     "fit_opct": "torchrl_trees.fitting",
     "from_sb3": "torchrl_trees.oracles",
@@ -38,10 +38,10 @@ __all__ = [  # noqa: RUF022 (the order of the docs: the pipeline, then its piece
 if TYPE_CHECKING:
     from torchrl_trees.distillation import distill
     from torchrl_trees.envs import make_env
-    from torchrl_trees.evaluation import evaluate
     from torchrl_trees.fitting import fit_cart, fit_opct
     from torchrl_trees.modules import ObliqueTree, TreePolicy
     from torchrl_trees.oracles import from_sb3, load_oracle
+    from torchrl_trees.rollout import evaluate
 
 
 __getattr__, __dir__ = lazy_attributes(__name__, _PUBLIC, globals())

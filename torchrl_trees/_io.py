@@ -8,8 +8,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["UntrustedInputError", "atomic_write", "check_dense_tensors", "check_file_size", "loads_json",
-           "read_bounded", "read_zip_member", "safe_torch_load"]
+__all__ = ["UntrustedInputError", "atomic_write", "check_dense_tensors", "check_file_size", "check_finite",
+           "loads_json", "read_bounded", "read_zip_member", "safe_torch_load"]
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO], None], *, binary: bool = True) -> Path:
@@ -213,6 +213,15 @@ def _json_depth_exceeds(text: str, max_depth: int) -> bool:
         elif c in "]}":
             depth -= 1
     return False
+
+
+def check_finite(tensors: dict, name: Callable[[str], str], why: str, error: type[Exception] = ValueError) -> None:
+    """Refuse NaN or inf in the floating tensors of ``tensors`` (weights, statistics): ``error`` saying
+    ``"{name(key)} holds {n} non-finite value(s) (NaN or inf) among its {numel}; {why}"``."""
+    for key, tensor in tensors.items():
+        if (tensor.is_floating_point() or tensor.is_complex()) and (bad := int((~tensor.isfinite()).sum())):
+            raise error(f"{name(key)} holds {bad:,} non-finite value(s) (NaN or inf) among its {tensor.numel():,}; "
+                        f"{why}")
 
 
 def check_dense_tensors(obj: Any, *, source: Any, what: str, max_numel: int, _key: str = "") -> None:

@@ -57,7 +57,6 @@ __all__ = [
     "IterationRecord",
     "RefineOptions",
     "RunArguments",
-    "check_arguments",
     "check_positive",
     "derive_seed",
     "distill",
@@ -278,12 +277,6 @@ class DistillArguments(RunArguments):
             config["env_spec"] = {"gym_id": spec.gym_id, "max_episode_steps": spec.max_episode_steps,
                                   "reward_threshold": spec.reward_threshold}
         return config
-
-
-def check_arguments(env, **arguments) -> tuple[EnvSpec, SamplerOptions]:
-    """:class:`DistillArguments`' checks; returns the env's ``EnvSpec`` and the sampler's options."""
-    args = DistillArguments(env, **arguments)
-    return args.env.spec, args.sampler
 
 
 def distill(

@@ -6,10 +6,10 @@ import torch
 from torchrl_trees.collectors import BBOptions, EpsOptions, IterOptions, label
 from torchrl_trees.distillation import MAX_DEPTH, _fit, derive_seed, distill
 from torchrl_trees.envs import ENVS, make_env
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.fitting import fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.oracles import load_oracle
+from torchrl_trees.rollout import evaluate
 
 TINY = dict(depth=2, n_trees=2, sampler=IterOptions(n_base=600, n_samp=100, iterations=2),
             eval_episodes=3, test_episodes=3, final_episodes=0, progress=False)

@@ -18,13 +18,13 @@ import torchrl_trees.refine as refine_module
 from torchrl_trees.collectors import IterOptions
 from torchrl_trees.distillation import RefineOptions, derive_seed, distill
 from torchrl_trees.envs import make_env
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.experiment import CONF_DIR, distill_kwargs
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.oracles import load_oracle
 from torchrl_trees.report.grid import Grid
 from torchrl_trees.report.summaries import load_sweep
 from torchrl_trees.report.tables import table2
+from torchrl_trees.rollout import evaluate
 
 ROOT = Path(__file__).resolve().parents[2]
 CONF = CONF_DIR

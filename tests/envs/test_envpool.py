@@ -20,8 +20,8 @@ from tensordict.nn import TensorDictModule
 envpool = pytest.importorskip("envpool", reason="the envpool backend needs pip install envpool")
 
 from torchrl_trees.envs import ENVS, make_env  # noqa: E402
-from torchrl_trees.envs._envpool import EnvPoolPool  # noqa: E402
-from torchrl_trees.evaluation import evaluate  # noqa: E402
+from torchrl_trees.rollout import evaluate  # noqa: E402
+from torchrl_trees.rollout.envpool_env import EnvPoolPool  # noqa: E402
 
 ALPHA = 0.001  # per test; 4 controllers x 2 quantities x 2 tests
 _DISCRETE = type("Env", (), {"unwrapped": type("U", (), {"continuous": False})})()

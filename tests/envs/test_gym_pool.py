@@ -33,14 +33,9 @@ def test_pool_steps_only_active_envs_like_separate_gymnasium_envs(num_workers):
 
 
 def test_pool_rejects_bad_input():
-    with pytest.raises(ValueError, match="at least one seed"):
-        GymEnvPool("CartPole-v1", [])
     with pytest.raises(ValueError, match="num_workers"):
         GymEnvPool("CartPole-v1", [0], num_workers=-1)
     pool = GymEnvPool("CartPole-v1", [0, 1])
     with pytest.raises(RuntimeError, match="reset"):
         pool.step([0, 0], np.array([True, True]))
-    pool.reset()
-    with pytest.raises(ValueError, match="bool mask of shape"):
-        pool.step([0, 0], np.array([True]))
     pool.close()

@@ -15,7 +15,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from torchrl_trees.envs import ENVS, TORCH_ENVS, make_env
-from torchrl_trees.evaluation import evaluate
+from torchrl_trees.rollout import evaluate
 
 DISCRETE = sorted(n for n in TORCH_ENVS if ENVS[n].discrete)
 CONTINUOUS = sorted(n for n in TORCH_ENVS if not ENVS[n].discrete)

@@ -204,6 +204,12 @@ def test_reset_distribution_matches_gymnasium(name):
         np.testing.assert_array_equal(torch_states, torch_states.astype(np.float32))
 
 
+@pytest.mark.parametrize("name", sorted(TORCH_ENVS))
+def test_initial_states_are_the_built_envs_without_building_one(name):
+    built = make_env(name, backend="torch", seed=7).sample_initial_state(5)
+    assert torch.equal(TORCH_ENVS[name].initial_states(5, 7), built)
+
+
 # ------------------------------------------------------------------------------ TorchRL API
 @pytest.mark.parametrize("name", sorted(TORCH_ENVS))
 @pytest.mark.parametrize("batch_size", [(), (3,)])

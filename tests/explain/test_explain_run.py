@@ -12,9 +12,9 @@ import torch
 from explain_reference import mountaincar_tree, write_run
 
 from torchrl_trees.envs import make_env
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.explain import explain_run, find_runs, load_run
 from torchrl_trees.modules import ObliqueTree, TreePolicy
+from torchrl_trees.rollout import evaluate
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURES = {"decision_surface", "tree", "distance", "sensitivity", "disagreement", "importance"}

@@ -4,9 +4,9 @@ import torch
 from explain_reference import mountaincar_tree
 
 from torchrl_trees.envs import make_env
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.explain import perturbed_trees, sensitivity
 from torchrl_trees.modules import ObliqueTree, TreePolicy
+from torchrl_trees.rollout import evaluate
 
 
 def test_the_curves_pass_through_the_unperturbed_and_the_feature_removed_returns():

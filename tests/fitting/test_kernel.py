@@ -18,6 +18,7 @@ import torch
 
 from torchrl_trees.fitting import OPCT_DEFAULTS, _kernel, fit_opct
 from torchrl_trees.fitting.__main__ import main as cli_main
+from torchrl_trees.native import build as native
 from torchrl_trees.native.__main__ import main as native_cli_main
 
 needs_kernel = pytest.mark.skipif(_kernel.load() is None, reason="no C compiler")
@@ -73,13 +74,13 @@ def test_kernel_floats_do_not_depend_on_the_instruction_set(tmp_path):
     if platform.machine() not in ("x86_64", "AMD64") or "avx2" not in cpu_flags:
         del variants["avx2"], paths["avx2"]  # an AVX2 build would not run here
     with concurrent.futures.ThreadPoolExecutor(3) as pool:
-        list(pool.map(lambda k: _kernel.compile_to(_kernel.compiler(), paths[k], _kernel.FLAGS + variants[k]),
+        list(pool.map(lambda k: native.compile_to(_kernel.SOURCE, native.compiler(), paths[k], native.FLAGS + variants[k]),
                       variants))
     for name in (k for k in variants if k != "fma"):
-        assert torch.equal(run_level(_kernel.open_library(paths[name]), *problem), reference), name
+        assert torch.equal(run_level(native.open_library(_kernel.SOURCE, paths[name]), *problem), reference), name
     has_fma = "fma" in Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else False
     if has_fma and platform.machine() in ("x86_64", "AMD64"):
-        assert not torch.equal(run_level(_kernel.open_library(paths["fma"]), *problem), reference)
+        assert not torch.equal(run_level(native.open_library(_kernel.SOURCE, paths["fma"]), *problem), reference)
 
 
 @pytest.mark.cpu_sensitive
@@ -229,16 +230,16 @@ def test_a_forked_child_optimises_on_threads_of_its_own():
 
 # ---------------------------------------------------------------------------------- cache
 def test_the_cache_key_ignores_the_host_name_and_follows_source_flags_and_compiler(monkeypatch, tmp_path):
-    path = _kernel.library_path("cc 1.0", cache=tmp_path)
+    path = native.library_path(_kernel.SOURCE, "cc 1.0", cache=tmp_path)
     monkeypatch.setattr(platform, "node", lambda: "another-host")
-    assert _kernel.library_path("cc 1.0", cache=tmp_path) == path
-    assert _kernel.library_path("cc 1.1", cache=tmp_path) != path
-    assert _kernel.library_path("cc 1.0", (*_kernel.FLAGS, "-O1"), cache=tmp_path) != path
+    assert native.library_path(_kernel.SOURCE, "cc 1.0", cache=tmp_path) == path
+    assert native.library_path(_kernel.SOURCE, "cc 1.1", cache=tmp_path) != path
+    assert native.library_path(_kernel.SOURCE, "cc 1.0", (*native.FLAGS, "-O1"), cache=tmp_path) != path
     monkeypatch.setattr(platform, "machine", lambda: "riscv64")
-    assert _kernel.library_path("cc 1.0", cache=tmp_path) != path
+    assert native.library_path(_kernel.SOURCE, "cc 1.0", cache=tmp_path) != path
     for flag in ("-march=native", "-ffast-math", "-fopenmp", "-Ofast"):
-        assert flag not in _kernel.FLAGS
-    assert "-ffp-contract=off" in _kernel.FLAGS
+        assert flag not in native.FLAGS
+    assert "-ffp-contract=off" in native.FLAGS
 
 
 @pytest.fixture
@@ -254,7 +255,7 @@ def test_concurrent_first_builds_share_one_library_and_compute_nodes_without_com
         monkeypatch, tmp_path, no_kernel_loaded):
     monkeypatch.setenv("TORCHRL_TREES_CACHE", str(tmp_path))
     with concurrent.futures.ThreadPoolExecutor(2) as pool:  # compiling releases the GIL
-        built = list(pool.map(lambda _: _kernel.build(), range(2)))
+        built = list(pool.map(lambda _: native.build(_kernel.SOURCE), range(2)))
     assert built[0].path == built[1].path and built[0].path.parent == tmp_path
     assert [p.name for p in tmp_path.iterdir()] == [built[0].path.name]  # no temporary left
     assert built[0].compiler is not None
@@ -262,7 +263,7 @@ def test_concurrent_first_builds_share_one_library_and_compute_nodes_without_com
     monkeypatch.setenv("TORCHRL_TREES_CC", str(tmp_path / "no-such-cc"))
     monkeypatch.delenv("CC", raising=False)
     monkeypatch.setattr(platform, "node", lambda: "compute-node-17")
-    found = _kernel.build()
+    found = native.build(_kernel.SOURCE)
     assert found.path == built[0].path and found.compiler is None and not found.built
     problem = level_problem()
     assert torch.equal(run_level(found.lib, *problem), run_level(built[0].lib, *problem))
@@ -297,8 +298,8 @@ def test_a_broken_compiler_is_reported_with_its_error(monkeypatch, tmp_path, no_
     fake.chmod(0o755)
     monkeypatch.setenv("TORCHRL_TREES_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("TORCHRL_TREES_CC", str(fake))
-    with pytest.raises(_kernel.KernelUnavailable, match="no space left"):
-        _kernel.build()
+    with pytest.raises(native.KernelUnavailable, match="no space left"):
+        native.build(_kernel.SOURCE)
     assert not any((tmp_path / "cache").iterdir())  # the failed build left no temporary file
 
 
@@ -307,7 +308,7 @@ def test_a_broken_compiler_is_reported_with_its_error(monkeypatch, tmp_path, no_
 def test_cli_reports_the_library_and_its_self_check(capsys):
     assert cli_main([]) == 0
     out = capsys.readouterr().out
-    assert str(_kernel.cache_dir()) in out and "-ffp-contract=off" in out
+    assert str(native.cache_dir()) in out and "-ffp-contract=off" in out
     assert out.count(": ok") == 4 and "FAILED" not in out and "rollout" not in out  # the fitter's only
     assert native_cli_main([]) == 0  # both kernels
     out = capsys.readouterr().out

@@ -10,8 +10,8 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from torchrl_trees.envs import make_env
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.oracles import oracle_actor
+from torchrl_trees.rollout import evaluate
 
 
 class _Const(nn.Module):

@@ -56,7 +56,7 @@ def _gym_returns(actor, name, seeds):
     return np.array(returns)
 
 
-def _episode_seeds(seed, episodes):  # torchrl_trees.evaluation.evaluate's gym seeds
+def _episode_seeds(seed, episodes):  # torchrl_trees.rollout.evaluate's gym seeds
     return np.random.SeedSequence(seed).generate_state(episodes)
 
 

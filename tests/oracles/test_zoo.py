@@ -5,13 +5,13 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_trees.envs import ENVS, make_env
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.oracles import (
     MIN_RETURNS,
     load_checkpoint,
     load_oracle,
     zoo_path,
 )
+from torchrl_trees.rollout import evaluate
 
 SHIPPED = [name for name in sorted(ENVS) if zoo_path(name).is_file()]
 

@@ -1,15 +1,12 @@
-"""``GymEnvPool``: many gymnasium envs, each running one episode, stepped only while unfinished.
-
-The pool of :class:`~torchrl_trees.rollout.GymRunner` (private: use ``evaluate(...,
-backend="gym")``). It has no seeding rule of its own: env ``i`` is reset with the seed ``seeds[i]`` it
-is given (the runner's :func:`~torchrl_trees.rollout.episode_seeds`).
+"""``GymEnvPool``: the pool of :class:`~torchrl_trees.rollout.GymRunner`, many gymnasium envs, each
+running one episode from the seed it is given, stepped only while unfinished.
 
 A gymnasium vector env steps every sub-env on every call: with autoreset disabled it refuses to step
-a finished one, with autoreset it starts new episodes nobody asked for. Evaluating ``N`` episodes of
-different lengths needs neither: :class:`GymEnvPool` holds ``N`` plain ``gym.make`` envs (time limit
-included) and steps only those marked active. With ``num_workers > 0`` the envs are split into
-contiguous chunks, one worker process per chunk (spawned; scripts need a ``__main__`` guard), which
-pays off for envs whose physics dominates (LunarLander's Box2D) on machines with spare cores.
+a finished one, with autoreset it starts new episodes nobody asked for. :class:`GymEnvPool` holds
+plain ``gym.make`` envs (time limit included) and steps only those marked active. With
+``num_workers > 0`` the envs are split into contiguous chunks, one spawned worker process per chunk
+(scripts need a ``__main__`` guard), which pays off where the physics dominates (LunarLander's
+Box2D). It lives in this light package, not in :mod:`torchrl_trees.rollout`, so workers start quickly.
 """
 
 from __future__ import annotations
@@ -102,23 +99,10 @@ class GymEnvPool:
     reward float64 [N], done bool [N])``, where inactive envs are not stepped (their observation
     stays, their reward is 0, done is False). Actions are numpy arrays or lists (Python ints for
     discrete spaces are the fastest to check).
-
-    Example:
-        >>> import numpy as np
-        >>> from torchrl_trees.envs._gym_pool import GymEnvPool
-        >>> pool = GymEnvPool("CartPole-v1", seeds=[0, 1, 2])
-        >>> pool.reset().shape
-        (3, 4)
-        >>> obs, reward, done = pool.step([0, 1, 0], np.array([True, False, True]))
-        >>> reward.tolist()
-        [1.0, 0.0, 1.0]
-        >>> pool.close()
     """
 
     def __init__(self, gym_id: str | Callable, seeds: Sequence[int], *, num_workers: int = 0):
         self.n = len(seeds)
-        if self.n < 1:
-            raise ValueError("GymEnvPool needs at least one seed (one env per seed)")
         if not isinstance(num_workers, int) or num_workers < 0:
             raise ValueError(f"num_workers must be an int >= 0, got {num_workers!r}")
         self.num_workers = min(num_workers, self.n)
@@ -149,9 +133,6 @@ class GymEnvPool:
         return self._obs.copy()
 
     def step(self, actions, active: np.ndarray):
-        active = np.asarray(active, dtype=bool)
-        if active.shape != (self.n,):
-            raise ValueError(f"active must be a bool mask of shape ({self.n},), got {active.shape}")
         if self._chunk is not None:
             return self._chunk.step(actions, active)
         busy = []

@@ -15,7 +15,7 @@ must they. What is valid, per registry entry:
 
 Only the rows of an ``active`` mask are checked: the others are not stepped, and may hold anything.
 The check is a few tensor operations and one reduction per call (no per-env Python), so it costs
-little on the fast path of :func:`torchrl_trees.evaluation.evaluate`.
+little on the fast path of :func:`torchrl_trees.rollout.evaluate`.
 """
 
 from __future__ import annotations

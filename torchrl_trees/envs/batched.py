@@ -161,6 +161,13 @@ class BatchedEnv(EnvBase):
         shape = torch.Size([shape] if isinstance(shape, int) else shape)
         return self._sample_state(shape)
 
+    @classmethod
+    def initial_states(cls, n: int, seed: int) -> torch.Tensor:
+        """``cls(seed=seed).sample_initial_state(n)`` on the CPU, without building the env (specs, buffers)."""
+        env = object.__new__(cls)  # _sample_state reads the generator, the device and class constants only
+        env.__dict__.update(rng=torch.Generator().manual_seed(int(seed)), _device=torch.device("cpu"))
+        return env.sample_initial_state(n)
+
     def _uniform(self, shape, low: float, high: float) -> torch.Tensor:
         u = torch.rand(shape, generator=self.rng, dtype=torch.float64, device=self.device)
         return low + (high - low) * u
@@ -225,7 +232,7 @@ class BatchedEnv(EnvBase):
     def step_tensors(
         self, action: torch.Tensor, active: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Step without tensordicts (the fast path of :func:`torchrl_trees.evaluation.evaluate`).
+        """Step without tensordicts (the fast path of :func:`torchrl_trees.rollout.evaluate`).
 
         Args:
             action: discrete: indices ``[*B]`` (or one-hot ``[*B, n]``); continuous: ``[*B, A]``.

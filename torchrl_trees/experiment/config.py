@@ -19,10 +19,10 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from torchrl_trees.collectors import SAMPLER_OPTIONS, sampler_options
-from torchrl_trees.distillation import check_arguments
+from torchrl_trees.distillation import DistillArguments
 from torchrl_trees.envs import resolve_env
-from torchrl_trees.evaluation import BACKENDS
 from torchrl_trees.refine import refine_options
+from torchrl_trees.rollout import BACKENDS
 
 __all__ = [
     "CONF_DIR",
@@ -150,7 +150,7 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
     ``n_base`` and ``n_samples`` for whichever sampler runs) are left out, any other is refused.
     ``cfg.refine`` (``experiment=shallowest``) becomes :class:`~torchrl_trees.refine.RefineOptions`
     (``null``: no refinement). Every value is checked
-    here, with :func:`torchrl_trees.distillation.check_arguments`, before any work starts.
+    here, by :class:`torchrl_trees.distillation.DistillArguments`, before any work starts.
     """
     sampler = OmegaConf.to_container(cfg.sampler, resolve=True)
     name = sampler.get("name")
@@ -180,7 +180,7 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         raise ValueError(f"env_backend={kwargs['backend']!r}: backend must be one of {BACKENDS}; "
                          "env_backend=null is 'auto' (gymnasium for LunarLander), env_backend=envpool "
                          "needs the envpool extra")
-    check_arguments(**kwargs)
+    DistillArguments(**kwargs)
     if cfg.env.get("id") is None:  # a registry group (env=cartpole) is passed by its name; env=custom
         kwargs["env"] = resolved.spec.name  # resolved, with the threshold and step limit it asks for
     return kwargs

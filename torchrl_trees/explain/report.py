@@ -20,7 +20,6 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_trees import _markdown as md
 from torchrl_trees._io import atomic_write
-from torchrl_trees.evaluation import evaluate
 from torchrl_trees.explain._style import save_png
 from torchrl_trees.explain.distance import plot_distances, split_nodes
 from torchrl_trees.explain.drawing import plot_tree
@@ -42,6 +41,7 @@ from torchrl_trees.explain.surface import (
 )
 from torchrl_trees.modules.export import leaf_label, split_rule, visible_nodes
 from torchrl_trees.native.threads import torch_threads
+from torchrl_trees.rollout import evaluate
 
 __all__ = ["ExplainResult", "explain_run"]
 

@@ -28,7 +28,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_trees._io import MiB, UntrustedInputError, check_file_size
 from torchrl_trees.distillation import derive_seed
-from torchrl_trees.envs import ENVS, EnvSpec, get_spec, make_env
+from torchrl_trees.envs import ENVS, EnvSpec, get_spec, resolve_env
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.rundir import RunDir, find_runs
 from torchrl_trees.rundir import shown as _show
@@ -273,6 +273,6 @@ def load_run(run_dir: str | os.PathLike, *,
     return ExplainRun(
         run_dir=run.path, tree=tree, summary=summary, spec=spec,
         oracle=load_oracle_of(summary, oracle=oracle, run_dir=run.path),
-        action_spec=make_env(spec.name).action_spec, test_seed=derive_seed(summary["seed"], "test"),
+        action_spec=resolve_env(spec.name).action_spec, test_seed=derive_seed(summary["seed"], "test"),
         test_episodes=summary["test_episodes"],
     )

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import torch
 from matplotlib.figure import Figure
 
-from torchrl_trees.envs import EnvSpec, make_env
-from torchrl_trees.evaluation import evaluate
+from torchrl_trees.envs import EnvSpec, resolve_env
 from torchrl_trees.explain._style import figure
 from torchrl_trees.modules import ObliqueTree, TreePolicy
+from torchrl_trees.rollout import evaluate
 
 __all__ = ["SensitivityResult", "perturbed_trees", "plot_sensitivity", "sensitivity"]
 
@@ -121,7 +121,8 @@ def sensitivity(tree: ObliqueTree, env: str, *, episodes: int, seed: int, nodes:
     if nodes is None:
         nodes = [k for k in range(tree.n_nodes) if bool((tree.weight[k] != 0).any())]
     variants, labels = perturbed_trees(tree, changes, list(nodes), threshold_mode)
-    result = evaluate(TreePolicy(variants, make_env(env).action_spec), env, episodes=episodes, seed=seed,
+    env = resolve_env(env)
+    result = evaluate(TreePolicy(variants, env.action_spec), env, episodes=episodes, seed=seed,
                       record_observations=False, progress=progress)
     returns = result.returns.double().mean(-1).reshape(len(labels), changes.shape[0])
     return SensitivityResult(changes=changes, labels=labels, returns=returns, nodes=list(nodes),

@@ -22,13 +22,14 @@ def as_observations(observations, *, dtype: torch.dtype = torch.float32) -> torc
     x = x.to(dtype)
     if x.shape[1] < 1:
         raise ValueError("observations have no features (D = 0)")
-    if not torch.isfinite(x).all():
-        bad = (~torch.isfinite(x)).any(-1).nonzero().flatten()
-        raise ValueError(
-            f"observations contain NaN or inf in {bad.numel()} row(s) (first: {bad[:5].tolist()}); "
-            "drop or impute those rows before fitting"
-        )
+    _check_finite_rows(x, "observations", "drop or impute those rows before fitting")
     return x
+
+
+def _check_finite_rows(values: torch.Tensor, what: str, fix: str) -> None:
+    if not torch.isfinite(values).all():
+        bad = (~torch.isfinite(values)).any(-1).nonzero().flatten()
+        raise ValueError(f"{what} contain NaN or inf in {bad.numel()} row(s) (first: {bad[:5].tolist()}); {fix}")
 
 
 def as_targets(
@@ -73,19 +74,12 @@ def as_targets(
             )
         values = torch.nn.functional.one_hot(labels, int(n_classes)).to(dtype)
         return values, labels
-    if y.dtype == torch.bool:
-        y = y.to(dtype)
     values = y.to(dtype)
     if values.ndim == 1:
         values = values[:, None]
     if values.shape[1] < 1:
         raise ValueError("targets have no columns (K = 0)")
-    if not torch.isfinite(values).all():
-        bad = (~torch.isfinite(values)).any(-1).nonzero().flatten()
-        raise ValueError(
-            f"targets contain NaN or inf in {bad.numel()} row(s) (first: {bad[:5].tolist()}); "
-            "drop those samples before fitting"
-        )
+    _check_finite_rows(values, "targets", "drop those samples before fitting")
     if task == "classification" and n_classes is not None and values.shape[1] != n_classes:
         raise ValueError(f"targets have K = {values.shape[1]} columns but n_classes={n_classes}")
     return values, labels

@@ -1,7 +1,7 @@
 """The optional compiled OPCT node optimiser (``_opct_kernel.c``), loaded with ``ctypes``.
 
-It is compiled on first use with the system C compiler into a cache shared by every process,
-container and cluster node that shares the directory; ``python -m torchrl_trees.fitting`` builds
+It is compiled on first use with the system C compiler by :mod:`torchrl_trees.native.build` (the
+cache, its checks and environment variables); ``python -m torchrl_trees.fitting`` builds
 and self-checks it ahead of time (for example on a login node, for compute nodes without a
 compiler). Without it ``fit_opct`` warns once and uses its pure-torch path (same algorithm, ~10x
 slower on CPU).
@@ -14,7 +14,7 @@ time anyway; numba would add a heavy dependency (llvmlite, pinned to numpy and P
 and JIT-compile again in every process unless its own cache works. One small C file compiled once
 per (source, compiler, architecture) costs about a second, once.
 
-Reproducibility: the flags (:data:`FLAGS`) keep IEEE semantics (no ``-ffast-math``, no
+Reproducibility: the flags (:data:`~torchrl_trees.native.build.FLAGS`) keep IEEE semantics (no ``-ffast-math``, no
 ``-march=native``, ``-ffp-contract=off``: no fused multiply-add, which some CPUs have and others
 not), the kernel calls no libm transcendental and fixes every summation order, runs without
 OpenMP, and sets the default floating-point environment for each call; so the kernel computes
@@ -24,11 +24,6 @@ fixed order (see ``opct.py``), so a whole ``backend="c"`` tree is the same which
 set torch dispatches to (``ATEN_CPU_CAPABILITY`` default / avx2 / avx512 are compared in the tests).
 ``n_threads > 1`` splits the nodes of a level between threads (each node is computed the same
 way wherever it runs), which ctypes allows by releasing the GIL.
-
-Environment (the build machinery is shared with the other C sources, see ``torchrl_trees/native/build.py``):
-    ``TORCHRL_TREES_CC``: the compiler (default ``$CC``, else ``cc``).
-    ``TORCHRL_TREES_CACHE``: where built libraries go (default ``$XDG_CACHE_HOME/torchrl_trees``,
-    else ``~/.cache/torchrl_trees``).
 """
 
 from __future__ import annotations
@@ -45,11 +40,9 @@ from pathlib import Path
 import torch
 
 from torchrl_trees.native import build as _native
-from torchrl_trees.native.build import FIX, FLAGS, Kernel, KernelUnavailable, cache_dir, compiler
 from torchrl_trees.native.threads import thread_pool
 
-__all__ = ["FIX", "FLAGS", "Kernel", "KernelUnavailable", "build", "cache_dir", "compiler",
-           "load", "optimise"]
+__all__ = ["SOURCE", "load", "optimise"]
 
 MAX_WIDTH = 64  # D + 1 and K must fit the kernel's stack arrays
 ABI_VERSION = 6  # opct_abi_version() of the source this module drives
@@ -108,43 +101,13 @@ def isa() -> str:
     return _ISA_CODES[int(_required().opct_isa())]
 
 
-def source_key(flags: tuple[str, ...] = FLAGS) -> str:
-    """Hash of what the library's results depend on except the compiler: source, flags, machine."""
-    return _native.source_key(SOURCE, flags)
-
-
-def library_path(cc_identity: str, flags: tuple[str, ...] = FLAGS, cache: Path | None = None) -> Path:
-    """Where the library built by the compiler with this identity lives (no host name in it)."""
-    return _native.library_path(SOURCE, cc_identity, flags, cache)
-
-
-def compile_to(cc: str, out: Path, flags: tuple[str, ...] = FLAGS) -> None:
-    """Compile the kernel to ``out`` atomically (concurrent builds of the same file are safe)."""
-    _native.compile_to(SOURCE, cc, out, flags)
-
-
-def open_library(path: Path) -> ctypes.CDLL:
-    """Load a built library and declare its functions; KernelUnavailable if it does not fit."""
-    return _native.open_library(SOURCE, path)
-
-
-def build(force: bool = False) -> Kernel:
-    """Find the kernel in the cache or compile it; raises :class:`KernelUnavailable` with the reason.
-
-    With a compiler the library is keyed by the compiler's identity (rebuilt with ``force``);
-    without one, or when compiling fails, a library of the same source built by any compiler
-    (e.g. on a login node) is used.
-    """
-    return _native.build(SOURCE, force)
-
-
 @functools.cache
-def _loaded() -> tuple[Kernel | None, str | None]:
+def _loaded() -> tuple[_native.Kernel | None, str | None]:
     try:
-        return build(), None
-    except KernelUnavailable as err:
+        return _native.build(SOURCE), None
+    except _native.KernelUnavailable as err:
         warnings.warn(f"fit_opct uses its pure-torch path (~10x slower): the compiled OPCT kernel is "
-                      f"unavailable ({err}). To fix it, {FIX}.", RuntimeWarning, stacklevel=4)
+                      f"unavailable ({err}). To fix it, {_native.FIX}.", RuntimeWarning, stacklevel=4)
         return None, str(err)
 
 
@@ -158,7 +121,7 @@ def _required(lib: ctypes.CDLL | None = None) -> ctypes.CDLL:
     """``lib``, else the loaded kernel; :class:`KernelUnavailable` (with the reason) without one."""
     lib = lib or load()
     if lib is None:
-        raise KernelUnavailable(unavailable_reason())
+        raise _native.KernelUnavailable(unavailable_reason())
     return lib
 
 
@@ -213,7 +176,7 @@ def optimise(
         ys: raw targets ``[M, K]`` (dense path), or
         labels: class ids ``[M]`` (one-hot targets).
         n_threads: threads to split the nodes between (default ``torch.get_num_threads()``).
-        lib: a library from :func:`open_library` (default :func:`load`'s).
+        lib: a library from ``native.build.open_library(SOURCE, path)`` (default :func:`load`'s).
 
     Returns:
         ``(wb [G, D+1], iterations [G], x_mean [G, D] float64, x_std [G, D] float64)``.

@@ -34,6 +34,7 @@ from torchrl_trees.fitting import _kernel
 from torchrl_trees.fitting._inputs import as_observations, as_targets, check_common
 from torchrl_trees.fitting.seeds import standard_normal, tree_seeds
 from torchrl_trees.modules import ObliqueTree
+from torchrl_trees.native.build import FIX
 from torchrl_trees.native.threads import available_cpus, torch_threads
 
 __all__ = ["OPCT_DEFAULTS", "fit_opct"]
@@ -418,7 +419,7 @@ def _use_c_kernel(backend: str, x: torch.Tensor, width: int, k: int) -> bool:
         if _kernel.load() is None:
             raise RuntimeError(
                 f"backend='c': the compiled OPCT kernel is unavailable ({_kernel.unavailable_reason()}); "
-                f"{_kernel.FIX}, or use backend='torch'"
+                f"{FIX}, or use backend='torch'"
             )
         return True
     return fits and _kernel.load() is not None

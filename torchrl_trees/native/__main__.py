@@ -79,12 +79,12 @@ def kernel(name: str, force: bool, check: bool) -> bool:
     from torchrl_trees.fitting import _kernel
     from torchrl_trees.native import rollout
 
-    make, self_check, reference, meaning = {
-        "opct": (_kernel.build, opct_self_check, "the pure-torch path", "fit_opct uses the compiled kernel"),
-        "rollout": (rollout.build, rollout_self_check, "gymnasium", "evaluate runs trees on the rollout kernel"),
+    source, self_check, reference, meaning = {
+        "opct": (_kernel.SOURCE, opct_self_check, "the pure-torch path", "fit_opct uses the compiled kernel"),
+        "rollout": (rollout.SOURCE, rollout_self_check, "gymnasium", "evaluate runs trees on the rollout kernel"),
     }[name]
     try:
-        lib = make(force=force)
+        lib = build.build(source, force)
     except build.KernelUnavailable as err:
         say(f"FAILED: the {name} kernel: {err}\nTo fix it, {build.FIX}.")
         return False

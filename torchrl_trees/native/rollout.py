@@ -1,6 +1,6 @@
 """The fused tree rollout (``rollout.c``): observe, route, step in one C loop per episode.
 
-:func:`torchrl_trees.evaluation.evaluate` uses it (``backend="fused"``, and under ``"auto"`` when it
+:func:`torchrl_trees.rollout.evaluate` uses it (``backend="fused"``, and under ``"auto"`` when it
 applies) for a :class:`~torchrl_trees.modules.TreePolicy` on a registry env with a pure-torch
 implementation: the same initial states as ``backend="torch"`` (common random numbers across the
 two), the same dynamics expression by expression, the episodes split between threads. A step costs
@@ -33,7 +33,7 @@ from torchrl_trees.envs.registry import get_spec
 from torchrl_trees.native import build as _native
 from torchrl_trees.native.threads import available_cpus, thread_pool
 
-__all__ = ["CONTINUOUS", "ENV_IDS", "build", "fused_policy", "load", "run", "step", "why_not"]
+__all__ = ["CONTINUOUS", "ENV_IDS", "SOURCE", "fused_policy", "load", "run", "step", "why_not"]
 
 ABI_VERSION = 3  # rollout_abi_version() of the source this module drives
 #: registry name -> the kernel's env id, as the torch envs declare them (``BatchedEnv.native_id``)
@@ -96,11 +96,6 @@ def _loaded() -> tuple[ctypes.CDLL | None, str | None]:
         return _native.build(SOURCE).lib, None
     except _native.KernelUnavailable as err:
         return None, str(err)
-
-
-def build(force: bool = False) -> _native.Kernel:
-    """Find the library in the cache or compile it (raises :class:`~.build.KernelUnavailable`)."""
-    return _native.build(SOURCE, force)
 
 
 @functools.cache

@@ -2,7 +2,7 @@
 
 ``load_oracle("pendulum")`` returns the shipped actor of an environment (``torchrl_trees/oracles/zoo/``,
 each meeting ``MIN_RETURNS``); ``from_sb3("model.zip", env=...)`` imports a Stable-Baselines3 / RL Zoo
-checkpoint. ``torchrl_trees.evaluation.evaluate(actor, env, episodes=100, seed=s, backend="gym")``
+checkpoint. ``torchrl_trees.rollout.evaluate(actor, env, episodes=100, seed=s, backend="gym")``
 measures them on gymnasium itself. New oracles are trained (PPO, DQN, TD3, SAC with TorchRL) by examples/train_oracle.py.
 """
 

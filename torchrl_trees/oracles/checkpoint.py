@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModule
 
-from torchrl_trees._io import MiB, atomic_write, safe_torch_load
+from torchrl_trees._io import MiB, atomic_write, check_finite, safe_torch_load
 from torchrl_trees.envs.registry import ENVS, EnvSpec, get_spec
 from torchrl_trees.oracles.actor import env_action_spec, oracle_actor
 from torchrl_trees.oracles.networks import OracleNet
@@ -128,15 +128,8 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         raise ValueError(f"{str(path)!r}: its state_dict is not a mapping of names to tensors")
     if not isinstance(arch, dict):
         raise ValueError(f"{str(path)!r}: its architecture is not a mapping (OracleNet's arguments)")
-    for key, tensor in state_dict.items():
-        if tensor.is_floating_point() or tensor.is_complex():
-            bad = int((~torch.isfinite(tensor)).sum())
-            if bad:
-                raise ValueError(
-                    f"{str(path)!r}: tensor {key!r} of its state_dict holds {bad:,} non-finite value(s) "
-                    f"(NaN or inf) among its {tensor.numel():,}; the training diverged or the file is "
-                    "corrupt, and the oracle's actions would be meaningless"
-                )
+    check_finite(state_dict, lambda key: f"{str(path)!r}: tensor {key!r} of its state_dict", "the training "
+                 "diverged or the file is corrupt, and the oracle's actions would be meaningless")
     return ckpt
 
 

@@ -1,11 +1,10 @@
 """Evaluation rollouts: ``T`` policies (an ensemble of trees, or one actor) × ``E`` episodes at once.
 
-:func:`evaluate` checks its arguments, :func:`select_runner` picks a :class:`Runner` (``auto``: the
-first of :data:`AUTO` that can), the runner runs the episodes. One file per way of running them:
-``fused.py`` (a tree and a torch env in one C loop), ``torch_env.py`` (the registry's batched torch
-envs), ``gym_env.py`` (gymnasium: registry ids and a user's envs), ``envpool_env.py`` (EnvPool's C++
-envs, opt-in), ``torchrl_env.py`` (copies of a user's TorchRL env). The stepping ones share the loop
-of ``loop.py`` (:class:`SteppedRunner`); those that seed envs one by one, :func:`episode_seeds`.
+:func:`evaluate` checks its arguments, :func:`select_runner` picks a :class:`Runner` (``runner.py``:
+the contract, its :class:`EvaluationResult`, the one :func:`episode_seeds` rule; ``auto``: the first
+of :data:`AUTO` that can), the runner runs the episodes. One file per runner: ``fused.py``,
+``torch_env.py``, ``gym_env.py``, ``envpool_env.py``, ``torchrl_env.py``; the stepping ones share
+the loop of ``loop.py`` (:class:`SteppedRunner`).
 """
 
 from torchrl_trees.rollout.envpool_env import EnvPoolRunner
@@ -22,8 +21,7 @@ from torchrl_trees.rollout.evaluator import (
 from torchrl_trees.rollout.fused import FusedRunner
 from torchrl_trees.rollout.gym_env import GymRunner
 from torchrl_trees.rollout.loop import SteppedRunner, policy_ensemble_size
-from torchrl_trees.rollout.result import EvaluationResult
-from torchrl_trees.rollout.runner import Runner, episode_seeds
+from torchrl_trees.rollout.runner import EvaluationResult, Runner, episode_seeds
 from torchrl_trees.rollout.torch_env import TorchRunner
 from torchrl_trees.rollout.torchrl_env import TorchRLRunner
 

@@ -10,8 +10,7 @@ from torchrl_trees.envs import resolve_env
 from torchrl_trees.rollout.envpool_env import EnvPoolRunner
 from torchrl_trees.rollout.fused import FusedRunner
 from torchrl_trees.rollout.gym_env import GymRunner
-from torchrl_trees.rollout.result import EvaluationResult
-from torchrl_trees.rollout.runner import Runner
+from torchrl_trees.rollout.runner import EvaluationResult, Runner
 from torchrl_trees.rollout.torch_env import TorchRunner
 from torchrl_trees.rollout.torchrl_env import TorchRLRunner
 
@@ -126,22 +125,18 @@ def evaluate(
             ``EnvBase``, a constructor; a :class:`~torchrl_trees.envs.ResolvedEnv` for one with
             an explicit step limit or threshold).
         episodes: ``E``, episodes per member (every member gets the same ``E`` initial states).
-        seed: ``seed`` alone fixes the ``E`` initial states, and episode ``e`` of every member starts
-            from the ``e``-th of them (the same ``seed`` and ``episodes`` give the same episodes and,
-            for a deterministic policy, the same result). Torch and fused backends: the torch env's
-            ``torch.Generator`` seeded with ``seed`` (:class:`~torchrl_trees.rollout.TorchRunner`);
-            the others: :func:`~torchrl_trees.rollout.episode_seeds` (gymnasium's
-            ``reset(seed=s[e])``, a TorchRL env's ``set_seed(s[e])``, EnvPool's ``s[e] >> 1``). The
-            backends draw with different generators: for one seed they run different episodes from
-            the same distribution. Use seeds a training run never used.
+        seed: fixes the ``E`` initial states alone; episode ``e`` of every member starts from the
+            ``e``-th (same ``seed`` and ``episodes``: same episodes, and for a deterministic policy the
+            same result). The torch and fused backends draw them with the torch env's generator
+            (:class:`~torchrl_trees.rollout.TorchRunner`), the others seed each env with
+            :func:`~torchrl_trees.rollout.episode_seeds`: for one seed the two run different episodes
+            from the same distribution. Use seeds a training run never used.
         record_observations: also return the visited observations (see :class:`EvaluationResult`).
-        backend: ``"auto"`` (:func:`~torchrl_trees.rollout.select_runner`: ``"fused"`` for a float32
-            ``TreePolicy`` on a torch env when the C compiler is there, else torch where it exists,
-            else gym), ``"torch"``, ``"fused"`` (the torch backend's episodes, each run in C),
-            ``"gym"`` (``gym.make`` envs with their ``TimeLimit``: the yardstick for oracles) or
-            ``"envpool"`` (EnvPool's C++ implementation, for the registry envs EnvPool has; needs
-            ``pip install "envpool>=1.2.5,<1.3"``); one runner each in :mod:`torchrl_trees.rollout`.
-            Envs outside the registry take ``"auto"`` (their own implementation).
+        backend: ``"auto"`` (see :func:`~torchrl_trees.rollout.select_runner`), ``"torch"``,
+            ``"fused"`` (the torch backend's episodes, each run in C), ``"gym"`` (``gym.make`` envs
+            with their ``TimeLimit``: the yardstick for oracles) or ``"envpool"`` (EnvPool's C++
+            envs, for the registry envs EnvPool has; ``pip install "envpool>=1.2.5,<1.3"``): one
+            runner each in :mod:`torchrl_trees.rollout`. Envs outside the registry take ``"auto"``.
         vectorization: for the gym backend, ``"sync"`` (in this process) or ``"async"``
             (``num_workers`` worker processes, default one per CPU core, each stepping a chunk of
             the envs; needs a ``__main__`` guard in scripts). Either way only unfinished envs step.

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_trees.envs import make_env
+from torchrl_trees.envs.factory import TORCH_ENVS
 from torchrl_trees.native import build as _native
 from torchrl_trees.native import rollout as _fused
-from torchrl_trees.rollout.result import EvaluationResult
-from torchrl_trees.rollout.runner import Runner
+from torchrl_trees.rollout.runner import EvaluationResult, Runner
 
 __all__ = ["FusedRunner"]
 
@@ -61,10 +60,8 @@ class FusedRunner(Runner):
                 f"{_native.FIX}, or use backend='auto' or 'torch'")
 
     def run(self, policy, env, *, episodes, seed, record=True, num_workers=None, **_):
-        spec = env.spec
-        arrays = _fused.fused_policy(policy, spec.name)
-        init = make_env(spec.name, backend="torch", seed=seed).sample_initial_state(episodes)
-        init = init.repeat(arrays[0].shape[0], 1)  # the torch runner's states, for every member
+        spec, arrays = env.spec, _fused.fused_policy(policy, env.spec.name)
+        init = TORCH_ENVS[spec.name].initial_states(episodes, seed).repeat(arrays[0].shape[0], 1)  # torch's, per member
         returns, lengths, observations = _fused.run(spec.name, init, episodes, arrays, spec.max_episode_steps,
                                                     record_observations=record, n_threads=num_workers)
         return EvaluationResult.from_flat(returns, lengths, observations, episodes)

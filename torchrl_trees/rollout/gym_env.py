@@ -21,10 +21,12 @@ class GymRunner(SteppedRunner):
     steps them in ``num_workers`` processes (default one per core).
 
     Example:
+        >>> import gymnasium as gym
         >>> from torchrl_trees import load_oracle
         >>> from torchrl_trees.envs import resolve_env
-        >>> GymRunner().run(load_oracle("cartpole"), resolve_env("cartpole"), episodes=2, seed=0).returns
-        tensor([[500., 500.]], dtype=torch.float64)
+        >>> env = resolve_env(lambda: gym.make("CartPole-v1"))  # a user's factory
+        >>> GymRunner().run(load_oracle("cartpole"), env, episodes=2, seed=0).lengths
+        tensor([[500, 500]])
     """
 
     name = "gym"

@@ -7,8 +7,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from torchrl_trees.envs.actions import check_action
-from torchrl_trees.rollout.result import EvaluationResult
-from torchrl_trees.rollout.runner import Runner
+from torchrl_trees.rollout.runner import EvaluationResult, Runner
 
 __all__ = ["NumpyPool", "SteppedRunner", "policy_ensemble_size"]
 

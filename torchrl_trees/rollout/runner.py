@@ -1,12 +1,89 @@
-"""The ``Runner`` contract (one way of running ``T × E`` episodes) and the one episode-seed rule."""
+"""The ``Runner`` contract (one way of running ``T × E`` episodes), its ``EvaluationResult`` and the
+one episode-seed rule."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+import torch
 
-from torchrl_trees.rollout.result import EvaluationResult
+__all__ = ["EvaluationResult", "Runner", "episode_seeds"]
 
-__all__ = ["Runner", "episode_seeds"]
+
+@dataclass
+class EvaluationResult:
+    """What :func:`~torchrl_trees.rollout.evaluate` measured, for ``T`` ensemble members × ``E`` episodes.
+
+    Attributes:
+        returns: undiscounted episode returns, ``float64 [T, E]``.
+        lengths: episode lengths (steps), ``int64 [T, E]``.
+        observations: the observations at which the policy acted, ``float32 [N, D]``
+            (``N = lengths.sum()``), flat and ordered by member, then episode, then step; the reset
+            observation is included, the observation after the last step is not. ``None`` when
+            ``record_observations=False``.
+        member: ensemble member of each observation, ``int64 [N]`` (or ``None``).
+        episode: episode index ``e`` (in ``0..E-1``) of each observation, ``int64 [N]`` (or ``None``).
+
+    Example:
+        >>> from torchrl_trees import ObliqueTree, TreePolicy, evaluate, make_env
+        >>> push = lambda t: ObliqueTree(torch.tensor([[0.0, 0.0, 1.0, t]]), torch.zeros(1), torch.eye(2))
+        >>> trees = ObliqueTree.stack([push(0.0), push(0.5), push(1.0)])     # an ensemble of 3 trees
+        >>> result = evaluate(TreePolicy(trees, make_env("cartpole")), "cartpole", episodes=10, seed=0)
+        >>> result.returns.shape, result.mean_return.shape
+        (torch.Size([3, 10]), torch.Size([3]))
+        >>> result.member_observations(2).shape[0] == int(result.lengths[2].sum())
+        True
+    """
+
+    returns: torch.Tensor
+    lengths: torch.Tensor
+    observations: torch.Tensor | None = None
+    member: torch.Tensor | None = None
+    episode: torch.Tensor | None = None
+
+    @classmethod
+    def from_flat(cls, returns: torch.Tensor, lengths: torch.Tensor, observations: torch.Tensor | None,
+                  episodes: int) -> EvaluationResult:
+        """From ``returns``, ``lengths [T·E]`` (env ``t·E + e``) and observations ``[lengths.sum(), D]``
+        ordered by env, then step (or ``None``)."""
+        shape = (returns.shape[0] // episodes, episodes)
+        result = cls(returns=returns.reshape(shape), lengths=lengths.reshape(shape))
+        if observations is not None:
+            env_id = torch.arange(returns.shape[0]).repeat_interleave(lengths.reshape(-1))
+            result.observations, result.member, result.episode = observations, env_id // episodes, env_id % episodes
+        return result
+
+    @property
+    def ensemble_size(self) -> int:
+        """``T``, the number of ensemble members (1 for a plain actor)."""
+        return self.returns.shape[0]
+
+    @property
+    def episodes(self) -> int:
+        """``E``, the number of episodes per member."""
+        return self.returns.shape[1]
+
+    @property
+    def mean_return(self) -> torch.Tensor:
+        """Mean return per member, ``float64 [T]``."""
+        return self.returns.mean(-1)
+
+    @property
+    def std_return(self) -> torch.Tensor:
+        """Standard deviation of the return per member, ``float64 [T]``."""
+        return self.returns.std(-1)
+
+    def member_observations(self, t: int) -> torch.Tensor:
+        """The observations member ``t`` visited, ``[N_t, D]`` (``N_t = lengths[t].sum()``)."""
+        if self.observations is None:
+            raise ValueError("no observations were recorded; evaluate(..., record_observations=True)")
+        if not -self.ensemble_size <= t < self.ensemble_size:
+            raise IndexError(f"member {t} out of range for an ensemble of {self.ensemble_size}")
+        t = t % self.ensemble_size
+        offsets = torch.cat((self.lengths.new_zeros(1), self.lengths.sum(-1).cumsum(0)))
+        return self.observations[offsets[t] : offsets[t + 1]]
+
 
 
 def episode_seeds(seed: int, episodes: int) -> np.ndarray:

@@ -25,6 +25,7 @@ from torchrl_trees._io import (
     MiB,
     UntrustedInputError,
     check_file_size,
+    check_finite,
     loads_json,
     read_zip_member,
     safe_torch_load,
@@ -191,7 +192,8 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
     if not isinstance(data, dict) or not isinstance(state_dict, dict):
         raise SB3FormatError(f"{str(path)!r}: unexpected content; not a Stable-Baselines3 checkpoint")
     state_dict = {k: v for k, v in state_dict.items() if isinstance(k, str) and isinstance(v, torch.Tensor)}
-    _check_finite(state_dict, path)
+    check_finite(state_dict, lambda key: f"{str(path)!r}: tensor {key!r} of member 'policy.pth'",
+                 "the model diverged or the file is corrupt, and its actions would be meaningless", SB3FormatError)
 
     policy_class = _policy_class_name(data.get("policy_class"))
     obs_space = _space(data, "observation_space", path)
@@ -305,20 +307,6 @@ def _member(archive: zipfile.ZipFile, path: Path, member: str, limit: int, what:
             f"{str(path)!r}: cannot read member {member!r} of the archive: {type(err).__name__}: "
             f"{_short(str(err))}; the zip is corrupt or was not written by Stable-Baselines3"
         ) from None
-
-
-def _check_finite(state_dict: dict[str, torch.Tensor], path: Path) -> None:
-    """Refuse NaN / inf weights: such a policy predicts garbage (e.g. always action 0)."""
-    for key, tensor in state_dict.items():
-        if not (tensor.is_floating_point() or tensor.is_complex()):
-            continue
-        bad = int((~torch.isfinite(tensor)).sum())
-        if bad:
-            raise SB3FormatError(
-                f"{str(path)!r}: tensor {key!r} of member 'policy.pth' holds {bad:,} non-finite "
-                f"value(s) (NaN or inf) among its {tensor.numel():,}; the model diverged or the file is "
-                "corrupt, and its actions would be meaningless"
-            )
 
 
 def _short(value: Any, limit: int = 120) -> str:
