@@ -221,12 +221,8 @@ of minutes and gigabytes in the first iteration. The paper's trees are 1 to 10 d
 
 @dataclass(frozen=True, eq=False)
 class DistillArguments(RunArguments):
-    """:func:`distill`'s arguments but the oracle, checked once before any work (``ValueError`` naming
-    the first bad one): the :class:`~torchrl_trees.refine.RunArguments` shared with
-    :func:`~torchrl_trees.refine.refine`, then distill's own; ``sampler`` becomes its options object,
-    ``refine`` its :class:`~torchrl_trees.refine.RefineOptions` or ``None``.
+    """:func:`distill`'s arguments but the oracle (see there), checked once before any work.
 
-    Example:
         >>> args = DistillArguments("cartpole", sampler="eps", depth=3)
         >>> args.env.spec.name, args.sampler, args.refine
         ('cartpole', EpsOptions(n_samples=30000), None)
@@ -332,7 +328,7 @@ def distill(
             or a mapping of them, on its own episode seeds ``derive_seed(seed, "refine", ...)``);
             the test then measures the refined tree, and the selected tree before refinement on the
             same test episodes (``unrefined_test_returns``). ``None``: no refinement (the paper).
-        seed, logger_, progress, num_threads: as in :class:`~torchrl_trees.refine.RunArguments`
+        seed, logger_, progress, num_threads: as in :func:`~torchrl_trees.refine.refine`
             (scalars per iteration, a progress bar over iterations).
         backend: the env backend of every evaluation (selection, test, oracle, refinement):
             ``"auto"`` or any backend of :func:`~torchrl_trees.rollout.evaluate`, e.g.

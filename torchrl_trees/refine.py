@@ -90,20 +90,10 @@ class _SafeLogger:
 
 @dataclass(frozen=True, eq=False)
 class RunArguments:
-    """The arguments :func:`refine` and :func:`~torchrl_trees.distillation.distill` share (the tail of
-    their signatures), resolved and checked once, when made (``ValueError`` naming the first bad one).
+    """The arguments :func:`refine` and :func:`~torchrl_trees.distillation.distill` share (see
+    :func:`refine`), checked once when made (``ValueError`` naming the first bad one); ``env`` is
+    resolved here, and only here.
 
-    Attributes:
-        env: anything :func:`~torchrl_trees.envs.resolve_env` takes, kept as its
-            :class:`~torchrl_trees.envs.ResolvedEnv`: the run resolves its env here, and only here.
-        seed: an integer that makes the run reproducible (same arguments and seed -> same tree).
-        logger_: a ``torchrl.record.loggers`` logger or ``None``, reached through :attr:`sink`.
-        progress: show progress bars.
-        num_threads: torch intra-op threads during the run (restored afterwards; ``None``: leave as
-            is). The work is many small tensor ops, for which one thread is fastest.
-        backend: the env backend of every evaluation (see :func:`~torchrl_trees.rollout.evaluate`).
-
-    Example:
         >>> args = RunArguments("cartpole", seed=3, backend="gym")
         >>> args.env.spec.name, args.tagged({"seed": args.seed})
         ('cartpole', {'seed': 3, 'backend': 'gym'})
@@ -493,12 +483,16 @@ def refine(
             to be axis-parallel (a depth-1 OPCT tree ``velocity <= t``) would then only move its
             thresholds: pass ``False`` to let them tilt (``distill`` passes what its fitter grew).
         restarts: restart CMA-ES from the incumbent when its stopping criteria fire.
-        logger_, progress, num_threads, backend: as in :class:`RunArguments` (scalars under
-            ``refine/``, a progress bar over generations).
+        logger_: a ``torchrl.record.loggers`` logger or ``None`` (scalars under ``refine/``); its
+            first failure is logged and turns it off, never fatal to the run.
+        progress: show a progress bar over generations.
+        num_threads: torch intra-op threads during the run (restored afterwards; ``None``: leave as
+            is). The work is many small tensor ops, for which one thread is fastest.
+        backend: the env backend of every evaluation (see :func:`~torchrl_trees.rollout.evaluate`).
 
     The settings from ``generations`` to ``restarts`` are :class:`RefineOptions`'s fields, checked
     by it before any work: ``refine(tree, env, seed=s, **dataclasses.asdict(options))``; ``env``,
-    ``seed`` and the last four are :class:`RunArguments`'s, checked by it.
+    ``seed`` and the last four by :class:`RunArguments`.
 
     Returns:
         A :class:`RefineResult`; ``result.tree`` is a valid hard tree of ``tree``'s depth, with the

@@ -293,11 +293,7 @@ def _integrity_problem(data: bytes) -> str | None:
 def library_problem(path: Path) -> str | None:
     """Why the library at ``path`` must not be loaded (missing, replaceable by others, damaged); None if fine.
 
-    The trust check (:func:`unsafe_directory` on its directory; the file itself a regular file,
-    owned by you or root, not writable by group or others) comes first; then the bytes are checked
-    against the record :func:`seal` appended. The checksum catches truncated or overwritten files,
-    not an attacker: whoever can write the file can write a matching record, which is why the
-    trust check must pass.
+    The trust check comes first, then the checksum :func:`seal` appended (see the module docstring).
     """
     problem = unsafe_directory(path.parent)
     if problem is not None:
@@ -351,11 +347,8 @@ def _sync_directory(path: Path) -> None:
 
 
 def compile_to(source: Source, cc: str, out: Path, flags: tuple[str, ...] = FLAGS) -> None:
-    """Compile ``source`` to ``out`` atomically (concurrent builds of the same file are safe).
-
-    The compiler writes a temporary file next to ``out``, which gets mode 0755 and its checksum
-    record (:func:`seal`), is synced and renamed onto ``out``: readers see no library or a whole one.
-    """
+    """Compile ``source`` to ``out`` atomically (concurrent builds of the same file are safe):
+    a temporary file next to ``out``, mode 0755, sealed (:func:`seal`), synced and renamed onto it."""
     _make_dirs(out.parent)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
@@ -375,10 +368,8 @@ def compile_to(source: Source, cc: str, out: Path, flags: tuple[str, ...] = FLAG
 
 
 def open_library(source: Source, path: Path) -> ctypes.CDLL:
-    """Load a built library, declare and check its functions; KernelUnavailable if it does not fit
-    (KernelMismatch if it disagrees with the Python side). Nothing is loaded unless
-    :func:`library_problem` finds no problem with the file.
-    """
+    """Load a built library that :func:`library_problem` passes, declare and check its functions;
+    KernelUnavailable if it does not fit (KernelMismatch if it disagrees with the Python side)."""
     problem = library_problem(path)
     if problem is not None:
         raise KernelUnavailable(f"not loading {path}: it {problem}")

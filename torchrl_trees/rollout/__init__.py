@@ -1,11 +1,6 @@
-"""Evaluation rollouts: ``T`` policies (an ensemble of trees, or one actor) × ``E`` episodes at once.
-
-:func:`evaluate` checks its arguments, :func:`select_runner` picks a :class:`Runner` (``runner.py``:
-the contract, its :class:`EvaluationResult`, the one :func:`episode_seeds` rule; ``auto``: the first
-of :data:`AUTO` that can), the runner runs the episodes. One file per runner: ``fused.py``,
-``torch_env.py``, ``gym_env.py``, ``envpool_env.py``, ``torchrl_env.py``; the stepping ones share
-the loop of ``loop.py`` (:class:`SteppedRunner`).
-"""
+"""Evaluation rollouts, ``T`` policies × ``E`` episodes at once: :func:`evaluate` checks its arguments,
+:func:`select_runner` picks a :class:`Runner` (the contract: ``runner.py``), the runner runs them.
+One file per runner; the stepping ones share the loop of ``loop.py``."""
 
 from torchrl_trees.rollout.envpool_env import EnvPoolRunner
 from torchrl_trees.rollout.evaluator import (

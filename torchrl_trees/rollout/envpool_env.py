@@ -1,6 +1,4 @@
-"""``EnvPoolRunner`` (``backend="envpool"``, opt-in): ``T × E`` EnvPool envs in its C++ threads.
-
-EnvPool's ``step(actions, env_ids)`` steps only the given envs, also in its synchronous mode, so a
+"""``EnvPoolRunner`` (``backend="envpool"``, opt-in). EnvPool's ``step(actions, env_ids)`` steps only the given envs, also in its synchronous mode, so a
 finished env is simply never sent again (EnvPool would auto-reset it and start an episode nobody
 uses). Differences from gymnasium (LunarLander-v3, checked in ``tests/envs/test_envpool.py``): the
 C++ physics and random draws differ, so one seed gives different episodes on the two (same
@@ -19,7 +17,6 @@ from torchrl_trees.native.threads import available_cpus
 from torchrl_trees.rollout.loop import NumpyPool, SteppedRunner
 from torchrl_trees.rollout.runner import episode_seeds
 
-__all__ = ["EnvPoolRunner"]
 
 def import_envpool():
     """The ``envpool`` module; a clear ``ImportError`` naming the install command if it is missing."""
@@ -33,11 +30,8 @@ def import_envpool():
 
 class EnvPoolRunner(SteppedRunner):
     """``n = T × E`` envs of a registry env's gymnasium id in an :class:`EnvPoolPool`, several times
-    faster than gymnasium for LunarLander's Box2D; only the unfinished ones step.
-
-    Env ``t·E + e`` is EnvPool's env with ``env_seed = episode_seeds(seed, E)[e] >> 1`` (halved to
-    fit EnvPool's ``int32``); ``num_workers`` are EnvPool's threads. Needs ``pip install
-    "torchrl-trees[envpool]"``: without it :meth:`supports_env` raises the ``ImportError`` that says so.
+    faster than gymnasium for LunarLander's Box2D. Without EnvPool installed :meth:`supports_env`
+    raises the ``ImportError`` that names the install command.
 
     Example:
         >>> from torchrl_trees.envs import resolve_env
@@ -48,7 +42,7 @@ class EnvPoolRunner(SteppedRunner):
     name = "envpool"
 
     def supports_env(self, env):
-        envpool = import_envpool()  # a clear ImportError with the install command
+        envpool = import_envpool()
         if env.kind != "registry" or env.spec.gym_id not in envpool.list_all_envs():
             return f"EnvPool has no {env.spec.gym_id!r} ({env.spec.name}); use backend='auto' or 'gym' for this env"
         return None

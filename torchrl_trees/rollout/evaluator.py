@@ -14,9 +14,6 @@ from torchrl_trees.rollout.runner import EvaluationResult, Runner
 from torchrl_trees.rollout.torch_env import TorchRunner
 from torchrl_trees.rollout.torchrl_env import TorchRLRunner
 
-__all__ = ["AUTO", "BACKENDS", "RUNNERS", "VECTORIZATIONS", "check_backend", "episodes_backend", "evaluate",
-           "select_runner"]
-
 logger = logging.getLogger(__name__)
 
 VECTORIZATIONS = ("sync", "async")
@@ -57,11 +54,9 @@ def select_runner(backend: str, policy, env, device: str | torch.device = "cpu")
     """The runner that evaluates ``policy`` on ``env`` (anything :func:`~torchrl_trees.envs.resolve_env`
     takes) and ``device`` for ``backend``.
 
-    ``"auto"``: the first of :data:`AUTO` that supports them: the fused kernel for a float32 tree
-    on the six torch envs (when it is not compiled: the torch envs, with a warning once per
-    process), the batched torch envs for any other policy there, gymnasium for the other registry
-    envs and gymnasium factories, the env itself for a TorchRL env. A named backend: its runner, or
-    a ``ValueError`` with the runner's reason and the fix (``RuntimeError``: not on this machine).
+    ``"auto"``: the first of :data:`AUTO` that supports them (the fused kernel not compiled: a
+    warning once per process, then the next). A named backend: its runner, or a ``ValueError``
+    with the runner's reason and the fix (``RuntimeError``: not on this machine).
 
     >>> select_runner("auto", None, "lunarlander")
     GymRunner()
@@ -110,9 +105,8 @@ def evaluate(
 ) -> EvaluationResult:
     """Run ``episodes`` complete episodes per ensemble member of ``policy`` in one batched rollout.
 
-    Every member runs on the same ``E`` initial states (common random numbers: episode ``e`` of
-    every member starts from the same state for a given seed, which makes picking the best of ``T``
-    trees fair), all ``T × E`` envs stepped together, each exactly one episode.
+    Every member runs on the same ``E`` initial states (common random numbers, which makes picking
+    the best of ``T`` trees fair), all ``T × E`` envs together, each exactly one episode.
 
     Args:
         policy: a ``TensorDictModule`` reading ``"observation"`` and writing ``"action"`` (a
@@ -125,24 +119,18 @@ def evaluate(
             ``EnvBase``, a constructor; a :class:`~torchrl_trees.envs.ResolvedEnv` for one with
             an explicit step limit or threshold).
         episodes: ``E``, episodes per member (every member gets the same ``E`` initial states).
-        seed: fixes the ``E`` initial states alone; episode ``e`` of every member starts from the
-            ``e``-th (same ``seed`` and ``episodes``: same episodes, and for a deterministic policy the
-            same result). The torch and fused backends draw them with the torch env's generator
-            (:class:`~torchrl_trees.rollout.TorchRunner`), the others seed each env with
-            :func:`~torchrl_trees.rollout.episode_seeds`: for one seed the two run different episodes
-            from the same distribution. Use seeds a training run never used.
+        seed: fixes the ``E`` initial states alone (same ``seed`` and ``episodes``: same episodes).
+            The torch and fused backends draw them with the torch env's generator, the others seed
+            each env with :func:`~torchrl_trees.rollout.episode_seeds`: for one seed the two run
+            different episodes from the same distribution. Use seeds a training run never used.
         record_observations: also return the visited observations (see :class:`EvaluationResult`).
-        backend: ``"auto"`` (see :func:`~torchrl_trees.rollout.select_runner`), ``"torch"``,
-            ``"fused"`` (the torch backend's episodes, each run in C), ``"gym"`` (``gym.make`` envs
-            with their ``TimeLimit``: the yardstick for oracles) or ``"envpool"`` (EnvPool's C++
-            envs, for the registry envs EnvPool has; ``pip install "envpool>=1.2.5,<1.3"``): one
-            runner each in :mod:`torchrl_trees.rollout`. Envs outside the registry take ``"auto"``.
+        backend: ``"auto"`` (see :func:`select_runner`) or a key of :data:`RUNNERS`: ``"torch"``,
+            ``"fused"``, ``"gym"`` (the yardstick for oracles), ``"envpool"``; one runner class each
+            in :mod:`torchrl_trees.rollout`. Envs outside the registry take ``"auto"``.
         vectorization: for the gym backend, ``"sync"`` (in this process) or ``"async"``
-            (``num_workers`` worker processes, default one per CPU core, each stepping a chunk of
-            the envs; needs a ``__main__`` guard in scripts). Either way only unfinished envs step.
-        num_workers: worker processes for ``vectorization="async"``; for ``backend="envpool"``,
-            EnvPool's threads, for ``"fused"`` the kernel's (default: the cores this process may
-            run on).
+            (``num_workers`` worker processes; needs a ``__main__`` guard in scripts).
+        num_workers: worker processes for ``vectorization="async"``, EnvPool's or the fused
+            kernel's threads (default: the cores this process may run on).
         device: device of the torch env and of the observations handed to the policy.
         progress: show a tqdm bar (it appears only if the evaluation takes more than 2 s).
 
@@ -151,10 +139,8 @@ def evaluate(
         plain actor).
 
     Raises:
-        ValueError: for bad arguments, a backend that cannot run the policy or env (with the
-            fix), or when the policy gives a running env an invalid action (see
-            :func:`~torchrl_trees.envs.check_action`: an index outside ``0..n-1``, a float index, a
-            one-hot row without exactly one 1, a NaN) or the env returns a wrong-sized or
+        ValueError: for bad arguments, a backend that cannot run the policy or env (with the fix),
+            an invalid action (:func:`~torchrl_trees.envs.check_action`) or a wrong-sized or
             non-finite observation or reward.
 
     Example:

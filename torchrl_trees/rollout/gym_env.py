@@ -8,17 +8,12 @@ from torchrl_trees.envs._gym_pool import GymEnvPool
 from torchrl_trees.rollout.loop import NumpyPool, SteppedRunner
 from torchrl_trees.rollout.runner import episode_seeds
 
-__all__ = ["GymRunner"]
-
 
 class GymRunner(SteppedRunner):
-    """``n = T × E`` ``gym.make`` envs (time limit included) in a :class:`~torchrl_trees.envs._gym_pool.GymEnvPool`,
-    of which only the unfinished ones step: gymnasium's own physics and reward, the yardstick for oracles.
-
-    Env ``t·E + e`` is reset with ``seed=episode_seeds(seed, E)[e]``. A registry env is built from its
-    gymnasium id (``importing torchrl_trees.envs`` registered CartPole-SwingUp), a user's gymnasium
-    env (:func:`~torchrl_trees.envs.resolve_env`) by its ``make_one``. ``vectorization="async"``
-    steps them in ``num_workers`` processes (default one per core).
+    """``n = T × E`` ``gym.make`` envs (time limit included) in a :class:`~torchrl_trees.envs._gym_pool.GymEnvPool`:
+    gymnasium's own physics and reward, the yardstick for oracles. A registry env is built from its
+    gymnasium id (importing :mod:`torchrl_trees.envs` registered CartPole-SwingUp), a user's by its
+    ``make_one``; ``vectorization="async"``: in ``num_workers`` processes (default one per core).
 
     Example:
         >>> import gymnasium as gym

@@ -9,8 +9,6 @@ from tqdm.auto import tqdm
 from torchrl_trees.envs.actions import check_action
 from torchrl_trees.rollout.runner import EvaluationResult, Runner
 
-__all__ = ["NumpyPool", "SteppedRunner", "policy_ensemble_size"]
-
 
 def policy_ensemble_size(policy) -> int | None:
     """The ensemble size ``T`` a policy expects, or ``None`` if it takes a plain batch ``[*B, D]``.
@@ -43,12 +41,10 @@ def policy_ensemble_size(policy) -> int | None:
 class SteppedRunner(Runner):
     """A runner that opens ``n = T × E`` envs (:meth:`start`) and steps them in the shared loop.
 
-    Env ``t·E + e`` runs member ``t`` from the ``e``-th initial state, until its episode ends: a
-    finished env stops contributing and the loop ends with the last one (no bias towards short
-    episodes). The policy sees observations ``[T, E, D]`` (an ensemble, see
-    :func:`policy_ensemble_size`) or ``[T·E, D]``; once at most half of some member's envs run, only
-    the running ones (padded to the same count per member). What the env returns is checked: the
-    observation size, NaN or inf observations and rewards (a tree routes NaN left at every node).
+    The policy sees observations ``[T, E, D]`` (an ensemble, see :func:`policy_ensemble_size`) or
+    ``[T·E, D]``; once at most half of some member's envs run, only the running ones (padded to the
+    same count per member). The env's observation size and NaN or inf observations and rewards are
+    refused (a tree would route NaN left at every node).
 
     Example:
         >>> from torchrl_trees.rollout import AUTO

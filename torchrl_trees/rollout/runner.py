@@ -8,8 +8,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["EvaluationResult", "Runner", "episode_seeds"]
-
 
 @dataclass
 class EvaluationResult:
@@ -85,13 +83,11 @@ class EvaluationResult:
         return self.observations[offsets[t] : offsets[t + 1]]
 
 
-
 def episode_seeds(seed: int, episodes: int) -> np.ndarray:
     """The reset seeds ``s`` of an evaluation, ``uint32 [E]``: ``SeedSequence(seed).generate_state(E)``.
 
-    ``s[e]`` depends on ``seed`` and ``e`` only. Every runner that seeds its envs one by one uses
-    them: gymnasium's ``reset(seed=s[e])``, a TorchRL env's ``set_seed(s[e])``, EnvPool's
-    ``env_seed = s[e] >> 1`` (its seeds are ``int32``).
+    ``s[e]`` depends on ``seed`` and ``e`` only: gymnasium's ``reset(seed=s[e])``, a TorchRL env's
+    ``set_seed(s[e])``, EnvPool's ``env_seed = s[e] >> 1`` (its seeds are ``int32``).
 
     >>> episode_seeds(0, 3).tolist() == episode_seeds(0, 4)[:3].tolist()
     True
@@ -100,13 +96,14 @@ def episode_seeds(seed: int, episodes: int) -> np.ndarray:
 
 
 class Runner:
-    """One way of running ``T × E`` envs, each one episode, with one policy (``T`` ensemble members).
+    """One way of running ``T × E`` envs with one policy (``T`` ensemble members), each env one episode.
 
-    As the backends of TorchRL's ``Evaluator`` (``torchrl/collectors/_evaluator.py``), a runner only
-    runs episodes: :func:`~torchrl_trees.rollout.select_runner` picks it,
-    :func:`~torchrl_trees.rollout.evaluate` checks the arguments. Subclasses set :attr:`name` and
-    implement :meth:`supports_env` and :meth:`run` (or, stepping an env object,
-    :meth:`~torchrl_trees.rollout.SteppedRunner.start`).
+    Env ``t·E + e`` runs member ``t`` from the ``e``-th initial state until its episode ends (a
+    finished env stops, the run ends with the last one: no bias towards short episodes); runners
+    that seed envs one by one seed env ``t·E + e`` from :func:`episode_seeds` ``[e]``. As the
+    backends of TorchRL's ``Evaluator``, a runner only runs episodes: :func:`~torchrl_trees.rollout.select_runner`
+    picks it, :func:`~torchrl_trees.rollout.evaluate` checks the arguments. Subclasses set :attr:`name`
+    and implement :meth:`supports_env` and :meth:`run` (or :meth:`~torchrl_trees.rollout.SteppedRunner.start`).
 
     Attributes:
         name: the ``backend=`` value that names it.

@@ -9,16 +9,10 @@ from torchrl_trees.envs import make_env
 from torchrl_trees.envs.factory import TORCH_ENVS
 from torchrl_trees.rollout.loop import SteppedRunner
 
-__all__ = ["TorchRunner"]
-
 
 class TorchRunner(SteppedRunner):
-    """One batched :class:`~torchrl_trees.envs.BatchedEnv` of ``n = T × E`` envs on ``device``.
-
-    Episode ``e`` of every member starts from the ``e``-th of
-    ``make_env(name, backend="torch", seed=seed).sample_initial_state(E)`` (the env's
-    ``torch.Generator`` seeded with ``seed``). Finished envs cost little: once at most half of them
-    run, ``step_tensors`` computes the dynamics of the running ones only.
+    """One batched :class:`~torchrl_trees.envs.BatchedEnv` of ``n = T × E`` envs on ``device``; episode
+    ``e`` starts from the ``e``-th of ``make_env(name, backend="torch", seed=seed).sample_initial_state(E)``.
 
     Example:
         >>> from torchrl_trees import load_oracle

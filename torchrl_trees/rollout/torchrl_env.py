@@ -8,15 +8,10 @@ from torchrl_trees.envs.actions import check_action
 from torchrl_trees.rollout.loop import SteppedRunner
 from torchrl_trees.rollout.runner import episode_seeds
 
-__all__ = ["TorchRLRunner"]
-
 
 class TorchRLRunner(SteppedRunner):
-    """``n = T × E`` copies (``make_one``) of an unbatched TorchRL ``EnvBase``, each stepped while unfinished.
-
-    Env ``t·E + e`` is seeded with ``set_seed(episode_seeds(seed, E)[e])``, then reset. Actions are
-    checked, then written in the env's own encoding (index, one-hot, or floats of its dtype).
-    Generic, and as slow as that env.
+    """``n = T × E`` copies (``make_one``) of an unbatched TorchRL ``EnvBase``, stepped one by one
+    (as slow as that env); actions are written in the env's own encoding (index, one-hot, floats).
 
     Example:
         >>> from torchrl.envs import GymEnv
