@@ -177,6 +177,32 @@ def test_plain_actor_is_one_member():
         result.member_observations(0)
 
 
+@pytest.mark.parametrize("backend", ["torch", "gym"])
+def test_the_rollout_runs_on_num_threads_torch_threads_and_restores_the_callers(backend):
+    seen = []
+
+    def push_left(o):
+        seen.append(torch.get_num_threads())
+        return torch.zeros(o.shape[:-1], dtype=torch.int64)
+
+    actor = TensorDictModule(push_left, in_keys=["observation"], out_keys=["action"])
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        default = evaluate(actor, "cartpole", episodes=3, seed=0, backend=backend, progress=False)
+        assert seen and set(seen) == {1} and torch.get_num_threads() == 2  # the caller's count is back
+        seen.clear()
+        left_alone = evaluate(actor, "cartpole", episodes=3, seed=0, backend=backend, progress=False,
+                              num_threads=None)
+        assert seen and set(seen) == {2} and torch.get_num_threads() == 2
+        assert torch.equal(default.returns, left_alone.returns)  # the count never changes the results
+        with pytest.raises(ValueError, match="num_threads must be an int >= 1 or None"):
+            evaluate(actor, "cartpole", episodes=3, seed=0, backend=backend, num_threads=0)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_bad_input_fails_early():
     actor = TensorDictModule(lambda o: torch.zeros(o.shape[:-1], dtype=torch.int64),
                              in_keys=["observation"], out_keys=["action"])

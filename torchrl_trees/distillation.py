@@ -392,7 +392,7 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
         evaluation = evaluate(
             TreePolicy(candidates, action_spec), resolved, episodes=args.eval_episodes,
             seed=derive_seed(seed, "select", i), record_observations=more is not None,
-            progress=False, backend=backend,
+            progress=False, backend=backend, num_threads=None,  # distill's num_threads holds
         )
         eval_time = time.perf_counter() - t0
         returns = evaluation.returns.double().mean(-1)  # [T]
@@ -438,7 +438,7 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
         t0 = time.perf_counter()
         final = evaluate(TreePolicy(ObliqueTree.stack(finalists), action_spec), resolved,
                          episodes=args.final_episodes, seed=derive_seed(seed, "final"),
-                         record_observations=False, progress=False, backend=backend)
+                         record_observations=False, progress=False, backend=backend, num_threads=None)
         k = int(final.returns.double().mean(-1).argmax())
         best_tree, selection_return = finalists[k], float(final.returns[k].double().mean())
         times["evaluation"] += time.perf_counter() - t0
@@ -451,17 +451,18 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
     t0 = time.perf_counter()
     test_seed, test_episodes = derive_seed(seed, "test"), args.test_episodes
     test = evaluate(TreePolicy(best_tree, action_spec), resolved, episodes=test_episodes,
-                    seed=test_seed, record_observations=False, progress=args.progress, backend=backend)
+                    seed=test_seed, record_observations=False, progress=args.progress, backend=backend,
+                    num_threads=None)
     unrefined_test = None
     if args.refine is not None:  # the selected tree before refinement, on the same test episodes
         unrefined_test = test if refinement is None else evaluate(
             TreePolicy(unrefined_tree, action_spec), resolved, episodes=test_episodes,
-            seed=test_seed, record_observations=False, progress=False, backend=backend)
+            seed=test_seed, record_observations=False, progress=False, backend=backend, num_threads=None)
     oracle_returns = None
     if args.evaluate_oracle:
         oracle_returns = evaluate(  # on the trees' test episodes, whichever runner runs it
             oracle, resolved, episodes=test_episodes, seed=test_seed, record_observations=False,
-            progress=args.progress, backend=episodes_backend(backend, oracle, resolved),
+            progress=args.progress, backend=episodes_backend(backend, oracle, resolved), num_threads=None,
         ).returns.reshape(-1)
     times["evaluation"] += time.perf_counter() - t0
     times["total"] = time.perf_counter() - start

@@ -544,7 +544,7 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> Re
         nonlocal env_steps
         result = evaluate(TreePolicy(trees, action_spec), args.env, episodes=n_episodes,
                           seed=derive_seed(seed, "refine", purpose), record_observations=record,
-                          progress=False, backend=args.backend)
+                          progress=False, backend=args.backend, num_threads=None)  # refine's holds
         env_steps += int(result.lengths.sum())
         return result
 

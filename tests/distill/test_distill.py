@@ -38,6 +38,25 @@ def test_iter_dataset_grows_by_n_samp_with_oracle_labels(pendulum_oracle):
     assert set(result.times) == {"fitting", "evaluation", "labelling", "total"}
 
 
+def test_the_evaluations_run_on_distills_num_threads(pendulum_oracle, monkeypatch):
+    import torchrl_trees.distillation as d
+
+    seen = []
+
+    def spy(*args, **kwargs):  # evaluate's own default (1 thread) must not override distill's choice
+        seen.append((kwargs.get("num_threads", 1), torch.get_num_threads()))
+        return evaluate(*args, **kwargs)
+
+    monkeypatch.setattr(d, "evaluate", spy)
+    before = torch.get_num_threads()
+    try:
+        distill(pendulum_oracle, "pendulum", **dict(TINY, num_threads=2))
+        assert torch.get_num_threads() == before
+    finally:
+        torch.set_num_threads(before)
+    assert len(seen) == 5 and set(seen) == {(None, 2)}  # 3 iterations, the test, the oracle on it
+
+
 def test_final_reselection_picks_the_best_iteration_winner_on_fresh_episodes(pendulum_oracle):
 
     plain = distill(pendulum_oracle, "pendulum", seed=2, **TINY)

@@ -9,7 +9,7 @@ from torchrl.collectors import Collector
 from torchrl.data import Bounded, Categorical, OneHot, Unbounded
 from tree_reference import ref_leaf
 
-from torchrl_trees.envs import make_env
+from torchrl_trees.envs import make_env, resolve_env
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 
 
@@ -130,3 +130,37 @@ def test_a_tree_for_another_observation_size_is_refused_when_the_policy_is_built
     right = ObliqueTree(torch.ones(1, d), torch.zeros(1), torch.ones(2, k), kind=kind)
     rollout = env.rollout(5, policy=TreePolicy(right, env))  # built from the env: both specs checked
     assert rollout["observation"].shape[-1] == d
+
+
+def test_an_env_name_gives_the_policy_of_that_envs_action_spec():
+    tree = balancing_tree()
+    obs = torch.randn(64, 4, generator=torch.Generator().manual_seed(0))
+    td = TensorDict(observation=obs, batch_size=[64])
+    expected = TreePolicy(tree, make_env("cartpole").action_spec)(td.clone())["action"]
+    for env in ("cartpole", "CartPole-v1", resolve_env("cartpole")):
+        actions = TreePolicy(tree, env)(td.clone())["action"]
+        assert actions.dtype == expected.dtype == torch.int64
+        assert torch.equal(actions, expected) and len(set(actions.tolist())) == 2
+    env = make_env("cartpole", seed=0)
+    rollout = env.rollout(20, policy=TreePolicy(tree, "cartpole"))
+    assert rollout.shape[0] > 5 and env.action_spec.is_in(rollout["action"][0])
+
+
+def test_a_continuous_gymnasium_id_gives_clipped_actions():
+    tree = ObliqueTree(torch.tensor([[0.0, 0.0, 1.0]]), torch.zeros(1), torch.tensor([[-5.0], [0.5]]),
+                       kind="regression")
+    obs = torch.randn(32, 3, generator=torch.Generator().manual_seed(1))
+    td = TensorDict(observation=obs, batch_size=[32])
+    actions = TreePolicy(tree, "Pendulum-v1")(td.clone())["action"]
+    expected = TreePolicy(tree, make_env("pendulum").action_spec)(td.clone())["action"]
+    assert actions.dtype == torch.float32 and actions.shape == (32, 1) and torch.equal(actions, expected)
+    assert set(actions[:, 0].tolist()) == {-2.0, 0.5}
+
+
+def test_an_env_name_checks_the_trees_observation_size():
+    wrong = ObliqueTree(torch.ones(1, 5), torch.zeros(1), torch.eye(2))
+    with pytest.raises(ValueError, match="reads 5 features but cartpole's observations have 4"):
+        TreePolicy(wrong, "cartpole")
+    with pytest.raises(ValueError, match="regression tree"):
+        TreePolicy(ObliqueTree(torch.ones(1, 3), torch.zeros(1), torch.ones(2, 1), kind="regression"),
+                   "cartpole")

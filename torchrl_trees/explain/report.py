@@ -160,9 +160,9 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
     tree, spec = run.tree, run.spec
     with timed("evaluation"):
         tree_eval = evaluate(run.tree_policy(), spec.name, episodes=episodes, seed=run.test_seed,
-                             record_observations=True, progress=progress)
+                             record_observations=True, progress=progress, num_threads=None)
         oracle_eval = evaluate(run.oracle, spec.name, episodes=episodes, seed=run.test_seed,
-                               record_observations=True, progress=progress)
+                               record_observations=True, progress=progress, num_threads=None)
     visited, oracle_visited = tree_eval.observations, oracle_eval.observations
     r_tree, r_oracle = float(tree_eval.mean_return[0]), float(oracle_eval.mean_return[0])
     algorithm = str(getattr(run.oracle, "oracle_info", {}).get("algorithm", "oracle")).upper()
@@ -204,12 +204,13 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
             panels = [("all split nodes together" if len(real) > 1 else "the split node",
                        sensitivity(tree, spec.name, episodes=episodes, seed=run.test_seed, nodes=real,
                                    step_percent=sensitivity_step, threshold_mode=threshold_mode,
-                                   progress=progress))]
+                                   progress=progress, num_threads=None))]
             if len(real) > 1:
                 panels.append((f"root node #{real[0]} alone",
                                sensitivity(tree, spec.name, episodes=episodes, seed=run.test_seed,
                                            nodes=[real[0]], step_percent=sensitivity_step,
-                                           threshold_mode=threshold_mode, progress=progress)))
+                                           threshold_mode=threshold_mode, progress=progress,
+                                           num_threads=None)))
             emit("sensitivity", plot_sensitivity(
                 spec, panels, f"{spec.name}: sensitivity of the mean return over {episodes} test "
                 f"episodes\n({len(panels[0][1].labels) * panels[0][1].changes.numel()} variants per "

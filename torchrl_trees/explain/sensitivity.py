@@ -96,7 +96,8 @@ def perturbed_trees(tree: ObliqueTree, changes: torch.Tensor, nodes: list[int],
 
 
 def sensitivity(tree: ObliqueTree, env: str, *, episodes: int, seed: int, nodes: list[int] | None = None,
-                step_percent: int = 10, threshold_mode: str = "shift", progress: bool = True) -> SensitivityResult:
+                step_percent: int = 10, threshold_mode: str = "shift", progress: bool = True,
+                num_threads: int | None = 1) -> SensitivityResult:
     """Mean return of ``tree`` on ``episodes`` episodes (``seed``) as each parameter changes.
 
     Args:
@@ -108,6 +109,7 @@ def sensitivity(tree: ObliqueTree, env: str, *, episodes: int, seed: int, nodes:
         step_percent: the grid of changes, ``-100 % .. +200 %`` in these steps.
         threshold_mode: ``"shift"`` (``t + c·w̄``, the paper's) or ``"scale"`` (``(1 + c)·t``).
         progress: show a progress bar over the rollout.
+        num_threads: torch threads during the rollout (see :func:`~torchrl_trees.rollout.evaluate`).
 
     Example:
         >>> tree = ObliqueTree(torch.tensor([[0.0, 0.0, 1.0, 0.0]]), torch.zeros(1), torch.eye(2))
@@ -123,7 +125,7 @@ def sensitivity(tree: ObliqueTree, env: str, *, episodes: int, seed: int, nodes:
     variants, labels = perturbed_trees(tree, changes, list(nodes), threshold_mode)
     env = resolve_env(env)
     result = evaluate(TreePolicy(variants, env.action_spec), env, episodes=episodes, seed=seed,
-                      record_observations=False, progress=progress)
+                      record_observations=False, progress=progress, num_threads=num_threads)
     returns = result.returns.double().mean(-1).reshape(len(labels), changes.shape[0])
     return SensitivityResult(changes=changes, labels=labels, returns=returns, nodes=list(nodes),
                              threshold_mode=threshold_mode)

@@ -12,6 +12,7 @@ from torchrl.data import (
     MultiCategorical,
     MultiOneHot,
     OneHot,
+    TensorSpec,
     Unbounded,
 )
 from torchrl.envs import EnvBase
@@ -122,8 +123,13 @@ class TreePolicy(TensorDictModule):
 
     Args:
         tree: the tree (or ensemble).
-        action_spec: a TorchRL spec, e.g. ``make_env("cartpole").action_spec``, or the env itself
-            (then ``observation_spec`` is taken from it too).
+        action_spec: a TorchRL spec, e.g. ``make_env("cartpole").action_spec``; the TorchRL env itself
+            (then ``observation_spec`` is taken from it too); or any other env
+            :func:`~torchrl_trees.envs.resolve_env` accepts, as :func:`~torchrl_trees.rollout.evaluate`
+            and :func:`~torchrl_trees.distillation.distill` do: a registry name (``"cartpole"``), a
+            gymnasium id (``"Pendulum-v1"``) or ``Env``, a :class:`~torchrl_trees.envs.ResolvedEnv`
+            (then the action spec is its :attr:`~torchrl_trees.envs.ResolvedEnv.action_spec`, and the
+            tree's number of features is checked against the env's observation size).
         observation_spec: optional; the env's observation spec (a ``Composite`` holding
             ``observation_key``, or the entry itself). When given, a tree whose number of features
             differs from the observation size is refused here, not at the first step.
@@ -141,12 +147,23 @@ class TreePolicy(TensorDictModule):
 
     def __init__(self, tree: ObliqueTree, action_spec, *, observation_spec=None,
                  observation_key="observation", action_key="action"):
+        n_observations = None
         if isinstance(action_spec, EnvBase):
             env = action_spec
             action_spec, observation_spec = env.action_spec, observation_spec or env.observation_spec
+        elif not isinstance(action_spec, TensorSpec):
+            # An env id, gymnasium env, ResolvedEnv, ...: envs is a peer of modules, not below it, so
+            # it is imported here, lazily, and only when given something that is not a spec.
+            from torchrl_trees.envs import resolve_env
+
+            resolved = resolve_env(action_spec)
+            action_spec, n_observations = resolved.action_spec, resolved.spec.observation_dim
         module = TreeAction(tree, action_spec)
         if observation_spec is not None:
             _check_observation_size(tree, observation_spec, observation_key)
+        elif n_observations is not None and n_observations != tree.n_features:
+            raise ValueError(f"the tree reads {tree.n_features} features but {resolved.spec.name}'s "
+                             f"observations have {n_observations}; was the tree fitted for another env?")
         super().__init__(module, in_keys=[observation_key], out_keys=[action_key])
 
     @property

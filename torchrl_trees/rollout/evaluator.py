@@ -7,6 +7,7 @@ import logging
 import torch
 
 from torchrl_trees.envs import resolve_env
+from torchrl_trees.native.threads import torch_threads
 from torchrl_trees.rollout.envpool_env import EnvPoolRunner
 from torchrl_trees.rollout.fused import FusedRunner
 from torchrl_trees.rollout.gym_env import GymRunner
@@ -102,6 +103,7 @@ def evaluate(
     num_workers: int | None = None,
     device: str | torch.device = "cpu",
     progress: bool = True,
+    num_threads: int | None = 1,
 ) -> EvaluationResult:
     """Run ``episodes`` complete episodes per ensemble member of ``policy`` in one batched rollout.
 
@@ -133,6 +135,11 @@ def evaluate(
             kernel's threads (default: the cores this process may run on).
         device: device of the torch env and of the observations handed to the policy.
         progress: show a tqdm bar (it appears only if the evaluation takes more than 2 s).
+        num_threads: torch intra-op threads during the rollout, as in
+            :func:`~torchrl_trees.distillation.distill` (restored afterwards; ``None``: leave torch's
+            setting alone). The rollout is many small tensor ops, for which one thread is fastest (torch's
+            default of one per core made the torch backend several times slower); the results do not
+            depend on it.
 
     Returns:
         An :class:`EvaluationResult` with ``returns`` and ``lengths`` ``[T, E]`` (``T = 1`` for a
@@ -161,8 +168,9 @@ def evaluate(
     if vectorization not in VECTORIZATIONS:
         raise ValueError(f"vectorization must be one of {VECTORIZATIONS}, got {vectorization!r}")
     runner = select_runner(backend, policy, env, device)
-    result = runner.run(policy, env, episodes=episodes, seed=seed, record=record_observations, device=device,
-                        num_workers=num_workers, vectorization=vectorization, progress=progress)
+    with torch_threads(num_threads):  # checks num_threads
+        result = runner.run(policy, env, episodes=episodes, seed=seed, record=record_observations, device=device,
+                            num_workers=num_workers, vectorization=vectorization, progress=progress)
     logger.info("evaluated %s (%s): %d members x %d episodes, mean returns %s", env.spec.name, runner.name,
                 result.ensemble_size, episodes, [round(float(r), 2) for r in result.mean_return])
     return result
