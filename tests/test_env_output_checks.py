@@ -64,3 +64,19 @@ def test_evaluate_names_the_env_and_what_it_returned(fault, message):
 def test_oracle_sampling_names_the_env_that_returned_nan():
     with pytest.raises(ValueError, match=r"env 'Faulty' returned non-finite observations in \d+ of \d+ oracle steps"):
         EpisodeSampler(PUSH_LEFT, _env("nan_obs"), n_samples=40).collect()
+
+
+@pytest.mark.parametrize("sampler", ["eps", "iter", "bb"])
+def test_distill_names_an_env_whose_observations_do_not_fit_its_space(sampler):
+    """Every sampler steps the user's env through a vector env or a pool: the same clear error."""
+    from torchrl_trees.distillation import distill
+
+    class Wider(gym.ObservationWrapper):  # one more value than CartPole's space declares
+        def observation(self, obs):
+            return np.concatenate([obs, [0.0]]).astype(np.float32)
+
+    with pytest.raises(ValueError, match=r"returned an observation of shape \(5,\) from reset\(\); its "
+                                         r"observation_space says \(4,\)"):
+        distill(PUSH_LEFT, lambda: Wider(gym.make("CartPole-v1")), sampler=sampler, depth=1, seed=0,
+                n_trees=1, eval_episodes=2, test_episodes=2, final_episodes=2, evaluate_oracle=False,
+                progress=False)

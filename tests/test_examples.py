@@ -161,11 +161,41 @@ def test_an_sb3_checkpoint_is_the_oracle(tmp_path):
     (["env=cartpole", "oracle=td3"], "the shipped cartpole oracle is PPO, not TD3"),
     (["+eval_episode=10"], "unknown option 'eval_episode' (added by '+eval_episode=10')"),  # a typo, added
 ])
-def test_bad_config_fails_with_a_clear_message_and_leaves_nothing(overrides, message, tmp_path):
+@pytest.mark.parametrize("explicit_run_dir", [True, False])
+def test_bad_config_fails_with_a_clear_message_and_leaves_nothing(overrides, message, explicit_run_dir, tmp_path):
     run_dir = tmp_path / "run"
-    proc = run_script("iter.py", "experiment=quick", *overrides, f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    extra = [f"hydra.run.dir={run_dir}"] if explicit_run_dir else []  # else outputs/<env>/<run>
+    proc = run_script("iter.py", "experiment=quick", *overrides, *extra, cwd=tmp_path)
     assert proc.returncode != 0 and message in proc.stderr
+    assert "Traceback" not in proc.stderr  # a refusal is its message, not a stack
     assert not run_dir.exists()
+    outputs = tmp_path / "outputs"  # Hydra's root stays (it may hold other runs), emptied of this run's folders
+    assert (sorted(outputs.rglob("*")) if outputs.exists() else []) == []  # no empty outputs/<env>/
+    assert {p.name for p in tmp_path.iterdir()} <= {"outputs"}
+
+
+def test_discarding_a_run_dir_removes_only_the_parents_it_leaves_empty(tmp_path, monkeypatch):
+    from torchrl_trees.experiment.runner import _discard_unused_run_dir
+
+    def hydra_run_dir(path):
+        (path / ".hydra").mkdir(parents=True)
+        (path / ".hydra" / "config.yaml").write_text("depth: 0\n")
+        (path / "iter.log").touch()
+        return path
+
+    monkeypatch.chdir(tmp_path)
+    kept = tmp_path / "outputs" / "pendulum" / "done" / "summary.json"
+    kept.parent.mkdir(parents=True)
+    kept.touch()
+    _discard_unused_run_dir(hydra_run_dir(tmp_path / "outputs" / "pendulum" / "new"))
+    _discard_unused_run_dir(hydra_run_dir(tmp_path / "outputs" / "cartpole" / "a" / "b"))
+    _discard_unused_run_dir(Path("outputs") / "missing")  # nothing there: nothing done
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == [
+        "outputs", "outputs/pendulum", "outputs/pendulum/done", "outputs/pendulum/done/summary.json"]
+    outside = tmp_path.parent / f"{tmp_path.name}-elsewhere"
+    _discard_unused_run_dir(hydra_run_dir(outside / "run"))  # outside the working directory: the run dir only
+    assert outside.is_dir() and not any(outside.iterdir())
+    outside.rmdir()
 
 
 def test_unknown_group_option_lists_the_valid_ones(tmp_path):

@@ -71,7 +71,9 @@ def safe_torch_load(path: str | os.PathLike | IO[bytes], *, what: str, map_locat
         if hasattr(path, "seek"):
             path.seek(0)
         if not zipfile.is_zipfile(path):
-            reason = "it is not a torch.save file (those are zip archives); is it the right file?"
+            reason = ("it is a damaged or truncated torch.save file (a zip archive without its directory)"
+                      if _starts_with_zip_magic(path) else
+                      "it is not a torch.save file (those are zip archives); is it the right file?")
         elif isinstance(err, pickle.UnpicklingError) and "eights only" in str(err):
             reason = ("it holds Python objects other than tensors and plain containers, which are never "
                       "unpickled (that could run arbitrary code)")
@@ -80,6 +82,17 @@ def safe_torch_load(path: str | os.PathLike | IO[bytes], *, what: str, map_locat
         raise ValueError(f"{_describe(path)} is not a readable {what}: {reason}") from err
     check_dense_tensors(result, source=path, what=what, max_numel=max_bytes)
     return result
+
+
+def _starts_with_zip_magic(source: Any) -> bool:
+    try:
+        if hasattr(source, "read"):
+            source.seek(0)
+            return source.read(4) == b"PK\x03\x04"
+        with open(source, "rb") as f:
+            return f.read(4) == b"PK\x03\x04"
+    except OSError:
+        return False
 
 
 def _describe(source: Any) -> str:

@@ -33,10 +33,19 @@ PROG = "torchrl-trees"
 def distill_job(cfg: DictConfig) -> float:
     """The task of ``conf/config.yaml`` (``eps.yaml``, ``bb.yaml``): one run into Hydra's output dir."""
     from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
 
     from torchrl_trees.experiment import one_line, run
+    from torchrl_trees.rundir import RunDirectoryError
 
-    outcome = run(cfg, HydraConfig.get().runtime.output_dir)
+    try:
+        outcome = run(cfg, HydraConfig.get().runtime.output_dir)
+    except (ValueError, RunDirectoryError, FileNotFoundError, ImportError) as err:
+        if HydraConfig.get().mode != RunMode.RUN:
+            raise  # a sweep's launcher reports its failed jobs itself
+        # a refused config or input: the message says what and how to fix; no traceback
+        print(f"error: {err}", file=sys.stderr)  # noqa: T201
+        raise SystemExit(1) from None
     if outcome.skipped:
         print(f"skipping {outcome.directory}, complete: {one_line(outcome.summary)}")  # noqa: T201
     else:

@@ -178,6 +178,11 @@ class RunDir:
                 f"this one is {config_hash}); refusing to overwrite it: choose another hydra.run.dir / "
                 "hydra.sweep.dir, or remove that directory"
             )
+        try:  # complete means its results are whole: a damaged tree.pt is not skipped silently
+            self.tree()
+        except (OSError, ValueError) as err:
+            raise RunDirectoryError(f"{self.path} holds a complete summary but its {TREE} cannot be loaded "
+                                    f"({err}); remove the directory to redo the run") from err
         return summary
 
 

@@ -179,8 +179,10 @@ def test_out_of_bounds_summaries_are_skipped_with_a_warning(tmp_path, caplog):
     write(sweep / "good", summary())
     nested = "[" * 10_000 + "]" * 10_000
     bad = {
-        "depth_huge": (summary(depth=10**30), "'depth' must be an integer in 1..64"),
-        "depth_zero": (summary(depth=0), "'depth' must be an integer in 1..64"),
+        "depth_huge": (summary(depth=10**30), "'depth' must be an integer in 1..12"),
+        "depth_zero": (summary(depth=0), "'depth' must be an integer in 1..12"),
+        "depth_13": (summary(depth=13), "'depth' must be an integer in 1..12"),  # deeper than any tree
+        "threshold_1e308": (summary(reward_threshold=1e308), "'reward_threshold' must be a finite number"),
         "seed_huge": (summary(seed=10**30), "'seed' must be an integer in"),
         "params_huge": (summary(n_parameters=10**20), "'n_parameters' must be an integer in 0.."),
         "oracle_params": (summary(oracle_parameters=-1), "'oracle_parameters' must be an integer in 0.."),

@@ -333,6 +333,32 @@ def _with_time_limit(make_one, max_episode_steps: int):
     return TimeLimit(make_one(), max_episode_steps=max_episode_steps)
 
 
+def _checked(make_one, name: str, shape: tuple[int, ...]):
+    """``make_one()`` wrapped so that an observation of another shape than the space's is refused,
+    naming the env, wherever it is stepped (a vector env would fail with numpy's "Output array
+    is the wrong shape")."""
+    import gymnasium as gym
+    import numpy as np
+
+    def check(obs, where: str):
+        if np.shape(obs) != shape:
+            raise ValueError(f"env {name!r} returned an observation of shape {np.shape(obs)} from {where}; "
+                             f"its observation_space says {shape}. Fix the env's observations or its "
+                             "observation_space")
+        return obs
+
+    class CheckedObservation(gym.Wrapper):
+        def reset(self, **kwargs):
+            obs, info = self.env.reset(**kwargs)
+            return check(obs, "reset()"), info
+
+        def step(self, action):
+            obs, *rest = self.env.step(action)
+            return check(obs, "step()"), *rest
+
+    return CheckedObservation(make_one())
+
+
 def _generic_names(prefix: str, n: int) -> tuple[str, ...]:
     return tuple(f"{prefix}_{i}" for i in range(n))
 
@@ -377,6 +403,7 @@ def _resolve_gym(env, make_one, reward_threshold, max_episode_steps, name: str |
                          "spec.max_episode_steps); pass max_episode_steps=... so that episodes end")
     if reward_threshold is None and gym_spec is not None and gym_spec.reward_threshold is not None:
         reward_threshold = float(gym_spec.reward_threshold)
+    make_one = functools.partial(_checked, make_one, name, tuple(obs_space.shape))
     d = obs_space.shape[0]
     spec = EnvSpec(
         name=name, gym_id=gym_id, reward_threshold=reward_threshold, max_episode_steps=int(limit),

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 import shutil
@@ -98,14 +97,19 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
 
 
 def _discard_unused_run_dir(directory: str | os.PathLike) -> None:
-    """Remove ``directory`` if it holds only what Hydra writes before a job starts.
+    """Remove ``directory`` if it holds only what Hydra writes before a job starts, then its parents
+    that this leaves empty.
 
     For a config refused before any work: Hydra has already created its run directory with
-    ``.hydra/`` and an empty job log. A directory with anything else in it is left alone.
+    ``.hydra/`` and an empty job log, and the folders above it (``outputs/<env>/``). A directory with
+    anything else in it is left alone. Parents are removed only while empty, inside the working
+    directory and below its first level (Hydra's ``outputs`` root, kept): never the working
+    directory, a folder outside it, or one that holds anything.
     """
     directory = Path(directory)
     if not directory.is_dir():
         return
+    parent = directory.absolute().parent.resolve()
     entries = list(directory.iterdir())
     hydra_only = all(
         (p.name == ".hydra" and p.is_dir() and not p.is_symlink())
@@ -116,8 +120,33 @@ def _discard_unused_run_dir(directory: str | os.PathLike) -> None:
         return
     for p in entries:
         shutil.rmtree(p) if p.is_dir() else p.unlink()
-    with contextlib.suppress(OSError):
+    try:
         directory.rmdir()
+    except OSError:
+        return
+    _remove_empty_parents(parent, _working_directory())
+
+
+def _working_directory() -> Path:
+    """The directory the command was started in (Hydra's ``runtime.cwd``, the same with ``chdir: false``)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        return Path(HydraConfig.get().runtime.cwd).resolve()
+    return Path.cwd().resolve()
+
+
+def _remove_empty_parents(directory: Path, root: Path) -> None:
+    """Remove ``directory`` and its parents while they are empty, stopping at ``root``'s children."""
+    try:
+        parts = directory.relative_to(root).parts
+    except ValueError:  # outside the working directory: not ours to tidy
+        return
+    for depth in range(len(parts), 1, -1):
+        try:
+            root.joinpath(*parts[:depth]).rmdir()  # refuses a directory that holds anything
+        except OSError:
+            return
 
 
 def _check_command_line() -> None:
@@ -130,9 +159,18 @@ def _check_command_line() -> None:
         check_added_keys(list(hydra_cfg.overrides.task), groups)
 
 
+def _plain(value: Any) -> Any:
+    """A summary's string as one printable line (a relaunch prints a file's content to a terminal:
+    no escape sequences, no forged lines); other values as they are."""
+    if not isinstance(value, str):
+        return value
+    text = "".join(c if c.isprintable() else "?" for c in value)
+    return text if len(text) <= 100 else f"{text[:100]}…"
+
+
 def one_line(summary: dict[str, Any]) -> str:
     """A one-line account of a finished run, from its summary (``DistillResult.summary()``)."""
-    s = summary
+    s = {k: _plain(v) for k, v in summary.items()}
     oracle = "" if s["oracle_return"] is None else f", oracle {s['oracle_return']:.1f}"
     std = "" if s["test_return_std"] is None else f" ± {s['test_return_std']:.1f}"
     episodes = f"{s['test_episodes']} episode{'s' if s['test_episodes'] != 1 else ''}"

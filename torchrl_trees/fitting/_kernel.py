@@ -85,7 +85,8 @@ def isa_flags() -> tuple[str, ...]:
         needed = {"avx2": "avx2", "avx512": "avx512f"}[isa]
         if platform.machine() not in ("x86_64", "AMD64") or needed not in flags:
             raise ValueError(f"TORCHRL_TREES_KERNEL_ISA={isa}: this CPU cannot run {isa} code "
-                             f"(no {needed!r} in /proc/cpuinfo); unset it or use sse2")
+                             f"(no {needed!r} in /proc/cpuinfo); unset it or use sse2"
+                             + (" or avx2" if "avx2" in flags else ""))
     elif isa == "sse2" and platform.machine() not in ("x86_64", "AMD64"):
         return ("-DOPCT_NO_CLONES",)  # the portable build: the only one there is off x86
     return ISA_FLAGS[isa]

@@ -14,7 +14,6 @@ Nothing a summary names (an oracle checkpoint, a path) is opened.
 from __future__ import annotations
 
 import logging
-import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -38,9 +37,12 @@ NAME_PATTERN = r"[A-Za-z0-9_.:/-]{1,100}"
 _METHOD_PATTERN = r"[A-Za-z0-9_-]{1,40}"  # sampler and tree names: iter, eps, bb; opct, cart
 _ALGORITHM_PATTERN = r"[A-Za-z0-9_.+-]{1,40}"  # config.oracle.algorithm: ppo, td3, sb3, sb3-ppo
 
-LIMITS = {"depth": (1, 64), "seed": (-(2**63), 2**63 - 1), "n_parameters": (0, 10**12),
+LIMITS = {"depth": (1, 12), "seed": (-(2**63), 2**63 - 1), "n_parameters": (0, 10**12),
           "oracle_parameters": (0, 10**12), "history": (0, 100_000)}
-"""The inclusive range of each integer field (``history``: its number of iterations)."""
+"""The inclusive range of each integer field (``history``: its number of iterations; ``depth``: the
+library's deepest tree, ``distillation.MAX_DEPTH``)."""
+MAX_ABS_RETURN = 1e12
+"""Returns and thresholds beyond this magnitude are refused (a plot of 1e308 overflows)."""
 
 
 REFINED = "+r"
@@ -133,8 +135,8 @@ def _number(summary: dict, key: str, *, optional: bool = False) -> float | None:
     value = summary.get(key)
     if value is None and optional:
         return None
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{key!r} must be a finite number, got {_show(value)}")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not abs(value) <= MAX_ABS_RETURN:
+        raise ValueError(f"{key!r} must be a finite number of magnitude <= {MAX_ABS_RETURN:g}, got {_show(value)}")
     return float(value)
 
 
