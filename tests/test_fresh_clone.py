@@ -41,9 +41,10 @@ def test_the_suite_collects_without_shared(clone):
 
 
 def test_tests_that_use_the_papers_checkpoints_skip_or_use_shipped_fixtures(clone):
-    # every test module that mentions the paper's SB3 checkpoints, run in the lonely clone
+    # every test module that reads the paper's SB3 checkpoints (from TORCHRL_TREES_SB3_DATA, by default
+    # shared/ beside the clone), run in the lonely clone: they must skip there or use shipped fixtures
     users = sorted(str(p.relative_to(clone)) for p in (clone / "tests").rglob("test_*.py")
-                   if "sb3" in p.read_text() and p.name != Path(__file__).name)
+                   if "TORCHRL_TREES_SB3_DATA" in p.read_text() and p.name != Path(__file__).name)
     assert users, "expected tests that use SB3 checkpoints"
     done = _pytest(clone, *users, "-x", "-rs")
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
