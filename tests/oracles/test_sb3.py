@@ -10,7 +10,6 @@ References, none of them ``from_sb3`` itself:
 from __future__ import annotations
 
 import io
-import json
 import logging
 import os
 import zipfile
@@ -21,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from sb3_zips import copy_zip
 from tensordict import TensorDict
 
 from torchrl_trees.envs import ENVS
@@ -479,23 +479,9 @@ def test_config_group_composes():
 
 
 def rewrite(src: Path, tmp_path: Path, *, data=None, tensors=None, raw_data=None) -> Path:
-    """Copy of SB3 zip ``src`` with its JSON ``data`` and/or ``policy.pth`` tensors edited."""
-    dst = tmp_path / f"edited_{len(list(tmp_path.iterdir()))}.zip"
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            blob = zin.read(item.filename)
-            if item.filename == "data" and raw_data is not None:
-                blob = raw_data
-            elif item.filename == "data" and data is not None:
-                d = json.loads(blob)
-                data(d)
-                blob = json.dumps(d).encode()
-            elif item.filename == "policy.pth" and tensors is not None:
-                buf = io.BytesIO()
-                torch.save(tensors(torch.load(io.BytesIO(blob), weights_only=True)), buf)
-                blob = buf.getvalue()
-            zout.writestr(item, blob)
-    return dst
+    """Copy of SB3 zip ``src`` with its JSON ``data`` (or, ``raw_data``, its bytes) and/or ``policy.pth`` tensors edited."""
+    return copy_zip(src, tmp_path / f"edited_{len(list(tmp_path.iterdir()))}.zip", data=data, tensors=tensors,
+                    members=None if raw_data is None else {"data": raw_data})
 
 
 def set_box(d, key, low, high):

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from sb3_zips import copy_zip
 from tensordict import TensorDict
 
 from torchrl_trees.oracles import OracleNet, load_checkpoint, load_oracle, save_checkpoint
@@ -56,27 +57,8 @@ def edited(tmp_path: Path, src: Path = CARTPOLE, *, name: str | None = None, dat
            tensors=None, members: dict | None = None) -> Path:
     """Copy of SB3 zip ``src``: ``data(d)`` edits the JSON, ``tensors(sd)`` returns new tensors,
     ``members`` maps a member name to its new bytes (``None`` drops it)."""
-    dst = tmp_path / (name or f"hostile_{len(list(tmp_path.iterdir()))}.zip")
-    members = dict(members or {})
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            blob = zin.read(item.filename)
-            if item.filename in members:
-                blob = members.pop(item.filename)
-                if blob is None:
-                    continue
-            elif item.filename == "data" and data is not None:
-                d = json.loads(blob)
-                data(d)
-                blob = json.dumps(d).encode()
-            elif item.filename == "policy.pth" and tensors is not None:
-                buf = io.BytesIO()
-                torch.save(tensors(torch.load(io.BytesIO(blob), weights_only=True)), buf)
-                blob = buf.getvalue()
-            zout.writestr(item, blob)
-        for extra, blob in members.items():
-            zout.writestr(extra, blob)
-    return dst
+    return copy_zip(src, tmp_path / (name or f"hostile_{len(list(tmp_path.iterdir()))}.zip"), data=data,
+                    tensors=tensors, members=members)
 
 
 def bomb(tmp_path: Path, member: str, size: int, *, prefix: bytes = b"", fill: bytes = b"\0",
@@ -257,22 +239,15 @@ def test_deeply_nested_or_malformed_data_json_is_refused(tmp_path, raw, message)
     assert_clear(err, path, "'data'", message)
 
 
-def test_nan_action_bounds_are_refused(tmp_path):
+@pytest.mark.parametrize(("low", "high", "named"), [("[nan]", "[2.]", "action_space.low"),  # NaN bound
+                                                    ("[2.]", "[-2.]", "low > high")])  # reversed
+def test_nan_or_reversed_action_bounds_are_refused(tmp_path, low, high, named):
     def edit(d):
-        d["action_space"]["low"], d["action_space"]["high"] = "[nan]", "[2.]"
+        d["action_space"]["low"], d["action_space"]["high"] = low, high
     path = edited(tmp_path, PENDULUM, data=edit)
     with pytest.raises(SB3FormatError) as err:
         read_sb3(path)
-    assert_clear(err, path, "action_space.low")
-
-
-def test_reversed_action_bounds_are_refused(tmp_path):
-    def edit(d):
-        d["action_space"]["low"], d["action_space"]["high"] = "[2.]", "[-2.]"
-    path = edited(tmp_path, PENDULUM, data=edit)
-    with pytest.raises(SB3FormatError) as err:
-        read_sb3(path)
-    assert_clear(err, path, "low > high")
+    assert_clear(err, path, named)
 
 
 def test_oversized_bound_text_is_not_tokenised(tmp_path, caplog):
