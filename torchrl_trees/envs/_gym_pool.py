@@ -36,20 +36,11 @@ class _Chunk:
         self.obs: np.ndarray | None = None
 
     def reset(self) -> np.ndarray:
-        obs = [np.asarray(env.reset(seed=s)[0]) for env, s in zip(self.envs, self.seeds, strict=True)]
-        expected = self.envs[0].observation_space.shape
-        for o in obs:
-            self._check_shape(o, expected, "reset()")
+        # a user's env that returns observations of another shape than its space is refused by the
+        # wrapper resolve_env puts around it (envs.factory._checked), before they reach this array
+        obs = [env.reset(seed=s)[0] for env, s in zip(self.envs, self.seeds, strict=True)]
         self.obs = np.stack(obs).astype(np.float32)
         return self.obs.copy()
-
-    def _check_shape(self, o: np.ndarray, expected, where: str) -> None:
-        if expected is not None and np.shape(o) != tuple(expected):
-            env = self.envs[0]
-            name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
-            raise ValueError(f"env {name!r} returned an observation of shape {np.shape(o)} from {where}; "
-                             f"its observation_space says {tuple(expected)}. Fix the env's observations "
-                             "or its observation_space")
 
     def step(self, actions, active: np.ndarray):
         if self.obs is None:
@@ -58,10 +49,7 @@ class _Chunk:
         reward = np.zeros(len(self.envs), dtype=np.float64)
         done = np.zeros(len(self.envs), dtype=bool)
         for i in np.flatnonzero(active).tolist():
-            o, reward[i], term, trunc, _ = self.envs[i].step(actions[i])
-            if np.shape(o) != obs.shape[1:]:
-                self._check_shape(o, obs.shape[1:], "step()")
-            obs[i] = o
+            obs[i], reward[i], term, trunc, _ = self.envs[i].step(actions[i])
             done[i] = term or trunc
         return obs.copy(), reward, done
 
