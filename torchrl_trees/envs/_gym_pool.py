@@ -95,15 +95,13 @@ class GymEnvPool:
             raise ValueError(f"num_workers must be an int >= 0, got {num_workers!r}")
         self.num_workers = min(num_workers, self.n)
         self._obs: np.ndarray | None = None
+        self._chunk, self._conns, self._procs = None, [], []
         if self.num_workers == 0:
             self._chunk = _Chunk(gym_id, seeds)
-            self._bounds, self._conns, self._procs = [(0, self.n)], [], []
             return
-        self._chunk = None
         edges = np.linspace(0, self.n, self.num_workers + 1).round().astype(int).tolist()
         self._bounds = list(itertools.pairwise(edges))
         ctx = mp.get_context("spawn")
-        self._conns, self._procs = [], []
         for lo, hi in self._bounds:
             parent, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, gym_id, list(seeds[lo:hi])), daemon=True)
@@ -134,7 +132,6 @@ class GymEnvPool:
         for k in busy:
             lo, hi = self._bounds[k]
             obs[lo:hi], reward[lo:hi], done[lo:hi] = self._conns[k].recv()
-        self._obs = obs
         return obs.copy(), reward, done
 
     def close(self) -> None:

@@ -30,6 +30,7 @@ the equivalence tests against gymnasium).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import ClassVar
 
 import torch
@@ -40,7 +41,7 @@ from torchrl.envs import EnvBase
 from torchrl_trees.envs.actions import check_action
 from torchrl_trees.envs.registry import EnvSpec, get_spec
 
-__all__ = ["BatchedEnv", "f32"]
+__all__ = ["BatchedEnv", "as_batch_size", "f32"]
 
 
 def f32(x: torch.Tensor) -> torch.Tensor:
@@ -55,13 +56,24 @@ def f32(x: torch.Tensor) -> torch.Tensor:
     return x.to(torch.float32).to(torch.float64)
 
 
+def as_batch_size(batch_size: int | Sequence[int] | torch.Size) -> torch.Size:
+    """``batch_size`` (``()``, ``B`` or ``(B,)``) as a ``torch.Size``; any other shape is refused."""
+    batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
+    if len(batch_size) > 1:
+        raise ValueError(f"batch_size must be () or (B,), got {tuple(batch_size)}")
+    if any(b < 1 for b in batch_size):
+        raise ValueError(f"batch_size entries must be >= 1, got {tuple(batch_size)}")
+    return batch_size
+
+
 class BatchedEnv(EnvBase):
     """Base class: a batch of ``B`` copies of one environment of :data:`torchrl_trees.envs.ENVS`.
 
     Subclasses set ``name`` (registry key), ``state_dim`` and, where ``native/rollout.c`` runs the
     env, ``native_id`` (its id there; checked against ``state_dim`` and the registry's dims when the
     kernel loads), and implement
-    ``_sample_state(shape) -> float64 [*shape, S]``, ``_observe(state) -> float32 [*, D]`` and
+    ``_sample_state(shape) -> float64 [*shape, S]``, ``_observe(state) -> float32 [*, D]`` (by
+    default the state itself) and
     ``_dynamics(state, action, fresh) -> (next_state, reward float64 [*b], terminated bool [*b])``
     for any batch ``[*b]`` of states (the env may pass a subset of its envs), where ``fresh [*b]`` is
     ``True`` on the first step after a reset (some gymnasium envs keep a ``float64`` reset state but
@@ -89,10 +101,7 @@ class BatchedEnv(EnvBase):
     _supports_set_state = True
 
     def __init__(self, *, batch_size=(), device="cpu", seed: int | None = None):
-        batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
-        if len(batch_size) > 1:
-            raise ValueError(f"batch_size must be () or (B,), got {tuple(batch_size)}")
-        super().__init__(device=device, batch_size=batch_size)
+        super().__init__(device=device, batch_size=as_batch_size(batch_size))
         self.env_spec: EnvSpec = get_spec(self.name)
         self.max_episode_steps = self.env_spec.max_episode_steps
         self._make_spec()
@@ -109,38 +118,23 @@ class BatchedEnv(EnvBase):
 
     # ---------------------------------------------------------------- specs
     def _make_spec(self) -> None:
-        spec, shape = self.env_spec, self.batch_size
-        d = spec.observation_dim
+        spec, shape, device = self.env_spec, self.batch_size, self.device
+
+        def box(low: tuple[float, ...], high: tuple[float, ...]) -> Bounded:
+            low, high = (torch.tensor(b, dtype=torch.float32).expand(*shape, len(b)) for b in (low, high))
+            return Bounded(low=low, high=high, shape=low.shape, dtype=torch.float32, device=device)
+
         self.observation_spec = Composite(
-            observation=Bounded(
-                low=torch.tensor(spec.observation_low, dtype=torch.float32).expand(*shape, d),
-                high=torch.tensor(spec.observation_high, dtype=torch.float32).expand(*shape, d),
-                shape=(*shape, d),
-                dtype=torch.float32,
-                device=self.device,
-            ),
-            shape=shape,
-            device=self.device,
+            observation=box(spec.observation_low, spec.observation_high), shape=shape, device=device
         )
         if spec.discrete:
-            self.action_spec = Categorical(
-                spec.n_actions, shape=shape, dtype=torch.int64, device=self.device
-            )
+            self.action_spec = Categorical(spec.n_actions, shape=shape, dtype=torch.int64, device=device)
         else:
-            a = spec.action_dim
-            self.action_spec = Bounded(
-                low=torch.tensor(spec.action_low, dtype=torch.float32).expand(*shape, a),
-                high=torch.tensor(spec.action_high, dtype=torch.float32).expand(*shape, a),
-                shape=(*shape, a),
-                dtype=torch.float32,
-                device=self.device,
-            )
-        self.reward_spec = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=self.device)
-        flag = {
-            k: Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=self.device)
-            for k in ("done", "terminated", "truncated")
-        }
-        self.done_spec = Composite(**flag, shape=shape, device=self.device)
+            self.action_spec = box(spec.action_low, spec.action_high)
+        self.reward_spec = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=device)
+        flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device)
+        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape,
+                                   device=device)
 
     def _set_seed(self, seed: int | None) -> None:
         rng = torch.Generator(device=self.device)
@@ -173,26 +167,17 @@ class BatchedEnv(EnvBase):
         return low + (high - low) * u
 
     def _mask(self, td: TensorDictBase | None, key: str) -> torch.Tensor | None:
-        if td is None:
-            return None
-        mask = td.get(key, None)
-        if mask is None:
-            return None
-        return mask.reshape(self.batch_size).to(self.device)
+        mask = None if td is None else td.get(key, None)
+        return None if mask is None else mask.reshape(self.batch_size).to(self.device)
 
     def _done_td(self, observation, reward=None) -> TensorDict:
-        shape = self.batch_size
         terminated = self._terminated.unsqueeze(-1)
         truncated = self._truncated.unsqueeze(-1)
-        out = {
-            "observation": observation,
-            "done": terminated | truncated,
-            "terminated": terminated,
-            "truncated": truncated,
-        }
+        out = {"observation": observation, "done": terminated | truncated, "terminated": terminated,
+               "truncated": truncated}
         if reward is not None:
             out["reward"] = reward
-        return TensorDict(out, batch_size=shape, device=self.device)
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     # ---------------------------------------------------------------- reset / step
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -207,20 +192,15 @@ class BatchedEnv(EnvBase):
         else:
             new = self._sample_state(shape)
         mask = self._mask(tensordict, "_reset")
-        if mask is None or bool(mask.all()):
-            # new tensors, never in-place: earlier outputs (the "next" flags of the step that
-            # ended the episode) are views of these and must not change
-            self._state = new.clone()
-            self._elapsed = torch.zeros_like(self._elapsed)
-            self._fresh = torch.ones_like(self._fresh)
-            self._terminated = torch.zeros_like(self._terminated)
-            self._truncated = torch.zeros_like(self._truncated)
-        else:
-            self._state = torch.where(mask.unsqueeze(-1), new, self._state)
-            self._elapsed = torch.where(mask, 0, self._elapsed)
-            self._fresh = self._fresh | mask
-            self._terminated = self._terminated & ~mask
-            self._truncated = self._truncated & ~mask
+        if mask is None:
+            mask = torch.ones(shape, dtype=torch.bool, device=self.device)
+        # new tensors, never in-place: earlier outputs (the "next" flags of the step that ended the
+        # episode) are views of these and must not change
+        self._state = torch.where(mask.unsqueeze(-1), new, self._state)
+        self._elapsed = torch.where(mask, 0, self._elapsed)
+        self._fresh = self._fresh | mask
+        self._terminated = self._terminated & ~mask
+        self._truncated = self._truncated & ~mask
         return self._done_td(self._observe(self._state))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -235,11 +215,9 @@ class BatchedEnv(EnvBase):
         """Step without tensordicts (the fast path of :func:`torchrl_trees.rollout.evaluate`).
 
         Args:
-            action: discrete: indices ``[*B]`` (or one-hot ``[*B, n]``); continuous: ``[*B, A]``.
-                Invalid actions of active envs raise a ``ValueError`` (see
-                :func:`~torchrl_trees.envs.actions.check_action`): an index outside ``0..n-1``, a
-                float index, a one-hot row without exactly one 1, a NaN. Out-of-range continuous
-                actions are clipped, as gymnasium does.
+            action: discrete: indices ``[*B]`` (or one-hot ``[*B, n]``); continuous: ``[*B, A]``,
+                clipped to the bounds. Invalid actions of active envs raise a ``ValueError`` (see
+                :func:`~torchrl_trees.envs.actions.check_action`).
             active: optional ``bool [*B]`` mask; only these envs step (the ``"_step"`` semantics),
                 and only their actions are checked.
 
@@ -257,13 +235,10 @@ class BatchedEnv(EnvBase):
                 self._state[idx], action[idx], self._fresh[idx]
             )
             state = self._state.index_copy(0, idx, sub_state)
-            reward = torch.zeros(n, dtype=sub_reward.dtype, device=self.device)
-            reward = reward.index_copy(0, idx, sub_reward)
+            reward = sub_reward.new_zeros(n).index_copy(0, idx, sub_reward)
             terminated = self._terminated.index_copy(0, idx, sub_term)
             elapsed = self._elapsed.index_copy(0, idx, self._elapsed[idx] + 1)
-            truncated = self._truncated.index_copy(
-                0, idx, elapsed[idx] >= self.max_episode_steps
-            )
+            truncated = self._truncated.index_copy(0, idx, elapsed[idx] >= self.max_episode_steps)
             self._fresh = self._fresh & ~active
         else:
             state, reward, terminated = self._dynamics(self._state, action, self._fresh)
@@ -287,7 +262,7 @@ class BatchedEnv(EnvBase):
         raise NotImplementedError
 
     def _observe(self, state: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
+        return state.to(torch.float32)  # the default: the observation is the state
 
     def _dynamics(self, state: torch.Tensor, action: torch.Tensor, fresh: torch.Tensor):
         raise NotImplementedError

@@ -47,10 +47,6 @@ class CartPoleTorchEnv(BatchedEnv):
 
     Reset uniform in ``[-0.05, 0.05]^4``; Euler integration with ``tau = 0.02``; terminated when
     ``|x| > 2.4`` or ``|theta| > 12°``; truncated after 500 steps.
-
-    >>> env = CartPoleTorchEnv(batch_size=(3,), seed=0)
-    >>> env.reset()["observation"].shape
-    torch.Size([3, 4])
     """
 
     name = "cartpole"
@@ -70,9 +66,6 @@ class CartPoleTorchEnv(BatchedEnv):
     def _sample_state(self, shape):
         return self._uniform((*shape, 4), -0.05, 0.05)
 
-    def _observe(self, state):
-        return state.to(torch.float32)
-
     def _dynamics(self, state, action, fresh):
         x, x_dot, theta, theta_dot = state.unbind(-1)
         force = torch.where(action == 1, self.force_mag, -self.force_mag).to(state.dtype)
@@ -86,12 +79,7 @@ class CartPoleTorchEnv(BatchedEnv):
         x_dot = x_dot + self.tau * xacc
         theta = theta + self.tau * theta_dot
         theta_dot = theta_dot + self.tau * thetaacc
-        terminated = (
-            (x < -self.x_threshold)
-            | (x > self.x_threshold)
-            | (theta < -self.theta_threshold_radians)
-            | (theta > self.theta_threshold_radians)
-        )
+        terminated = (x.abs() > self.x_threshold) | (theta.abs() > self.theta_threshold_radians)
         return torch.stack((x, x_dot, theta, theta_dot), -1), torch.ones_like(x), terminated
 
 
@@ -104,10 +92,6 @@ class PendulumTorchEnv(BatchedEnv):
 
     Reset uniform in ``[-pi, pi] x [-1, 1]``; reward ``-(angle² + 0.1 theta_dot² + 0.001 u²)``;
     never terminates; truncated after 200 steps.
-
-    >>> env = PendulumTorchEnv(batch_size=(2,), seed=0)
-    >>> env.rollout(5)["next", "reward"].shape
-    torch.Size([2, 5, 1])
     """
 
     name = "pendulum"
@@ -145,7 +129,7 @@ class PendulumTorchEnv(BatchedEnv):
 
 
 class _MountainCarTrack(BatchedEnv):
-    """What both MountainCar tasks share: the track, the reset law, observation = state."""
+    """What both MountainCar tasks share: the track and the reset law."""
 
     state_dim = 2
     min_position = -1.2
@@ -157,18 +141,12 @@ class _MountainCarTrack(BatchedEnv):
         pos = self._uniform(shape, -0.6, -0.4)
         return torch.stack((pos, torch.zeros_like(pos)), -1)
 
-    def _observe(self, state):
-        return state.to(torch.float32)
-
 
 class MountainCarTorchEnv(_MountainCarTrack):
     """``MountainCar-v0``: state = obs ``(position, velocity)``, 3 actions, reward -1 per step.
 
     Reset position uniform in ``[-0.6, -0.4]``, velocity 0; terminated at ``position >= 0.5``;
     truncated after 200 steps.
-
-    >>> MountainCarTorchEnv(seed=0).reset()["observation"].shape
-    torch.Size([2])
     """
 
     name = "mountaincar"
@@ -193,13 +171,7 @@ class MountainCarContinuousTorchEnv(_MountainCarTrack):
     """``MountainCarContinuous-v0``: obs ``(position, velocity)``, force in ``[-1, 1]``.
 
     Reward ``100`` on reaching ``position >= 0.45`` minus ``0.1 a²`` per step; truncated after 999
-    steps. Gymnasium stores the state as ``float32`` after the first step and mixes ``float32`` and
-    ``float64`` arithmetic (a clipped action is a Python float, an unclipped one an ``np.float32``);
-    this class reproduces both cases.
-
-    >>> env = MountainCarContinuousTorchEnv(batch_size=(2,), seed=0)
-    >>> env.rollout(3)["action"].shape
-    torch.Size([2, 3, 1])
+    steps. The ``float32``/``float64`` mix of gymnasium's arithmetic is reproduced (see :meth:`_update`).
     """
 
     name = "mountaincar_continuous"
@@ -254,9 +226,6 @@ class AcrobotTorchEnv(BatchedEnv):
     State ``(theta1, theta2, dtheta1, dtheta2)``, obs ``(cos θ1, sin θ1, cos θ2, sin θ2, dθ1, dθ2)``;
     reset uniform in ``[-0.1, 0.1]^4`` (rounded to float32, as gymnasium); "book" dynamics; reward -1
     per step, 0 on the terminating step (tip above the bar); truncated after 500 steps.
-
-    >>> AcrobotTorchEnv(batch_size=(2,), seed=0).reset()["observation"].shape
-    torch.Size([2, 6])
     """
 
     name = "acrobot"
@@ -264,7 +233,6 @@ class AcrobotTorchEnv(BatchedEnv):
     state_dim = 4
     dt = 0.2
     LINK_LENGTH_1 = 1.0
-    LINK_LENGTH_2 = 1.0
     LINK_MASS_1 = 1.0
     LINK_MASS_2 = 1.0
     LINK_COM_POS_1 = 0.5
@@ -272,7 +240,6 @@ class AcrobotTorchEnv(BatchedEnv):
     LINK_MOI = 1.0
     MAX_VEL_1 = 4 * math.pi
     MAX_VEL_2 = 9 * math.pi
-    AVAIL_TORQUE = (-1.0, 0.0, +1)
 
     def _sample_state(self, shape):
         return f32(self._uniform((*shape, 4), -0.1, 0.1))

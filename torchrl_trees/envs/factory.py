@@ -7,7 +7,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
-import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -15,7 +14,7 @@ from typing import Any
 
 import torch
 
-from torchrl_trees.envs.batched import BatchedEnv
+from torchrl_trees.envs.batched import BatchedEnv, as_batch_size
 from torchrl_trees.envs.classic_control import (
     AcrobotTorchEnv,
     CartPoleTorchEnv,
@@ -27,8 +26,6 @@ from torchrl_trees.envs.registry import ENVS, EnvSpec, get_spec
 from torchrl_trees.envs.swingup import CartPoleSwingUpTorchEnv
 
 __all__ = ["BACKENDS", "TORCH_ENVS", "ResolvedEnv", "make_env", "resolve_env"]
-
-logger = logging.getLogger(__name__)
 
 BACKENDS = ("auto", "gym", "torch")
 
@@ -44,17 +41,6 @@ TORCH_ENVS: dict[str, type[BatchedEnv]] = {
         PendulumTorchEnv,
     )
 }
-
-
-def _as_batch_size(batch_size: int | Sequence[int] | torch.Size) -> torch.Size:
-    if isinstance(batch_size, int):
-        batch_size = (batch_size,)
-    batch_size = torch.Size(batch_size)
-    if len(batch_size) > 1:
-        raise ValueError(f"batch_size must be () or (B,), got {tuple(batch_size)}")
-    if any(b < 1 for b in batch_size):
-        raise ValueError(f"batch_size entries must be >= 1, got {tuple(batch_size)}")
-    return batch_size
 
 
 def make_env(
@@ -81,10 +67,8 @@ def make_env(
     Discrete actions are categorical (an integer index per env, spec
     :class:`~torchrl.data.Categorical`); continuous actions are float vectors with bounds.
 
-    The torch backend (every env but LunarLander) is a :class:`~torchrl_trees.envs.BatchedEnv`:
-    trajectories equal gymnasium's (see ``tests/envs/test_torch_envs.py``), ``"_step"``/``"_reset"``
-    masks step/reset subsets, ``reset(TensorDict(state=...), set_state=True)`` starts from given
-    physical states and ``step_tensors(action, active)`` steps without tensordicts.
+    The torch backend (every env but LunarLander) is a :class:`~torchrl_trees.envs.BatchedEnv`
+    (gymnasium's trajectories, partial steps and resets, given initial states: see there).
 
     Example:
         >>> from torchrl_trees.envs import make_env
@@ -95,7 +79,7 @@ def make_env(
     spec = get_spec(name)
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; valid backends are: {', '.join(BACKENDS)}")
-    batch_size = _as_batch_size(batch_size)
+    batch_size = as_batch_size(batch_size)
     if backend == "auto":
         backend = "torch" if spec.name in TORCH_ENVS else "gym"
     if backend == "torch":
@@ -170,18 +154,16 @@ class ResolvedEnv:
         """
         if self.kind == "registry":
             return make_env(self.spec.name, batch_size=batch_size, seed=seed)
-        batch_size = _as_batch_size(batch_size)
+        batch_size = as_batch_size(batch_size)
         if self.kind == "gym":
+            from gymnasium.vector import AutoresetMode, SyncVectorEnv
             from torchrl.envs import GymWrapper
 
             if len(batch_size) == 0:
-                env = GymWrapper(self.make_one(), categorical_action_encoding=True)
+                env = self.make_one()
             else:
-                from gymnasium.vector import AutoresetMode, SyncVectorEnv
-
-                vec = SyncVectorEnv([self.make_one] * batch_size[0],
-                                    autoreset_mode=AutoresetMode.DISABLED)
-                env = GymWrapper(vec, categorical_action_encoding=True)
+                env = SyncVectorEnv([self.make_one] * batch_size[0], autoreset_mode=AutoresetMode.DISABLED)
+            env = GymWrapper(env, categorical_action_encoding=True)
         else:
             from torchrl.envs import SerialEnv
 
@@ -264,24 +246,20 @@ def resolve_env(
     import gymnasium as gym
     from torchrl.envs import EnvBase
 
-    if isinstance(env, gym.Env):
-        return _resolve_gym(env, functools.partial(copy.deepcopy, env), reward_threshold,
-                            max_episode_steps)
-    if isinstance(env, EnvBase):
-        return _resolve_torchrl(env, functools.partial(copy.deepcopy, env), reward_threshold,
-                                max_episode_steps)
-    if callable(env):
-        built = env()
-        if isinstance(built, gym.Env):
-            return _resolve_gym(built, env, reward_threshold, max_episode_steps)
-        if isinstance(built, EnvBase):
-            return _resolve_torchrl(built, env, reward_threshold, max_episode_steps)
-        raise TypeError(f"the env constructor {env!r} returned a {type(built).__name__}, not a "
-                        "gymnasium Env or a TorchRL EnvBase")
-    raise TypeError(
-        f"unsupported env {env!r} ({type(env).__name__}); pass a registry name, a gymnasium id, a "
-        "gymnasium Env, a TorchRL EnvBase, or a zero-argument constructor of one"
-    )
+    if isinstance(env, gym.Env | EnvBase):  # before callable(): an EnvBase is callable
+        built, make_one = env, functools.partial(copy.deepcopy, env)
+    elif callable(env):
+        built, make_one = env(), env
+        if not isinstance(built, gym.Env | EnvBase):
+            raise TypeError(f"the env constructor {env!r} returned a {type(built).__name__}, not a "
+                            "gymnasium Env or a TorchRL EnvBase")
+    else:
+        raise TypeError(
+            f"unsupported env {env!r} ({type(env).__name__}); pass a registry name, a gymnasium id, a "
+            "gymnasium Env, a TorchRL EnvBase, or a zero-argument constructor of one"
+        )
+    resolve = _resolve_gym if isinstance(built, gym.Env) else _resolve_torchrl
+    return resolve(built, make_one, reward_threshold, max_episode_steps)
 
 
 def _registry(spec: EnvSpec, reward_threshold, max_episode_steps) -> ResolvedEnv:
@@ -297,11 +275,9 @@ def _registry(spec: EnvSpec, reward_threshold, max_episode_steps) -> ResolvedEnv
 
 
 def _resolve_name(name: str, reward_threshold, max_episode_steps) -> ResolvedEnv:
-    if name in ENVS:
-        return _registry(ENVS[name], reward_threshold, max_episode_steps)
-    by_gym_id = {spec.gym_id: spec for spec in ENVS.values()}
-    if name in by_gym_id:
-        return _registry(by_gym_id[name], reward_threshold, max_episode_steps)
+    spec = ENVS.get(name) or next((spec for spec in ENVS.values() if spec.gym_id == name), None)
+    if spec is not None:
+        return _registry(spec, reward_threshold, max_episode_steps)
     import gymnasium as gym
 
     try:
@@ -324,13 +300,6 @@ def _make_gym_id(gym_id: str, max_episode_steps: int | None):
 
     kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
     return gym.make(gym_id, disable_env_checker=True, **kwargs)
-
-
-def _with_time_limit(make_one, max_episode_steps: int):
-    """A gymnasium env of ``make_one()`` truncated after ``max_episode_steps`` steps."""
-    from gymnasium.wrappers import TimeLimit
-
-    return TimeLimit(make_one(), max_episode_steps=max_episode_steps)
 
 
 def _checked(make_one, name: str, shape: tuple[int, ...]):
@@ -359,19 +328,20 @@ def _checked(make_one, name: str, shape: tuple[int, ...]):
     return CheckedObservation(make_one())
 
 
-def _generic_names(prefix: str, n: int) -> tuple[str, ...]:
-    return tuple(f"{prefix}_{i}" for i in range(n))
-
-
 def _refuse(what: str, env_name: str, found: str, supported: str) -> None:
     raise ValueError(f"{env_name}: unsupported {what} {found}; torchrl_trees supports {supported}. "
                      "Wrap the env so that it has one (e.g. a FlattenObservation wrapper for "
                      "observations) or pick another env")
 
 
+def _floats(values) -> tuple[float, ...]:
+    """A bound (numpy array or tensor) as a flat tuple of Python floats (exact: float32 and float64
+    values are Python floats)."""
+    return tuple(float(v) for v in values.reshape(-1).tolist())
+
+
 def _resolve_gym(env, make_one, reward_threshold, max_episode_steps, name: str | None = None):
     import gymnasium as gym
-    import numpy as np
 
     gym_spec = env.spec
     gym_id = gym_spec.id if gym_spec is not None else None
@@ -383,36 +353,16 @@ def _resolve_gym(env, make_one, reward_threshold, max_episode_steps, name: str |
         if int(act_space.start) != 0:
             _refuse("action space", name, f"{act_space!r} (start={int(act_space.start)})",
                     "Discrete(n) starting at 0 or a flat Box")
-        discrete, n = True, int(act_space.n)
-        action_names, action_low, action_high = _generic_names("action", n), (), ()
+        actions = int(act_space.n)
     elif isinstance(act_space, gym.spaces.Box) and len(act_space.shape) == 1:
-        discrete = False
-        dim = act_space.shape[0]
-        action_names = _generic_names("action", dim)
-        action_low = tuple(float(v) for v in np.asarray(act_space.low, dtype=np.float64))
-        action_high = tuple(float(v) for v in np.asarray(act_space.high, dtype=np.float64))
+        actions = _floats(act_space.low), _floats(act_space.high)
     else:
         _refuse("action space", name, repr(act_space), "Discrete(n) or a flat Box of shape (A,)")
-    limit = gym_spec.max_episode_steps if gym_spec is not None else None
-    if max_episode_steps is not None:
-        if limit is None or max_episode_steps < limit:
-            make_one = functools.partial(_with_time_limit, make_one, max_episode_steps)
-            limit = max_episode_steps
-    if limit is None:
-        raise ValueError(f"{name}: the env has no step limit (no TimeLimit wrapper, no "
-                         "spec.max_episode_steps); pass max_episode_steps=... so that episodes end")
-    if reward_threshold is None and gym_spec is not None and gym_spec.reward_threshold is not None:
-        reward_threshold = float(gym_spec.reward_threshold)
-    make_one = functools.partial(_checked, make_one, name, tuple(obs_space.shape))
-    d = obs_space.shape[0]
-    spec = EnvSpec(
-        name=name, gym_id=gym_id, reward_threshold=reward_threshold, max_episode_steps=int(limit),
-        observation_names=_generic_names("obs", d),
-        observation_low=tuple(float(v) for v in np.asarray(obs_space.low, dtype=np.float64)),
-        observation_high=tuple(float(v) for v in np.asarray(obs_space.high, dtype=np.float64)),
-        discrete=discrete, action_names=action_names, action_low=action_low, action_high=action_high,
+    return _resolve_generic(
+        "gym", make_one, name, gym_id, getattr(gym_spec, "max_episode_steps", None),
+        getattr(gym_spec, "reward_threshold", None), (_floats(obs_space.low), _floats(obs_space.high)),
+        actions, reward_threshold, max_episode_steps,
     )
-    return ResolvedEnv(spec, "gym", make_one)
 
 
 def _torchrl_limit(env) -> tuple[int | None, str | None, float | None]:
@@ -436,14 +386,13 @@ def _torchrl_limit(env) -> tuple[int | None, str | None, float | None]:
     return (min(limits) if limits else None), gym_id, threshold
 
 
-def _with_step_counter(make_one, max_episode_steps: int):
-    from torchrl.envs import StepCounter, TransformedEnv
-
-    return TransformedEnv(make_one(), StepCounter(max_steps=max_episode_steps))
-
-
 def _resolve_torchrl(env, make_one, reward_threshold, max_episode_steps):
     from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
+
+    def bounds(spec) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        if isinstance(spec, Bounded):
+            return _floats(spec.space.low), _floats(spec.space.high)
+        return (-math.inf,) * spec.shape[0], (math.inf,) * spec.shape[0]
 
     limit, gym_id, gym_threshold = _torchrl_limit(env)
     base = env.base_env if hasattr(env, "base_env") else env
@@ -463,39 +412,64 @@ def _resolve_torchrl(env, make_one, reward_threshold, max_episode_steps):
                 f"{tuple(obs.shape)}", "a flat continuous 'observation' of shape (D,)")
     action = env.action_spec
     if isinstance(action, Categorical | OneHot) and type(action) in (Categorical, OneHot):
-        n = int(action.space.n)
-        if tuple(action.shape) != (() if isinstance(action, Categorical) else (n,)):
+        actions = int(action.space.n)
+        if tuple(action.shape) != (() if isinstance(action, Categorical) else (actions,)):
             _refuse("action spec", name, f"{type(action).__name__} of shape {tuple(action.shape)}",
                     "one discrete action (Categorical of shape () or OneHot of shape (n,))")
-        discrete, action_names, low, high = True, _generic_names("action", n), (), ()
     elif isinstance(action, Bounded | Unbounded) and action.domain == "continuous" and len(action.shape) == 1:
-        dim = action.shape[0]
-        discrete, action_names = False, _generic_names("action", dim)
-        if isinstance(action, Bounded):
-            low = tuple(float(v) for v in action.space.low.reshape(-1).double())
-            high = tuple(float(v) for v in action.space.high.reshape(-1).double())
-        else:
-            low, high = (-math.inf,) * dim, (math.inf,) * dim
+        actions = bounds(action)
     else:
         _refuse("action spec", name, f"{type(action).__name__} of shape {tuple(action.shape)}",
                 "Categorical, OneHot, or a flat continuous Bounded/Unbounded spec")
+    return _resolve_generic("torchrl", make_one, name, gym_id, limit, gym_threshold, bounds(obs), actions,
+                            reward_threshold, max_episode_steps)
+
+
+def _with_time_limit(make_one, max_episode_steps: int):
+    """A gymnasium env of ``make_one()`` truncated after ``max_episode_steps`` steps."""
+    from gymnasium.wrappers import TimeLimit
+
+    return TimeLimit(make_one(), max_episode_steps=max_episode_steps)
+
+
+def _with_step_counter(make_one, max_episode_steps: int):
+    from torchrl.envs import StepCounter, TransformedEnv
+
+    return TransformedEnv(make_one(), StepCounter(max_steps=max_episode_steps))
+
+
+_NO_LIMIT = {
+    "gym": "env has no step limit (no TimeLimit wrapper, no spec.max_episode_steps)",
+    "torchrl": "TorchRL env has no step limit (no StepCounter(max_steps=...), no gymnasium TimeLimit)",
+}
+
+
+def _resolve_generic(kind: str, make_one, name: str, gym_id: str | None, limit: int | None,
+                     env_threshold: float | None, observations, actions, reward_threshold,
+                     max_episode_steps) -> ResolvedEnv:
+    """The :class:`ResolvedEnv` of a checked gymnasium or TorchRL env outside the registry.
+
+    ``limit``, ``env_threshold``: what the env itself says (or ``None``); ``observations``: the
+    ``(low, high)`` bounds; ``actions``: ``n`` discrete actions or the ``(low, high)`` bounds of
+    continuous ones. A ``max_episode_steps`` tighter than ``limit`` wraps ``make_one``.
+    """
     if max_episode_steps is not None and (limit is None or max_episode_steps < limit):
-        make_one = functools.partial(_with_step_counter, make_one, max_episode_steps)
+        wrap = _with_time_limit if kind == "gym" else _with_step_counter
+        make_one = functools.partial(wrap, make_one, max_episode_steps)
         limit = max_episode_steps
     if limit is None:
-        raise ValueError(f"{name}: the TorchRL env has no step limit (no StepCounter(max_steps=...), "
-                         "no gymnasium TimeLimit); pass max_episode_steps=... so that episodes end")
-    if reward_threshold is None and gym_threshold is not None:
-        reward_threshold = float(gym_threshold)
-    if isinstance(obs, Bounded):
-        obs_low = tuple(float(v) for v in obs.space.low.reshape(-1).double())
-        obs_high = tuple(float(v) for v in obs.space.high.reshape(-1).double())
-    else:
-        obs_low, obs_high = (-math.inf,) * obs.shape[0], (math.inf,) * obs.shape[0]
+        raise ValueError(f"{name}: the {_NO_LIMIT[kind]}; pass max_episode_steps=... so that episodes end")
+    if reward_threshold is None and env_threshold is not None:
+        reward_threshold = float(env_threshold)
+    d = len(observations[0])
+    if kind == "gym":
+        make_one = functools.partial(_checked, make_one, name, (d,))
+    discrete = isinstance(actions, int)
     spec = EnvSpec(
         name=name, gym_id=gym_id, reward_threshold=reward_threshold, max_episode_steps=int(limit),
-        observation_names=_generic_names("obs", obs.shape[0]), observation_low=obs_low,
-        observation_high=obs_high, discrete=discrete, action_names=action_names,
-        action_low=low, action_high=high,
+        observation_names=tuple(f"obs_{i}" for i in range(d)), observation_low=observations[0],
+        observation_high=observations[1], discrete=discrete,
+        action_names=tuple(f"action_{i}" for i in range(actions if discrete else len(actions[0]))),
+        action_low=() if discrete else actions[0], action_high=() if discrete else actions[1],
     )
-    return ResolvedEnv(spec, "torchrl", make_one)
+    return ResolvedEnv(spec, kind, make_one)

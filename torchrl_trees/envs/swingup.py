@@ -46,8 +46,11 @@ class SwingUpParams:
     forces = (-10.0, 0.0, 10.0)
 
 
-def accelerations(p: SwingUpParams, x_dot, theta_dot, sin, cos, force):
-    """``(x_acc, theta_acc)`` of the swing-up equations; works on floats and on tensors alike."""
+def _euler_step(p: SwingUpParams, x, x_dot, theta, theta_dot, force, lib):
+    """The next ``(x, x_dot, theta, theta_dot)``: one explicit Euler step of the swing-up equations,
+    position and angle advanced with the old velocities. ``lib``: ``math`` for floats, ``torch``
+    for tensors."""
+    sin, cos = lib.sin(theta), lib.cos(theta)
     m_p, l_, b = p.mass_pole, p.pole_length, p.friction
     total = p.mass_cart + p.mass_pole
     x_acc = (
@@ -58,7 +61,7 @@ def accelerations(p: SwingUpParams, x_dot, theta_dot, sin, cos, force):
         + 6 * total * p.gravity * sin
         + 6 * (force - b * x_dot) * cos
     ) / (4 * l_ * total - 3 * m_p * l_ * cos**2)
-    return x_acc, theta_acc
+    return x + p.dt * x_dot, x_dot + p.dt * x_acc, theta + p.dt * theta_dot, theta_dot + p.dt * theta_acc
 
 
 class CartPoleSwingUpEnv(gym.Env):
@@ -79,18 +82,14 @@ class CartPoleSwingUpEnv(gym.Env):
         if render_mode is not None:
             raise ValueError("CartPoleSwingUp-v1 has no rendering; pass render_mode=None")
         self.params = SwingUpParams()
-        high = np.array(
-            [2 * self.params.x_threshold, np.inf, 1.0, 1.0, np.inf], dtype=np.float32
-        )
+        high = np.array([2 * self.params.x_threshold, np.inf, 1.0, 1.0, np.inf], dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
         self.action_space = spaces.Discrete(3)
         self.state: np.ndarray | None = None
 
     def _obs(self) -> np.ndarray:
         x, x_dot, theta, theta_dot = self.state
-        return np.array(
-            [x, x_dot, math.cos(theta), math.sin(theta), theta_dot], dtype=np.float32
-        )
+        return np.array([x, x_dot, math.cos(theta), math.sin(theta), theta_dot], dtype=np.float32)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -106,13 +105,7 @@ class CartPoleSwingUpEnv(gym.Env):
         if not self.action_space.contains(action):
             raise ValueError(f"action {action!r} is not in {self.action_space}")
         p = self.params
-        x, x_dot, theta, theta_dot = (float(v) for v in self.state)
-        force = p.forces[int(action)]
-        x_acc, theta_acc = accelerations(p, x_dot, theta_dot, math.sin(theta), math.cos(theta), force)
-        x = x + p.dt * x_dot
-        theta = theta + p.dt * theta_dot
-        x_dot = x_dot + p.dt * x_acc
-        theta_dot = theta_dot + p.dt * theta_acc
+        x, x_dot, theta, theta_dot = _euler_step(p, *(float(v) for v in self.state), p.forces[int(action)], math)
         self.state = np.array([x, x_dot, theta, theta_dot], dtype=np.float64)
         reward = (1.0 + math.cos(theta)) / 2.0
         terminated = bool(abs(x) > p.x_threshold)
@@ -124,10 +117,6 @@ class CartPoleSwingUpTorchEnv(BatchedEnv):
 
     Reset ``N((0, 0, pi, 0), 0.2²)`` per coordinate; terminated when ``|x| > 2.4``; truncated after
     1000 steps.
-
-    >>> env = CartPoleSwingUpTorchEnv(batch_size=(2,), seed=0)
-    >>> env.reset()["observation"].shape
-    torch.Size([2, 5])
     """
 
     name = "cartpole_swingup"
@@ -148,13 +137,8 @@ class CartPoleSwingUpTorchEnv(BatchedEnv):
 
     def _dynamics(self, state, action, fresh):
         p = self.params
-        x, x_dot, theta, theta_dot = state.unbind(-1)
         force = (action - 1).to(torch.float64) * p.force_mag  # forces = (-10, 0, 10)
-        x_acc, theta_acc = accelerations(p, x_dot, theta_dot, torch.sin(theta), torch.cos(theta), force)
-        x = x + p.dt * x_dot
-        theta = theta + p.dt * theta_dot
-        x_dot = x_dot + p.dt * x_acc
-        theta_dot = theta_dot + p.dt * theta_acc
+        x, x_dot, theta, theta_dot = _euler_step(p, *state.unbind(-1), force, torch)
         reward = (1.0 + torch.cos(theta)) / 2.0
         terminated = torch.abs(x) > p.x_threshold
         return torch.stack((x, x_dot, theta, theta_dot), -1), reward, terminated
