@@ -5,14 +5,15 @@ reports (``report.md``, ``explain.md``) from summaries, checkpoints and trees th
 written by anyone. Interpolated raw they could add HTML (``<script>``), headings, remote images
 (``![](http://...)``) or break a table (``|``, a newline). :func:`text` makes a string inert
 inline text (also safe in a table cell), :func:`code` an inline code span, :func:`code_block` a
-fenced block. Shared by :mod:`torchrl_trees.report` and :mod:`torchrl_trees.explain`.
+fenced block, :func:`table` a table of such cells. Shared by :mod:`torchrl_trees.report` and :mod:`torchrl_trees.explain`.
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 
-__all__ = ["code", "code_block", "text"]
+__all__ = ["code", "code_block", "table", "text"]
 
 MAX_CHARS = 300
 """Interpolated strings longer than this are cut (with ``…``): a name is never a page long."""
@@ -96,3 +97,26 @@ def code_block(value: object, language: str = "") -> str:
     body = str(value).replace("\r\n", "\n").replace("\r", "\n").rstrip("\n")
     fence = "`" * max(3, max((len(run) for run in re.findall(r"`+", body)), default=0) + 1)
     return f"{fence}{language}\n{body}\n{fence}"
+
+
+def table(header: Sequence[object], rows: Sequence[Sequence[object]]) -> str:
+    """A GitHub-flavoured Markdown table.
+
+    Cells are Markdown already: escape names that came from files with :func:`text` first. As a
+    safeguard of the table's shape, a ``|`` that is not escaped is escaped and line breaks become
+    spaces, so a cell stays one cell.
+
+    >>> print(table(["a", "b"], [[1, "x|y"]]))
+    | a | b |
+    |---|---|
+    | 1 | x\\|y |
+    """
+    lines = ["| " + " | ".join(map(_cell, header)) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(map(_cell, row)) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _cell(value: object) -> str:
+    """``str(value)`` on one line, every ``|`` escaped (one already escaped stays as it is)."""
+    s = re.sub(r"[\x00-\x1f\x7f\u2028\u2029]", " ", str(value))
+    return re.sub(r"(?<!\\)((?:\\\\)*)\|", r"\1\\|", s)

@@ -46,28 +46,19 @@ def action_cmap(n_actions: int) -> ListedColormap:
     return ListedColormap(ACTION_COLORS[:n_actions])
 
 
-def plain_text(fig: Figure) -> Figure:
-    """Show every text of ``fig`` holding a ``$`` as it is, never as mathtext.
+def save_png(fig: Figure, path: str | os.PathLike, dpi: int) -> Path:
+    """Write ``fig`` as a small PNG atomically (a 256-colour palette: 2-4x smaller than RGBA).
 
-    Feature and action names come from the tree file: a name such as ``$x^$`` would otherwise be
-    parsed as TeX and fail the whole figure. The explanations use no mathtext of their own.
+    Every text holding a ``$`` is shown as it is, never as mathtext: feature and action names come
+    from the tree file, and a name such as ``$x^$`` would otherwise be parsed as TeX and fail the
+    whole figure. The explanations use no mathtext of their own.
     """
     from matplotlib.text import Text
+    from PIL import Image
 
     for artist in fig.findobj(Text):
         if "$" in artist.get_text():
             artist.set_parse_math(False)
-    return fig
-
-
-def save_png(fig: Figure, path: str | os.PathLike, dpi: int) -> Path:
-    """Write ``fig`` as a small PNG atomically (a 256-colour palette: 2-4x smaller than RGBA).
-
-    Its texts are shown as they are (:func:`plain_text`), never parsed as mathtext.
-    """
-    from PIL import Image
-
-    plain_text(fig)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=dpi)
     buffer.seek(0)

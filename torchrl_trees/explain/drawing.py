@@ -8,6 +8,7 @@ the visited states that took it.
 from __future__ import annotations
 
 import torch
+from matplotlib import colormaps
 from matplotlib.figure import Figure
 
 from torchrl_trees.envs import EnvSpec
@@ -67,7 +68,7 @@ def plot_tree(tree: ObliqueTree, spec: EnvSpec, visits: torch.Tensor, title: str
     axis.set_xlim(-0.15, n_cols - 0.35)
     axis.set_ylim(n_rows - 0.5, -0.8)
     font = 8 if n_rows <= 8 else 6.5
-    cmap = None if spec.discrete else _continuous_cmap()
+    cmap = None if spec.discrete else colormaps[CONTINUOUS_CMAP]
     for v in nodes:
         x, y = pos[v.index]
         share = int(visits[v.index]) / total
@@ -94,9 +95,3 @@ def plot_tree(tree: ObliqueTree, spec: EnvSpec, visits: torch.Tensor, title: str
                   family="DejaVu Sans Mono")
     axis.set_title(title, fontsize=10)
     return fig
-
-
-def _continuous_cmap():
-    from matplotlib import colormaps
-
-    return colormaps[CONTINUOUS_CMAP]

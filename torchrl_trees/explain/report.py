@@ -159,15 +159,13 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
 
     tree, spec = run.tree, run.spec
     with timed("evaluation"):
-        tree_eval = evaluate(run.tree_policy(), spec.name, episodes=episodes, seed=run.test_seed,
-                             record_observations=True, progress=progress, num_threads=None)
-        oracle_eval = evaluate(run.oracle, spec.name, episodes=episodes, seed=run.test_seed,
-                               record_observations=True, progress=progress, num_threads=None)
+        tree_eval, oracle_eval = (evaluate(policy, spec.name, episodes=episodes, seed=run.test_seed,
+                                           record_observations=True, progress=progress, num_threads=None)
+                                  for policy in (run.tree_policy(), run.oracle))
     visited, oracle_visited = tree_eval.observations, oracle_eval.observations
     r_tree, r_oracle = float(tree_eval.mean_return[0]), float(oracle_eval.mean_return[0])
     algorithm = str(getattr(run.oracle, "oracle_info", {}).get("algorithm", "oracle")).upper()
     tree_name = f"tree (depth {tree.depth})"
-    notes: dict[str, str] = {}
 
     with timed("decision_surface"):
         slice_ = choose_slice(tree, spec, torch.cat([visited, oracle_visited]), features)
@@ -196,27 +194,23 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
         emit("distance", plot_distances(
             tree, spec, steps, actions, f"{spec.name}: distance to the hyperplanes, {label} test episode "
             f"{chosen} (return {ret:.1f})", max_nodes=max_distance_nodes))
-        notes["distance"] = f"test episode {chosen} (return {ret:.1f}, {steps.shape[0]} steps)"
+        distance_note = f"test episode {chosen} (return {ret:.1f}, {steps.shape[0]} steps)"
 
     real = split_nodes(tree)
+    panels = []
     if real:
         with timed("sensitivity"):
-            panels = [("all split nodes together" if len(real) > 1 else "the split node",
-                       sensitivity(tree, spec.name, episodes=episodes, seed=run.test_seed, nodes=real,
-                                   step_percent=sensitivity_step, threshold_mode=threshold_mode,
-                                   progress=progress, num_threads=None))]
+            chosen_nodes = [("all split nodes together" if len(real) > 1 else "the split node", real)]
             if len(real) > 1:
-                panels.append((f"root node #{real[0]} alone",
-                               sensitivity(tree, spec.name, episodes=episodes, seed=run.test_seed,
-                                           nodes=[real[0]], step_percent=sensitivity_step,
-                                           threshold_mode=threshold_mode, progress=progress,
-                                           num_threads=None)))
+                chosen_nodes.append((f"root node #{real[0]} alone", [real[0]]))
+            panels = [(label, sensitivity(tree, spec.name, episodes=episodes, seed=run.test_seed, nodes=nodes,
+                                          step_percent=sensitivity_step, threshold_mode=threshold_mode,
+                                          progress=progress, num_threads=None))
+                      for label, nodes in chosen_nodes]
             emit("sensitivity", plot_sensitivity(
                 spec, panels, f"{spec.name}: sensitivity of the mean return over {episodes} test "
                 f"episodes\n({len(panels[0][1].labels) * panels[0][1].changes.numel()} variants per "
                 "panel, one batched rollout each)"))
-    else:
-        panels = []
 
     with timed("disagreement"):
         tree_actions = policy_actions(run.tree_policy(), visited)
@@ -246,84 +240,65 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
 
     timings = {k: round(v, 3) for k, v in result.timings.items()}
     atomic_write(out / "timings.json", lambda f: f.write(json.dumps(timings, indent=2) + "\n"), binary=False)
-    text = _markdown(run, episodes, r_tree, r_oracle, algorithm, slice_, result, notes, panels, share,
+    text = _markdown(run, episodes, r_tree, r_oracle, algorithm, slice_, distance_note, panels, share,
                      node_visits, node_rate, importance, real, timings)
     result.markdown = atomic_write(out / "explain.md", lambda f: f.write(text), binary=False)
     logger.info("explained %s in %.1f s: %s", run.run_dir, sum(result.timings.values()), out)
     return result
 
 
-def _markdown(run: ExplainRun, episodes, r_tree, r_oracle, algorithm, slice_, result, notes, panels,
+def _figure(title: str, alt: str, name: str, reading: str) -> list[str]:
+    """A section of ``explain.md``: its heading, the figure ``name.png`` and a paragraph of reading."""
+    return [f"## {title}", "", f"![{alt}]({name}.png)", "", reading, ""]
+
+
+def _markdown(run: ExplainRun, episodes, r_tree, r_oracle, algorithm, slice_, distance_note, panels,
               share, node_visits, node_rate, importance, real, timings) -> str:
     tree, spec, s = run.tree, run.spec, run.summary
-    names = [md.text(n) for n in spec.observation_names]
     method = md.text(f"{s.get('sampler') or '?'}+{s.get('tree') or '?'}".upper())
     algorithm = md.text(algorithm)
     oracle_params = sum(p.numel() for p in run.oracle.parameters())
+    projected = f" ({md.text(slice_.caption)}; the dots are projected onto the slice)." if slice_.held else "."
     lines = [
         f"# {md.text(spec.name)}: {method} tree of depth {tree.depth}, seed {int(s['seed'])}",
         "",
         f"Tree: mean return **{r_tree:.2f}** over {episodes} test episodes; oracle ({algorithm}) "
         f"**{r_oracle:.2f}** on the same episodes; solved at {spec.reward_threshold:g}.",
         "",
-        "## Decision surfaces",
-        "",
-        "![decision surfaces](decision_surface.png)",
-        "",
-        "Colour: the action each agent takes at that state; black dots: the states it visited in the "
-        "test episodes" + (f" ({md.text(slice_.caption)}; the dots are projected onto the slice)." if slice_.held
-                           else "."),
-        "",
-        "## The tree",
-        "",
-        "![the tree](tree.png)",
-        "",
-        "Each split sends a state down the `yes` branch when its rule holds; the counts are the "
-        f"tree's visited states over the {episodes} test episodes (edge width: their share). "
-        "Graphviz text: [tree.dot](tree.dot).",
-        "",
-        "## Distance to the hyperplanes",
-        "",
-        "![distance to the hyperplanes](distance.png)",
-        "",
-        f"Signed distance (w·x − t)/‖w‖ of every step of {notes['distance']} to each node's hyperplane "
-        "(> 0: goes right); big dots where the node is on the path: distances settling at 0 mark an "
-        "equilibrium node, repeated far crossings a swing-up node.",
-        "",
+        *_figure("Decision surfaces", "decision surfaces", "decision_surface",
+                 "Colour: the action each agent takes at that state; black dots: the states it visited "
+                 "in the test episodes" + projected),
+        *_figure("The tree", "the tree", "tree",
+                 "Each split sends a state down the `yes` branch when its rule holds; the counts are the "
+                 f"tree's visited states over the {episodes} test episodes (edge width: their share). "
+                 "Graphviz text: [tree.dot](tree.dot)."),
+        *_figure("Distance to the hyperplanes", "distance to the hyperplanes", "distance",
+                 f"Signed distance (w·x − t)/‖w‖ of every step of {distance_note} to each node's "
+                 "hyperplane (> 0: goes right); big dots where the node is on the path: distances "
+                 "settling at 0 mark an equilibrium node, repeated far crossings a swing-up node."),
     ]
     if panels:
-        lines += [
-            "## Sensitivity",
-            "",
-            "![sensitivity](sensitivity.png)",
-            "",
-            "Mean return when one weight is scaled by (1 + c), or the threshold is "
-            + ("shifted by c·w̄ (w̄: the node's mean |w_i|)" if panels[0][1].threshold_mode == "shift"
-               else "scaled by (1 + c)")
-            + "; a flat curve means the rule does not depend on that parameter, a steep drop "
-            "left of 0 that the feature is needed.",
-            "",
-        ]
+        lines += _figure("Sensitivity", "sensitivity", "sensitivity",
+                         "Mean return when one weight is scaled by (1 + c), or the threshold is "
+                         + ("shifted by c·w̄ (w̄: the node's mean |w_i|)"
+                            if panels[0][1].threshold_mode == "shift" else "scaled by (1 + c)")
+                         + "; a flat curve means the rule does not depend on that parameter, a steep "
+                         "drop left of 0 that the feature is needed.")
     lines += [
         "## Compactness",
         "",
-        "| model | parameters |",
-        "|---|---|",
-        f"| oracle ({algorithm}, actor network) | {oracle_params:,} |",
-        f"| tree (depth {tree.depth}, D = {tree.n_features}) | {tree.n_parameters():,} |",
+        md.table(["model", "parameters"], [[f"oracle ({algorithm}, actor network)", f"{oracle_params:,}"],
+                 [f"tree (depth {tree.depth}, D = {tree.n_features})", f"{tree.n_parameters():,}"]]),
         "",
         "The tree as code (`tree.to_python()`):",
         "",
         md.code_block(tree.to_python().rstrip(), "python"),
         "",
-        "## Where tree and oracle disagree",
-        "",
-        "![disagreement](disagreement.png)",
-        "",
-        f"Shaded: grid states where the actions differ; dots: the tree's visited states (red: the oracle "
-        f"would act differently{'' if spec.discrete else ', by more than 10 % of the action range'}); "
-        f"{share:.1%} of them disagree.",
-        "",
+        *_figure("Where tree and oracle disagree", "disagreement", "disagreement",
+                 "Shaded: grid states where the actions differ; dots: the tree's visited states (red: "
+                 f"the oracle would act differently{'' if spec.discrete else ', by more than 10 % of the action range'}); "
+                 f"{share:.1%} of them disagree."),
+        # by hand, not md.table: its safeguard would escape a "|" after a backslash in the code spans again
         "| node | rule / action | visits | disagreement |",
         "|---|---|---|---|",
     ]
@@ -338,26 +313,12 @@ def _markdown(run: ExplainRun, episodes, r_tree, r_oracle, algorithm, slice_, re
     if real:
         lines += [
             "",
-            "## Feature importance",
-            "",
-            "![feature importance](importance.png)",
-            "",
-            "Share of each feature in moving w·x at a node (|w_i| times the spread of x_i over the "
-            "visited states reaching the node), per split node.",
-            "",
-            "| node | " + " | ".join(names) + " |",
-            "|---|" + "---|" * len(names),
+            *_figure("Feature importance", "feature importance", "importance",
+                     "Share of each feature in moving w·x at a node (|w_i| times the spread of x_i over "
+                     "the visited states reaching the node), per split node."),
+            md.table(["node", *(md.text(n) for n in spec.observation_names)],
+                     [[f"#{k}", *("–" if x != x else f"{float(x):.2f}" for x in importance[k])] for k in real]),
         ]
-        for k in real:
-            row = importance[k]
-            lines.append(f"| #{k} | " + " | ".join("–" if x != x else f"{float(x):.2f}" for x in row) + " |")
-    lines += [
-        "",
-        "## Cost",
-        "",
-        "| step | seconds |",
-        "|---|---|",
-        *[f"| {md.text(k)} | {v:.2f} |" for k, v in timings.items()],
-        "",
-    ]
+    lines += ["", "## Cost", "", md.table(["step", "seconds"], [[md.text(k), f"{v:.2f}"] for k, v in timings.items()]),
+              ""]
     return "\n".join(lines)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -97,64 +98,52 @@ class _Fields:
             node = node.get(part)
         return node
 
-    def integer(self, field: str) -> int:
-        value, (low, high) = self.get(field), LIMITS[field]
-        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-            raise self.error(field, f"must be an integer in {low}..{high}, got {_show(value)}")
+    def checked(self, field: str, ok: Callable[[Any], bool], what: str) -> Any:
+        """The value at ``field`` if ``ok(value)``; else refused: the field ``must be {what}``."""
+        value = self.get(field)
+        if not ok(value):
+            raise self.error(field, f"must be {what}, got {_show(value)}")
         return value
 
-    def name(self, field: str, pattern: str, *, optional: bool = True) -> str | None:
-        value = self.get(field)
-        if value is None and optional:
-            return None
-        if not isinstance(value, str) or not re.fullmatch(pattern, value):
-            raise self.error(field, f"must be {'null or ' if optional else ''}a name matching {pattern}, "
-                                    f"got {_show(value)}")
-        return value
+    def env(self) -> str:
+        return self.checked("env", lambda v: isinstance(v, str) and v in ENVS,
+                            f"one of {', '.join(sorted(ENVS))}")
+
+    def integer(self, field: str) -> int:
+        low, high = LIMITS[field]
+        return self.checked(field, lambda v: isinstance(v, int) and not isinstance(v, bool) and low <= v <= high,
+                            f"an integer in {low}..{high}")
+
+    def name(self, field: str, pattern: str) -> str | None:
+        return self.checked(field, lambda v: v is None or (isinstance(v, str) and bool(re.fullmatch(pattern, v))),
+                            f"null or a name matching {pattern}")
 
     def path(self, field: str) -> str | None:
-        value = self.get(field)
-        if value is None or value == "":
-            return None
-        if not isinstance(value, str) or len(value) > _PATH_CHARS or "\x00" in value:
-            raise self.error(field, f"must be null or a path of at most {_PATH_CHARS} characters, "
-                                    f"got {_show(value)}")
-        return value
+        value = self.checked(field, lambda v: v is None or (isinstance(v, str) and len(v) <= _PATH_CHARS
+                                                            and "\x00" not in v),
+                             f"null or a path of at most {_PATH_CHARS} characters")
+        return value or None  # "": no path
 
     def flag(self, field: str) -> bool | None:
-        value = self.get(field)
-        if value is not None and not isinstance(value, bool):
-            raise self.error(field, f"must be null, true or false, got {_show(value)}")
-        return value
+        return self.checked(field, lambda v: v is None or isinstance(v, bool), "null, true or false")
 
     def number(self, field: str) -> float | None:
-        value = self.get(field)
-        if value is None:
-            return None
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise self.error(field, f"must be null or a finite number, got {_show(value)}")
-        return float(value)
+        value = self.checked(field, lambda v: v is None or (isinstance(v, int | float) and not isinstance(v, bool)
+                                                            and math.isfinite(v)), "null or a finite number")
+        return None if value is None else float(value)
 
 
 def _check_summary(data: dict[str, Any], path: Path) -> dict[str, Any]:
-    """``data``, the ``summary.json`` at ``path``, with every field the explainer uses checked.
-
-    Refused (:class:`~torchrl_trees._io.UntrustedInputError`, a ``ValueError``, naming the file,
-    the field and the limit): ``env`` not a registry env; ``seed`` or ``test_episodes`` not an
-    integer in its range of :data:`LIMITS`; ``sampler``, ``tree`` or ``config.oracle.algorithm``
-    not a plain name; ``config.oracle``'s path and options not of their types.
-    """
+    """``data``, the ``summary.json`` at ``path``, with every field the explainer uses checked
+    (:class:`~torchrl_trees._io.UntrustedInputError` naming the file, the field and the limit)."""
     fields = _Fields(data, path)
-    env = fields.get("env")
-    if not isinstance(env, str) or env not in ENVS:
-        raise fields.error("env", f"must be one of {', '.join(sorted(ENVS))}, got {_show(env)}")
+    fields.env()
     fields.integer("seed")
     fields.integer("test_episodes")
     fields.name("sampler", _NAME)
     fields.name("tree", _NAME)
     for field in ("config", "config.oracle"):
-        if fields.get(field) is not None and not isinstance(fields.get(field), dict):
-            raise fields.error(field, f"must be null or an object, got {_show(fields.get(field))}")
+        fields.checked(field, lambda v: v is None or isinstance(v, dict), "null or an object")
     fields.name("config.oracle.algorithm", _ALGORITHM)
     fields.path("config.oracle.path")
     fields.name("config.oracle.activation", _ACTIVATION)
@@ -204,9 +193,7 @@ def load_oracle_of(summary: dict[str, Any], *, oracle: str | os.PathLike | Tenso
         return oracle
     source = str(RunDir(run_dir).summary_path) if run_dir is not None else "summary.json"
     fields = _Fields(summary, source)
-    env = fields.get("env")
-    if not isinstance(env, str) or env not in ENVS:
-        raise fields.error("env", f"must be one of {', '.join(sorted(ENVS))}, got {_show(env)}")
+    env = fields.env()
     algorithm = fields.name("config.oracle.algorithm", _ALGORITHM)
     run_dir = Path(run_dir) if run_dir is not None else None
 
@@ -214,9 +201,9 @@ def load_oracle_of(summary: dict[str, Any], *, oracle: str | os.PathLike | Tenso
         value = fields.path(field)
         return None if value is None else _summary_file(value, field=field, run_dir=run_dir, source=source)
 
-    if isinstance(oracle, str) and oracle in ENVS:
-        from torchrl_trees.oracles import load_oracle
+    from torchrl_trees.oracles import from_sb3, load_oracle
 
+    if isinstance(oracle, str) and oracle in ENVS:
         return load_oracle(oracle, env=env)  # a shipped oracle, by its env's name
     if oracle is not None:
         path = Path(os.path.expanduser(oracle))
@@ -229,15 +216,11 @@ def load_oracle_of(summary: dict[str, Any], *, oracle: str | os.PathLike | Tenso
             raise ValueError(f"{source!r}: the run's oracle is an SB3 model but the summary names no "
                              "oracle path; pass it: explain_run(run_dir, oracle=PATH)")
         if path.suffix != ".pt":
-            from torchrl_trees.oracles import from_sb3
-
             return from_sb3(path, env=env, activation=fields.name("config.oracle.activation", _ACTIVATION),
                             squash_output=fields.flag("config.oracle.squash_output"),
                             clip_mean=fields.number("config.oracle.clip_mean"),
                             obs_normalization=None if (norm := named("config.oracle.obs_normalization")) is None
                             else str(norm))
-    from torchrl_trees.oracles import load_oracle
-
     return load_oracle(env if path is None else path, env=env)
 
 

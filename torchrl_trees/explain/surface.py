@@ -146,13 +146,7 @@ def choose_slice(tree: ObliqueTree, spec: EnvSpec, visited: torch.Tensor,
         if real:
             w = tree.weight[real[0]].detach().abs()
             order = sorted(order, key=lambda i: -float(w[i]))
-        chosen = []
-        for i in order:
-            if by_feature[i] not in chosen:
-                chosen.append(by_feature[i])
-            if len(chosen) == 2:
-                break
-        chosen.sort(key=lambda u: min(u[1]))
+        chosen = sorted(list(dict.fromkeys(by_feature[i] for i in order))[:2], key=lambda u: min(u[1]))
     visited = visited.to(torch.float32)
     fixed = visited.median(0).values.clone()
     held: dict[str, float] = {}
@@ -224,19 +218,22 @@ def decision_grid(policy, slice_: DecisionSlice, resolution: int = 200) -> Decis
     return DecisionGrid(xs=xs, ys=ys, points=points, actions=policy_actions(policy, points))
 
 
-def _draw(axis, spec: EnvSpec, grid: DecisionGrid, slice_: DecisionSlice):
+def _image(axis, spec: EnvSpec, slice_: DecisionSlice, grid: DecisionGrid, values: torch.Tensor, **kwargs):
+    """``values [R, R]`` over the grid's extent, the slice's axes labelled."""
     extent = (float(grid.xs[0]), float(grid.xs[-1]), float(grid.ys[0]), float(grid.ys[-1]))
-    if spec.discrete:
-        image = axis.imshow(grid.actions.numpy(), origin="lower", extent=extent, aspect="auto",
-                            cmap=action_cmap(spec.n_actions), vmin=-0.5, vmax=spec.n_actions - 0.5,
-                            interpolation="nearest")
-    else:
-        image = axis.imshow(grid.actions[..., 0].numpy(), origin="lower", extent=extent, aspect="auto",
-                            cmap=CONTINUOUS_CMAP, vmin=spec.action_low[0], vmax=spec.action_high[0],
-                            interpolation="nearest")
+    image = axis.imshow(values.numpy(), origin="lower", extent=extent, aspect="auto",
+                        interpolation="nearest", **kwargs)
     axis.set_xlabel(axis_label(spec, slice_.axes[0].name))
     axis.set_ylabel(axis_label(spec, slice_.axes[1].name))
     return image
+
+
+def _draw(axis, spec: EnvSpec, grid: DecisionGrid, slice_: DecisionSlice):
+    if spec.discrete:
+        return _image(axis, spec, slice_, grid, grid.actions, cmap=action_cmap(spec.n_actions),
+                      vmin=-0.5, vmax=spec.n_actions - 0.5)
+    return _image(axis, spec, slice_, grid, grid.actions[..., 0], cmap=CONTINUOUS_CMAP,
+                  vmin=spec.action_low[0], vmax=spec.action_high[0])
 
 
 def _trajectories(axis, slice_: DecisionSlice, visited: torch.Tensor, **kwargs) -> None:
@@ -280,27 +277,19 @@ def plot_disagreement_map(spec: EnvSpec, slice_: DecisionSlice, oracle: Decision
     """
     fig = figure(6.0, 4.2)
     axis = fig.subplots()
-    extent = (float(tree.xs[0]), float(tree.xs[-1]), float(tree.ys[0]), float(tree.ys[-1]))
     if spec.discrete:
-        diff = (oracle.actions != tree.actions).float()
-        image = axis.imshow(diff.numpy(), origin="lower", extent=extent, aspect="auto", cmap="Greys",
-                            vmin=0, vmax=2.5, interpolation="nearest")
-        label = None
+        image = _image(axis, spec, slice_, tree, (oracle.actions != tree.actions).float(), cmap="Greys",
+                       vmin=0, vmax=2.5)
     else:
-        diff = (oracle.actions - tree.actions).abs().amax(-1)
-        image = axis.imshow(diff.numpy(), origin="lower", extent=extent, aspect="auto", cmap="Greys",
-                            vmin=0, vmax=spec.action_high[0] - spec.action_low[0],
-                            interpolation="nearest")
-        label = f"|oracle − tree| ({spec.action_names[0]})"
+        image = _image(axis, spec, slice_, tree, (oracle.actions - tree.actions).abs().amax(-1), cmap="Greys",
+                       vmin=0, vmax=spec.action_high[0] - spec.action_low[0])
     _trajectories(axis, slice_, visited[~disagree], c="tab:green", alpha=0.3)
     _trajectories(axis, slice_, visited[disagree], c="tab:red", alpha=0.6)
-    axis.set_xlabel(axis_label(spec, slice_.axes[0].name))
-    axis.set_ylabel(axis_label(spec, slice_.axes[1].name))
     handles = [Patch(color="tab:red", label="visited, disagree"), Patch(color="tab:green", label="visited, agree")]
     if spec.discrete:
         handles.insert(0, Patch(color=image.cmap(0.4), label="grid: actions differ"))
     else:
-        fig.colorbar(image, ax=axis, label=label)
+        fig.colorbar(image, ax=axis, label=f"|oracle − tree| ({spec.action_names[0]})")
     axis.legend(handles=handles, fontsize=7, loc="upper left", framealpha=0.8)
     axis.set_title(title + ("\n" + slice_.caption if slice_.caption else ""), fontsize=9)
     return fig

@@ -49,12 +49,10 @@ DEFINITIONS = """\
 def oracle_facts(runs: Iterable[Run]) -> tuple[dict[str, int | None], dict[str, str | None]]:
     """Per env, the oracle's parameter count and algorithm, from the summaries.
 
-    ``oracle_parameters`` and ``config.oracle.algorithm`` where the summaries record them. Where
-    they do not, and the runs used the env's shipped oracle (a registry env, ``config.oracle.path``
-    null), its parameters are counted from the checkpoint shipped with this package. An oracle
-    file a summary names is never opened: a summary may come from anywhere, and its path could
-    name any file on this machine (a multi-GB file, a FIFO, someone else's checkpoint); such an
-    env's count is ``None`` (printed ``—``).
+    Where the summaries do not record them and the runs used the env's shipped oracle (a registry
+    env, ``config.oracle.path`` null), the parameters are counted from its shipped checkpoint. An
+    oracle file a summary names is never opened (a summary may come from anywhere): such an env's
+    count is ``None`` (printed ``—``).
     """
     from torchrl_trees.envs import ENVS
 

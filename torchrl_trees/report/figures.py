@@ -63,18 +63,16 @@ def figure2(grid: Grid, value: str = "test"):
         ax.grid(alpha=0.3)
     for ax in axes[n:]:
         ax.set_visible(False)
-    handles, labels = {}, {}
+    handles = {}  # label -> the first artist with it, over all subplots
     for ax in axes[:n]:
         for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
             handles.setdefault(label, h)
-            labels[label] = label
     if incomplete:
         from matplotlib.lines import Line2D
 
-        handles["fewer seeds"] = Line2D([], [], marker="o", color="grey", markerfacecolor="white",
-                                        linestyle="none")
-        labels["fewer seeds"] = "fewer seeds than the grid"
-    fig.legend(list(handles.values()), list(labels.values()), loc="outside lower center",
+        handles["fewer seeds than the grid"] = Line2D([], [], marker="o", color="grey",
+                                                      markerfacecolor="white", linestyle="none")
+    fig.legend(list(handles.values()), list(handles), loc="outside lower center",
                ncols=min(len(handles), 8) or 1)
     fig.suptitle(f"{value.capitalize()} return vs tree depth (mean ± std over seeds)")
     return fig

@@ -1,13 +1,7 @@
 """The sweep as a grid: env x method x depth cells over seeds, and the minimum depths of Table 2.
 
-Definitions (the report states them too):
-
-- a cell ``(env, method, depth)`` holds one value per seed; its mean and sample standard deviation
-  (``n - 1``; undefined for one seed) are over seeds;
-- the seeds an env was run with (the union over all its runs) are the cell's expected seeds: a cell
-  with fewer is *incomplete*, and the minimum depths skip it like a missing depth;
-- *solved*: the mean over seeds is ``>=`` the env's threshold; *surpass*: the mean over seeds is
-  ``>`` the oracle's return (the mean of the summaries' ``oracle_return`` for the env).
+Cells, their expected seeds, *solved* and *surpass* are defined as the report states them
+(:data:`~torchrl_trees.report.build.DEFINITIONS`).
 """
 
 from __future__ import annotations
@@ -151,14 +145,9 @@ class Grid:
             criterion: ``"solved"`` (mean >= threshold) or ``"surpass"`` (mean > oracle return).
             value: ``"test"`` (held-out test return) or ``"selection"`` (the selection return).
         """
-        if criterion == "solved":
-            reference = self.threshold[env]
-            holds = lambda mean: mean >= reference  # noqa: E731
-        elif criterion == "surpass":
-            reference = self.oracle_return[env]
-            holds = lambda mean: mean > reference  # noqa: E731
-        else:
+        if criterion not in ("solved", "surpass"):
             raise ValueError(f"criterion must be 'solved' or 'surpass', got {criterion!r}")
+        reference = self.threshold[env] if criterion == "solved" else self.oracle_return[env]
         if reference is None or not self.has(env, method):
             return DepthEntry(None)
         gap, deepest = False, None
@@ -168,7 +157,7 @@ class Grid:
                 gap = True
                 continue
             deepest = depth
-            if holds(cell.mean):
+            if (cell.mean >= reference) if criterion == "solved" else (cell.mean > reference):
                 return DepthEntry(depth, False, gap)
         if deepest is None:
             return DepthEntry(None)

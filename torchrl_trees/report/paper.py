@@ -14,7 +14,6 @@ from __future__ import annotations
 __all__ = [
     "ENV_ORDER",
     "METHOD_ORDER",
-    "ORACLE_MODEL",
     "TABLE_2A",
     "TABLE_2A_SUMS",
     "TABLE_2B",
@@ -29,10 +28,6 @@ ENV_ORDER = ("acrobot", "cartpole", "cartpole_swingup", "lunarlander", "mountain
              "mountaincar_continuous", "pendulum")
 METHOD_ORDER = (("eps", "cart"), ("eps", "opct"), ("bb", "cart"), ("bb", "opct"),
                 ("iter", "cart"), ("iter", "opct"))
-
-# Table 2, column "Model": the DRL algorithm of each env's oracle (Stable-Baselines3).
-ORACLE_MODEL = {"acrobot": "DQN", "cartpole": "PPO", "cartpole_swingup": "DQN", "lunarlander": "PPO",
-                "mountaincar": "DQN", "mountaincar_continuous": "TD3", "pendulum": "TD3"}
 
 _COLUMNS = (("eps", "cart"), ("eps", "opct"), ("bb", "opct"), ("iter", "cart"), ("iter", "opct"))
 PAPER_METHODS = frozenset(_COLUMNS)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,6 @@ __all__ = ["LIMITS", "NAME_PATTERN", "REFINED", "Run", "Sweep", "load_sweep", "m
 
 logger = logging.getLogger(__name__)
 
-_NUMBERS = ("reward_threshold", "test_return_mean", "selection_return")
 _TIMES = ("fitting", "evaluation", "labelling", "total")
 _HISTORY_TIMES = ("fit_time", "eval_time", "label_time")
 
@@ -131,32 +131,30 @@ class Sweep:
     problems: list[tuple[Path, str]]
 
 
-def _number(summary: dict, key: str, *, optional: bool = False) -> float | None:
+def _checked(summary: dict, key: str, ok: Callable[[Any], bool], what: str, optional: bool) -> Any:
     value = summary.get(key)
     if value is None and optional:
         return None
-    if isinstance(value, bool) or not isinstance(value, int | float) or not abs(value) <= MAX_ABS_RETURN:
-        raise ValueError(f"{key!r} must be a finite number of magnitude <= {MAX_ABS_RETURN:g}, got {_show(value)}")
-    return float(value)
+    if not ok(value):
+        raise ValueError(f"{key!r} must be {what}, got {_show(value)}")
+    return value
+
+
+def _number(summary: dict, key: str, *, optional: bool = False) -> float | None:
+    value = _checked(summary, key, lambda v: isinstance(v, int | float) and not isinstance(v, bool)
+                     and abs(v) <= MAX_ABS_RETURN, f"a finite number of magnitude <= {MAX_ABS_RETURN:g}", optional)
+    return None if value is None else float(value)
 
 
 def _integer(summary: dict, key: str, *, optional: bool = False) -> int | None:
-    value = summary.get(key)
-    if value is None and optional:
-        return None
     low, high = LIMITS[key]
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-        raise ValueError(f"{key!r} must be an integer in {low}..{high}, got {_show(value)}")
-    return value
+    return _checked(summary, key, lambda v: isinstance(v, int) and not isinstance(v, bool) and low <= v <= high,
+                    f"an integer in {low}..{high}", optional)
 
 
 def _string(summary: dict, key: str, pattern: str = _METHOD_PATTERN, *, optional: bool = False) -> str | None:
-    value = summary.get(key)
-    if value is None and optional:
-        return None
-    if not isinstance(value, str) or not re.fullmatch(pattern, value):
-        raise ValueError(f"{key!r} must be a name matching {pattern}, got {_show(value)}")
-    return value
+    return _checked(summary, key, lambda v: isinstance(v, str) and bool(re.fullmatch(pattern, v)),
+                    f"a name matching {pattern}", optional)
 
 
 def parse_summary(summary: Any, path: Path) -> Run:

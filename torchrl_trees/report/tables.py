@@ -2,54 +2,22 @@
 
 from __future__ import annotations
 
-import re
 import statistics
 from collections.abc import Sequence
 
 from torchrl_trees import _markdown as md
 from torchrl_trees.envs import ENVS
 from torchrl_trees.report import paper
-from torchrl_trees.report.grid import Grid, column_sum
+from torchrl_trees.report.grid import DepthEntry, Grid, column_sum
 from torchrl_trees.report.summaries import method_name
 
-__all__ = ["figure_table", "markdown_table", "table2", "table3", "table4"]
+__all__ = ["figure_table", "table2", "table3", "table4"]
 
 MISSING = "—"
 
 
-def markdown_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
-    """A GitHub-flavoured Markdown table.
-
-    Cells are Markdown already: escape names that came from files with
-    :func:`torchrl_trees._markdown.text` first. As a safeguard of the table's shape, a ``|`` that
-    is not escaped is escaped and line breaks become spaces, so a cell stays one cell.
-
-    >>> print(markdown_table(["a", "b"], [[1, "x|y"]]))
-    | a | b |
-    |---|---|
-    | 1 | x\\|y |
-    """
-    lines = ["| " + " | ".join(map(_cell, header)) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(map(_cell, row)) + " |" for row in rows]
-    return "\n".join(lines)
-
-
-def _cell(value: object) -> str:
-    """``str(value)`` on one line, every ``|`` escaped (one already escaped stays as it is)."""
-    text = re.sub(r"[\x00-\x1f\x7f\u2028\u2029]", " ", str(value))
-    return re.sub(r"(?<!\\)((?:\\\\)*)\|", r"\1\\|", text)
-
-
-def _name(value: str) -> str:
-    return md.text(value)
-
-
 def _method(method) -> str:
     return md.text(method_name(*method))
-
-
-def _ret(x: float | None) -> str:
-    return MISSING if x is None else f"{x:.2f}"
 
 
 def _sec(x: float | None) -> str:
@@ -70,10 +38,10 @@ def figure_table(grid: Grid, env: str, value: str = "test") -> str:
             if cell is None:
                 row.append(MISSING)
                 continue
-            text = _ret(cell.mean) + ("" if cell.std is None else f" ± {cell.std:.2f}")
+            text = f"{cell.mean:.2f}" + ("" if cell.std is None else f" ± {cell.std:.2f}")
             row.append(text if cell.complete else f"{text} (n={cell.n}/{cell.expected})")
         rows.append(row)
-    return markdown_table(header, rows)
+    return md.table(header, rows)
 
 
 def table2(grid: Grid, criterion: str, value: str = "test") -> str:
@@ -86,7 +54,7 @@ def table2(grid: Grid, criterion: str, value: str = "test") -> str:
                                        if method in paper.PAPER_METHODS else [])
     rows, ours, theirs = [], {m: [] for m in grid.methods}, {m: [] for m in grid.methods}
     for env in grid.envs:
-        row: list[object] = [_name(env)]
+        row: list[object] = [md.text(env)]
         for method in grid.methods:
             entry = grid.min_depth(env, method, criterion, value)
             ours[method].append(entry)
@@ -100,15 +68,9 @@ def table2(grid: Grid, criterion: str, value: str = "test") -> str:
     for method in grid.methods:
         sums.append(column_sum(ours[method]))
         if method in paper.PAPER_METHODS:
-            sums.append(_paper_sum(theirs[method]))
-    return markdown_table(header, [*rows, sums])
-
-
-def _paper_sum(entries: Sequence[str | None]) -> str:
-    if not entries or any(e is None for e in entries):
-        return MISSING
-    values = [paper.depth_value(e) for e in entries]
-    return f"{sum(d for d, _ in values)}{'+' if any(p for _, p in values) else ''}"
+            sums.append(column_sum([DepthEntry(None) if e is None else DepthEntry(*paper.depth_value(e))
+                                    for e in theirs[method]]))
+    return md.table(header, [*rows, sums])
 
 
 def _mean(values: Sequence[float]) -> float | None:
@@ -139,14 +101,14 @@ def table3(grid: Grid) -> str:
                     all_depths.append(sum(totals))
             published = paper.TABLE_3.get((env, method[0])) if method[1] == "opct" else None
             rows.append([
-                _name(env), _method(method), len(runs), _sec(wall["total"]), _sec(wall["fitting"]),
+                md.text(env), _method(method), len(runs), _sec(wall["total"]), _sec(wall["fitting"]),
                 _sec(wall["evaluation"]), _sec(wall["labelling"]),
                 f"{statistics.fmean(len(r.iteration_times) for r in runs):.3g}",
                 *(_sec(x) for x in iteration), _sec(_mean(all_depths)),
                 MISSING if published is None else f"{published[0]:.2f} ± {published[1]:.2f}",
                 MISSING if published is None else f"{published[2]:.2f} ± {published[3]:.2f}",
             ])
-    return markdown_table(header, rows)
+    return md.table(header, rows)
 
 
 def _run_iteration_means(run) -> tuple[float, float, float, float]:
@@ -175,10 +137,10 @@ def table4(grid: Grid, oracle_parameters: dict[str, int | None],
                 params = f"{statistics.fmean(counts):.1f}"
             n_oracle = oracle_parameters.get(env)
             rows.append([
-                _name(env), len(ENVS[env].observation_names) if env in ENVS else MISSING,
-                _name(oracle_algorithms.get(env) or MISSING),
+                md.text(env), len(ENVS[env].observation_names) if env in ENVS else MISSING,
+                md.text(oracle_algorithms.get(env) or MISSING),
                 MISSING if n_oracle is None else n_oracle, _method(method),
                 entry, params,
                 *((MISSING,) * 4 if published is None else published[1:]),
             ])
-    return markdown_table(header, rows)
+    return md.table(header, rows)
