@@ -4,8 +4,6 @@ Each name is loaded on first use: fitting an OPCT needs neither scikit-learn (th
 nor TorchRL.
 """
 
-from __future__ import annotations
-
 from typing import TYPE_CHECKING
 
 from torchrl_trees._lazy import lazy_attributes

@@ -1,8 +1,6 @@
 """``python -m torchrl_trees.fitting``: build the OPCT kernel ahead of time and check its fits against
 the pure-torch path (``python -m torchrl_trees.native`` builds and checks both compiled kernels)."""
 
-from __future__ import annotations
-
 import sys
 
 from torchrl_trees.native.__main__ import main as build_and_check

@@ -9,7 +9,21 @@ import torch
 TASKS = ("classification", "regression")
 
 
-def as_observations(observations, *, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+def fit_inputs(observations, targets, *, depth, task: str, n_classes: int | None):
+    """The fitters' checked inputs: ``(x [N, D], y [N, K], labels [N] or None, depth)`` (see
+    :func:`as_observations`, :func:`as_targets`); ``N >= 2`` and ``1 <= depth <= 24``."""
+    x = as_observations(observations)
+    n = x.shape[0]
+    if n < 2:
+        raise ValueError(f"need at least 2 samples to fit a tree, got N = {n}")
+    if isinstance(depth, bool) or not isinstance(depth, numbers.Integral) or depth < 1:
+        raise ValueError(f"depth must be an integer >= 1, got {depth!r}")
+    if depth > 24:
+        raise ValueError(f"depth={depth} is too deep for a complete tree stored as tensors (max 24)")
+    return x, *as_targets(targets, n, task=task, n_classes=n_classes), int(depth)
+
+
+def as_observations(observations) -> torch.Tensor:
     """``observations`` (tensor or array-like ``[N, D]``) as a finite floating tensor ``[N, D]``."""
     x = torch.as_tensor(observations)
     if x.ndim != 2:
@@ -19,7 +33,7 @@ def as_observations(observations, *, dtype: torch.dtype = torch.float32) -> torc
         )
     if x.is_complex() or x.dtype == torch.bool:
         raise ValueError(f"observations must be real numbers, got dtype {x.dtype}")
-    x = x.to(dtype)
+    x = x.to(torch.float32)
     if x.shape[1] < 1:
         raise ValueError("observations have no features (D = 0)")
     _check_finite_rows(x, "observations", "drop or impute those rows before fitting")
@@ -32,10 +46,9 @@ def _check_finite_rows(values: torch.Tensor, what: str, fix: str) -> None:
         raise ValueError(f"{what} contain NaN or inf in {bad.numel()} row(s) (first: {bad[:5].tolist()}); {fix}")
 
 
-def as_targets(
-    targets, n_samples: int, *, task: str, n_classes: int | None, dtype: torch.dtype = torch.float32
-) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Targets as ``(values [N, K] float, labels [N] int64 or None)``.
+def as_targets(targets, n_samples: int, *, task: str,
+               n_classes: int | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Targets as ``(values [N, K] float32, labels [N] int64 or None)``.
 
     Classification accepts class indices ``[N]`` (integers ``0 .. n_classes-1``; one-hot encoded with
     ``K = n_classes``, default ``max + 1``) or scores / one-hot / probabilities ``[N, K]``.
@@ -72,9 +85,9 @@ def as_targets(
                 f"n_classes={n_classes!r} but the targets contain class index {k - 1}; "
                 "pass n_classes >= max(targets) + 1"
             )
-        values = torch.nn.functional.one_hot(labels, int(n_classes)).to(dtype)
+        values = torch.nn.functional.one_hot(labels, int(n_classes)).to(torch.float32)
         return values, labels
-    values = y.to(dtype)
+    values = y.to(torch.float32)
     if values.ndim == 1:
         values = values[:, None]
     if values.shape[1] < 1:
@@ -83,14 +96,3 @@ def as_targets(
     if task == "classification" and n_classes is not None and values.shape[1] != n_classes:
         raise ValueError(f"targets have K = {values.shape[1]} columns but n_classes={n_classes}")
     return values, labels
-
-
-def check_common(n_samples: int, depth) -> int:
-    """Validate ``N >= 2`` and ``depth >= 1``; return ``depth`` as int."""
-    if n_samples < 2:
-        raise ValueError(f"need at least 2 samples to fit a tree, got N = {n_samples}")
-    if isinstance(depth, bool) or not isinstance(depth, numbers.Integral) or depth < 1:
-        raise ValueError(f"depth must be an integer >= 1, got {depth!r}")
-    if depth > 24:
-        raise ValueError(f"depth={depth} is too deep for a complete tree stored as tensors (max 24)")
-    return int(depth)

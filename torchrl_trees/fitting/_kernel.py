@@ -18,17 +18,15 @@ Reproducibility: the flags (:data:`~torchrl_trees.native.build.FLAGS`) keep IEEE
 ``-march=native``, ``-ffp-contract=off``: no fused multiply-add, which some CPUs have and others
 not), the kernel calls no libm transcendental and fixes every summation order, runs without
 OpenMP, and sets the default floating-point environment for each call; so the kernel computes
-bit-identical floats on every CPU (SSE2, AVX2 and AVX-512 builds are compared in the tests).
-The grower around it draws the initial weights without torch's vectorised ``randn`` and sums in
-fixed order (see ``opct.py``), so a whole ``backend="c"`` tree is the same whichever instruction
-set torch dispatches to (``ATEN_CPU_CAPABILITY`` default / avx2 / avx512 are compared in the tests).
+bit-identical floats on every CPU (SSE2, AVX2 and AVX-512 builds are compared in the tests), and
+with the grower's own care (see ``opct.py``) so is a whole ``backend="c"`` tree.
 ``n_threads > 1`` splits the nodes of a level between threads (each node is computed the same
 way wherever it runs), which ctypes allows by releasing the GIL.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
+import bisect
 import ctypes
 import functools
 import itertools
@@ -87,8 +85,6 @@ def isa_flags() -> tuple[str, ...]:
             raise ValueError(f"TORCHRL_TREES_KERNEL_ISA={isa}: this CPU cannot run {isa} code "
                              f"(no {needed!r} in /proc/cpuinfo); unset it or use sse2"
                              + (" or avx2" if "avx2" in flags else ""))
-    elif isa == "sse2" and platform.machine() not in ("x86_64", "AMD64"):
-        return ("-DOPCT_NO_CLONES",)  # the portable build: the only one there is off x86
     return ISA_FLAGS[isa]
 
 
@@ -131,20 +127,12 @@ def unavailable_reason() -> str | None:
     return _loaded()[1]
 
 
-def _pool(n_threads: int) -> concurrent.futures.ThreadPoolExecutor:
-    return thread_pool(n_threads, "opct-kernel")
-
-
 def _chunks(offsets: list[int], n_chunks: int) -> list[tuple[int, int]]:
     """Contiguous node ranges ``[g0, g1)`` of about equal sample counts."""
     n_seg, total = len(offsets) - 1, offsets[-1]
     bounds = [0]
-    for c in range(1, n_chunks):
-        target = total * c / n_chunks
-        g = bounds[-1]
-        while g < n_seg and offsets[g] < target:
-            g += 1
-        bounds.append(g)
+    for c in range(1, n_chunks):  # the first node at or past each share of the samples
+        bounds.append(bisect.bisect_left(offsets, total * c / n_chunks, bounds[-1], n_seg))
     bounds.append(n_seg)
     return [(a, b) for a, b in itertools.pairwise(bounds) if b > a]
 
@@ -159,7 +147,6 @@ def optimise(
     std: torch.Tensor,
     ys: torch.Tensor | None = None,
     labels: torch.Tensor | None = None,
-    init: bool = True,
     n_threads: int | None = None,
     rows: torch.Tensor | None = None,
     lib: ctypes.CDLL | None = None,
@@ -171,8 +158,8 @@ def optimise(
             (``[M]``, sorted by node), sample ``i`` is row ``rows[i]`` of ``x [N, D]`` and of ``ys``
             (``labels`` stay one per sample): no gathered copy of the inputs.
         counts: samples per node ``[G]``.
-        wb: ``[G, D+1]`` initial weights; with ``init=True`` the raw ``N(0, eps)`` draws, and each
-            node sets its bias to minus the median projection and L2-normalises (spyct's init).
+        wb: ``[G, D+1]`` initial weights: the raw ``N(0, eps)`` draws; each node sets its bias to
+            minus the median projection and L2-normalises (spyct's init).
         mean, std: ``[G, K]`` target standardisation of each node (std already replaced where pure).
         ys: raw targets ``[M, K]`` (dense path), or
         labels: class ids ``[M]`` (one-hot targets).
@@ -197,7 +184,7 @@ def optimise(
     else:
         ys = ys.detach().float().contiguous()
     hyper = (int(hp["max_iter"]), float(hp["lr"]), 1.0 / float(hp["C"]), float(hp["tol"]),
-             float(hp["eps"]), float(hp["adam_beta1"]), float(hp["adam_beta2"]), int(init),
+             float(hp["eps"]), float(hp["adam_beta1"]), float(hp["adam_beta2"]), 1,  # init: spyct's (see wb)
              float(hp.get("score_tol", 0.0)))
     if rows is not None:
         rows = rows.to(torch.int64).contiguous()
@@ -222,7 +209,7 @@ def optimise(
         codes = [run(0, n_seg)]
     else:
         chunks = _chunks(offsets.tolist(), min(n_seg, 4 * n_threads))
-        codes = list(_pool(n_threads).map(lambda c: run(*c), chunks))
+        codes = list(thread_pool(n_threads, "opct-kernel").map(lambda c: run(*c), chunks))
     code = max(codes)
     if code == 1:
         raise MemoryError(f"the OPCT kernel ran out of memory ({int(counts.max())} samples in a node)")
@@ -274,7 +261,7 @@ def child_stats(counts: torch.Tensor, right: torch.Tensor, *, k: int, y: torch.T
     Returns:
         ``(count int64 [2G], mean float64 [2G, k], std float64 [2G, k])``: mean and population std
         (or class frequencies ``f`` and ``sqrt(f (1 - f))``), the same floats as
-        ``opct._segment_stats`` (``opct._class_frequencies``).
+        ``opct._target_stats``.
     """
     lib = _required(lib)
     g = counts.numel()

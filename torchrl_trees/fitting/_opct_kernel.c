@@ -473,7 +473,7 @@ void opct_route(const float *x, const int64_t *rows, const int64_t *offsets, con
  * rows, and the mean and population std of their targets: y[smp_i] ([N, k] float64; two passes in
  * row order, the same floats as opct.py's _segment_stats, which adds with index_add_ in row order)
  * or, with labels ([M] class of each row), the class frequencies f and sqrt(f (1 - f)) as
- * opct.py's _class_frequencies. */
+ * opct.py's _target_stats. */
 void opct_child_stats(const double *y, int64_t k, const int64_t *smp, const int64_t *labels,
                       const int64_t *offsets, const uint8_t *right, int64_t n_seg, int64_t *count,
                       double *mean, double *std) {

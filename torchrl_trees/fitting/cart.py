@@ -4,9 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import torch
-
-from torchrl_trees.fitting._inputs import as_observations, as_targets, check_common
+from torchrl_trees.fitting._inputs import fit_inputs
 from torchrl_trees.fitting.seeds import tree_seeds
 from torchrl_trees.modules import ObliqueTree
 
@@ -35,21 +33,15 @@ def fit_cart(
     argmax class. The conversion is :meth:`ObliqueTree.from_sklearn` (identical predictions).
 
     Args:
-        observations: ``[N, D]``.
-        targets: class indices ``[N]`` or ``[N, K]`` scores (classification), ``[N]`` or ``[N, K]``
-            (regression).
         depth: ``max_depth`` of the sklearn tree and depth of the result.
-        n_trees: ``T`` (default 1, or ``len(seed)``).
-        task: ``"classification"`` or ``"regression"``.
-        seed: int or one seed per tree.
-        n_classes: ``K`` for class-index targets (default ``max(targets) + 1``).
-        feature_names, action_names: passed on to the :class:`ObliqueTree`.
         **hyperparameters: passed to the sklearn estimator (e.g. ``min_samples_leaf``, ``criterion``).
+        The other arguments are those of :func:`~torchrl_trees.fitting.fit_opct`.
 
     Returns:
         An :class:`ObliqueTree` with ensemble shape ``[T]`` (one-hot weights, float32).
 
     Example:
+        >>> import torch
         >>> x = torch.randn(100, 2)
         >>> tree = fit_cart(x, (x[:, 0] > 0.3).long(), depth=2, seed=0)
         >>> tree.weight.shape
@@ -57,10 +49,7 @@ def fit_cart(
     """
     from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
 
-    x = as_observations(observations)
-    n = x.shape[0]
-    depth = check_common(n, depth)
-    y, labels = as_targets(targets, n, task=task, n_classes=n_classes)
+    x, y, labels, depth = fit_inputs(observations, targets, depth=depth, task=task, n_classes=n_classes)
     seeds = tree_seeds(seed, n_trees)
     for bad in ("max_depth", "random_state"):
         if bad in hyperparameters:
@@ -77,16 +66,6 @@ def fit_cart(
     trees = []
     for s in seeds:
         est = make(max_depth=depth, random_state=s % 2**32, **hyperparameters).fit(x_np, y_np)
-        trees.append(
-            ObliqueTree.from_sklearn(
-                est, depth=depth, n_classes=k, feature_names=feature_names, action_names=action_names
-            )
-        )
-    return ObliqueTree(
-        torch.stack([t.weight for t in trees]).to(x.device),
-        torch.stack([t.threshold for t in trees]).to(x.device),
-        torch.stack([t.leaf_value for t in trees]).to(x.device),
-        kind=task,
-        feature_names=trees[0].feature_names,
-        action_names=trees[0].action_names,
-    )
+        trees.append(ObliqueTree.from_sklearn(est, depth=depth, n_classes=k, feature_names=feature_names,
+                                              action_names=action_names))
+    return ObliqueTree.stack(trees).to(x.device)

@@ -59,18 +59,9 @@ class _OPCTBase(BaseEstimator):
             raise ValueError(f"n_samples = {x.shape[0]}: an OPCT needs at least 2 samples to fit")
         hp = {k: getattr(self, k) for k in OPCT_DEFAULTS}
         tree, info = _fit_opct_with_info(
-            torch.from_numpy(np.array(x, dtype=np.float32)),
-            torch.from_numpy(np.array(y)),
-            depth=self.max_depth,
-            n_trees=1,
-            task=task,
-            seed=[self._seed()],
-            n_classes=n_classes,
-            feature_names=None,
-            action_names=None,
-            backend="auto",
-            num_threads=1,
-            hyperparameters=hp,
+            torch.from_numpy(np.array(x, dtype=np.float32)), torch.from_numpy(np.array(y)),
+            depth=self.max_depth, n_trees=1, task=task, seed=[self._seed()], n_classes=n_classes,
+            num_threads=1, hyperparameters=hp,
         )
         self.n_iter_ = max(1, info["n_iter"])  # most Adam iterations any node ran
         # the single tree, without the ensemble dimension
@@ -125,7 +116,7 @@ class OPCTClassifier(ClassifierMixin, _OPCTBase):
 
     def predict(self, X) -> np.ndarray:
         """The most frequent class of the reached leaf, ``[M]``."""
-        proba = self.predict_proba(X)
+        proba = self.predict_proba(X)  # first: it checks that the estimator is fitted
         return self.classes_[proba.argmax(-1)]
 
 

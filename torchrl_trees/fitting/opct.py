@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from torchrl_trees.fitting import _kernel
-from torchrl_trees.fitting._inputs import as_observations, as_targets, check_common
+from torchrl_trees.fitting._inputs import fit_inputs
 from torchrl_trees.fitting.seeds import standard_normal, tree_seeds
 from torchrl_trees.modules import ObliqueTree
 from torchrl_trees.native.build import FIX
@@ -72,14 +72,11 @@ def _check_hyperparameters(hp: dict) -> dict:
             f"unknown OPCT hyperparameter(s) {sorted(unknown)}; valid ones: {sorted(OPCT_DEFAULTS)}"
         )
     out = {**OPCT_DEFAULTS, **hp}
-    for key in ("max_iter", "min_examples_to_split"):
-        if int(out[key]) != out[key] or out[key] < 1:
-            raise ValueError(f"{key} must be an integer >= 1, got {out[key]!r}")
+    for key, low in (("max_iter", 1), ("min_examples_to_split", 1), ("split_subsample", 0)):
+        if int(out[key]) != out[key] or out[key] < low:
+            raise ValueError(f"{key} must be an integer >= {low}{' (0: all rows)' if low == 0 else ''}, "
+                             f"got {out[key]!r}")
         out[key] = int(out[key])
-    if int(out["split_subsample"]) != out["split_subsample"] or out["split_subsample"] < 0:
-        raise ValueError(f"split_subsample must be an integer >= 0 (0: all rows), "
-                         f"got {out['split_subsample']!r}")
-    out["split_subsample"] = int(out["split_subsample"])
     for key in ("lr", "C", "eps"):
         if not out[key] > 0:
             raise ValueError(f"{key} must be > 0, got {out[key]!r}")
@@ -106,10 +103,7 @@ def _ordered_sum(a: torch.Tensor) -> torch.Tensor:
 
 def _ordered_dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Row-wise ``(a * b).sum(-1)`` added left to right (see :func:`_ordered_sum`)."""
-    out = a[..., 0] * b[..., 0]
-    for j in range(1, a.shape[-1]):
-        out = out + a[..., j] * b[..., j]
-    return out
+    return _ordered_sum(a * b)
 
 
 def _segment_sum(seg: torch.Tensor, values: torch.Tensor, n_seg: int) -> torch.Tensor:
@@ -129,18 +123,16 @@ def _segment_stats(seg: torch.Tensor, values: torch.Tensor, n_seg: int, counts: 
     return mean, var.sqrt()
 
 
-def _class_frequencies(key: torch.Tensor, n_seg: int, k: int, counts: torch.Tensor) -> torch.Tensor:
-    """Class frequencies per segment from ``key = segment * K + class`` -> ``[n_seg, K]`` float64."""
-    n_k = torch.bincount(key, minlength=n_seg * k).view(n_seg, k).double()
-    return n_k / counts.clamp_min(1).double()[:, None]
-
-
-def _sorted_stats(csr, seg: torch.Tensor, values: torch.Tensor, counts: torch.Tensor):
-    """Per-segment mean and population std (two-pass) of ``values [M, F]`` sorted by segment."""
-    n = counts.clamp_min(1).to(values.dtype)[:, None]
-    mean = csr.sum(values) / n
-    var = csr.sum((values - mean[seg]) ** 2) / n
-    return mean, var.sqrt()
+def _target_stats(seg: torch.Tensor, n_seg: int, counts: torch.Tensor, k: int, cls: torch.Tensor | None,
+                  y: torch.Tensor, smp: torch.Tensor):
+    """Per-segment ``(mean, std) [n_seg, K]`` float64 of the rows' targets: the class frequencies ``f``
+    of their classes ``cls`` and ``sqrt(f (1 - f))``, else (``cls`` None) :func:`_segment_stats` of
+    rows ``smp`` of ``y``."""
+    if cls is None:
+        return _segment_stats(seg, _take(y, smp), n_seg, counts)
+    mean = torch.bincount(seg * k + cls, minlength=n_seg * k).view(n_seg, k).double()
+    mean = mean / counts.clamp_min(1).double()[:, None]
+    return mean, (mean * (1 - mean)).sqrt()
 
 
 def _split_rows(counts: torch.Tensor, limit: int, node_seeds: Sequence) -> torch.Tensor:
@@ -184,7 +176,7 @@ def _stable_partition(order, counts, right, counts_next):
     start_next = torch.cumsum(counts_next, 0) - counts_next
     base_l = _take(start_next, 2 * nz) - _take(before_l, start)
     base_r = _take(start_next, 2 * nz + 1) - _take(before_r, start)
-    seg = torch.repeat_interleave(torch.arange(nz.numel(), device=order.device), cnt)
+    seg = _segments(cnt)
     dest = torch.where(right, _take(base_r, seg) + before_r, _take(base_l, seg) + before_l)
     return torch.empty_like(order).index_copy_(0, dest, order)
 
@@ -202,9 +194,7 @@ class _Csr:
             self.ones = self.matrix(torch.ones(m, dtype=dtype, device=counts.device))
 
     def matrix(self, values: torch.Tensor) -> torch.Tensor:
-        return torch.sparse_csr_tensor(
-            self.crow, self.col, values, size=self.shape, check_invariants=False
-        )
+        return torch.sparse_csr_tensor(self.crow, self.col, values, size=self.shape, check_invariants=False)
 
     def sum(self, values: torch.Tensor) -> torch.Tensor:
         """``[M, F] -> [G, F]`` (or ``[M] -> [G]``)."""
@@ -231,7 +221,7 @@ def _rowdot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 # ---------------------------------------------------------------------------- one level's splits
 def _median_per_segment(values: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
     """numpy-style median (mean of the two middle values) of each segment of a sorted-by-segment [M]."""
-    seg = torch.repeat_interleave(torch.arange(counts.numel(), device=values.device), counts)
+    seg = _segments(counts)
     order = torch.argsort(values, stable=True)
     order = order[torch.argsort(seg[order], stable=True)]
     srt = values[order]
@@ -252,17 +242,15 @@ class _Targets:
         self.seg, self.counts = seg, counts
         self.ys, self.labels, self.mean, self.std = ys, labels, mean, std
         g = counts.numel()
+        self.csr = _Csr(counts, (ys if labels is None else mean).dtype)
         if labels is None:
-            self.csr = _Csr(counts, ys.dtype)
             self.total = self.csr.sum(ys)
         else:
-            k = mean.shape[1]
-            self.k = k
+            self.k = k = mean.shape[1]
             self.key = seg * k + labels  # sorted: samples are ordered by (segment, class)
-            self.key_csr = _Csr(torch.bincount(self.key, minlength=g * k), mean.dtype)
-            self.seg_csr = _Csr(counts, mean.dtype)
-            n_k = torch.bincount(self.key, minlength=g * k).view(g, k).to(mean.dtype)
-            self.total = (n_k - mean * counts[:, None].to(mean.dtype)) / std
+            n_k = torch.bincount(self.key, minlength=g * k)
+            self.key_csr = _Csr(n_k, mean.dtype)
+            self.total = (n_k.view(g, k).to(mean.dtype) - mean * counts[:, None].to(mean.dtype)) / std
 
     def keep(self, keep_sample: torch.Tensor, keep_seg: torch.Tensor) -> _Targets:
         remap = torch.cumsum(keep_seg, 0) - 1
@@ -289,21 +277,12 @@ class _Targets:
         table = 2.0 * scaled - (2.0 * (self.mean * scaled).sum(-1) + sq)[:, None]
         return table.reshape(-1)[self.key]
 
-    def sum_weighted(self, weight: torch.Tensor, xs: torch.Tensor) -> torch.Tensor:
-        csr = self.csr if self.labels is None else self.seg_csr
-        return csr.weighted_sum(weight, xs)
-
 
 def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: dict):
-    """spyct's GradSplitter for ``G`` nodes at once.
-
-    Args:
-        xs: standardised inputs with a bias column, ``[M, D+1]``, sorted by segment.
-        targets: the standardised targets of the same samples.
-        wb: initial weights and bias ``[G, D+1]`` (already median-centred and L2-normalised).
-
-    Returns:
-        The optimised ``[G, D+1]`` and the number of iterations each node ran ``[G]``.
+    """spyct's GradSplitter for ``G`` nodes at once: standardised inputs with a bias column
+    ``xs [M, D+1]`` sorted by segment, their standardised ``targets`` and the initial weights and
+    bias ``wb [G, D+1]`` (median-centred, L2-normalised; updated in place) -> the optimised ``wb``
+    and the number of iterations each node ran ``[G]``.
 
     A node that meets the stopping rule is frozen (no more updates of its weights or Adam moments);
     its samples leave the working set once the frozen share is large enough to be worth a rebuild.
@@ -311,7 +290,6 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
     lr, eps, b1, b2 = hp["lr"], hp["eps"], hp["adam_beta1"], hp["adam_beta2"]
     reg, tol = 1.0 / hp["C"], hp["tol"]
     n_seg, d1 = wb.shape
-    wb = wb.clone()
     m1 = torch.zeros_like(wb)
     m2 = torch.zeros_like(wb)
     iters = torch.zeros(n_seg, dtype=torch.long, device=wb.device)
@@ -348,7 +326,7 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
             stall_stop = live & (stalled[run_idx] >= SCORE_PATIENCE)
         # d score / d right_i times d right_i / d proj_i (score = Σ_children n_c |p_c|², maximised)
         coef = t_r.coefficient(diff, sq) * (right * (1.0 - right))
-        grad = t_r.sum_weighted(coef, x_r)
+        grad = t_r.csr.weighted_sum(coef, x_r)
         # L½ penalty: score -= reg (Σ_j sqrt|w_j|)² / (D+1); spyct's (sub)gradient, bias excluded
         absw = w.abs()
         norm = absw.sqrt().sum(-1, keepdim=True).square() / d1
@@ -385,7 +363,10 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
 
 def _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std, yr=None, labels=None):
     """The pure-torch counterpart of ``_kernel.optimise`` (same arguments and results)."""
-    x_mean, x_std = _sorted_stats(_Csr(ccount, torch.float64), cseg, xr.double(), ccount)
+    # per-node mean and population std (two-pass) of the inputs
+    csr, xd, n = _Csr(ccount, torch.float64), xr.double(), ccount.clamp_min(1).double()[:, None]
+    x_mean = csr.sum(xd) / n
+    x_std = (csr.sum((xd - x_mean[cseg]) ** 2) / n).sqrt()
     x_std = torch.where(x_std > 0, x_std, 1.0)  # only an exactly constant feature is left as is
     xs = (xr - x_mean.to(xr.dtype)[cseg]) / x_std.to(xr.dtype)[cseg]
     xs = torch.cat([xs, torch.ones_like(xs[:, :1])], 1)
@@ -466,33 +447,26 @@ def fit_opct(
         n_classes: ``K`` for class-index targets (default ``max(targets) + 1``), so that a data set
             missing a class still gives ``K`` outputs.
         feature_names, action_names: passed on to the :class:`ObliqueTree`.
-        num_threads: torch intra-op threads during the fit, restored afterwards; ``None`` keeps
-            the current setting. The tree does not depend on it. The default 1 is deliberate: the
-            grower around the node optimiser is many medium-sized ops, and on a loaded machine
-            more torch threads mostly add waiting.
+        num_threads: torch intra-op threads during the fit, restored afterwards (``None`` keeps
+            the current setting); the tree does not depend on it. The default 1 is deliberate: the
+            grower is many medium-sized ops, and on a loaded machine more threads mostly wait.
         kernel_threads: Python threads the compiled node optimiser (``backend="c"``) splits each
-            level's nodes between (each node runs whole on one thread, so the tree does not
-            depend on it). ``None`` (default): the CPUs this process may run on
-            (``os.sched_getaffinity``), for a level with at least :data:`ROWS_PER_KERNEL_THREAD`
-            rows per thread (else fewer threads).
+            level's nodes between (each node runs whole on one thread: the tree does not depend on
+            it). ``None`` (default): the CPUs this process may run on (``os.sched_getaffinity``),
+            with at least :data:`ROWS_PER_KERNEL_THREAD` rows per thread (else fewer threads).
         backend: ``"c"``: the compiled node optimiser (CPU; built on first use with the system C
-            compiler or ahead of time with ``python -m torchrl_trees.fitting``, see
-            ``torchrl_trees/fitting/_kernel.py``), ``"torch"``: pure torch (any device, ~10x slower
-            on CPU), ``"auto"``: ``"c"`` when it can be used (else it warns once and uses
-            ``"torch"``). With ``"c"`` a seed gives the bit-identical tree on every CPU (any
-            instruction set, any ``num_threads`` or ``kernel_threads``); ``"torch"`` uses torch's
-            reductions, whose rounding may differ between CPUs. The two backends run the same
-            algorithm and the same initial draws; their float32 results differ by summation
-            order only, which for most trees (about 9 in 10 in the tests) means the same split
-            nodes and leaf values, the same leaf for every training sample except within ~1e-4
-            (relative) of a hyperplane and node weights within ~1e-4 (a node that stops on
-            another Adam iteration: about one step); at an ill-conditioned node Adam can amplify
-            the rounding difference into another hyperplane, and the subtree below it differs.
-        **hyperparameters: overrides of :data:`OPCT_DEFAULTS` (spyct's names: ``max_iter``, ``lr``,
-            ``C``, ``tol``, ``eps``, ``adam_beta1``, ``adam_beta2``, ``min_examples_to_split``,
-            ``min_impurity_decrease``; and ours, off by default, for a faster fit whose trees differ
-            from spyct's: ``score_tol`` (e.g. ``0.01``: stop a node whose score stalls) and
-            ``split_subsample`` (e.g. ``4000``: learn a larger node's split on that many rows)).
+            compiler, or ahead of time with ``python -m torchrl_trees.fitting``), ``"torch"``: pure
+            torch (any device, ~10x slower on CPU), ``"auto"``: ``"c"`` when it can be used (else it
+            warns once and uses ``"torch"``). With ``"c"`` a seed gives the bit-identical tree on
+            every CPU (any instruction set, ``num_threads`` or ``kernel_threads``); ``"torch"``'s
+            reductions may round differently between CPUs. The backends run the same algorithm and
+            initial draws and differ by float32 summation order only: about 9 trees in 10 (in the
+            tests) have the same splits and leaves, up to ~1e-4 (relative); at an ill-conditioned
+            node Adam can amplify the difference into another hyperplane, and the subtree differs.
+        **hyperparameters: overrides of :data:`OPCT_DEFAULTS`: spyct's, and two of ours, off by
+            default, for a faster fit whose trees differ from spyct's: ``score_tol`` (e.g. ``0.01``:
+            stop a node whose score stalls) and ``split_subsample`` (e.g. ``4000``: learn a larger
+            node's split on that many rows).
 
     Returns:
         An :class:`ObliqueTree` (float32) with ensemble shape ``[T]``: ``weight [T, 2**d-1, D]``,
@@ -530,27 +504,23 @@ def _kernel_threads_for(kernel_threads: int | None, rows: int) -> int:
 
 def _fit_opct_with_info(observations, targets, *, num_threads, kernel_threads=None,
                         **kwargs) -> tuple[ObliqueTree, dict]:
-    """``fit_opct`` (all its arguments by keyword, the hyperparameters as a dict) and an info
-    dict: ``n_iter``, the most Adam iterations any node ran (the estimators' ``n_iter_``)."""
+    """``fit_opct`` (its arguments by keyword, the hyperparameters as a dict) and an info dict:
+    ``n_iter``, the most Adam iterations any node ran (the estimators' ``n_iter_``)."""
     if kernel_threads is not None and (isinstance(kernel_threads, bool) or not isinstance(kernel_threads, int)
                                        or kernel_threads < 1):
         raise ValueError(f"kernel_threads must be an int >= 1 or None (the available CPUs), "
                          f"got {kernel_threads!r}")
-    info: dict = {}
     with torch_threads(num_threads):
-        tree = _fit_opct(observations, targets, info=info, kernel_threads=kernel_threads, **kwargs)
-    return tree, info
+        return _fit_opct(observations, targets, kernel_threads=kernel_threads, **kwargs)
 
 
 def _fit_opct(
-    observations, targets, *, depth, n_trees, task, seed, n_classes, feature_names, action_names,
-    backend, info, hyperparameters, kernel_threads,
-) -> ObliqueTree:
+    observations, targets, *, depth, n_trees, task, seed, n_classes, hyperparameters, kernel_threads,
+    feature_names=None, action_names=None, backend="auto",
+) -> tuple[ObliqueTree, dict]:
     hp = _check_hyperparameters(hyperparameters)
-    x = as_observations(observations)
+    x, y, labels, depth = fit_inputs(observations, targets, depth=depth, task=task, n_classes=n_classes)
     n, d_feat = x.shape
-    depth = check_common(n, depth)
-    y, labels = as_targets(targets, n, task=task, n_classes=n_classes)
     if task == "classification" and labels is None and bool(((y == 0) | (y == 1)).all() and (y.sum(-1) == 1).all()):
         labels = y.argmax(-1)  # exactly one-hot: same fast path as class indices
     k_out = y.shape[1]
@@ -575,12 +545,9 @@ def _fit_opct(
     active = torch.ones(n_t, dtype=torch.bool, device=dev)  # per node of the level: may still split
     # per node of the level: mean and population std of its targets (carried from the parent's
     # child statistics; the root's from the data)
-    if labels is not None:
-        p0 = torch.bincount(labels, minlength=k_out).double() / n
-        node_mean, node_std = p0.expand(n_t, k_out), (p0 * (1 - p0)).sqrt().expand(n_t, k_out)
-    else:
-        mu0, sd0 = _segment_stats(torch.zeros(n, dtype=torch.long, device=dev), yd, 1, counts[:1])
-        node_mean, node_std = mu0.expand(n_t, k_out), sd0.expand(n_t, k_out)
+    mean0, std0 = _target_stats(torch.zeros(n, dtype=torch.long, device=dev), 1, counts[:1], k_out, labels, yd,
+                                torch.arange(n, device=dev))
+    node_mean, node_std = mean0.expand(n_t, k_out), std0.expand(n_t, k_out)
     value = node_mean.view(n_t, 1, k_out)  # per node of the level: its mean target
     # the unit of "pure": eps times each target's spread over all samples (frequencies: 1), so that
     # rescaling a target does not change the tree; an exactly constant target keeps unit 1
@@ -593,12 +560,10 @@ def _fit_opct(
     for level in range(depth):
         width = 2**level
         n_seg = n_t * width
-        # the node of each row (order[i]); the C bookkeeping needs it only in rare branches
+        # the node of each row (order[i]); the C bookkeeping needs it only in rare branches (so with
+        # c_rows, seg and cseg may be None: made where needed)
         seg = None if c_rows else _segments(counts)
-        if smp_next is None:
-            smp = order.remainder(n) if n_t > 1 else order
-        else:
-            smp = smp_next
+        smp = smp_next if smp_next is not None else order.remainder(n) if n_t > 1 else order
         cls = _take(labels, smp) if labels is not None else None
         y_mean, y_std = node_mean, node_std
         impurity = torch.where(y_std < floor, floor, y_std)  # spyct: per-target std, floored at eps
@@ -614,7 +579,7 @@ def _fit_opct(
             cand_ids = cand.nonzero().flatten()
             n_c = cand_ids.numel()
             if n_c == n_seg:  # every node may split (typical): every sample takes part
-                pos, cseg, smp_c = None, seg, smp  # (cseg None: made where needed)
+                pos, cseg, smp_c = None, seg, smp
             else:
                 seg = _segments(counts) if seg is None else seg
                 pos = _take(cand, seg).nonzero().flatten()  # candidate samples, still sorted by node
@@ -633,38 +598,28 @@ def _fit_opct(
             # the rows each node learns its split on: all, or a subsample of a large node's
             lseg, lcount, lsmp, lcls = cseg, ccount, smp_c, cls_c
             limit = hp["split_subsample"]
-            if (limit and int(ccount.max()) > limit) or not use_c:
-                cseg = _segments(ccount) if cseg is None else cseg
             if limit and int(ccount.max()) > limit:
+                cseg = _segments(ccount) if cseg is None else cseg
                 node_seeds = [[seeds[c // width], level, c % width] for c in cand_ids.tolist()]
                 rows = _split_rows(ccount, limit, node_seeds)
                 lseg, lsmp = _take(cseg, rows), _take(smp_c, rows)
                 lcls = _take(cls_c, rows) if labels is not None else None
                 lcount = ccount.clamp(max=limit)
                 # a subsampled node standardises its targets with the subsample's statistics
-                if labels is not None:
-                    sub_mean = _class_frequencies(lseg * k_out + lcls, n_c, k_out, lcount)
-                    sub_std = (sub_mean * (1 - sub_mean)).sqrt()
-                else:
-                    sub_mean, sub_std = _segment_stats(lseg, _take(yd, lsmp), n_c, lcount)
+                sub_mean, sub_std = _target_stats(lseg, n_c, lcount, k_out, lcls, yd, lsmp)
                 big = (ccount > limit)[:, None]
                 ys_mean = torch.where(big, sub_mean.to(dt), ys_mean)
                 ys_std = torch.where(big, torch.where(sub_std < floor, unit, sub_std).to(dt), ys_std)
-            if c_rows:  # the kernel reads the samples' rows of x and y itself
-                tgt = dict(labels=lcls) if labels is not None else dict(ys=y)
-                threads = _kernel_threads_for(kernel_threads, lsmp.shape[0])
-                wb, iters, x_mean, x_std = _kernel.optimise(x, lcount, wb, hp, mean=ys_mean, std=ys_std,
-                                                            n_threads=threads, rows=lsmp, **tgt)
-            elif use_c:
-                tgt = dict(labels=lcls) if labels is not None else dict(ys=_take(y, lsmp))
-                threads = _kernel_threads_for(kernel_threads, lsmp.shape[0])
-                wb, iters, x_mean, x_std = _kernel.optimise(_take(x, lsmp), lcount, wb, hp, mean=ys_mean,
-                                                            std=ys_std, n_threads=threads, **tgt)
+            if use_c:
+                rows = lsmp if c_rows else None  # with rows, the kernel reads x's and y's rows itself
+                tgt = dict(labels=lcls) if labels is not None else dict(ys=y if c_rows else _take(y, lsmp))
+                wb, iters, x_mean, x_std = _kernel.optimise(
+                    x if c_rows else _take(x, lsmp), lcount, wb, hp, mean=ys_mean, std=ys_std, rows=rows,
+                    n_threads=_kernel_threads_for(kernel_threads, lsmp.shape[0]), **tgt)
             else:
-                lx = _take(x, lsmp)
-                wb, iters, x_mean, x_std = _torch_node_splits(lx, lseg, lcount, wb, hp, ys_mean, ys_std,
-                                                              _take(y, lsmp) if labels is None else None,
-                                                              lcls)
+                wb, iters, x_mean, x_std = _torch_node_splits(
+                    _take(x, lsmp), lseg, lcount, wb, hp, ys_mean, ys_std, _take(y, lsmp) if labels is None else None,
+                    lcls)
             total_iters += int(iters.sum())
             max_iters = max(max_iters, int(iters.max()))
             # weights below 2 eps -> 0, L1-normalise, undo the standardisation
@@ -678,15 +633,10 @@ def _fit_opct(
                 ch_count, ch_mean, ch_std = _kernel.child_stats(
                     ccount, right, k=k_out, **(dict(labels=cls_c) if labels is not None else dict(y=yd, smp=smp_c)))
             else:
-                cseg = _segments(ccount) if cseg is None else cseg
                 right = _ordered_dot(xr, _take(w_raw, cseg)) > _take(t_raw, cseg)
                 child = cseg * 2 + right.long()
                 ch_count = torch.bincount(child, minlength=2 * n_c)
-                if labels is not None:
-                    ch_mean = _class_frequencies(child * k_out + cls_c, 2 * n_c, k_out, ch_count)
-                    ch_std = (ch_mean * (1 - ch_mean)).sqrt()
-                else:
-                    ch_mean, ch_std = _segment_stats(child, _take(yd, smp_c), 2 * n_c, ch_count)
+                ch_mean, ch_std = _target_stats(child, 2 * n_c, ch_count, k_out, cls_c, yd, smp_c)
             ch_imp = torch.where(ch_std < floor, floor, ch_std).view(-1, 2, k_out)
             rel = _ordered_sum(ch_imp / impurity[cand_ids][:, None, :]) / k_out  # [Gc, 2]
             ok = (ch_count.view(-1, 2) > 0).all(-1) & (rel < max_rel).any(-1)
@@ -731,13 +681,7 @@ def _fit_opct(
         counts = cnt_next
         active = split.repeat_interleave(2)
     log.debug("fit_opct: %d trees, depth %d, %d Adam iterations in total", n_t, depth, total_iters)
-    info["n_iter"] = max_iters
-    return ObliqueTree(
-        weight,
-        threshold,
-        value.to(dt),
-        kind=task,
-        feature_names=feature_names,
-        action_names=action_names,
-    )
+    tree = ObliqueTree(weight, threshold, value.to(dt), kind=task, feature_names=feature_names,
+                       action_names=action_names)
+    return tree, {"n_iter": max_iters}
 

@@ -73,11 +73,9 @@ def standard_normal(rngs: Sequence[np.random.Generator], n: int) -> np.ndarray:
     """``n`` standard normal float64 draws from each generator, ``[len(rngs), n]``: the same bits on
     every machine.
 
-    Marsaglia's polar method on pairs of ``rng.random`` uniforms (exact: integer arithmetic and a
-    power-of-two scaling), with :func:`_log`: every step is one IEEE-rounded ``+ - * /`` or
-    ``sqrt``, so the draws depend neither on the CPU, its instruction set nor the math library.
-    Row ``k`` depends only on ``rngs[k]`` and ``n`` (the generators are transformed together only
-    for speed), and so does how far each stream advances.
+    Marsaglia's polar method on pairs of ``rng.random`` uniforms, with :func:`_log` (IEEE-exact
+    steps only, see the module docstring). Row ``k`` depends only on ``rngs[k]`` and ``n`` (the
+    generators are transformed together only for speed), and so does how far each stream advances.
 
     Example:
         >>> a = standard_normal([np.random.Generator(np.random.PCG64(s)) for s in (0, 1)], 4)

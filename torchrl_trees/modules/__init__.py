@@ -4,8 +4,6 @@ encoding) and ``TreePolicy`` (the TorchRL ``TensorDictModule``).
 Each name is loaded on first use: ``ObliqueTree`` needs only torch, the policies TorchRL.
 """
 
-from __future__ import annotations
-
 from typing import TYPE_CHECKING
 
 from torchrl_trees._lazy import lazy_attributes

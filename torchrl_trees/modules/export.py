@@ -1,10 +1,8 @@
 """Exporting a tree, as free functions in the style of scikit-learn's ``tree/_export.py``: its visible
 structure (real splits, reachable leaves), each rule worded once, the tree as if/else text, Graphviz
 DOT and a dependency-free Python function, and its file (:func:`save`, :func:`read_tree_file`).
-:class:`~torchrl_trees.modules.ObliqueTree`'s ``to_text``, ``to_dot``, ``to_python``, ``save`` and
-``load`` delegate here; this module reads a tree only through its attributes (``weight``,
-``threshold``, ``leaf_value``, ``depth``, ``kind``, ``feature_names``, ...) and never imports
-:mod:`torchrl_trees.modules.tree`, which imports it.
+``ObliqueTree``'s exports, ``save`` and ``load`` delegate here; this module reads a tree only through
+its attributes and never imports :mod:`torchrl_trees.modules.tree`, which imports it.
 
 Pass-through nodes (``w = 0``) never appear: the child they send everything to takes their place.
 Names are escaped in every format, whatever the tree was built from: in the rules (text, and the
@@ -14,13 +12,9 @@ its Python ``repr`` (``'a\\nb'``), so no name can start a line; DOT labels are q
 only in its docstring, escaped as in a string literal. The exports refuse trees with NaN or
 infinite values and trees with more than :data:`MAX_EXPORT_NODES` visible nodes.
 
-A tree file is untrusted input (it may come from anyone's run directory). :func:`read_tree_file`
-bounds it before anything large is allocated: the file size (:data:`MAX_TREE_FILE_BYTES`), broadcast
-(stride-0) tensors (refused by :func:`~torchrl_trees._io.safe_torch_load`), the depth both as the
-stored ``depth`` field and as the tensors' shapes (:data:`MAX_LOAD_DEPTH`), the tensors' elements
-(:data:`MAX_LOAD_ELEMENTS`) and ensemble members (:data:`MAX_LOAD_TREES`); it refuses NaN and
-infinite values, and the constructor refuses names that hold control characters. Every refusal is a
-``ValueError`` naming the file, the field and the limit.
+A tree file is untrusted input (it may come from anyone's run directory): :func:`read_tree_file`
+bounds it before anything large is allocated (the limits are listed in :meth:`ObliqueTree.load`);
+every refusal is a ``ValueError`` naming the file, the field and the limit.
 """
 
 from __future__ import annotations
@@ -47,19 +41,16 @@ __all__ = [
 
 MAX_EXPORT_NODES = 2**13 - 1
 """Most visible nodes (real splits plus reachable leaves) ``to_text``, ``to_python`` and ``to_dot``
-export: those of a full depth-12 tree, the deepest distillation fits. A full depth-16 listing would
-be 200,000 lines (and take seconds to minutes to write); for such a tree use a shallower one or its
-tensors."""
+export: those of a full depth-12 tree, the deepest distillation fits (a full depth-16 listing would
+be 200,000 lines, and take seconds to minutes to write)."""
 
 FORMAT = "torchrl_trees.ObliqueTree"
 VERSION = 1
 
 MAX_LOAD_DEPTH = 12
 """Deepest tree :func:`read_tree_file` accepts by default: the deepest tree distillation fits
-(:data:`torchrl_trees.distillation.MAX_DEPTH`, the CLI's limit). A complete depth-``d`` tree has
-``2**d - 1`` nodes, and its exports and explanations touch each one: a depth-16 tree's listing is
-200,000 lines and the explainer does not finish. ``ObliqueTree.load(path, max_depth=...)`` raises
-the limit for a file one trusts."""
+(:data:`torchrl_trees.distillation.MAX_DEPTH`); the exports and explanations touch each of the
+``2**d - 1`` nodes. ``ObliqueTree.load(path, max_depth=...)`` raises it for a file one trusts."""
 
 MAX_LOAD_ELEMENTS = 1 << 24
 """Most tensor elements (weight, threshold and leaf values together) a tree file may hold: 64 MiB of
@@ -297,20 +288,24 @@ def to_dot(tree: ObliqueTree, precision: int = 4, name: str = "tree") -> str:
     return "\n".join(lines) + "\n"
 
 
+def _if_else(tree: ObliqueTree, indent: int, leaf, condition) -> list[str]:
+    """The visible nodes as if/else lines, ``indent`` levels in: ``leaf(j)`` for leaf ``j``,
+    ``if condition(k):`` for split ``k`` (its left branch), then ``else:`` (its right branch)."""
+    lines = []
+    for v in visible_nodes(tree):
+        if v.branch == "right":
+            lines.append("    " * (indent + v.level - 1) + "else:")
+        pad = "    " * (indent + v.level)
+        lines.append(pad + (leaf(v.leaf(tree.n_nodes)) if v.is_leaf else f"if {condition(v.index)}:"))
+    return lines
+
+
 def to_text(tree: ObliqueTree, precision: int = 4) -> str:
     """Indented if/else rules of a single tree: see :meth:`ObliqueTree.to_text`."""
     _exportable(tree, "to_text")
     _fmt(precision)
-    lines = []
-    for v in visible_nodes(tree):
-        if v.branch == "right":
-            lines.append("    " * (v.level - 1) + "else:")
-        pad = "    " * v.level
-        if v.is_leaf:
-            lines.append(pad + leaf_label(tree, v.leaf(tree.n_nodes), precision))
-        else:
-            lines.append(f"{pad}if {split_rule(tree, v.index, precision)}:")
-    return "\n".join(lines)
+    return "\n".join(_if_else(tree, 0, lambda j: leaf_label(tree, j, precision),
+                              lambda k: split_rule(tree, k, precision)))
 
 
 def to_python(tree: ObliqueTree, name: str = "policy") -> str:
@@ -345,14 +340,7 @@ def to_python(tree: ObliqueTree, name: str = "policy") -> str:
         '    """',
     ]
     # Python's `if` goes right iff w·x > t, like the tensor forward pass (NaN goes left in both).
-    for v in visible_nodes(tree):
-        if v.branch == "right":
-            lines.append("    " * v.level + "else:")
-        pad = "    " * (v.level + 1)
-        if v.is_leaf:
-            lines.append(f"{pad}{leaf(v.leaf(tree.n_nodes))}")
-        else:
-            lines.append(f"{pad}if not ({projection(v.index)} > {threshold[v.index]!r}):")
+    lines += _if_else(tree, 1, leaf, lambda k: f"not ({projection(k)} > {threshold[k]!r})")
     return "\n".join(lines) + "\n"
 
 
@@ -435,8 +423,8 @@ def read_tree_file(path: str | os.PathLike, map_location: str | torch.device = "
 
     Returns the constructor's arguments (``weight``, ``threshold``, ``leaf_value``, ``kind``,
     ``feature_names``, ``action_names``) and the stored ``depth``, which the tree built from them
-    must have. ``max_depth`` defaults to :data:`MAX_LOAD_DEPTH`; the other limits are in the module
-    docstring.
+    must have. ``max_depth`` defaults to :data:`MAX_LOAD_DEPTH`; the other limits are listed in
+    :meth:`ObliqueTree.load`.
 
     Example:
         >>> import tempfile, os

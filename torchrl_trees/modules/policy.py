@@ -92,8 +92,7 @@ class TreeAction(nn.Module):
         if self.encoding == "index":
             return self.tree.predict_action(observation).to(self.dtype)
         if self.encoding == "onehot":
-            index = self.tree.predict_action(observation)
-            return nn.functional.one_hot(index, self.n_actions).to(self.dtype)
+            return nn.functional.one_hot(self.tree.predict_action(observation), self.n_actions).to(self.dtype)
         value = self.tree(observation)
         if self.encoding == "clip":
             value = torch.clamp(value, self.low, self.high)
@@ -123,13 +122,11 @@ class TreePolicy(TensorDictModule):
 
     Args:
         tree: the tree (or ensemble).
-        action_spec: a TorchRL spec, e.g. ``make_env("cartpole").action_spec``; the TorchRL env itself
-            (then ``observation_spec`` is taken from it too); or any other env
-            :func:`~torchrl_trees.envs.resolve_env` accepts, as :func:`~torchrl_trees.rollout.evaluate`
-            and :func:`~torchrl_trees.distillation.distill` do: a registry name (``"cartpole"``), a
-            gymnasium id (``"Pendulum-v1"``) or ``Env``, a :class:`~torchrl_trees.envs.ResolvedEnv`
-            (then the action spec is its :attr:`~torchrl_trees.envs.ResolvedEnv.action_spec`, and the
-            tree's number of features is checked against the env's observation size).
+        action_spec: a TorchRL spec (e.g. ``make_env("cartpole").action_spec``), a TorchRL env (then
+            ``observation_spec`` is taken from it too), or any env :func:`~torchrl_trees.envs.resolve_env`
+            accepts (a registry name such as ``"cartpole"``, a gymnasium id or ``Env``, a
+            :class:`~torchrl_trees.envs.ResolvedEnv`; then the tree's number of features is checked
+            against the env's observation size).
         observation_spec: optional; the env's observation spec (a ``Composite`` holding
             ``observation_key``, or the entry itself). When given, a tree whose number of features
             differs from the observation size is refused here, not at the first step.

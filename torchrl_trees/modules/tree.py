@@ -271,12 +271,13 @@ class ObliqueTree(nn.Module):
         xf, batch = self._flatten_input(x)
         return self._route(xf).reshape((*self.ensemble_shape, *batch))
 
-    def _gather_leaves(self, values: torch.Tensor, leaf: torch.Tensor) -> torch.Tensor:
-        """``values [e, L, *V]`` at ``leaf [e, b]`` -> ``[e, b, *V]``."""
-        n_ens = leaf.shape[0]
-        flat = values.reshape(n_ens * self.n_leaves, *values.shape[2:])
-        offset = (torch.arange(n_ens, device=leaf.device) * self.n_leaves).unsqueeze(-1)
-        return flat[leaf + offset]
+    def _at_leaves(self, x: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+        """``values [*E, L, *V]`` at the leaf each observation ``[*E, *B, D]`` reaches -> ``[*E, *B, *V]``."""
+        xf, batch = self._flatten_input(x)
+        leaf = self._route(xf)
+        ens, tail = self.ensemble_shape, values.shape[len(self.ensemble_shape) + 1 :]
+        offset = (torch.arange(leaf.shape[0], device=leaf.device) * self.n_leaves).unsqueeze(-1)
+        return values.reshape(-1, *tail)[leaf + offset].reshape((*ens, *batch, *tail))
 
     def forward(self, x: torch.Tensor, temperature: float | None = None) -> torch.Tensor:
         """Leaf values: ``[*E, *B, D] -> [*E, *B, K]``.
@@ -288,11 +289,7 @@ class ObliqueTree(nn.Module):
         """
         if temperature is not None:
             return self.soft_forward(x, temperature)
-        xf, batch = self._flatten_input(x)
-        n_ens = xf.shape[0]
-        leaf = self._route(xf)
-        values = self._gather_leaves(self.leaf_value.reshape(n_ens, self.n_leaves, self.n_outputs), leaf)
-        return values.reshape((*self.ensemble_shape, *batch, self.n_outputs))
+        return self._at_leaves(x, self.leaf_value)
 
     def predict_action(self, x: torch.Tensor) -> torch.Tensor:
         """The action: argmax index ``[*E, *B]`` (int64) for classification, the leaf value
@@ -305,11 +302,7 @@ class ObliqueTree(nn.Module):
         """
         if self.kind == "regression":
             return self(x)
-        xf, batch = self._flatten_input(x)
-        n_ens = xf.shape[0]
-        leaf = self._route(xf)
-        actions = self.leaf_value.reshape(n_ens, self.n_leaves, self.n_outputs).argmax(-1)
-        return self._gather_leaves(actions, leaf).reshape((*self.ensemble_shape, *batch))
+        return self._at_leaves(x, self.leaf_value.argmax(-1))
 
     # ------------------------------------------------------------------ soft routing
     def soft_forward(self, x: torch.Tensor, temperature: float) -> torch.Tensor:
@@ -432,8 +425,6 @@ class ObliqueTree(nn.Module):
         """
         if not isinstance(depth, int) or depth < self.depth:
             raise ValueError(f"depth must be an int >= the current depth {self.depth}, got {depth!r}")
-        if depth == self.depth:
-            return ObliqueTree(self.weight, self.threshold, self.leaf_value, **self._meta())
         ens, dim = self.ensemble_shape, self.n_features
         extra = 2**depth - 1 - self.n_nodes
         weight = torch.cat([self.weight, self.weight.new_zeros(*ens, extra, dim)], dim=-2)
@@ -594,8 +585,8 @@ class ObliqueTree(nn.Module):
         A file is treated as untrusted: it is refused, before anything large is allocated, if it is
         over 64 MiB, holds broadcast (stride-0) tensors, declares or holds a tree deeper than
         ``max_depth``, holds more than 2**24 tensor elements or 2**16 ensemble members, holds NaN
-        or infinite values, or holds names the constructor refuses (see
-        :func:`torchrl_trees.modules.export.read_tree_file`).
+        or infinite values, or holds names the constructor refuses (the ``MAX_*`` limits of
+        :mod:`torchrl_trees.modules.export`).
 
         Args:
             path: the file.
@@ -606,9 +597,8 @@ class ObliqueTree(nn.Module):
 
         Raises:
             FileNotFoundError: ``path`` does not exist.
-            ValueError: the file is corrupt, not a ``torch.save`` file, not an ObliqueTree file
-                (or from a newer, unknown format version), or beyond one of the limits above (the
-                message names the file, the field and the limit).
+            ValueError: the file is corrupt, not an ObliqueTree file (or of a newer format version),
+                or beyond one of the limits above (the message names the file, field and limit).
         """
         arguments = export.read_tree_file(path, map_location, max_depth)
         depth = arguments.pop("depth")
