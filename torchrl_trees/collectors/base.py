@@ -17,12 +17,10 @@ from torchrl_trees.envs.registry import EnvSpec
 __all__ = ["SamplerBase", "label", "make_dataset_buffer"]
 
 
-class _NoStorageInitInfo(logging.Filter):
-    """Drops torchrl's INFO record "Initialized LazyTensorStorage with ... shape" (nothing else)."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        return not (record.levelno < logging.WARNING
-                    and str(record.msg).startswith("Initialized LazyTensorStorage"))
+def _not_storage_init_info(record: logging.LogRecord) -> bool:
+    """A logging filter dropping torchrl's INFO record "Initialized LazyTensorStorage with ... shape"."""
+    return not (record.levelno < logging.WARNING
+                and str(record.msg).startswith("Initialized LazyTensorStorage"))
 
 
 class _DatasetStorage(LazyTensorStorage):
@@ -33,15 +31,13 @@ class _DatasetStorage(LazyTensorStorage):
     warnings and a user's own torchrl logging are untouched.
     """
 
-    _quiet = _NoStorageInitInfo()
-
     def _init(self, *args, **kwargs):
         torchrl_logger = logging.getLogger("torchrl")
-        torchrl_logger.addFilter(self._quiet)
+        torchrl_logger.addFilter(_not_storage_init_info)
         try:
             return super()._init(*args, **kwargs)
         finally:
-            torchrl_logger.removeFilter(self._quiet)
+            torchrl_logger.removeFilter(_not_storage_init_info)
 
 
 def make_dataset_buffer(capacity: int) -> ReplayBuffer:

@@ -38,10 +38,6 @@ class BBOptions(SamplerOptions):
         check_positive(n_samples=self.n_samples)
         check_number("iqr_factor", self.iqr_factor, minimum=0)
 
-    @property
-    def capacity(self) -> int:
-        return self.n_samples
-
     def initial_data(self, oracle, env, *, seed, replay_buffer) -> BoundingBoxSampler:
         return BoundingBoxSampler(oracle, env, n_samples=self.n_samples, iqr_factor=self.iqr_factor, seed=seed,
                                   replay_buffer=replay_buffer)

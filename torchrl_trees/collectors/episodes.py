@@ -14,7 +14,7 @@ from torchrl.collectors import Collector
 from torchrl.data import ReplayBuffer
 from torchrl.envs.utils import ExplorationType
 
-from torchrl_trees.collectors.base import SamplerBase
+from torchrl_trees.collectors.base import SamplerBase, as_samples
 from torchrl_trees.collectors.options import SamplerOptions, check_int, check_positive
 from torchrl_trees.envs import resolve_env
 from torchrl_trees.envs.actions import check_action
@@ -38,10 +38,6 @@ class EpsOptions(SamplerOptions):
 
     def __post_init__(self):
         check_positive(n_samples=self.n_samples)
-
-    @property
-    def capacity(self) -> int:
-        return self.n_samples
 
     def initial_data(self, oracle, env, *, seed, replay_buffer) -> EpisodeSampler:
         return EpisodeSampler(oracle, env, n_samples=self.n_samples, seed=seed, replay_buffer=replay_buffer)
@@ -133,14 +129,9 @@ class EpisodeSampler(SamplerBase):
                         f"of {finite.numel()} oracle steps (first: {flat['observation'][~finite][0].tolist()}); "
                         "trees and oracles cannot act on NaN or inf. Fix the env, or wrap it with a "
                         "transform that imputes those values")
-                samples = TensorDict(
-                    observation=flat["observation"].to(torch.float32),
-                    action=check_action(self.spec, flat["action"], flat.batch_size),
-                    iteration=torch.full((flat.numel(),), self.iteration, dtype=torch.long),
-                    episode=flat["collector", "traj_ids"],
-                    step=step.reshape(-1)[:remaining],
-                    batch_size=flat.batch_size,
-                )
+                samples = as_samples(flat["observation"].to(torch.float32),
+                                     check_action(self.spec, flat["action"], flat.batch_size), self.iteration)
+                samples.update({"episode": flat["collector", "traj_ids"], "step": step.reshape(-1)[:remaining]})
                 remaining -= samples.numel()
                 self.oracle_queries += batch.numel()  # the oracle acted on every collected frame
                 yield self._emit(samples)

@@ -91,9 +91,9 @@ class SamplerOptions:
     iterations: ClassVar[int] = 0
 
     @property
-    def capacity(self) -> int:  # pragma: no cover - abstract
-        """The largest dataset a run can reach (the replay buffer's size)."""
-        raise NotImplementedError
+    def capacity(self) -> int:
+        """The largest dataset a run can reach (the replay buffer's size); default: ``n_samples``."""
+        return self.n_samples
 
     def check(self, spec: EnvSpec, *, eval_episodes: int) -> None:
         """Raise ``ValueError`` if these options cannot run on the env ``spec`` (default: they can)."""
