@@ -6,6 +6,9 @@ what the tests compare against:
 
 - ``<name>.zip``: tiny SB3 2.x checkpoints with a Box action space or non-default architecture,
   trained for a few thousand steps (TD3, SAC, SAC with gSDE, PPO with Box actions, A2C discrete);
+- ``ppo_norm_pendulum.zip`` trained inside ``VecNormalize``, its statistics as SB3 saves them
+  (``ppo_norm_pendulum/vec_normalize.pkl``, ``VecNormalize.save``) and ``ppo_norm_pendulum.npz``:
+  SB3's actions for raw observations (``predict(venv.normalize_obs(obs))``) and ``obs_rms``;
 - ``<name>.npz`` beside each zip, and ``cp_ppo.npz`` / ``mc_dqn.npz`` / ``ab_dqn.npz`` for the
   paper's SB3 1.x checkpoints: SB3's ``predict(obs, deterministic=True)`` on a fixed set of
   observations, plus the box the observations were drawn from and the mean return of SB3's own
@@ -125,6 +128,28 @@ def tiny_fixtures(out: Path, steps: int) -> None:
         record(reloaded, low, high, N_SMALL, out / f"{name}.npz")
 
 
+def vecnormalize_fixture(out: Path, steps: int) -> None:
+    """A PPO agent trained inside ``VecNormalize``: zip, SB3's pickle of the statistics, actions."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    name = "ppo_norm_pendulum"
+    venv = VecNormalize(_sb3_vec("Pendulum-v1", n_envs=2), clip_obs=5.0)
+    model = PPO("MlpPolicy", venv, seed=0, device="cpu", n_steps=256, batch_size=64,
+                policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[8])))
+    model.learn(steps)
+    save_model(model, out / f"{name}.zip")
+    (out / name).mkdir(exist_ok=True)
+    venv.save(out / name / "vec_normalize.pkl")
+    stats = VecNormalize.load(out / name / "vec_normalize.pkl", _sb3_vec("Pendulum-v1"))
+    obs = box_observations(*PENDULUM_BOX, N_SMALL)
+    actions, _ = PPO.load(out / f"{name}.zip", device="cpu").predict(stats.normalize_obs(obs), deterministic=True)
+    low, high = PENDULUM_BOX
+    save_npz(out / f"{name}.npz", low=np.asarray(low, np.float64), high=np.asarray(high, np.float64),
+             obs_head=obs[:N_CHECK], actions=np.asarray(actions), mean=stats.obs_rms.mean,
+             var=stats.obs_rms.var, clip_obs=np.float64(stats.clip_obs), epsilon=np.float64(stats.epsilon))
+    log.info(f"wrote {out / name}.zip, .npz and {name}/vec_normalize.pkl")
+
+
 PAPER = [
     # name, algorithm, env id, observation box (beyond the visited region on every side)
     ("cp_ppo", PPO, "CartPole-v1", CARTPOLE_BOX),
@@ -151,25 +176,28 @@ def paper_fixtures(out: Path, paper_dir: Path, episodes: int) -> None:
                sb3_mean_return=np.float64(mean), sb3_episodes=np.int64(episodes))
 
 
-def _sb3_vec(env_id: str):
+def _sb3_vec(env_id: str, n_envs: int = 1):
     from stable_baselines3.common.env_util import make_vec_env
 
-    return make_vec_env(env_id, n_envs=1, seed=0)
+    return make_vec_env(env_id, n_envs=n_envs, seed=0)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("tests/data"))
-    parser.add_argument("--paper-dir", type=Path, required=True,
+    parser.add_argument("--paper-dir", type=Path,
                         help="folder with the paper's SB3 checkpoints (cp_ppo.zip, mc_dqn.zip, ab_dqn.zip)")
     parser.add_argument("--steps", type=int, default=3000, help="training steps per tiny fixture")
     parser.add_argument("--episodes", type=int, default=100, help="SB3 evaluation episodes")
     parser.add_argument("--skip-tiny", action="store_true")
     parser.add_argument("--skip-paper", action="store_true")
+    parser.add_argument("--only-vecnormalize", action="store_true", help="only the VecNormalize fixture")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.only_vecnormalize:
+        return vecnormalize_fixture(args.out, args.steps)
     if not args.skip_tiny:
         tiny_fixtures(args.out, args.steps)
     if not args.skip_paper:

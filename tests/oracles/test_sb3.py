@@ -337,15 +337,28 @@ def test_vecnormalize_statistics_follow_sb3_normalize_obs_equation(tmp_path):
         from_sb3(zip_path("td3_pendulum"), obs_normalization=dict(mean=[0] * 3, var=[-1] * 3))
 
 
-def test_rl_zoo_vecnormalize_file_beside_the_zip_warns(tmp_path, caplog):
-    # RL Zoo layout: <run>/<Env>.zip and <run>/<Env>/vecnormalize.pkl (never opened here)
+def test_rl_zoo_vecnormalize_file_beside_the_zip_is_read_or_refused(tmp_path):
+    # RL Zoo layout: <run>/<Env>.zip and <run>/<Env>/vecnormalize.pkl. A TD3 zip cannot tell whether
+    # it trained normalised: the file beside it is read (safely), and one that is no such file refused.
     zipped = tmp_path / "Pendulum-v1.zip"
     zipped.write_bytes(zip_path("td3_pendulum").read_bytes())
     (tmp_path / "Pendulum-v1").mkdir()
-    (tmp_path / "Pendulum-v1" / "vecnormalize.pkl").write_bytes(b"not opened")
-    with caplog.at_level(logging.WARNING, logger="torchrl_trees.oracles.sb3"):
+    (tmp_path / "Pendulum-v1" / "vecnormalize.pkl").write_bytes(b"not a pickle")
+    with pytest.raises(ValueError, match=r"vecnormalize\.pkl' is not a VecNormalize file"):
         from_sb3(zipped, env="pendulum")
-    assert "obs_normalization" in caplog.text and "vecnormalize.pkl" in caplog.text
+    assert not from_sb3(zipped, env="pendulum", obs_normalization=False).oracle_info["architecture"]["obs_normalization"]
+    (tmp_path / "Pendulum-v1" / "vecnormalize.pkl").write_bytes((DATA / "ppo_norm_pendulum" / "vec_normalize.pkl").read_bytes())
+    assert from_sb3(zipped, env="pendulum").oracle_info["architecture"]["obs_normalization"]
+
+
+def test_statistics_beside_a_ppo_zip_trained_without_them_are_not_applied(tmp_path, caplog):
+    zipped = tmp_path / "agent.zip"
+    zipped.write_bytes(zip_path("ppo_pendulum").read_bytes())  # PPO: the zip says it was not normalised
+    (tmp_path / "vec_normalize.pkl").write_bytes((DATA / "ppo_norm_pendulum" / "vec_normalize.pkl").read_bytes())
+    with caplog.at_level(logging.WARNING, logger="torchrl_trees.oracles.sb3"):
+        actor = from_sb3(zipped, env="pendulum")
+    assert not actor.oracle_info["architecture"]["obs_normalization"]
+    assert "not trained inside VecNormalize" in caplog.text
 
 
 def test_squash_output_override_only_for_actor_critic_box_policies():
@@ -506,3 +519,99 @@ def drop_activation(d):
 
 def set_activation(d, text):
     d["policy_kwargs"]["activation_fn"] = text
+
+
+# ---------------------------------------------------------------- VecNormalize's own pickle
+NORM = DATA / "ppo_norm_pendulum.zip"  # PPO trained inside VecNormalize; its stats in ppo_norm_pendulum/
+
+
+def test_vecnormalize_pickle_beside_the_zip_gives_sb3s_actions_on_raw_observations():
+    # Reference: SB3's predict(VecNormalize.load(...).normalize_obs(obs)), recorded by make_sb3_fixture.py.
+    obs, expected = recorded("ppo_norm_pendulum")
+    actor = from_sb3(NORM, env="pendulum")  # finds ppo_norm_pendulum/vec_normalize.pkl itself
+    assert actor.oracle_info["architecture"]["obs_normalization"]
+    np.testing.assert_allclose(act(actor, obs), np.clip(expected, -2, 2), atol=1e-5)
+    raw = act(from_sb3(NORM, env="pendulum", obs_normalization=False), obs)
+    assert np.abs(raw - np.clip(expected, -2, 2)).max() > 1e-2  # without the statistics: other actions
+
+
+def test_read_vecnormalize_gives_sb3s_obs_rms_bit_for_bit():
+    from torchrl_trees.oracles.sb3._normalization import read_vecnormalize
+
+    stats, rec = read_vecnormalize(DATA / "ppo_norm_pendulum" / "vec_normalize.pkl"), np.load(DATA / "ppo_norm_pendulum.npz")
+    for key in ("mean", "var", "clip_obs", "epsilon"):
+        np.testing.assert_array_equal(stats[key], rec[key])
+
+
+def test_normalised_checkpoint_without_statistics_warns(tmp_path, caplog):
+    alone = tmp_path / "agent.zip"
+    alone.write_bytes(NORM.read_bytes())
+    with caplog.at_level(logging.WARNING, logger="torchrl_trees.oracles.sb3"):
+        from_sb3(alone, env="pendulum")
+    assert "trained inside SB3's VecNormalize" in caplog.text and "vec_normalize.pkl" in caplog.text
+    caplog.clear()
+    (tmp_path / "vec_normalize.pkl").write_bytes((DATA / "ppo_norm_pendulum" / "vec_normalize.pkl").read_bytes())
+    with caplog.at_level(logging.WARNING, logger="torchrl_trees.oracles.sb3"):
+        actor = from_sb3(alone, env="pendulum")  # SB3's name, beside the zip
+    assert not caplog.text and actor.oracle_info["architecture"]["obs_normalization"]
+
+
+class _Evil:
+    def __reduce__(self):
+        return (os.system, ("echo pwned > /dev/null",))
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (lambda: _Evil(), "posix.system"),
+    (lambda: np.array([object()], dtype=object), "object array"),
+    (lambda: {"obs_rms": None}, "no VecNormalize observation statistics"),
+])
+def test_hostile_vecnormalize_pickle_is_refused_without_running_it(tmp_path, payload, reason):
+    import pickle
+
+    path = tmp_path / "vec_normalize.pkl"
+    path.write_bytes(pickle.dumps(payload()))
+    with pytest.raises(ValueError, match=reason) as err:
+        from_sb3(zip_path("td3_pendulum"), obs_normalization=path)
+    assert "np.savez('obs_norm.npz'" in str(err.value)  # says how to convert it where it is trusted
+
+
+def test_vecnormalize_pickle_cannot_allocate_beyond_its_bytes(tmp_path):
+    # numpy.core.multiarray._reconstruct(ndarray, (10**12,), b'b') would ask for a terabyte.
+    import pickletools
+
+    from torchrl_trees.oracles.sb3._normalization import MAX_NORMALIZATION_BYTES, read_vecnormalize
+
+    huge = (b"\x80\x04cnumpy.core.multiarray\n_reconstruct\ncnumpy\nndarray\n"
+            b"\x8a\x06\x00\x10\xa5\xd4\xe8\x00\x85C\x01b\x87R.")
+    (tmp_path / "huge.pkl").write_bytes(huge)
+    with pytest.raises(ValueError, match="numpy's own pickling"):
+        read_vecnormalize(tmp_path / "huge.pkl")
+    pickletools.dis(huge, out=io.StringIO())  # a well-formed pickle: the refusal is the unpickler's
+    big = tmp_path / "big.pkl"
+    with big.open("wb") as f:
+        f.truncate(MAX_NORMALIZATION_BYTES + 1)
+    with pytest.raises(ValueError, match="MAX_NORMALIZATION_BYTES"):
+        read_vecnormalize(big)
+
+
+def test_frame_stacked_checkpoint_is_refused_with_a_hint():
+    # td3_pendulum observes 3 values; as the checkpoint of a 1-D env it looks like 3 stacked frames
+    from torchrl_trees.envs import resolve_env
+
+    with pytest.raises(ValueError, match=r"observation shape \(3,\) != \(1,\); 3 = 3 x 1: .*VecFrameStack"):
+        from_sb3(zip_path("td3_pendulum"), env=resolve_env(OneDim, max_episode_steps=10))
+    with pytest.raises(ValueError, match="another environment"):
+        from_sb3(zip_path("td3_pendulum"), env="acrobot")  # 3 is no multiple of 6
+
+
+class OneDim(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    action_space = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
+    spec = None
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(1, np.float32), 0.0, False, True, {}

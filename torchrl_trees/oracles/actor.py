@@ -11,11 +11,9 @@ for continuous ones; the actor's head turns that into the action the env's spec 
 - ``OneHot`` (TorchRL's ``GymEnv`` default for ``Discrete`` spaces): the one-hot vector ``[*B, n]``;
 - ``Bounded`` / ``Unbounded`` continuous: the action clipped to the bounds, in the spec's dtype.
 
-The actor is a :class:`torchrl.modules.Actor`: ``actor.spec["action"]`` is the spec it follows.
-Pass the env you will run it in (``load_oracle("cartpole", env=GymEnv("CartPole-v1"))``) and
-``env.rollout(500, actor)`` gets actions it understands; an actor built for index actions writes
-indices, which a one-hot env would misread. :func:`follow_action_spec` re-encodes (and checks) the
-actions of any policy for a given env; the library's samplers use it.
+Build it for the env it will run in (``load_oracle("cartpole", env=GymEnv("CartPole-v1"))``): an
+actor built for index actions writes indices, which a one-hot env would misread.
+:func:`follow_action_spec` re-encodes (and checks) the actions of any policy for a given env.
 """
 
 from __future__ import annotations
@@ -28,7 +26,7 @@ from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.modules import Actor
 
 from torchrl_trees.envs.actions import check_action
-from torchrl_trees.envs.registry import ENVS, EnvSpec, get_spec
+from torchrl_trees.envs.registry import EnvSpec
 
 __all__ = ["ClipAction", "EncodeAction", "GreedyAction", "default_action_spec", "env_action_spec",
            "follow_action_spec", "oracle_actor"]
@@ -77,6 +75,7 @@ class EncodeAction(nn.Module):
 def default_action_spec(spec: EnvSpec):
     """The action spec of :func:`~torchrl_trees.envs.make_env`'s envs for ``spec``, unbatched.
 
+    >>> from torchrl_trees.envs import get_spec
     >>> default_action_spec(get_spec("cartpole"))
     Categorical(...)
     """
@@ -98,29 +97,12 @@ def env_action_spec(env):
     """
     from torchrl_trees.envs.factory import resolve_env
 
-    if isinstance(env, EnvSpec):
+    if isinstance(env, EnvSpec):  # also one resolve_env refuses: built from a checkpoint's spaces
         return env, default_action_spec(env)
-    if isinstance(env, str) and env in ENVS:
-        spec = get_spec(env)
-        return spec, default_action_spec(spec)
     resolved = resolve_env(env)
     if resolved.kind == "torchrl":
         return resolved.spec, resolved.action_spec
     return resolved.spec, default_action_spec(resolved.spec)
-
-
-def _check_spec_matches(spec: EnvSpec, action_spec) -> None:
-    if isinstance(action_spec, Composite):
-        action_spec = action_spec["action"]
-    if spec.discrete:
-        ok = type(action_spec) in (Categorical, OneHot) and int(action_spec.space.n) == spec.n_actions
-    else:
-        ok = isinstance(action_spec, Bounded | Unbounded) and action_spec.domain == "continuous" and (
-            tuple(action_spec.shape[-1:]) == (spec.action_dim,))
-    if not ok:
-        kind = f"Discrete({spec.n_actions})" if spec.discrete else f"a Box of {spec.action_dim} actions"
-        raise ValueError(f"{spec.name}: the action spec {type(action_spec).__name__} of shape "
-                         f"{tuple(action_spec.shape)} does not fit the env's {kind}")
 
 
 def oracle_actor(net: nn.Module, env, *, action_spec=None) -> Actor:
@@ -159,7 +141,15 @@ def _target_spec(env, action_spec):
     action_spec = env_spec if action_spec is None else action_spec
     if isinstance(action_spec, Composite):
         action_spec = action_spec["action"]
-    _check_spec_matches(spec, action_spec)
+    if spec.discrete:
+        ok = type(action_spec) in (Categorical, OneHot) and int(action_spec.space.n) == spec.n_actions
+    else:
+        ok = isinstance(action_spec, Bounded | Unbounded) and action_spec.domain == "continuous" and (
+            tuple(action_spec.shape[-1:]) == (spec.action_dim,))
+    if not ok:
+        kind = f"Discrete({spec.n_actions})" if spec.discrete else f"a Box of {spec.action_dim} actions"
+        raise ValueError(f"{spec.name}: the action spec {type(action_spec).__name__} of shape "
+                         f"{tuple(action_spec.shape)} does not fit the env's {kind}")
     return spec, action_spec
 
 

@@ -174,18 +174,14 @@ def load_oracle(
     if ckpt["env"] not in ENVS:
         raise ValueError(f"{str(path)!r} is for the unknown environment {ckpt['env']!r}")
     spec = get_spec(ckpt["env"])
-    target = env
+    target = spec  # a registry env (or none): the library's index actions
     if (isinstance(env, str) and env in ENVS) or (isinstance(env, EnvSpec) and env.registered):
-        if get_spec(env).name != ckpt["env"]:
-            raise ValueError(
-                f"{str(path)!r} is an oracle for {ckpt['env']!r}, not for {get_spec(env).name!r}; "
-                f"load the checkpoint trained on {get_spec(env).name!r} instead"
-            )
-        target = spec
+        if (name := get_spec(env).name) != ckpt["env"]:
+            raise ValueError(f"{str(path)!r} is an oracle for {ckpt['env']!r}, not for {name!r}; "
+                             f"load the checkpoint trained on {name!r} instead")
     elif env is not None:
         _check_same_spaces(path, spec, env_action_spec(env)[0])
-    else:
-        target = spec
+        target = env
     arch = dict(ckpt["architecture"])
     if arch.get("obs_dim") != spec.observation_dim:
         raise ValueError(
@@ -234,9 +230,8 @@ def _check_same_spaces(path, trained: EnvSpec, target: EnvSpec) -> None:
     if target.observation_dim != trained.observation_dim:
         raise ValueError(f"{what}: observation dimension {target.observation_dim} != "
                          f"{trained.observation_dim}; is the env another task?")
-    if target.discrete != trained.discrete or target.n_actions != trained.n_actions or (
-        target.action_dim != trained.action_dim
-    ):
+    if (target.discrete, target.n_actions, target.action_dim) != (
+            trained.discrete, trained.n_actions, trained.action_dim):
         raise ValueError(f"{what}: the env's actions ({target.n_actions or target.action_dim} "
                          f"{'discrete' if target.discrete else 'continuous'}) differ from the oracle's "
                          f"({trained.n_actions or trained.action_dim} "

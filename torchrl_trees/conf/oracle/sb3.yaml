@@ -7,4 +7,5 @@ path: ???                # the SB3 .zip (required)
 activation: null         # hidden activation override (e.g. ReLU, Tanh); null = from the checkpoint, else SB3's default
 squash_output: null      # PPO/A2C gSDE squash_output override; null = from the checkpoint
 clip_mean: null          # SAC gSDE clip_mean override; null = from the checkpoint, else 2.0
-obs_normalization: null  # .npz with VecNormalize's mean, var (+ clip_obs, epsilon) for RL Zoo "normalize: true" models
+obs_normalization: null  # VecNormalize statistics: null = vec_normalize.pkl / vecnormalize.pkl beside the zip (read
+                         #   without running the pickle), a .pkl or .npz path, or false for none

@@ -21,11 +21,12 @@ spaces the tanh-squashed action rescaled from ``[-1, 1]`` to the bounds (TD3, DD
 
 Not supported (a clear error says so): image (CNN) policies, custom features extractors, recurrent
 policies (sb3-contrib ``RecurrentPPO``), dict / tuple observations, ``MultiDiscrete`` /
-``MultiBinary`` actions, and other sb3-contrib policies (QR-DQN, TQC, ...). Observation
-normalisation statistics (RL Zoo's ``vecnormalize.pkl``) are a pickle and are not read: pass them
-as ``obs_normalization`` (see :func:`from_sb3`).
+``MultiBinary`` actions, frame-stacked observations (``VecFrameStack``), and other sb3-contrib
+policies (QR-DQN, TQC, ...). Observation normalisation (``VecNormalize``) is supported: its
+statistics are read from SB3's ``vec_normalize.pkl`` / RL Zoo's ``vecnormalize.pkl`` beside the zip
+without unpickling any object, or from an ``.npz`` or a mapping (see :func:`from_sb3`).
 
-The zip and the ``.npz`` may come from anywhere: every size is bounded before it is allocated (the
+The zip, the ``.npz`` and the ``.pkl`` may come from anywhere: every size is bounded before it is allocated (the
 file, each archive member's declared and decompressed size, the JSON nesting, the spaces' shapes;
 see the ``MAX_*`` constants of ``torchrl_trees.oracles.sb3._archive``), and NaN / inf weights or
 statistics are refused, each with an :class:`SB3FormatError` (a ``ValueError``) naming the file,
@@ -46,7 +47,7 @@ from torchrl_trees.envs.registry import EnvSpec
 from torchrl_trees.oracles.actor import env_action_spec, oracle_actor
 from torchrl_trees.oracles.sb3._archive import SB3Checkpoint, SB3FormatError, read_sb3
 from torchrl_trees.oracles.sb3._networks import build_net
-from torchrl_trees.oracles.sb3._normalization import warn_if_vecnormalize
+from torchrl_trees.oracles.sb3._normalization import VECNORMALIZE_FILES, find_vecnormalize
 
 # read_sb3 (what a checkpoint holds), check_spaces and build_net are importable from here too, for
 # inspecting a checkpoint; the interface is from_sb3.
@@ -62,18 +63,17 @@ def check_spaces(ckpt: SB3Checkpoint, env) -> None:
     action bounds must agree (the bounds rescale and clip the actions). Observation bounds only
     log a warning when they differ (they do not enter SB3's forward pass, and they differ between
     gym versions of the same task, e.g. LunarLander-v2 / v3).
-
-    Example:
-        >>> check_spaces(read_sb3("tests/data/td3_pendulum.zip"), "acrobot")  # doctest: +SKIP
-        Traceback (most recent call last):
-        ValueError: ...: observation shape (3,) != (6,); is this checkpoint for another environment?
     """
     spec = env_action_spec(env)[0]
     what = f"{ckpt.path}: checkpoint vs env {spec.name!r} ({spec.gym_id or 'no gymnasium id'})"
     if ckpt.observation_shape != (spec.observation_dim,):
+        d, n = spec.observation_dim, int(np.prod(ckpt.observation_shape))
+        stacked = n % d == 0 and n > d
         raise ValueError(
-            f"{what}: observation shape {ckpt.observation_shape} != ({spec.observation_dim},); "
-            "is this checkpoint for another environment?"
+            f"{what}: observation shape {ckpt.observation_shape} != ({d},); " + (
+                f"{n} = {n // d} x {d}: was it trained on {n // d} stacked frames (SB3's VecFrameStack)? "
+                "Frame-stacked agents are not supported: a tree reads one observation" if stacked else
+                "is this checkpoint for another environment?")
         )
     if ckpt.discrete != spec.discrete:
         kinds = ("continuous (Box)", "discrete")
@@ -84,27 +84,17 @@ def check_spaces(ckpt: SB3Checkpoint, env) -> None:
     if ckpt.discrete and ckpt.n_actions != spec.n_actions:
         raise ValueError(f"{what}: {ckpt.n_actions} actions != {spec.n_actions}")
     if not ckpt.discrete:
-        low, high = np.asarray(spec.action_low), np.asarray(spec.action_high)
-        if ckpt.action_low.shape != low.shape or not (
-            np.allclose(ckpt.action_low, low, rtol=1e-6, atol=1e-6)
-            and np.allclose(ckpt.action_high, high, rtol=1e-6, atol=1e-6)
-        ):
-            raise ValueError(
-                f"{what}: action bounds [{ckpt.action_low.tolist()}, {ckpt.action_high.tolist()}]"
-                f" != [{low.tolist()}, {high.tolist()}]"
-            )
-    env_low, env_high = np.asarray(spec.observation_low), np.asarray(spec.observation_high)
-    finite = np.isfinite(ckpt.observation_low) & np.isfinite(env_low)
-    finite_h = np.isfinite(ckpt.observation_high) & np.isfinite(env_high)
-    if not (
-        np.allclose(ckpt.observation_low[finite], env_low[finite], rtol=1e-5, atol=1e-6)
-        and np.allclose(ckpt.observation_high[finite_h], env_high[finite_h], rtol=1e-5, atol=1e-6)
-    ):
-        logger.warning(
-            "%s: observation bounds differ (checkpoint [%s, %s], env [%s, %s]); using it anyway",
-            what, ckpt.observation_low.tolist(), ckpt.observation_high.tolist(),
-            env_low.tolist(), env_high.tolist(),
-        )
+        ckpt_bounds = np.stack([ckpt.action_low, ckpt.action_high])
+        env_bounds = np.asarray([spec.action_low, spec.action_high], dtype=np.float64)
+        if ckpt_bounds.shape != env_bounds.shape or not np.allclose(
+                ckpt_bounds, env_bounds, rtol=1e-6, atol=1e-6):
+            raise ValueError(f"{what}: action bounds {ckpt_bounds.tolist()} != {env_bounds.tolist()}")
+    ckpt_bounds = np.stack([ckpt.observation_low, ckpt.observation_high])
+    env_bounds = np.asarray([spec.observation_low, spec.observation_high], dtype=np.float64)
+    compared = np.isfinite(ckpt_bounds) & np.isfinite(env_bounds)  # unbounded: no bound to compare
+    if not np.allclose(ckpt_bounds[compared], env_bounds[compared], rtol=1e-5, atol=1e-6):
+        logger.warning("%s: observation bounds differ (checkpoint [%s, %s], env [%s, %s]); using it anyway",
+                       what, *ckpt_bounds.tolist(), *env_bounds.tolist())
 
 
 def from_sb3(
@@ -137,26 +127,23 @@ def from_sb3(
         squash_output: override for PPO/A2C gSDE policies trained with ``squash_output=True``
             (read from ``policy_kwargs`` when present).
         clip_mean: override for SAC gSDE's ``clip_mean`` (read from ``policy_kwargs``, else 2.0).
-        obs_normalization: for a model trained inside SB3's ``VecNormalize`` (RL Zoo's
-            ``normalize: true``): a mapping or an ``.npz`` file with ``mean`` and ``var`` (and
-            optionally ``clip_obs``, default 10, and ``epsilon``, default 1e-8), applied as
-            ``VecNormalizeObs``. The statistics live in a pickle (``vecnormalize.pkl``) that
-            this module does not open; export them where you trust the file, e.g. with SB3::
-
-                v = VecNormalize.load("vecnormalize.pkl", venv)
-                np.savez("obs_norm.npz", mean=v.obs_rms.mean, var=v.obs_rms.var,
-                         clip_obs=v.clip_obs, epsilon=v.epsilon)
-
-            A ``vecnormalize.pkl`` found beside the zip while this is ``None`` logs a warning.
+        obs_normalization: the observation statistics of a model trained inside SB3's
+            ``VecNormalize`` (RL Zoo's ``normalize: true``), applied as ``VecNormalizeObs``:
+            SB3's own ``VecNormalize.save`` pickle (``.pkl``, read without running it: see
+            ``read_vecnormalize``), an ``.npz`` file or a mapping with ``mean`` and ``var`` (and
+            optionally ``clip_obs``, default 10, and ``epsilon``, default 1e-8). ``None`` (the
+            default): ``vec_normalize.pkl`` or ``vecnormalize.pkl`` beside the zip or in a folder
+            named after it, where SB3 and RL Zoo save them, unless the checkpoint shows it was not
+            trained with ``VecNormalize`` (a PPO / A2C zip does; a warning when it was and none
+            is found: its actions would be wrong); ``False``: none.
         device: where the actor's parameters live.
 
     Returns:
-        A :class:`torchrl.modules.Actor` (``actor.spec["action"]``: its encoding) in eval mode reading ``"observation"`` ``[*B, D]`` and writing
-        ``"action"``: an ``int64`` index ``[*B]`` for discrete actions (argmax of logits or
-        Q-values) or a float32 action ``[*B, A]`` rescaled and clipped to the bounds, i.e. what
-        SB3's ``policy.predict(obs, deterministic=True)`` returns. The parameters are frozen
-        (``requires_grad=False``); ``actor.oracle_info`` holds ``env``, ``algorithm``
-        (``"sb3-ppo"``, ...), ``architecture`` and ``metadata`` like :func:`load_oracle`'s.
+        A :class:`torchrl.modules.Actor` in eval mode, its parameters frozen, ``"observation"``
+        ``[*B, D]`` -> ``"action"`` in the encoding of ``actor.spec["action"]``: what SB3's
+        ``policy.predict(obs, deterministic=True)`` returns (the argmax of logits or Q-values, or
+        the action rescaled and clipped to the bounds). ``actor.oracle_info`` is like
+        :func:`load_oracle`'s (``algorithm``: ``"sb3-ppo"``, ...).
 
     Raises:
         FileNotFoundError, SB3FormatError (a ``ValueError``): not an SB3 checkpoint, an
@@ -175,7 +162,9 @@ def from_sb3(
     if env is not None:
         check_spaces(ckpt, env)
     if obs_normalization is None:
-        warn_if_vecnormalize(ckpt.path)
+        obs_normalization = _beside(ckpt)
+    elif obs_normalization is False:
+        obs_normalization = None
     net = build_net(
         ckpt, activation=activation, squash_output=squash_output, clip_mean=clip_mean,
         obs_normalization=obs_normalization,
@@ -201,19 +190,32 @@ def from_sb3(
     return actor
 
 
+def _beside(ckpt: SB3Checkpoint) -> Path | None:
+    """The VecNormalize statistics saved beside a checkpoint trained with them (see :func:`from_sb3`)."""
+    found = find_vecnormalize(ckpt.path)
+    if ckpt.normalized and found is None:
+        logger.warning(
+            "%s was trained inside SB3's VecNormalize, and no statistics are beside it (%s): its actions "
+            "will be wrong. Pass obs_normalization= the VecNormalize.save file (vec_normalize.pkl)",
+            ckpt.path, f"looked for {' and '.join(VECNORMALIZE_FILES)} in {ckpt.path.parent} and {ckpt.path.with_suffix('')}")
+    elif found is not None and ckpt.normalized is False:
+        logger.warning("%s: found %s, but the checkpoint was not trained inside VecNormalize (SB3 saved no "
+                       "unnormalised observations); not applied. Pass obs_normalization=%r to apply it",
+                       ckpt.path, found, str(found))
+        return None
+    elif found is not None:
+        logger.info("%s: observation statistics from %s", ckpt.path, found)
+    return found
+
+
 def _checkpoint_spec(ckpt: SB3Checkpoint) -> EnvSpec:
     """An :class:`EnvSpec` of the checkpoint's own spaces (for an actor built without an env)."""
-    d = int(np.prod(ckpt.observation_shape))
-    names = tuple(f"obs_{i}" for i in range(d))
-    low = tuple(float(v) for v in np.asarray(ckpt.observation_low, dtype=np.float64).reshape(-1))
-    high = tuple(float(v) for v in np.asarray(ckpt.observation_high, dtype=np.float64).reshape(-1))
-    if ckpt.discrete:
-        return EnvSpec(name=str(ckpt.path), gym_id=None, reward_threshold=None, max_episode_steps=1,
-                       observation_names=names, observation_low=low, observation_high=high,
-                       discrete=True, action_names=tuple(f"action_{i}" for i in range(ckpt.n_actions)))
-    a = len(ckpt.action_low)
+    n_actions = ckpt.n_actions if ckpt.discrete else len(ckpt.action_low)
+    bounds = {} if ckpt.discrete else dict(action_low=tuple(ckpt.action_low.tolist()),
+                                           action_high=tuple(ckpt.action_high.tolist()))
     return EnvSpec(name=str(ckpt.path), gym_id=None, reward_threshold=None, max_episode_steps=1,
-                   observation_names=names, observation_low=low, observation_high=high,
-                   discrete=False, action_names=tuple(f"action_{i}" for i in range(a)),
-                   action_low=tuple(float(v) for v in ckpt.action_low),
-                   action_high=tuple(float(v) for v in ckpt.action_high))
+                   observation_names=tuple(f"obs_{i}" for i in range(ckpt.observation_dim)),
+                   observation_low=tuple(ckpt.observation_low.reshape(-1).tolist()),
+                   observation_high=tuple(ckpt.observation_high.reshape(-1).tolist()),
+                   discrete=ckpt.discrete, action_names=tuple(f"action_{i}" for i in range(n_actions)),
+                   **bounds)

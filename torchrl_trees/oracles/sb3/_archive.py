@@ -81,6 +81,8 @@ class SB3Checkpoint:
         policy_kwargs: the readable entries of the checkpoint's ``policy_kwargs``; a value SB3
             could not store as JSON (e.g. ``activation_fn``) is its ``str()``.
         use_sde: whether the model was trained with gSDE.
+        normalized: whether it was trained inside SB3's ``VecNormalize`` (PPO, A2C), ``None`` where
+            the checkpoint cannot tell (TD3, SAC, DQN).
         state_dict: the policy's tensors, as ``torch.load(weights_only=True)`` returns them.
 
     Example:
@@ -103,6 +105,7 @@ class SB3Checkpoint:
     policy_kwargs: dict[str, Any]
     use_sde: bool
     state_dict: dict[str, torch.Tensor] = field(repr=False)
+    normalized: bool | None = None
 
     @property
     def discrete(self) -> bool:
@@ -131,10 +134,6 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
             (``MAX_ZIP_BYTES``, ``MAX_DATA_BYTES``, ``MAX_POLICY_BYTES``, ``MAX_SPACE_DIMS``,
             ``MAX_SPACE_ELEMENTS``, ...; checked before the memory is allocated), or holds NaN /
             inf weights. The message names the file, the member or field, and the limit.
-
-    Example:
-        >>> read_sb3("mc_dqn.zip").family  # doctest: +SKIP
-        'dqn'
     """
     path = Path(path)
     if not path.is_file():
@@ -247,10 +246,9 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
     if family in (TD3, SAC) and n_actions is not None:
         raise SB3FormatError(f"{str(path)!r}: a {family.upper()} policy needs a Box action space")
 
-    policy_kwargs = data.get("policy_kwargs") or {}
-    if not isinstance(policy_kwargs, dict):
-        policy_kwargs = {}
-    policy_kwargs = {k: v for k, v in policy_kwargs.items() if not k.startswith(":")}
+    policy_kwargs = data.get("policy_kwargs")
+    policy_kwargs = {k: v for k, v in (policy_kwargs if isinstance(policy_kwargs, dict) else {}).items()
+                     if not k.startswith(":")}  # ":type:", ":serialized:": the pickle's fields
     extractor = policy_kwargs.get("features_extractor_class")
     if extractor is not None and "FlattenExtractor" not in str(extractor):
         raise SB3FormatError(
@@ -272,7 +270,19 @@ def read_sb3(path: str | Path) -> SB3Checkpoint:
         policy_kwargs=policy_kwargs,
         use_sde=bool(data.get("use_sde", False)),
         state_dict=state_dict,
+        normalized=_trained_normalized(data, family),
     )
+
+
+def _trained_normalized(data: dict, family: str) -> bool | None:
+    """Whether the model trained inside ``VecNormalize``, from the readable side of SB3's ``data``.
+
+    PPO and A2C keep ``_last_original_obs`` (the unnormalised last observations) only inside
+    ``VecNormalize``, else null. TD3, SAC and DQN always keep it, so for them: ``None``, unknown.
+    """
+    if family != "actor_critic":
+        return None
+    return data.get("_last_original_obs") is not None
 
 
 def check_zip_directory(path: Path, *, limit: int, what: str, error: type[Exception] = UntrustedInputError) -> None:
@@ -483,14 +493,10 @@ def _family(sd: dict[str, torch.Tensor], policy_class: str, obs_space: dict, pat
             f"{where}: a features extractor with parameters ({extractor[0]}, ...) is not "
             "supported; from_sb3 imports MLP policies with SB3's default FlattenExtractor"
         )
-    if any(k.startswith("q_net.q_net.") for k in keys):
-        return DQN
-    if any(k.startswith("actor.latent_pi.") for k in keys):
-        return SAC
-    if any(k.startswith("actor.mu.") for k in keys):
-        return TD3
-    if any(k.startswith("action_net.") for k in keys):
-        return ACTOR_CRITIC
+    for prefix, family in (("q_net.q_net.", DQN), ("actor.latent_pi.", SAC), ("actor.mu.", TD3),
+                           ("action_net.", ACTOR_CRITIC)):  # SAC's actor also has actor.mu.
+        if any(k.startswith(prefix) for k in keys):
+            return family
     hint = ""
     if any(k.startswith(("quantile_net", "actor.qf", "critic.quantile")) for k in keys):
         hint = " (this looks like an sb3-contrib policy, e.g. QR-DQN or TQC)"

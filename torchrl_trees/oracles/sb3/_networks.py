@@ -92,22 +92,19 @@ def _mlp(
     layers: list[nn.Module] = []
     width = in_dim
     for n, i in enumerate(idx):
-        weight = sd[f"{prefix}{i}.weight"]
-        bias = sd.get(f"{prefix}{i}.bias")
-        if weight.ndim != 2 or weight.shape[1] != width:
-            raise SB3FormatError(
-                f"{prefix}{i}.weight has shape {tuple(weight.shape)}, expected [*, {width}]"
-            )
-        layers.append(_linear(weight, bias, f"{prefix}{i}"))
-        width = weight.shape[0]
+        layers.append(_linear(sd, f"{prefix}{i}", width))
+        width = layers[-1].out_features
         if final_activation or n < len(idx) - 1:
             layers.append(copy.deepcopy(activation))
     return layers, width
 
 
-def _linear(weight: torch.Tensor, bias: torch.Tensor | None, name: str = "layer") -> nn.Linear:
-    if weight.ndim != 2:
-        raise SB3FormatError(f"{name}.weight has shape {tuple(weight.shape)}, expected a matrix [out, in]")
+def _linear(sd: dict[str, torch.Tensor], name: str, width: int) -> nn.Linear:
+    """The ``nn.Linear`` of ``sd``'s ``{name}.weight`` ``[out, width]`` and optional ``{name}.bias``."""
+    weight, bias = sd.get(f"{name}.weight"), sd.get(f"{name}.bias")
+    if weight is None or weight.ndim != 2 or weight.shape[1] != width:
+        found = "is missing" if weight is None else f"has shape {tuple(weight.shape)}"
+        raise SB3FormatError(f"{name}.weight {found}, expected [*, {width}]")
     if bias is not None and tuple(bias.shape) != (weight.shape[0],):
         raise SB3FormatError(
             f"{name}.bias has shape {tuple(bias.shape)}, expected ({weight.shape[0]},) like its weight"
@@ -118,11 +115,6 @@ def _linear(weight: torch.Tensor, bias: torch.Tensor | None, name: str = "layer"
         if bias is not None:
             layer.bias.copy_(bias)
     return layer
-
-
-def _is_matrix(weight: torch.Tensor | None, width: int) -> bool:
-    """Whether ``weight`` is a Linear layer's ``[out, width]`` matrix."""
-    return weight is not None and weight.ndim == 2 and weight.shape[1] == width
 
 
 def _clip_mean(value, ckpt: SB3Checkpoint) -> float:
@@ -201,11 +193,6 @@ def build_net(
     """Rebuild the deterministic policy network of ``ckpt``: observation ``[*B, *S]`` -> ``[*B, K | A]``.
 
     See :func:`from_sb3` for the arguments; the result is an :class:`SB3PolicyNet` in eval mode.
-
-    Example:
-        >>> net = build_net(read_sb3("tests/data/td3_pendulum.zip"))  # doctest: +SKIP
-        >>> net(torch.zeros(7, 3)).shape  # doctest: +SKIP
-        torch.Size([7, 1])
     """
     kw, family = ckpt.policy_kwargs, ckpt.family
     if activation is not None:
@@ -245,10 +232,7 @@ def _body(ckpt: SB3Checkpoint, act: nn.Module, squash_output: bool | None,
     elif family == SAC:
         layers, width = _mlp(sd, "actor.latent_pi.", d, act, final_activation=True)
         gsde_clip = "actor.mu.0.weight" in sd  # gSDE: mu = Sequential(Linear, Hardtanh(±clip))
-        prefix = "actor.mu.0." if gsde_clip else "actor.mu."
-        if not _is_matrix(sd.get(f"{prefix}weight"), width):
-            raise SB3FormatError(f"{ckpt.path}: SAC actor.mu missing or not {width} inputs wide")
-        mu = _linear(sd[f"{prefix}weight"], sd.get(f"{prefix}bias"), prefix[:-1])
+        mu = _linear(sd, "actor.mu.0" if gsde_clip else "actor.mu", width)
         layers.append(mu)
         if gsde_clip:
             bound = _clip_mean(clip_mean if clip_mean is not None else kw.get("clip_mean", 2.0), ckpt)
@@ -259,10 +243,8 @@ def _body(ckpt: SB3Checkpoint, act: nn.Module, squash_output: bool | None,
         layers, width = _mlp(sd, "mlp_extractor.shared_net.", d, act, final_activation=True)
         pi, width = _mlp(sd, "mlp_extractor.policy_net.", width, act, final_activation=True)
         layers += pi
-        if not _is_matrix(sd.get("action_net.weight"), width):
-            raise SB3FormatError(f"{ckpt.path}: action_net missing or not {width} inputs wide")
-        layers.append(_linear(sd["action_net.weight"], sd.get("action_net.bias"), "action_net"))
-        out = sd["action_net.weight"].shape[0]
+        layers.append(_linear(sd, "action_net", width))
+        out = layers[-1].out_features
         if not ckpt.discrete:
             wanted = kw.get("squash_output", False) if squash_output is None else squash_output
             squash = bool(wanted) and ckpt.use_sde

@@ -1,8 +1,10 @@
 """Observation normalisation of models trained inside SB3's ``VecNormalize`` (RL Zoo ``normalize: true``).
 
-The statistics live in a pickle (``vecnormalize.pkl``) that is never opened here: the user passes
-them as a mapping or an ``.npz`` file. The ``.npz`` (a zip of ``.npy`` arrays) may be hostile: its
-size, its members' sizes and its arrays' declared shapes are bounded before anything is allocated.
+The statistics come as a mapping, an ``.npz`` file or SB3's own pickle (``VecNormalize.save``:
+``vec_normalize.pkl``, RL Zoo's ``vecnormalize.pkl``). All may be hostile: the ``.npz`` (a zip of
+``.npy`` arrays) has its size, its members' sizes and its arrays' declared shapes bounded before
+anything is allocated; the pickle is bounded in size and read by an unpickler that admits only the
+names such a file holds, as inert records, so no code of the file's choosing ever runs.
 """
 
 from __future__ import annotations
@@ -10,18 +12,27 @@ from __future__ import annotations
 import io
 import logging
 import math
+import pickle
 import zipfile
 import zlib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from torchrl_trees._io import MiB, UntrustedInputError, check_file_size, read_zip_member
+from torchrl_trees._io import (
+    MiB,
+    UntrustedInputError,
+    check_file_size,
+    read_bounded,
+    read_zip_member,
+)
 from torchrl_trees.oracles.sb3._archive import MAX_SPACE_ELEMENTS, _short, check_zip_directory
 
-__all__ = ["MAX_NORMALIZATION_BYTES", "VecNormalizeObs", "normalization", "warn_if_vecnormalize"]
+__all__ = ["MAX_NORMALIZATION_BYTES", "VECNORMALIZE_FILES", "VecNormalizeObs", "find_vecnormalize", "normalization",
+           "read_vecnormalize"]
 
 logger = logging.getLogger(__name__)
 
@@ -69,7 +80,7 @@ class VecNormalizeObs(nn.Module):
 
 
 def normalization(spec, dim: int) -> VecNormalizeObs | None:
-    """``None``, a mapping or an ``.npz`` path with ``mean``, ``var`` (+ ``clip_obs``, ``epsilon``)."""
+    """``None``, a mapping, an ``.npz`` or SB3's ``.pkl`` with ``mean``, ``var`` (+ ``clip_obs``, ``epsilon``)."""
     if spec is None:
         return None
     source = "obs_normalization"
@@ -78,17 +89,19 @@ def normalization(spec, dim: int) -> VecNormalizeObs | None:
         if not path.is_file():
             raise FileNotFoundError(f"observation normalisation file {str(path)!r} does not exist")
         source = f"obs_normalization {str(path)!r}"
-        spec = read_npz(path)
+        spec = read_vecnormalize(path) if path.suffix == ".pkl" else read_npz(path)
+        if spec is None:  # VecNormalize(norm_obs=False): the policy saw raw observations
+            return None
     if not hasattr(spec, "keys") or not {"mean", "var"} <= set(spec.keys()):
         raise ValueError(
-            "obs_normalization must be None, or a mapping / .npz file with 'mean' and 'var' "
+            "obs_normalization must be None, SB3's VecNormalize .pkl, or a mapping / .npz file with 'mean' and 'var' "
             "(optionally 'clip_obs', 'epsilon'): SB3 VecNormalize's obs_rms.mean, obs_rms.var"
             f" (got {source})"
         )
-    unknown = set(spec.keys()) - set(_ENTRIES)
+    keys = set(spec.keys())
+    unknown = keys - set(_ENTRIES)
     if unknown:
         raise ValueError(f"{source}: unknown entries {_short(sorted(map(str, unknown)))}")
-    keys = set(spec.keys())
     try:
         norm = VecNormalizeObs(
             spec["mean"], spec["var"],
@@ -127,7 +140,7 @@ def read_npz(path: Path) -> dict[str, np.ndarray]:
     check_zip_directory(path, limit=_NPZ_DIRECTORY_BYTES, what=what)
     try:
         with zipfile.ZipFile(path) as archive:
-            members = {(n[:-4] if n.endswith(".npy") else n): n for n in archive.namelist()}
+            members = {n.removesuffix(".npy"): n for n in archive.namelist()}
             unknown = set(members) - set(_ENTRIES)
             if unknown:
                 raise ValueError(f"obs_normalization {str(path)!r}: unknown entries "
@@ -152,12 +165,11 @@ def _read_npy(archive: zipfile.ZipFile, path: Path, member: str, what: str) -> n
     f = io.BytesIO(blob)
     try:
         version = np.lib.format.read_magic(f)
-        if version == (1, 0):
-            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
-        elif version == (2, 0):
-            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
-        else:
+        read_header = {(1, 0): np.lib.format.read_array_header_1_0,
+                       (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+        if read_header is None:
             raise ValueError(f"unsupported .npy format version {version}")
+        shape, fortran, dtype = read_header(f)
     except (ValueError, SyntaxError, TypeError) as err:
         raise ValueError(f"{where} is not a .npy array ({_short(str(err))})") from None
     if dtype.kind not in "biuf" or dtype.hasobject:
@@ -177,12 +189,119 @@ def _read_npy(archive: zipfile.ZipFile, path: Path, member: str, what: str) -> n
     return values.reshape(shape, order="F" if fortran else "C").copy()
 
 
-def warn_if_vecnormalize(path: Path) -> None:
-    """RL Zoo keeps ``vecnormalize.pkl`` beside the zip or in a folder named after it."""
-    for candidate in (path.parent / "vecnormalize.pkl", path.with_suffix("") / "vecnormalize.pkl"):
-        if candidate.is_file():
-            logger.warning(
-                "%s: found %s: this model was trained on normalised observations; without "
-                "obs_normalization=... its actions are wrong (see from_sb3's docstring)",
-                path, candidate,
-            )
+# ---- SB3's VecNormalize pickle, read without running it
+# ``VecNormalize.save`` pickles the whole wrapper but its venv. Only the observation statistics are
+# used; the rest (the spaces and their RNGs, the reward statistics, the last observations) is read
+# as inert records and dropped. Only the names below resolve: SB3's and gymnasium's classes to
+# ``_Record`` (nothing of theirs runs), numpy's array and scalar rebuilders to checked versions
+# that allocate nothing beyond the file's own bytes; any other name refuses the file.
+
+VECNORMALIZE_FILES = ("vec_normalize.pkl", "vecnormalize.pkl")
+"""Where SB3 (``VecNormalize.save``, its docs' name) and RL Zoo put the statistics, beside the zip or
+in a folder named after it."""
+
+_PKL_WHAT = "VecNormalize statistics file (.pkl, MAX_NORMALIZATION_BYTES)"
+
+
+class _Record:
+    """What an admitted class or constructor becomes: its arguments and pickled state, nothing run."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.state = args, None
+
+    def __setstate__(self, state):
+        self.state = state
+
+
+_NDARRAY = object()  # numpy.ndarray as the pickle names it: only _reconstruct may take it
+
+
+def _reconstruct(subtype, shape, dtype):
+    # numpy pickles every array as ``_reconstruct(ndarray, (0,), b"b")`` and then ``__setstate__``
+    # with its shape and bytes, whose length numpy checks against the shape: nothing is allocated
+    # beyond the file's bytes. Anything else could ask for an array of any size.
+    if subtype is not _NDARRAY or tuple(shape) != (0,):
+        raise pickle.UnpicklingError("an array that numpy's own pickling does not write")
+    return np.ndarray((0,), np.dtype(dtype))
+
+
+def _dtype(spec, align=False, copy=False):
+    dtype = np.dtype(spec, align, copy)
+    if dtype.hasobject:
+        raise pickle.UnpicklingError("an object array, which could hold anything")
+    return dtype
+
+
+def _numpy_scalar(dtype, data=None):
+    if not isinstance(dtype, np.dtype) or not isinstance(data, bytes) or len(data) != dtype.itemsize:
+        raise pickle.UnpicklingError("a numpy scalar that numpy's own pickling does not write")
+    return np.frombuffer(data, dtype=dtype)[0]
+
+
+_RECORDS = {
+    ("stable_baselines3.common.vec_env.vec_normalize", "VecNormalize"),
+    ("stable_baselines3.common.running_mean_std", "RunningMeanStd"),
+    *((f"{gym}.spaces.{module}", cls) for gym in ("gymnasium", "gym") for module, cls in (
+        ("box", "Box"), ("discrete", "Discrete"), ("dict", "Dict"), ("multi_discrete", "MultiDiscrete"),
+        ("multi_binary", "MultiBinary"), ("tuple", "Tuple"))),
+    *(("numpy.random._pickle", f) for f in ("__generator_ctor", "__bit_generator_ctor", "__randomstate_ctor")),
+    ("numpy.random._pcg64", "PCG64"), ("numpy.random._pcg64", "PCG64DXSM"), ("numpy.random._mt19937", "MT19937"),
+    ("numpy.random.bit_generator", "__pyx_unpickle_SeedSequence"), ("numpy.random.bit_generator", "SeedSequence"),
+    ("collections", "OrderedDict"),
+}
+_NUMPY = {("numpy", "ndarray"): _NDARRAY, ("numpy", "dtype"): _dtype}
+for _module in ("numpy.core.multiarray", "numpy._core.multiarray"):
+    _NUMPY[_module, "_reconstruct"], _NUMPY[_module, "scalar"] = _reconstruct, _numpy_scalar
+
+
+class _StatisticsUnpickler(pickle.Unpickler):
+    def find_class(self, module: str, name: str):
+        if (module, name) in _RECORDS:
+            return _Record
+        if (module, name) in _NUMPY:
+            return _NUMPY[module, name]
+        raise pickle.UnpicklingError(f"it names {_short(module)}.{_short(name)}, which a VecNormalize file does not hold")
+
+
+def read_vecnormalize(path: str | Path) -> dict[str, Any] | None:
+    """``mean``, ``var``, ``clip_obs`` and ``epsilon`` from SB3's ``VecNormalize.save`` pickle.
+
+    ``None`` when the wrapper did not normalise observations (``norm_obs=False``). The pickle is
+    bounded in size (``MAX_NORMALIZATION_BYTES``) and read by an unpickler that admits only the
+    names such a file holds, each as an inert record: no code of the file's choosing runs. A file it
+    cannot read is refused with the command that converts it, with SB3, where you trust it.
+    """
+    path = Path(path)
+    blob = read_bounded(path, limit=MAX_NORMALIZATION_BYTES, what=_PKL_WHAT)
+    try:
+        top = _StatisticsUnpickler(io.BytesIO(blob)).load()
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, IndexError, KeyError, AttributeError,
+            MemoryError, RecursionError) as err:
+        raise ValueError(f"{str(path)!r} is not a VecNormalize file that can be read safely "
+                         f"({type(err).__name__}: {_short(str(err))}). {_convert_hint(path)}") from None
+    state = top.state if isinstance(top, _Record) else None
+    rms = state.get("obs_rms") if isinstance(state, dict) else None
+    if not isinstance(rms, _Record) or not isinstance(rms.state, dict):
+        raise ValueError(f"{str(path)!r} holds no VecNormalize observation statistics (obs_rms). "
+                         f"{_convert_hint(path)}")
+    if not state.get("norm_obs", True):
+        return None
+    if state.get("norm_obs_keys") or isinstance(rms.state.get("mean"), dict):
+        raise ValueError(f"{str(path)!r} normalises dict observations; from_sb3 imports flat Box observations")
+    return {"mean": rms.state.get("mean"), "var": rms.state.get("var"),
+            "clip_obs": state.get("clip_obs", 10.0), "epsilon": state.get("epsilon", 1e-8)}
+
+
+def _convert_hint(path: Path) -> str:
+    return ("Where you trust the file, convert it with SB3 installed: python -c \"import pickle, numpy as np; "
+            f"v = pickle.load(open({str(path)!r}, 'rb')); np.savez('obs_norm.npz', mean=v.obs_rms.mean, "
+            "var=v.obs_rms.var, clip_obs=v.clip_obs, epsilon=v.epsilon)\" and pass obs_normalization='obs_norm.npz'")
+
+
+def find_vecnormalize(path: Path) -> Path | None:
+    """The statistics file SB3 or RL Zoo keeps beside the zip ``path`` or in a folder named after it."""
+    for folder in (path.parent, path.with_suffix("")):
+        for name in VECNORMALIZE_FILES:
+            if (folder / name).is_file():
+                return folder / name
+    return None
