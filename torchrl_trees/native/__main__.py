@@ -1,12 +1,9 @@
-"""``python -m torchrl_trees.native``: build the compiled kernels ahead of time and check them.
-
-The OPCT kernel's fits are compared with ``fit_opct``'s pure-torch path (``python -m
-torchrl_trees.fitting`` checks that one alone), the fused rollout kernel's CartPole step with
-gymnasium's from 200 random states (its envs are checked against the torch envs when it loads).
-The exit status is 0 when they load and agree with their references, 1 otherwise. On a cluster
-whose compute nodes have no C compiler, run it once on a login node with ``TORCHRL_TREES_CACHE``
-set to a directory the nodes share, and set the same variable in the jobs: they load the prebuilt
-libraries (keyed by source, flags and architecture, not by host name).
+"""``python -m torchrl_trees.native``: build the compiled kernels ahead of time and check them against
+their references (exit status 0 when they load and agree, 1 otherwise; ``python -m
+torchrl_trees.fitting`` checks the OPCT kernel alone). On a cluster whose compute nodes have no C
+compiler, run it once on a login node with ``TORCHRL_TREES_CACHE`` set to a directory the nodes
+share, and set the same variable in the jobs: they load the prebuilt libraries (keyed by source,
+flags and architecture, not by host name).
 """
 
 from __future__ import annotations
@@ -52,7 +49,8 @@ def opct_self_check() -> bool:
 
 
 def rollout_self_check() -> bool:
-    """The fused kernel's CartPole step against gymnasium's from 200 random states (both actions)."""
+    """The fused kernel's CartPole step against gymnasium's from 200 random states (both actions;
+    its envs are checked against the torch envs when it loads)."""
     import gymnasium as gym
     import numpy as np
 

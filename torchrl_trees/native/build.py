@@ -1,10 +1,8 @@
-"""Small C libraries compiled on first use with the system compiler and loaded with ``ctypes``.
-
-The package ships C sources (the OPCT node optimiser, the fused tree rollout) and compiles each
-once per (source, flags, compiler, architecture) into a cache shared by every process, container
-and cluster node that shares the directory. Why not an extension built at install time or numba:
-see ``torchrl_trees/fitting/_kernel.py``. Without a compiler the callers fall back to their
-pure-torch paths.
+"""Small C libraries (the OPCT node optimiser, the fused tree rollout) compiled on first use with the
+system compiler, once per (source, flags, compiler, architecture), into a cache shared by every
+process, container and cluster node that shares the directory, and loaded with ``ctypes``. Why not
+an extension built at install time or numba: see ``torchrl_trees/fitting/_kernel.py``. Without a
+compiler the callers fall back to their pure-torch paths.
 
 Environment:
     ``TORCHRL_TREES_CC``: the compiler (default ``$CC``, else ``cc``).
@@ -29,9 +27,9 @@ What is loaded (``dlopen`` runs the library's code in this process, so the cache
   A library whose record is missing or does not match (truncated by a partial copy, overwritten,
   or built by an older version without a record) is not loaded: with a compiler it is rebuilt in
   place, without one the callers warn that it is damaged and run their pure-torch paths. A library
-  that passes the check but still fails to load (another architecture) is rebuilt once.
-* The checksum only catches accidents: whoever can write the file can also write a matching
-  record. The ownership and permission check is what keeps other users' code out.
+  that passes the check but still fails to load (another architecture) is rebuilt once. The
+  checksum only catches accidents (whoever can write the file can write a matching record): the
+  ownership and permission check is what keeps other users' code out.
 * Builds are atomic: the compiler writes a temporary file in the cache, which is sealed, synced
   and renamed onto the library's name, so concurrent processes (on one or many hosts) see either
   no library or a whole one, and two of them building at once do not disturb each other.
@@ -39,6 +37,7 @@ What is loaded (``dlopen`` runs the library's code in this process, so the cache
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import dataclasses
 import glob
@@ -127,12 +126,6 @@ def cache_dir() -> Path:
     return Path(base) / "torchrl_trees"
 
 
-def private_cache_dir() -> Path:
-    """The per-user fallback cache for when :func:`cache_dir` is writable by others."""
-    uid = os.geteuid() if hasattr(os, "geteuid") else 0
-    return Path(tempfile.gettempdir()) / f"torchrl_trees-{uid}"
-
-
 def compiler() -> str | None:
     """The compiler's path: ``$TORCHRL_TREES_CC``, ``$CC`` or ``cc``; None when not found."""
     cc = os.environ.get("TORCHRL_TREES_CC") or os.environ.get("CC") or "cc"
@@ -141,11 +134,8 @@ def compiler() -> str | None:
 
 def identity(cc: str) -> str:
     """What the compiler says it is: version and target triple (part of the cache key)."""
-    out = []
-    for arg in ("--version", "-dumpmachine"):
-        res = subprocess.run([cc, arg], capture_output=True, text=True, timeout=60)
-        out.append(res.stdout.strip())
-    return "\n".join(out)
+    return "\n".join(subprocess.run([cc, arg], capture_output=True, text=True, timeout=60).stdout.strip()
+                     for arg in ("--version", "-dumpmachine"))
 
 
 def source_key(source: Source, flags: tuple[str, ...] = FLAGS) -> str:
@@ -183,11 +173,8 @@ def _has_acl(target: Path | int) -> bool:
 
 
 def _who_else_can_write(st: os.stat_result, target: Path | int) -> str | None:
-    """Why someone other than you or root can write this file or directory; None when nobody can.
-
-    Group write is fine where the group is the owner's private group and no ACL names others (with
-    an ACL the group bits are its mask: some named user or group may write).
-    """
+    """Why someone other than you or root can write this file or directory; None when nobody can
+    (group write by the owner's private group is fine unless an ACL makes the group bits a mask)."""
     me, why = os.geteuid(), []
     if st.st_uid not in (me, 0):
         why.append(f"is owned by uid {st.st_uid}, not by you (uid {me}) or root")
@@ -199,12 +186,10 @@ def _who_else_can_write(st: os.stat_result, target: Path | int) -> str | None:
 
 
 def unsafe_directory(path: Path) -> tuple[Path, str] | None:
-    """``(directory, why)`` when someone other than you or root could replace a file in ``path``.
-
-    Checks ``path`` and every directory above it, by its name and with symbolic links resolved;
-    directories not there yet are skipped (:func:`compile_to` creates them, mode 0755 or less). A
-    writable directory with the sticky bit passes: only a file's owner can replace the file in it,
-    so what lies in it is checked by owner (:func:`library_problem`).
+    """``(directory, why)`` when someone other than you or root could replace a file in ``path``: it
+    and every directory above it, by name and with links resolved (those not there yet are skipped:
+    :func:`compile_to` creates them, mode 0755 or less). A sticky directory writable by all passes:
+    only a file's owner can replace the file there (:func:`library_problem` checks the owner).
     """
     if not hasattr(os, "geteuid"):  # no POSIX owners to check
         return None
@@ -235,21 +220,18 @@ def _fix(directory: Path, why: str) -> str:
 
 
 def usable_cache() -> Path:
-    """:func:`cache_dir`, or when others could write there the private cache (warned once per directory).
-
-    Raises :class:`KernelUnavailable` when the private cache is not safe either.
-    """
+    """:func:`cache_dir`, or when others could write there the private cache (warned once per
+    directory); :class:`KernelUnavailable` when that is not safe either."""
     shared = cache_dir()
     problem = unsafe_directory(shared)
     if problem is None:
         return shared
     d, why = problem
-    private = private_cache_dir()
-    try:
+    uid = os.geteuid() if hasattr(os, "geteuid") else 0
+    private = Path(tempfile.gettempdir()) / f"torchrl_trees-{uid}"
+    with contextlib.suppress(OSError):  # there already (it must pass the check), or cannot be made (it says so)
         _make_dirs(private.parent)
         os.mkdir(private, 0o700)
-    except OSError:  # there already (then it must pass the check), or cannot be made (says the check)
-        pass
     private_problem = unsafe_directory(private)
     if private_problem is not None:
         raise KernelUnavailable(
@@ -291,10 +273,8 @@ def _integrity_problem(data: bytes) -> str | None:
 
 
 def library_problem(path: Path) -> str | None:
-    """Why the library at ``path`` must not be loaded (missing, replaceable by others, damaged); None if fine.
-
-    The trust check comes first, then the checksum :func:`seal` appended (see the module docstring).
-    """
+    """Why the library at ``path`` must not be loaded (missing, replaceable by others, damaged: the
+    trust check first, then :func:`seal`'s checksum, see the module docstring); None if fine."""
     problem = unsafe_directory(path.parent)
     if problem is not None:
         d, why = problem
@@ -327,10 +307,8 @@ def _make_dirs(path: Path) -> None:
             break
         path = path.parent
     for d in reversed(missing):
-        try:
+        with contextlib.suppress(FileExistsError):
             os.mkdir(d, 0o755)
-        except FileExistsError:
-            pass
 
 
 def _sync_directory(path: Path) -> None:
@@ -338,17 +316,13 @@ def _sync_directory(path: Path) -> None:
         fd = os.open(path, os.O_RDONLY)
     except OSError:
         return
-    try:
+    with contextlib.suppress(OSError):
         os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+    os.close(fd)
 
 
 def compile_to(source: Source, cc: str, out: Path, flags: tuple[str, ...] = FLAGS) -> None:
-    """Compile ``source`` to ``out`` atomically (concurrent builds of the same file are safe):
-    a temporary file next to ``out``, mode 0755, sealed (:func:`seal`), synced and renamed onto it."""
+    """Compile ``source`` to ``out`` atomically (see the module docstring), mode 0755."""
     _make_dirs(out.parent)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
@@ -418,12 +392,11 @@ def _compiled(source: Source, cc: str, cache: Path, force: bool) -> Kernel:
 
 
 def build(source: Source, force: bool = False) -> Kernel:
-    """Find the library in the cache or compile it; raises :class:`KernelUnavailable` with the reason.
+    """Find the library in :func:`usable_cache` or compile it; :class:`KernelUnavailable` with the reason.
 
-    With a compiler the library is keyed by the compiler's identity (rebuilt with ``force``, or when
-    it is damaged or fails to load); without one, or when compiling fails, a library of the same
-    source built by any compiler (e.g. on a login node) is used, if it passes
-    :func:`library_problem`'s checks. The cache is :func:`usable_cache`'s.
+    With a compiler the library is keyed by the compiler's identity (rebuilt with ``force``); without
+    one, or when compiling fails, one of the same source built by any compiler (e.g. on a login node)
+    that passes :func:`library_problem`'s checks.
     """
     cache = usable_cache()
     cc = compiler()

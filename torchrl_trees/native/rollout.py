@@ -1,25 +1,20 @@
-"""The fused tree rollout (``rollout.c``): observe, route, step in one C loop per episode.
+"""The fused tree rollout (``rollout.c``) of :class:`~torchrl_trees.rollout.FusedRunner`: observe,
+route, step in one C loop per episode, the episodes split between threads. A step costs tens of
+nanoseconds instead of the microseconds of a batched tensor step's op dispatch.
 
-:func:`torchrl_trees.rollout.evaluate` uses it (``backend="fused"``, and under ``"auto"`` when it
-applies) for a :class:`~torchrl_trees.modules.TreePolicy` on a registry env with a pure-torch
-implementation: the same initial states as ``backend="torch"`` (common random numbers across the
-two), the same dynamics expression by expression, the episodes split between threads. A step costs
-tens of nanoseconds instead of the microseconds of a batched tensor step's op dispatch.
+The initial states are ``backend="torch"``'s, the dynamics its envs' expression by expression: they
+differ only where libm's ``sin``/``cos`` and torch's differ in the last bit, or where a projection
+``w·x`` lies within float32 rounding of its threshold (computed here in float64); in the chaotic
+envs (Acrobot, CartPole-SwingUp) such an ulp can change how an episode ends. The tests bound how
+often, and check the returns' distributions against the torch backend.
 
-It differs from the torch env only where libm's ``sin``/``cos`` and torch's differ in the last
-bit, or where a projection ``w·x`` lies within float32 rounding of its threshold (computed here in
-float64); in the chaotic envs (Acrobot, CartPole-SwingUp) such an ulp can change how an episode
-ends. The tests bound how often, and check the returns' distributions against the torch backend.
-
-The library is built like the OPCT kernel (:mod:`torchrl_trees.native.build`); without a compiler
-``"auto"`` uses the torch backend. Each torch env the kernel runs declares its id there
-(``BatchedEnv.native_id``); loading checks the kernel's env of that id against the torch env (name,
-dims, action type) and raises :class:`~torchrl_trees.native.build.KernelMismatch` where they differ.
+Each torch env the kernel runs declares its id (``BatchedEnv.native_id``); loading checks the
+kernel's env of that id against the torch env (name, dims, action type) and raises
+:class:`~torchrl_trees.native.build.KernelMismatch` where they differ.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
 import ctypes
 import functools
 import itertools
@@ -163,14 +158,10 @@ def why_not(policy, env_name: str) -> str | None:
 
 
 def fused_policy(policy, env_name: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
-    """The tree arrays the kernel runs for ``policy`` on ``env_name``, or None if it cannot run it.
-
-    It runs a :class:`~torchrl_trees.modules.TreePolicy` reading ``"observation"`` and writing
-    ``"action"`` whose tree (or 1-D ensemble) is float32 on the CPU and fits the env, with finite
-    leaves, on one of :data:`ENV_IDS` (:func:`why_not` says why not). Returns ``(weight [T, nodes,
-    D], threshold [T, nodes], leaf_action [T, leaves])`` where ``leaf_action`` is what
-    :class:`~torchrl_trees.modules.TreeAction` makes of each leaf, as the env receives it: the
-    argmax index (int64) for a discrete env, the clipped value (float32) for a continuous one.
+    """The tree arrays the kernel runs for ``policy`` on ``env_name``, or None if it cannot run it
+    (:func:`why_not` says why). Returns ``(weight [T, nodes, D], threshold [T, nodes], leaf_action
+    [T, leaves])``, ``leaf_action`` what :class:`~torchrl_trees.modules.TreeAction` makes of each leaf
+    as the env receives it: the argmax index (int64) if discrete, the clipped value (float32) if not.
     """
     if why_not(policy, env_name) is not None:
         return None
@@ -184,10 +175,6 @@ def fused_policy(policy, env_name: str) -> tuple[torch.Tensor, torch.Tensor, tor
     weight = tree.weight.detach().reshape(-1, tree.n_nodes, tree.n_features)
     threshold = tree.threshold.detach().reshape(-1, tree.n_nodes)
     return weight.contiguous(), threshold.contiguous(), leaf_action.contiguous()
-
-
-def _pool(n_threads: int) -> concurrent.futures.ThreadPoolExecutor:
-    return thread_pool(n_threads, "tree-rollout")
 
 
 def run(
@@ -233,26 +220,23 @@ def run(
     weight, threshold, leaf_action = weight.contiguous(), threshold.contiguous(), leaf_action.contiguous()
     returns = torch.empty(n, dtype=torch.float64)
     lengths = torch.empty(n, dtype=torch.int64)
-    index = leaf_action if leaf_action.dtype == torch.int64 else None
-    value = leaf_action if index is None else None
+    leaves = leaf_action.data_ptr()  # indices (discrete) or values (continuous)
+    index, value = (leaves, None) if leaf_action.dtype == torch.int64 else (None, leaves)
     n_threads = available_cpus() if n_threads is None else n_threads
     n_threads = max(1, min(n_threads, n // MIN_EPISODES_PER_THREAD))
 
     def rollout(obs: torch.Tensor | None, rows: torch.Tensor | None) -> None:
         def chunk(bounds: tuple[int, int]) -> int:
             return lib.tree_rollout(env, bounds[0], bounds[1], episodes, init.data_ptr(), max_steps, depth,
-                                    weight.data_ptr(), threshold.data_ptr(),
-                                    None if index is None else index.data_ptr(),
-                                    None if value is None else value.data_ptr(),
-                                    returns.data_ptr(), lengths.data_ptr(),
-                                    None if obs is None else obs.data_ptr(),
+                                    weight.data_ptr(), threshold.data_ptr(), index, value, returns.data_ptr(),
+                                    lengths.data_ptr(), None if obs is None else obs.data_ptr(),
                                     None if rows is None else rows.data_ptr())
 
         if n_threads == 1:
             codes = [chunk((0, n))]
         else:  # contiguous chunks, several per thread: episodes differ in length
             edges = torch.linspace(0, n, 4 * n_threads + 1).round().long().tolist()
-            codes = list(_pool(n_threads).map(chunk, itertools.pairwise(edges)))
+            codes = list(thread_pool(n_threads, "tree-rollout").map(chunk, itertools.pairwise(edges)))
         if any(codes):
             raise ValueError(f"the rollout kernel rejected its arguments (code {max(codes)})")
 
@@ -292,8 +276,7 @@ def step(env_name: str, states: torch.Tensor, actions: torch.Tensor, fresh: torc
         raise ValueError(f"step({env_name!r}): fresh must have {n} entries, got {tuple(fresh.shape)}")
     fresh = torch.zeros(n, dtype=torch.int64) if fresh is None else fresh.to(torch.int64).contiguous()
     continuous = env_name in CONTINUOUS
-    actions = (actions.reshape(n).to(torch.float32) if continuous else actions.reshape(n).to(torch.int64)
-               ).contiguous()
+    actions = actions.reshape(n).to(torch.float32 if continuous else torch.int64).contiguous()
     rewards = torch.empty(n, dtype=torch.float64)
     terminated = torch.empty(n, dtype=torch.int64)
     obs = torch.empty(n, dim, dtype=torch.float32)

@@ -1,10 +1,11 @@
-"""``EnvPoolRunner`` (``backend="envpool"``, opt-in). EnvPool's ``step(actions, env_ids)`` steps only the given envs, also in its synchronous mode, so a
-finished env is simply never sent again (EnvPool would auto-reset it and start an episode nobody
-uses). Differences from gymnasium (LunarLander-v3, checked in ``tests/envs/test_envpool.py``): the
-C++ physics and random draws differ, so one seed gives different episodes on the two (same
-distribution of returns and lengths, tested statistically); the observation is ``float32`` as
-gymnasium's, leg contacts included (0.0 or 1.0); the time limit (1000 steps) is EnvPool's own
-``max_episode_steps`` and reported as truncation, as gymnasium's ``TimeLimit`` does.
+"""``EnvPoolRunner`` (``backend="envpool"``, opt-in). EnvPool's ``step(actions, env_ids)`` steps only
+the given envs, also in its synchronous mode, so a finished env is simply never sent again (EnvPool
+would auto-reset it and start an episode nobody uses). Differences from gymnasium (LunarLander-v3,
+checked in ``tests/envs/test_envpool.py``): the C++ physics and random draws differ, so one seed
+gives different episodes on the two (same distribution of returns and lengths, tested
+statistically); the observation is ``float32`` as gymnasium's, leg contacts included (0.0 or 1.0);
+the time limit (1000 steps) is EnvPool's own ``max_episode_steps`` and reported as truncation, as
+gymnasium's ``TimeLimit`` does.
 """
 
 from __future__ import annotations
@@ -55,12 +56,9 @@ class EnvPoolRunner(SteppedRunner):
 class EnvPoolPool:
     """``len(seeds)`` EnvPool envs of one gymnasium id EnvPool implements (``"LunarLander-v3"``); env
     ``i`` runs one episode from its ``env_seed`` ``seeds[i]`` (ints in ``0 .. 2**31 - 1``), on
-    ``num_threads`` threads (default: the cores this process may use).
-
-    Shapes: ``reset() -> obs float32 [N, D]``; ``step(actions [N] (or [N, A]), active bool [N]) ->
-    (obs [N, D], reward float64 [N], done bool [N])``, where inactive envs are not stepped (their
-    observation stays, their reward is 0, done is False). An env must not be stepped after its
-    episode ended (``done``): it raises a ``RuntimeError``.
+    ``num_threads`` threads (default: the cores this process may use). ``reset`` and ``step`` as
+    :class:`~torchrl_trees.envs._gym_pool.GymEnvPool`'s (actions ``[N]`` or ``[N, A]``); stepping an
+    env after its episode ended raises a ``RuntimeError``.
     """
 
     def __init__(self, task_id: str, seeds: Sequence[int], *, num_threads: int | None = None):

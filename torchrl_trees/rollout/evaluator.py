@@ -116,10 +116,8 @@ def evaluate(
             holds an ensemble of ``T`` trees (see :func:`~torchrl_trees.rollout.policy_ensemble_size`),
             it is called on observations ``[T, E, D]`` and must return actions ``[T, E]`` (discrete)
             or ``[T, E, A]``; otherwise on ``[E, D]``.
-        env_name: a key of :data:`torchrl_trees.envs.ENVS`, or any env
-            :func:`~torchrl_trees.envs.resolve_env` accepts (gymnasium id or ``Env``, TorchRL
-            ``EnvBase``, a constructor; a :class:`~torchrl_trees.envs.ResolvedEnv` for one with
-            an explicit step limit or threshold).
+        env_name: a key of :data:`torchrl_trees.envs.ENVS`, or any env :func:`~torchrl_trees.envs.resolve_env`
+            accepts (gymnasium id or ``Env``, TorchRL ``EnvBase``, a constructor, a ``ResolvedEnv``).
         episodes: ``E``, episodes per member (every member gets the same ``E`` initial states).
         seed: fixes the ``E`` initial states alone (same ``seed`` and ``episodes``: same episodes).
             The torch and fused backends draw them with the torch env's generator, the others seed
@@ -135,11 +133,9 @@ def evaluate(
             kernel's threads (default: the cores this process may run on).
         device: device of the torch env and of the observations handed to the policy.
         progress: show a tqdm bar (it appears only if the evaluation takes more than 2 s).
-        num_threads: torch intra-op threads during the rollout, as in
-            :func:`~torchrl_trees.distillation.distill` (restored afterwards; ``None``: leave torch's
-            setting alone). The rollout is many small tensor ops, for which one thread is fastest (torch's
-            default of one per core made the torch backend several times slower); the results do not
-            depend on it.
+        num_threads: torch intra-op threads during the rollout, as in :func:`~torchrl_trees.distillation.distill`
+            (restored afterwards; ``None``: leave torch's setting alone): one is fastest for its many
+            small tensor ops (:func:`~torchrl_trees.native.threads.torch_threads`); results do not depend on it.
 
     Returns:
         An :class:`EvaluationResult` with ``returns`` and ``lengths`` ``[T, E]`` (``T = 1`` for a

@@ -13,12 +13,9 @@ from torchrl_trees.rollout.runner import EvaluationResult, Runner
 class FusedRunner(Runner):
     """A float32 :class:`~torchrl_trees.modules.TreePolicy` (or 1-D ensemble) on the CPU, each episode
     in the C kernel of :mod:`torchrl_trees.native.rollout` on ``num_workers`` threads: 9-38x faster
-    than the batched torch step (``benchmarks/evaluation.py``).
-
-    The episodes are :class:`~torchrl_trees.rollout.TorchRunner`'s (dynamics copied expression by
-    expression): they may end differently only where libm's and torch's ``sin``/``cos`` differ in the
-    last bit of a chaotic trajectory, or where a projection lies within float32 rounding of its
-    threshold (the kernel projects in float64). Other policies run on the :attr:`twin`.
+    than the batched torch step (``benchmarks/evaluation.py``). The episodes are
+    :class:`~torchrl_trees.rollout.TorchRunner`'s but for the rare last-bit differences that
+    :mod:`torchrl_trees.native.rollout` describes. Other policies run on the :attr:`twin`.
 
     Example:
         >>> from torchrl_trees import ObliqueTree, TreePolicy, make_env

@@ -15,26 +15,20 @@ def policy_ensemble_size(policy) -> int | None:
 
     Looked up as ``policy.ensemble_shape`` or ``policy.ensemble_size``, else the ``ensemble_shape`` of
     the first submodule that has one (an :class:`~torchrl_trees.modules.ObliqueTree`, duck-typed so
-    that this layer does not depend on the tree's module). A tree ensemble of shape
-    ``(T,)`` expects observations ``[T, N, D]`` (tree ``t`` acts on row ``t``); any other actor
-    (oracle, MLP, single tree) gets ``None``.
+    that this layer does not depend on the tree's module). A tree ensemble of shape ``(T,)`` expects
+    observations ``[T, N, D]`` (tree ``t`` acts on row ``t``); any other actor gets ``None``.
     """
     shape = getattr(policy, "ensemble_shape", None)
     if shape is None and isinstance(getattr(policy, "ensemble_size", None), int):
         shape = (policy.ensemble_size,) if policy.ensemble_size > 0 else ()
     if shape is None and hasattr(policy, "modules"):
-        for module in policy.modules():
-            module_shape = getattr(module, "ensemble_shape", None)
-            if isinstance(module_shape, torch.Size):
-                shape = module_shape
-                break
+        shapes = (getattr(module, "ensemble_shape", None) for module in policy.modules())
+        shape = next((s for s in shapes if isinstance(s, torch.Size)), None)
     if shape is None or len(shape) == 0:
         return None
     if len(shape) > 1:
-        raise ValueError(
-            f"evaluate supports a 1-D ensemble of trees, got ensemble shape {tuple(shape)}; "
-            "flatten the ensemble first"
-        )
+        raise ValueError(f"evaluate supports a 1-D ensemble of trees, got ensemble shape {tuple(shape)}; "
+                         "flatten the ensemble first")
     return int(shape[0])
 
 
@@ -68,8 +62,6 @@ class SteppedRunner(Runner):
                                               record, progress)
         finally:
             stepper.close()
-        if record:  # [L, n, D] and [L, n] -> env-major: member, episode, step
-            visited = visited[0].transpose(0, 1)[visited[1].transpose(0, 1)]
         return EvaluationResult.from_flat(returns, lengths, visited, episodes)
 
 
@@ -101,10 +93,8 @@ def _actor(policy, ens: int | None, n: int, episodes: int):
         td = TensorDict(observation=obs.reshape(*shape, d), batch_size=shape)
         action = policy(td)["action"]
         if tuple(action.shape[: len(shape)]) != shape:
-            raise ValueError(
-                f"the policy returned actions of shape {tuple(action.shape)} for observations of "
-                f"shape {tuple(td['observation'].shape)}; expected a leading {shape}"
-            )
+            raise ValueError(f"the policy returned actions of shape {tuple(action.shape)} for observations of "
+                             f"shape {tuple(td['observation'].shape)}; expected a leading {shape}")
         return action.reshape(rows, c, *action.shape[len(shape) :])
 
     def act(obs: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
@@ -149,7 +139,7 @@ def _check_env_output(spec, obs: torch.Tensor, reward: torch.Tensor | None, acti
 
 def _loop(stepper, act, n, spec, record, progress):
     """Step until every env is done: ``returns float64 [n]``, ``lengths int64 [n]`` and, with
-    ``record``, the observations and active masks of every step ``([L, n, D], [L, n])``."""
+    ``record``, the visited observations ``[lengths.sum(), D]`` ordered by env, then step."""
     obs = stepper.reset()
     active = torch.ones(n, dtype=torch.bool)
     _check_env_output(spec, obs, None, active, 0)
@@ -174,5 +164,6 @@ def _loop(stepper, act, n, spec, record, progress):
                 break
         else:
             raise RuntimeError(f"{spec.name}: episodes did not end after max_episode_steps + 1 steps")
-    visited = (torch.stack(obs_list), torch.stack(active_list)) if record else None
-    return returns, lengths, visited
+    if record:  # [L, n, D] and [L, n] -> env-major: member, episode, step
+        return returns, lengths, torch.stack(obs_list).transpose(0, 1)[torch.stack(active_list).transpose(0, 1)]
+    return returns, lengths, None
