@@ -78,7 +78,7 @@ def safe_torch_load(path: str | os.PathLike | IO[bytes], *, what: str, map_locat
             reason = ("it holds Python objects other than tensors and plain containers, which are never "
                       "unpickled (that could run arbitrary code)")
         else:  # first line only: torch's longer messages can advise unsafe loading
-            reason = f"{type(err).__name__}: {_first_line(err)}"
+            reason = f"{type(err).__name__}: {(str(err).strip().splitlines() or [''])[0]}"
         raise ValueError(f"{_describe(path)} is not a readable {what}: {reason}") from err
     check_dense_tensors(result, source=path, what=what, max_numel=max_bytes)
     return result
@@ -119,10 +119,6 @@ def _check_torch_file_size(source: Any, *, what: str, limit: int) -> None:
     if declared > limit:
         raise UntrustedInputError(f"{_describe(source)}: its archive members declare {declared:,} bytes "
                                   f"uncompressed, more than the {limit:,} bytes {_a(what)} may have")
-
-
-def _first_line(err: BaseException) -> str:
-    return str(err).strip().splitlines()[0] if str(err).strip() else ""
 
 
 # --- bounded reads of untrusted files -----------------------------------------------------------

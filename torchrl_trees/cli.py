@@ -149,7 +149,3 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     return COMMANDS[name][0](rest)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -13,7 +13,7 @@ import logging
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -132,9 +132,8 @@ class DistillResult:
         Undefined values are ``None`` (``null`` in JSON), never NaN: ``test_return_std`` of a single
         test episode, ``oracle_return`` when the oracle was not measured, ``reward_threshold`` and
         ``solved`` for an env without a threshold. A refined run (``refine``) adds ``refine``
-        (:meth:`~torchrl_trees.refine.RefineResult.summary`, or ``None`` when the tree could not be
-        refined), ``unrefined_test_return`` (the selected tree before refinement, on the same test
-        episodes) and ``unrefined_selection_return``.
+        (:meth:`~torchrl_trees.refine.RefineResult.summary` or ``None``), ``unrefined_test_return``
+        and ``unrefined_selection_return`` (see the attributes).
         """
         spec = self.env_spec or get_spec(self.config["env"])
         threshold = spec.reward_threshold
@@ -182,10 +181,8 @@ class DistillResult:
         return RunDir(directory).write_summary({**self.summary(), **json_ready(extra)})
 
     def save(self, directory: str | os.PathLike) -> dict[str, Path]:
-        """Write ``tree.pt``, ``tree.txt`` and, last, ``summary.json`` into ``directory``, atomically.
-
-        ``summary.json`` is written last: a directory that has it holds a complete set.
-        """
+        """Write ``tree.pt``, ``tree.txt`` and, last (a directory that has it holds a complete set),
+        ``summary.json`` into ``directory``, each atomically."""
         paths = self.save_tree(directory)
         paths["summary"] = self.save_summary(directory)
         return paths
@@ -351,12 +348,8 @@ def distill(
         >>> result.tree.depth, len(result.history), result.dataset.numel()
         (1, 2, 1200)
     """
-    args = DistillArguments(
-        env, sampler=sampler, tree=tree, depth=depth, n_trees=n_trees, eval_episodes=eval_episodes,
-        test_episodes=test_episodes, final_episodes=final_episodes, evaluate_oracle=evaluate_oracle,
-        seed=seed, tree_kwargs=tree_kwargs, refine=refine, logger_=logger_, progress=progress,
-        num_threads=num_threads, backend=backend,
-    )
+    values = locals()  # the parameters but the oracle are the fields of DistillArguments
+    args = DistillArguments(**{f.name: values[f.name] for f in fields(DistillArguments)})
     with torch_threads(num_threads):
         return _distill(oracle, args)
 
@@ -365,6 +358,12 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
     """:func:`distill` on checked arguments."""
     resolved, options, seed, backend, sink = args.env, args.sampler, args.seed, args.backend, args.sink
     spec, action_spec, fit = resolved.spec, resolved.action_spec, TREE_KINDS[args.tree]
+
+    def run(trees: ObliqueTree, episodes: int, seed_: int, record: bool = False, progress: bool = False):
+        return evaluate(TreePolicy(trees, action_spec), resolved, episodes=episodes, seed=seed_,
+                        record_observations=record, progress=progress, backend=backend,
+                        num_threads=None)  # distill's num_threads holds
+
     times = {"fitting": 0.0, "evaluation": 0.0, "labelling": 0.0}
     start = time.perf_counter()
     # ---- initial data (line 1 of Algorithm 1; all of EPS and BB)
@@ -380,8 +379,12 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
     best: tuple[float, ObliqueTree, torch.Tensor | None] | None = None
     finalists: list[ObliqueTree] = []  # the best candidate of every iteration
     history: list[IterationRecord] = []
-    desc = f"{options.name.upper()} {args.tree.upper()} d={args.depth} {spec.name}"
-    bar = _progress(range(options.iterations + 1), args.progress, desc)
+    bar = range(options.iterations + 1)
+    if args.progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(bar, desc=f"{options.name.upper()} {args.tree.upper()} d={args.depth} {spec.name}",
+                   unit="it", leave=True, dynamic_ncols=True)
     for i in bar:
         data = buffer[:]
         t0 = time.perf_counter()
@@ -389,11 +392,8 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
                           seed=derive_seed(seed, "fit", i), **args.tree_kwargs)
         fit_time = time.perf_counter() - t0
         t0 = time.perf_counter()
-        evaluation = evaluate(
-            TreePolicy(candidates, action_spec), resolved, episodes=args.eval_episodes,
-            seed=derive_seed(seed, "select", i), record_observations=more is not None,
-            progress=False, backend=backend, num_threads=None,  # distill's num_threads holds
-        )
+        evaluation = run(candidates, args.eval_episodes, derive_seed(seed, "select", i),
+                         record=more is not None)
         eval_time = time.perf_counter() - t0
         returns = evaluation.returns.double().mean(-1)  # [T]
         j = int(returns.argmax())
@@ -436,9 +436,7 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
         # Re-select among the iterations' winners on fresh episodes: the winner of the running
         # max over all candidates is the luckiest as much as the best (the winner's curse).
         t0 = time.perf_counter()
-        final = evaluate(TreePolicy(ObliqueTree.stack(finalists), action_spec), resolved,
-                         episodes=args.final_episodes, seed=derive_seed(seed, "final"),
-                         record_observations=False, progress=False, backend=backend, num_threads=None)
+        final = run(ObliqueTree.stack(finalists), args.final_episodes, derive_seed(seed, "final"))
         k = int(final.returns.double().mean(-1).argmax())
         best_tree, selection_return = finalists[k], float(final.returns[k].double().mean())
         times["evaluation"] += time.perf_counter() - t0
@@ -450,14 +448,10 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
             best_tree, selection_return = refinement.tree, refinement.refined_return
     t0 = time.perf_counter()
     test_seed, test_episodes = derive_seed(seed, "test"), args.test_episodes
-    test = evaluate(TreePolicy(best_tree, action_spec), resolved, episodes=test_episodes,
-                    seed=test_seed, record_observations=False, progress=args.progress, backend=backend,
-                    num_threads=None)
+    test = run(best_tree, test_episodes, test_seed, progress=args.progress)
     unrefined_test = None
     if args.refine is not None:  # the selected tree before refinement, on the same test episodes
-        unrefined_test = test if refinement is None else evaluate(
-            TreePolicy(unrefined_tree, action_spec), resolved, episodes=test_episodes,
-            seed=test_seed, record_observations=False, progress=False, backend=backend, num_threads=None)
+        unrefined_test = test if refinement is None else run(unrefined_tree, test_episodes, test_seed)
     oracle_returns = None
     if args.evaluate_oracle:
         oracle_returns = evaluate(  # on the trees' test episodes, whichever runner runs it
@@ -470,8 +464,7 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
         tree=best_tree, selection_return=selection_return,
         test_returns=test.returns.reshape(-1), oracle_returns=oracle_returns, history=history,
         dataset=buffer[:], oracle_queries=oracle_queries, times=times, config=args.config(),
-        env_spec=spec,
-        refinement=refinement,
+        env_spec=spec, refinement=refinement,
         unrefined_test_returns=None if unrefined_test is None else unrefined_test.returns.reshape(-1),
         unrefined_selection_return=None if args.refine is None else unrefined_selection,
     )
@@ -512,12 +505,3 @@ def _fit(fit, data: TensorDict, spec, *, depth: int, n_trees: int, seed: int, **
                    n_classes=spec.n_actions, seed=seed, **kwargs)
     return fit(obs, data["action"].reshape(obs.shape[0], -1), depth=depth, n_trees=n_trees,
                task="regression", seed=seed, **kwargs)
-
-
-def _progress(iterable, enabled: bool, desc: str):
-    if not enabled:
-        return iterable
-    from tqdm.auto import tqdm
-
-    return tqdm(iterable, desc=desc, unit="it", leave=True, dynamic_ncols=True)
-

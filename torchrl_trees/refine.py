@@ -10,16 +10,14 @@ evaluated on the generation's episodes in one batched rollout.
 Evaluation noise is handled four ways:
 
 - common random numbers: within a generation every candidate meets the same initial states (a fresh
-  seed per generation, ``derive_seed(seed, "refine", generation)``);
+  seed per generation, ``derive_seed(seed, "refine", generation)``: a stream of its own, disjoint
+  from the selection and test seeds of :func:`torchrl_trees.distillation.distill`);
 - an incumbent ("best so far") that is re-evaluated on every generation's episodes; the best candidate
   of a generation becomes a challenger that replaces the incumbent only if it beats it again on the
   next generation's fresh episodes, so the incumbent is never just the luckiest draw;
 - a final re-selection among the start tree, the recent incumbents and the search's mean on a larger
   fresh episode set (``final_episodes``): the returned tree is at least as good as the start there;
 - a restart of CMA-ES from the incumbent when the library's stopping criteria fire.
-
-The refinement's episode seeds are their own stream (purpose ``"refine"``), disjoint from the
-selection and test streams of :func:`torchrl_trees.distillation.distill`.
 """
 
 from __future__ import annotations
@@ -338,10 +336,7 @@ class TreeCodec:
             else:
                 self.centre = torch.zeros(self.n_outputs, dtype=f64)
                 self.half = torch.ones(self.n_outputs, dtype=f64)
-            v0 = leaf_value[self.leaves]
-            if self.low is not None:
-                v0 = v0.clamp(self.low, self.high)
-            l0 = (v0 - self.centre) / self.half
+            l0 = (self._clip(leaf_value[self.leaves]) - self.centre) / self.half
         else:
             self.actions0 = leaf_value.argmax(-1)  # [L]
             l0 = margin * torch.nn.functional.one_hot(self.actions0[self.leaves], self.n_outputs).to(f64)
@@ -385,13 +380,14 @@ class TreeCodec:
         threshold[:, self.nodes] = t
         return weight, threshold
 
+    def _clip(self, value: torch.Tensor) -> torch.Tensor:
+        """Regression leaf values clipped to the action bounds (where there are bounds)."""
+        return value if self.low is None else value.clamp(self.low, self.high)
+
     def _leaf_values(self, x: torch.Tensor, keep_scores: bool) -> torch.Tensor:
         _, _, leaves = self._split(x)
         if self.kind == "regression":
-            v = self.centre + self.half * leaves
-            if self.low is not None:
-                v = v.clamp(self.low, self.high)
-            return v[:, self.rep_pos]
+            return self._clip(self.centre + self.half * leaves)[:, self.rep_pos]
         action = leaves.argmax(-1)[:, self.rep_pos]  # [P, L]
         onehot = torch.nn.functional.one_hot(action, self.n_outputs).to(x.dtype)
         if not keep_scores:
@@ -399,24 +395,18 @@ class TreeCodec:
         same = (action == self.actions0).unsqueeze(-1)
         return torch.where(same, self.leaf_value, onehot)
 
-    def decode(self, x: np.ndarray) -> ObliqueTree:
-        """Parameter vectors ``[P, dim]`` -> an ensemble tree of ``P`` members (for evaluation)."""
+    def decode(self, x: np.ndarray, *, keep_scores: bool = False) -> ObliqueTree:
+        """Parameter vectors ``[P, dim]`` -> an ensemble tree of ``P`` members (for evaluation;
+        ``keep_scores``: as :meth:`decode_one`)."""
         x = torch.as_tensor(np.asarray(x, dtype=np.float64)).reshape(-1, self.dim)
-        weight, threshold = self._splits(x)
-        return self._tree(weight, threshold, self._leaf_values(x, keep_scores=False))
+        (weight, threshold), leaf_value = self._splits(x), self._leaf_values(x, keep_scores)
+        dtype = self.tree.weight.dtype
+        return ObliqueTree(weight.to(dtype), threshold.to(dtype), leaf_value.to(dtype), **self.tree._meta())
 
     def decode_one(self, x: np.ndarray) -> ObliqueTree:
         """One parameter vector ``[dim]`` -> a single tree (classification leaves keep their scores
         where the action did not change)."""
-        x = torch.as_tensor(np.asarray(x, dtype=np.float64)).reshape(1, self.dim)
-        weight, threshold = self._splits(x)
-        return self._tree(weight[0], threshold[0], self._leaf_values(x, keep_scores=True)[0])
-
-    def _tree(self, weight, threshold, leaf_value) -> ObliqueTree:
-        dtype = self.tree.weight.dtype
-        return ObliqueTree(weight.to(dtype), threshold.to(dtype), leaf_value.to(dtype),
-                           kind=self.tree.kind, feature_names=self.tree.feature_names,
-                           action_names=self.tree.action_names)
+        return self.decode(np.reshape(x, (1, self.dim)), keep_scores=True)[0]
 
 
 def _keep_sparsity(tree: ObliqueTree, keep_sparsity: bool | None) -> bool:
@@ -506,13 +496,9 @@ def refine(
         >>> result.refined_return >= result.start_return, result.tree.depth                         # doctest: +SLOW
         (True, 1)
     """
-    options = RefineOptions(
-        generations=generations, max_env_steps=max_env_steps, max_seconds=max_seconds,
-        population=population, episodes=episodes, final_episodes=final_episodes, finalists=finalists,
-        sigma=sigma, margin=margin, keep_sparsity=keep_sparsity, restarts=restarts,
-    )  # checks every value
-    args = RunArguments(env, seed=seed, logger_=logger_, progress=progress, num_threads=num_threads,
-                        backend=backend)
+    values = locals()  # the parameters but the tree are the fields of these two, which check them
+    options = RefineOptions(**{f.name: values[f.name] for f in fields(RefineOptions)})
+    args = RunArguments(**{f.name: values[f.name] for f in fields(RunArguments)})
     spec = args.env.spec
     if not isinstance(tree, ObliqueTree):
         raise TypeError(f"tree must be an ObliqueTree, got {type(tree).__name__}")
@@ -551,7 +537,7 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> Re
     # ---- units: the start tree's visited states
     visited = run(tree, episodes, "scale", record=True).observations.double()
     bounds = (torch.tensor(spec.action_low), torch.tensor(spec.action_high)) if not spec.discrete else (None, None)
-    margin = config["margin"] if config["margin"] is not None else 2.5 * config["sigma"]
+    margin = options.margin if options.margin is not None else 2.5 * options.sigma
     codec = TreeCodec(tree, visited.mean(0), visited.std(0), *bounds, margin=margin,
                       keep_sparsity=keep_sparsity)
 
@@ -559,7 +545,7 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> Re
     from cmaes import CMA
 
     def make_cma(mean: np.ndarray, restart: int) -> CMA:
-        return CMA(mean=mean.copy(), sigma=config["sigma"], population_size=config["population"],
+        return CMA(mean=mean.copy(), sigma=options.sigma, population_size=options.population,
                    seed=derive_seed(seed, "refine", "cma", restart))
 
     # ---- generations
@@ -573,16 +559,12 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> Re
     if args.progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=config["generations"], desc=f"refine {spec.name} d={tree.depth}", unit="gen",
+        bar = tqdm(total=options.generations, desc=f"refine {spec.name} d={tree.depth}", unit="gen",
                    leave=True, dynamic_ncols=True)
     g = 0
-    while True:
-        if config["generations"] is not None and g >= config["generations"]:
-            break
-        if config["max_env_steps"] is not None and env_steps >= config["max_env_steps"]:
-            break
-        if config["max_seconds"] is not None and time.perf_counter() - start >= config["max_seconds"]:
-            break
+    while ((options.generations is None or g < options.generations)
+           and (options.max_env_steps is None or env_steps < options.max_env_steps)
+           and (options.max_seconds is None or time.perf_counter() - start < options.max_seconds)):
         samples = [cma.ask() for _ in range(pop)]
         members = [*samples, cma.mean.copy(), incumbent] + ([challenger] if challenger is not None else [])
         result = run(codec.decode(np.stack(members)), episodes, g)
@@ -614,7 +596,7 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> Re
             bar.update(1)
             bar.set_postfix(incumbent=f"{incumbent_return:.1f}", sigma=f"{record.sigma:.3g}")
         g += 1
-        if config["restarts"] and cma.should_stop():
+        if options.restarts and cma.should_stop():
             restart += 1
             cma = make_cma(incumbent, restart)
             challenger = None
@@ -622,21 +604,18 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> Re
         bar.close()
 
     # ---- final re-selection on fresh episodes (the start tree itself is the first candidate)
-    candidates, seen = [], set()
-    for x in [codec.x0, *incumbents[-config["finalists"]:], cma.mean.copy(), challenger]:
-        if x is not None and x.tobytes() not in seen:
-            seen.add(x.tobytes())
-            candidates.append(x)
-    final_trees = ObliqueTree.stack([tree, *(codec.decode_one(x) for x in candidates[1:])])
-    final = run(final_trees, config["final_episodes"], "final").returns.double().mean(-1)
+    pool = [codec.x0, *incumbents[-options.finalists:], cma.mean.copy(), challenger]
+    candidates = list({x.tobytes(): x for x in pool if x is not None}.values())  # each once, in order
+    trees = [tree, *(codec.decode_one(x) for x in candidates[1:])]
+    final = run(ObliqueTree.stack(trees), options.final_episodes, "final").returns.double().mean(-1)
     k = int(final.argmax())  # the first maximum: the start tree wins ties
-    best_tree = tree if k == 0 else codec.decode_one(candidates[k])
+    best_tree = trees[k]
     wall = time.perf_counter() - start
     out = RefineResult(tree=best_tree, refined_return=float(final[k]), start_return=float(final[0]),
                        history=history, env_steps=env_steps, wall_time=wall, config=config)
     sink.scalars({"refine/start_return": out.start_return, "refine/refined_return": out.refined_return},
                  step=len(history))
     logger.info("refined %s: %.2f -> %.2f on %d fresh episodes (%d generations, %d env steps, %.1f s)",
-                spec.name, out.start_return, out.refined_return, config["final_episodes"], len(history),
+                spec.name, out.start_return, out.refined_return, options.final_episodes, len(history),
                 env_steps, wall)
     return out

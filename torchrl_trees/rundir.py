@@ -230,11 +230,8 @@ def _start_clean(directory: Path) -> None:
     removed = []
     for name in RUN_ARTIFACTS:
         path = directory / name
-        if path.is_dir() and not path.is_symlink():
-            shutil.rmtree(path)
-            removed.append(name)
-        elif path.exists() or path.is_symlink():
-            path.unlink()
+        if path.exists() or path.is_symlink():
+            shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
             removed.append(name)
         for tmp in directory.glob(f".{name}.*.tmp"):  # atomic writes cut short by a kill
             tmp.unlink()
@@ -244,8 +241,7 @@ def _start_clean(directory: Path) -> None:
         log = Path(handler.baseFilename)
         if log.parent.resolve() != directory.resolve() or not log.exists():
             continue
-        handler.acquire()
-        try:
+        with handler.lock:
             if handler.stream is not None:
                 handler.stream.flush()
             if log.stat().st_size:  # an earlier attempt's lines
@@ -255,7 +251,5 @@ def _start_clean(directory: Path) -> None:
                 else:
                     log.write_text("")
                 removed.append(f"{log.name} (emptied)")
-        finally:
-            handler.release()
     if removed:
         logger.info("%s held an unfinished run; removed %s, starting clean", directory, ", ".join(removed))

@@ -1,9 +1,4 @@
-"""From a Hydra config (``conf/config.yaml``) to what a run needs: arguments, oracle, logger, hash.
-
-The configs ship inside the package, in :data:`CONF_DIR` (``torchrl_trees/conf/``). The
-resolvers ``${config_hash:}`` and ``${safe_name:}`` (registered by :mod:`torchrl_trees.experiment`)
-name run directories after the config (``conf/config.yaml``'s ``hydra.run.dir``, ``sweep.subdir``).
-"""
+"""From a Hydra config (``conf/config.yaml``) to what a run needs: arguments, oracle, logger, hash."""
 
 from __future__ import annotations
 
@@ -63,10 +58,7 @@ def result_config(cfg: DictConfig) -> dict[str, Any]:
     """
     out = {}
     for key in cfg:
-        if key in NOT_RESULT_KEYS:
-            continue
-        value = cfg[key]
-        if value is None:
+        if key in NOT_RESULT_KEYS or (value := cfg[key]) is None:
             continue
         out[key] = OmegaConf.to_container(value, resolve=True) if isinstance(value, DictConfig | ListConfig) else value
     params = out.get("tree", {}).get("params") if isinstance(out.get("tree"), dict) else None
@@ -155,8 +147,8 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
     sampler = OmegaConf.to_container(cfg.sampler, resolve=True)
     name = sampler.get("name")
     if name in SAMPLER_OPTIONS:
-        own = _fields(SAMPLER_OPTIONS[name])
-        others = set().union(*map(_fields, SAMPLER_OPTIONS.values())) - own
+        own = {f.name for f in dataclasses.fields(SAMPLER_OPTIONS[name])}
+        others = {f.name for cls in SAMPLER_OPTIONS.values() for f in dataclasses.fields(cls)} - own
         sampler = {k: v for k, v in sampler.items() if k not in others}  # a typo is still refused
     resolved = env_from_config(cfg)
     kwargs: dict[str, Any] = {
@@ -196,10 +188,6 @@ def _refine(cfg: DictConfig):
     return refine_options(OmegaConf.to_container(node, resolve=True))
 
 
-def _fields(cls) -> set[str]:
-    return {f.name for f in dataclasses.fields(cls)}
-
-
 def load_oracle_from_config(cfg: DictConfig):
     """The oracle ``cfg.oracle`` names for the env ``cfg.env`` names.
 
@@ -210,23 +198,19 @@ def load_oracle_from_config(cfg: DictConfig):
     With ``env=custom`` (whose default oracle group is ``sb3``), ``oracle.path`` is the SB3 ``.zip``
     or a ``.pt`` checkpoint whose env has the same spaces.
     """
+    from torchrl_trees.oracles import from_sb3, load_oracle
+
     resolved = env_from_config(cfg)
     env = resolved.spec.name if resolved.kind == "registry" else resolved
     algorithm = cfg.oracle.get("algorithm")
     path = cfg.oracle.get("path")
     if algorithm == "sb3" and path is not None and str(path).endswith(".pt"):
-        from torchrl_trees.oracles import load_oracle
-
         return load_oracle(os.path.expanduser(path), env=env)
     if algorithm == "sb3":
-        from torchrl_trees.oracles import from_sb3
-
         if path is None:
             raise ValueError("oracle=sb3 needs oracle.path=<your SB3 .zip>")
         options = {k: v for k, v in cfg.oracle.items() if k not in ("algorithm", "path")}
         return from_sb3(os.path.expanduser(path), env=env, **options)
-    from torchrl_trees.oracles import load_oracle
-
     if not path and resolved.kind != "registry":
         raise ValueError(f"no shipped oracle for {resolved.spec.name!r}: pass oracle.path=<your "
                          "checkpoint> (an SB3 .zip with oracle=sb3, or a .pt)")

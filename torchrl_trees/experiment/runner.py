@@ -106,6 +106,8 @@ def _discard_unused_run_dir(directory: str | os.PathLike) -> None:
     directory and below its first level (Hydra's ``outputs`` root, kept): never the working
     directory, a folder outside it, or one that holds anything.
     """
+    from hydra.core.hydra_config import HydraConfig
+
     directory = Path(directory)
     if not directory.is_dir():
         return
@@ -120,33 +122,15 @@ def _discard_unused_run_dir(directory: str | os.PathLike) -> None:
         return
     for p in entries:
         shutil.rmtree(p) if p.is_dir() else p.unlink()
+    # the directory the command was started in (Hydra's runtime.cwd, the same with chdir: false)
+    root = Path(HydraConfig.get().runtime.cwd if HydraConfig.initialized() else Path.cwd()).resolve()
     try:
         directory.rmdir()
+        while root in parent.parents and parent.parent != root:  # below root's children only
+            parent.rmdir()  # refuses a directory that holds anything
+            parent = parent.parent
     except OSError:
         return
-    _remove_empty_parents(parent, _working_directory())
-
-
-def _working_directory() -> Path:
-    """The directory the command was started in (Hydra's ``runtime.cwd``, the same with ``chdir: false``)."""
-    from hydra.core.hydra_config import HydraConfig
-
-    if HydraConfig.initialized():
-        return Path(HydraConfig.get().runtime.cwd).resolve()
-    return Path.cwd().resolve()
-
-
-def _remove_empty_parents(directory: Path, root: Path) -> None:
-    """Remove ``directory`` and its parents while they are empty, stopping at ``root``'s children."""
-    try:
-        parts = directory.relative_to(root).parts
-    except ValueError:  # outside the working directory: not ours to tidy
-        return
-    for depth in range(len(parts), 1, -1):
-        try:
-            root.joinpath(*parts[:depth]).rmdir()  # refuses a directory that holds anything
-        except OSError:
-            return
 
 
 def _check_command_line() -> None:

@@ -33,6 +33,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from torchrl_trees._io import MiB, atomic_write, loads_json, read_bounded
@@ -128,12 +129,6 @@ def _sweep_size(config: DictConfig) -> int | None:
     return len(BasicSweeper.split_arguments(overrides, None)[0])
 
 
-try:
-    from hydra.experimental.callback import Callback
-except ImportError:  # pragma: no cover - hydra-core < 1.1
-    Callback = object  # type: ignore[assignment,misc]
-
-
 class SweepProgress(Callback):
     """Hydra callback: after each job, log ``done/total``, the elapsed time and an ETA.
 
@@ -144,12 +139,9 @@ class SweepProgress(Callback):
             progress:
               _target_: torchrl_trees.experiment.sweeps.SweepProgress
 
-    ``on_multirun_start`` (the launching process) sizes the sweep, writes
-    ``<sweep dir>/progress.json`` and starts an empty ``progress.jobs``; ``on_job_end`` (wherever
-    the job ran) lists its run directory there, counts the listed directories with a
-    ``summary.json``, logs the progress line on this module's logger and rewrites
-    ``progress.json`` with it. The ETA extrapolates the rate of runs finished since the start (runs
-    a resumed sweep found complete and skipped do not count towards the rate).
+    ``on_multirun_start`` (the launching process) sizes the sweep and starts the two files (see the
+    module), ``on_job_end`` (wherever the job ran) logs the progress line. The ETA extrapolates the
+    rate of runs finished since the start (the skipped runs of a resumed sweep do not count).
 
     Args:
         total: the number of runs, where the sweeper is not Hydra's basic one (optional).
