@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch is named here with its exact pin so that pip takes the CPU build, never a CUDA one.
-	$(PY) -m pip install --quiet -c constraints.txt torch==2.13.0 -e ".[dev,sweeps,envpool]"
+	$(PY) -m pip install --quiet -c constraints.txt torch==2.13.0 -e ".[dev,sweeps,envpool,mujoco]"
 	touch $(STAMP)
 
 demo: $(STAMP)
