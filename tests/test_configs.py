@@ -150,3 +150,26 @@ def test_config_hash_covers_the_result_and_nothing_else():
         point = ["env=pendulum", "depth=2", "seed=1", "sampler=iter", "tree=opct"]
         assert config_hash(compose("config", overrides=["experiment=paper_grid", *point])) == config_hash(
             compose("config", overrides=point))
+
+
+def test_custom_env_names_reach_the_env_and_null_names_keep_earlier_hashes():
+    from omegaconf import OmegaConf
+
+    from torchrl_trees.experiment.config import env_from_config, result_config
+
+    custom = ["env=custom", "env.id=CartPole-v0", "oracle.path=x.zip"]
+    with initialize_config_dir(str(CONF), version_base=None):
+        plain = compose("config", overrides=custom)
+        named = compose("config", overrides=[*custom, "env.feature_names=[x,v,theta,omega]",
+                                             "env.action_names=[push left,push right]"])
+        bad = compose("config", overrides=[*custom, "env.feature_names=[x,x,theta,omega]"])
+    # a config from before the keys existed: the same hash (relaunches find their run directories)
+    before = OmegaConf.create(OmegaConf.to_container(plain))
+    del before.env.feature_names, before.env.action_names
+    assert config_hash(plain) == config_hash(before) and config_hash(named) != config_hash(plain)
+    assert "feature_names" not in result_config(plain)["env"]
+    spec = env_from_config(named).spec
+    assert spec.observation_names == ("x", "v", "theta", "omega")
+    assert spec.action_names == ("push left", "push right")
+    with pytest.raises(ValueError, match="distinct"):
+        env_from_config(bad)

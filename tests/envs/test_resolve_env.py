@@ -26,7 +26,9 @@ def test_a_gym_id_outside_the_registry_gets_its_spec_from_gymnasium(gym_id):
     assert spec.max_episode_steps == ref.spec.max_episode_steps
     assert spec.reward_threshold == ref.spec.reward_threshold
     d = ref.observation_space.shape[0]
-    assert spec.observation_names == tuple(f"obs_{i}" for i in range(d))
+    # LunarLanderContinuous-v3 observes what LunarLander-v3 does: the registry's names; others obs_i
+    default = ENVS["lunarlander"].observation_names if gym_id.startswith("LunarLander") else None
+    assert spec.observation_names == (default or tuple(f"obs_{i}" for i in range(d)))
     np.testing.assert_allclose(spec.observation_low, ref.observation_space.low, rtol=1e-6)
     if isinstance(ref.action_space, gym.spaces.Discrete):
         assert spec.discrete and spec.n_actions == ref.action_space.n

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import torch
@@ -51,3 +52,32 @@ def mountaincar_tree() -> ObliqueTree:
     return ObliqueTree(torch.tensor([[0.0, 1.0]]), torch.tensor([0.0]), torch.eye(3)[[0, 2]],
                        feature_names=("position", "velocity"),
                        action_names=("accelerate left", "no acceleration", "accelerate right"))
+
+
+def assert_inert_markdown(text: str, our_headings: re.Pattern) -> None:
+    """Fail unless ``text`` (an ``explain.md``) holds nothing but its own markup: every heading one
+    of ``our_headings``, its one code block closed only by its own fence, no raw ``<``, backtick or
+    link outside code spans, and every table's rows split into the same number of cells."""
+    lines, fence = text.splitlines(), None
+    table: list[str] = []
+    for line in [*lines, ""]:
+        if fence is not None:  # inside the fenced code block: only its own fence closes it
+            if line == fence:
+                fence = None
+            else:
+                assert not re.fullmatch(r"`{3,}\s*", line), "the code block was closed from inside"
+            continue
+        if m := re.fullmatch(r"(`{3,})python", line):
+            fence = m[1]
+            continue
+        if line.startswith("#"):
+            assert our_headings.match(line), line
+        outside = re.sub(r"(?<!`)(`+)(?!`).*?(?<!`)\1(?!`)", "", line)
+        assert "<" not in outside and not re.search(r"(?<!\\)`", outside), line
+        assert not re.search(r"(?<!\\)\[[^\]]*(?<!\\)\]\((?!\w+\.(png|dot)\))", outside), line
+        if line.startswith("|"):
+            table.append(line)
+        elif table:  # GitHub splits cells at every unescaped |, also inside code spans
+            assert len({len(re.findall(r"(?<!\\)(?:\\\\)*\|", row)) for row in table}) == 1, table
+            table = []
+    assert fence is None

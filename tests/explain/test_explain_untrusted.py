@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from explain_reference import mountaincar_tree, write_run
+from explain_reference import assert_inert_markdown, mountaincar_tree, write_run
 
 from torchrl_trees._io import UntrustedInputError
 from torchrl_trees.explain import explain_run, load_oracle_of, load_run
@@ -143,29 +143,7 @@ def test_hostile_feature_and_action_names_reach_explain_md_inert(tmp_path):
     run_dir = write_run(tmp_path / "run", "mountaincar", tree, test_episodes=1)
     result = explain_run(run_dir, resolution=10, sensitivity_step=100, tensorboard=False, progress=False)
     text = result.markdown.read_text()
-    lines, fence = text.splitlines(), None
-    table: list[str] = []
-    for line in [*lines, ""]:
-        if fence is not None:  # inside the fenced code block: only its own fence closes it
-            if line == fence:
-                fence = None
-            else:
-                assert not re.fullmatch(r"`{3,}\s*", line), "the code block was closed from inside"
-            continue
-        if m := re.fullmatch(r"(`{3,})python", line):
-            fence = m[1]
-            continue
-        if line.startswith("#"):
-            assert OUR_HEADINGS.match(line), line
-        outside = re.sub(r"(?<!`)(`+)(?!`).*?(?<!`)\1(?!`)", "", line)
-        assert "<" not in outside and not re.search(r"(?<!\\)`", outside), line
-        assert not re.search(r"(?<!\\)\[[^\]]*(?<!\\)\]\((?!\w+\.(png|dot)\))", outside), line
-        if line.startswith("|"):
-            table.append(line)
-        elif table:  # GitHub splits cells at every unescaped |, also inside code spans
-            assert len({len(re.findall(r"(?<!\\)(?:\\\\)*\|", row)) for row in table}) == 1, table
-            table = []
-    assert fence is None
+    assert_inert_markdown(text, OUR_HEADINGS)
     assert "def policy(x):" in text
     assert "| leaf 0 | `action = 0 (a\\|b)` |" in text  # the | escaped inside the code span
 

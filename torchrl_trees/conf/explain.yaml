@@ -15,8 +15,12 @@ episode: null             # test episode of the distance plot (null: the median-
 max_distance_nodes: 7     # split nodes (breadth-first) that get a distance panel
 sensitivity_step: 10      # sensitivity grid step in percent, over -100 .. +200 %
 threshold_mode: shift     # shift: t + c*mean|w| (the paper's); scale: (1 + c)*t
-oracle: null              # the oracle to compare with (a checkpoint path or registry name; null: the
-                          #   shipped one, or the run's own file if it lies inside the run directory)
+oracle_path: null         # the oracle to compare with: a checkpoint .pt, an SB3 .zip or a registry name;
+                          #   null: the shipped one, or the run's own file if it lies inside the run
+                          #   directory; false: none, the tree alone. A run on an env outside the
+                          #   registry (env=custom) has no shipped oracle: pass its oracle.path here,
+                          #   e.g. oracle_path=my_model.zip (oracle= would name the distillation's group)
+oracle: ${oracle_path}    # what the job reads (explain_run's oracle=); set oracle_path on the command line
 tensorboard: true         # also log the figures to <run>/tensorboard
 dpi: 100                  # PNG resolution
 progress: true            # progress bars on the rollouts

@@ -8,6 +8,7 @@ import copy
 import dataclasses
 import functools
 import math
+import unicodedata
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -25,7 +26,7 @@ from torchrl_trees.envs.classic_control import (
 from torchrl_trees.envs.registry import ENVS, EnvSpec, get_spec
 from torchrl_trees.envs.swingup import CartPoleSwingUpTorchEnv
 
-__all__ = ["BACKENDS", "TORCH_ENVS", "ResolvedEnv", "make_env", "resolve_env"]
+__all__ = ["BACKENDS", "DEFAULT_NAMES", "TORCH_ENVS", "ResolvedEnv", "make_env", "resolve_env"]
 
 BACKENDS = ("auto", "gym", "torch")
 
@@ -186,13 +187,29 @@ class ResolvedEnv:
         finally:
             env.close()
 
+    def with_names(self, feature_names: Sequence[str] | None = None,
+                   action_names: Sequence[str] | None = None) -> ResolvedEnv:
+        """This env with other feature and/or action names (checked as :func:`resolve_env` checks
+        them); itself when they are the names it has.
+
+        Example:
+            >>> resolve_env("pendulum").with_names(action_names=["motor torque"]).spec.action_names
+            ('motor torque',)
+        """
+        return _named(self, _name_list(feature_names, "feature_names"), _name_list(action_names, "action_names"))
+
     def __iter__(self):
         yield self.spec
         yield self.make
 
 
 def resolve_env(
-    env, *, reward_threshold: float | None = None, max_episode_steps: int | None = None
+    env,
+    *,
+    reward_threshold: float | None = None,
+    max_episode_steps: int | None = None,
+    feature_names: Sequence[str] | None = None,
+    action_names: Sequence[str] | None = None,
 ) -> ResolvedEnv:
     """Turn any supported environment into a :class:`ResolvedEnv` (spec + factory), or refuse it.
 
@@ -202,14 +219,30 @@ def resolve_env(
             get a spec built from the env); a gymnasium ``Env`` instance; a TorchRL ``EnvBase``
             instance (``TransformedEnv`` stacks included) with ``batch_size=()``; a zero-argument
             constructor of either; an :class:`EnvSpec`; a :class:`ResolvedEnv` (returned as is, at
-            no cost: the library's entry points resolve once and pass it on).
+            no cost: the library's entry points resolve once and pass it on; with names, as
+            :meth:`ResolvedEnv.with_names` renames it).
         reward_threshold: the mean return that counts as solved; default: the registry's, or the
             gymnasium spec's ``reward_threshold``; ``None`` if neither has one.
         max_episode_steps: the step limit; default: the registry's, gymnasium's ``TimeLimit``
             (``spec.max_episode_steps``), or the ``max_steps`` of a TorchRL ``StepCounter``. An env
             with no limit needs this (it then gets a ``TimeLimit`` / ``StepCounter``).
+        feature_names: one name per observation dimension (``D`` of them), for the rules of every
+            tree fitted on this env (``tree.txt``, ``to_text``, ``to_python``, ``to_dot``) and its
+            explanations; default: the registry's, the documented ones of a few gymnasium ids
+            (:data:`DEFAULT_NAMES`), else ``obs_0 .. obs_{D-1}``.
+        action_names: one name per discrete action (``n``) or per continuous action dimension
+            (``A``); default as for ``feature_names`` (``action_0 ..``).
 
-    A spec built from an env has feature names ``obs_0 .. obs_{D-1}`` and no angle pairs. Supported
+    Names must be distinct, non-empty strings of at most
+    :data:`~torchrl_trees.modules.tree.MAX_NAME_LENGTH` characters without line breaks or other
+    control characters; a wrong count or a bad name is a ``ValueError`` saying which and how to fix
+    it. They reach the trees through the resolved env, so the library's entry points take them from
+    it: ``env = resolve_env("Hopper-v5", feature_names=[...], action_names=[...])``, then
+    ``distill(oracle, env, ...)``, ``refine(tree, env)``, ``evaluate(policy, env)``,
+    ``TreePolicy(tree, env)``. The exports escape every name, whatever it holds.
+
+    A spec built from an env has no angle pairs and, unless named, feature names
+    ``obs_0 .. obs_{D-1}`` (``LunarLanderContinuous-v3``: LunarLander's). Supported
     spaces: a flat ``Box`` (TorchRL: a 1-D ``"observation"`` entry) of observations; ``Discrete(n)``
     (TorchRL: ``Categorical``/``OneHot``) or a flat ``Box`` of actions. Anything else
     (``MultiDiscrete``, ``Dict``, images, ...) is refused with a ``ValueError`` here, before any work.
@@ -219,15 +252,105 @@ def resolve_env(
         >>> spec.name, spec.reward_threshold
         ('acrobot', -100.0)
         >>> spec, factory = resolve_env("LunarLanderContinuous-v3")
-        >>> spec.name, spec.action_dim, spec.max_episode_steps, spec.observation_names[:2]
-        ('LunarLanderContinuous-v3', 2, 1000, ('obs_0', 'obs_1'))
+        >>> spec.name, spec.action_dim, spec.max_episode_steps, spec.observation_names[:2], spec.action_names
+        ('LunarLanderContinuous-v3', 2, 1000, ('x', 'y'), ('main engine', 'lateral boosters'))
         >>> factory(batch_size=3, seed=0).rollout(2)["observation"].shape
         torch.Size([3, 2, 8])
+        >>> resolve_env("CartPole-v0", feature_names=["x", "v", "angle", "spin"]).spec.observation_names
+        ('x', 'v', 'angle', 'spin')
     """
     if isinstance(env, ResolvedEnv):
         if reward_threshold is None and max_episode_steps is None:
-            return env
+            return env.with_names(feature_names, action_names)
         raise ValueError(f"{env.spec.name} is already resolved: give its resolve_env call the overrides")
+    feature_names = _name_list(feature_names, "feature_names")
+    action_names = _name_list(action_names, "action_names")
+    return _named(_resolve(env, reward_threshold, max_episode_steps), feature_names, action_names)
+
+
+DEFAULT_NAMES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    # gymnasium's LunarLander docs: an action np.array([main, lateral]), the throttles of the main
+    # engine and of the lateral boosters (left below -0.5, right above 0.5)
+    "LunarLanderContinuous-v3": (ENVS["lunarlander"].observation_names, ("main engine", "lateral boosters")),
+    # the observation and action tables of gymnasium's MuJoCo docs (default constructor arguments)
+    "Hopper-v5": (("z", "torso_angle", "thigh_angle", "leg_angle", "foot_angle", "x_dot", "z_dot",
+                   "torso_angle_dot", "thigh_angle_dot", "leg_angle_dot", "foot_angle_dot"),
+                  ("thigh torque", "leg torque", "foot torque")),
+    "InvertedDoublePendulum-v5": (("x", "sin_hinge1", "sin_hinge2", "cos_hinge1", "cos_hinge2", "x_dot",
+                                   "hinge1_dot", "hinge2_dot", "constraint_force_x"), ("force",)),
+}
+"""Documented ``(feature names, action names)`` of gymnasium ids outside the registry: a spec built
+from one of these envs gets them when its sizes match (another constructor argument, such as
+Hopper's ``exclude_current_positions_from_observation=False``, changes them: then ``obs_i``)."""
+
+
+def _name_list(names, what: str) -> tuple[str, ...] | None:
+    """``names`` as a tuple of distinct, non-empty, bounded strings that cannot forge a line of the
+    exported rules (their count is checked against the env by :func:`_named`)."""
+    if names is None:
+        return None
+    from torchrl_trees.modules.tree import _BIDI_CONTROLS, _FORBIDDEN_CATEGORIES, MAX_NAME_LENGTH
+
+    fix = f"pass {what}=[...] as a list of distinct names, one string each"
+    if isinstance(names, str | bytes) or not isinstance(names, Sequence):
+        raise ValueError(f"{what} must be a list of strings, got {type(names).__name__} "
+                         f"{_short(names)}; {fix}")
+    names = tuple(names)
+    for i, name in enumerate(names):
+        if not isinstance(name, str):
+            raise ValueError(f"{what}[{i}] is {type(name).__name__} {_short(name)}, not a string; {fix}")
+        if not name.strip():
+            raise ValueError(f"{what}[{i}] is {name!r}, an empty name; {fix}")
+        if len(name) > MAX_NAME_LENGTH:
+            raise ValueError(f"{what}[{i}] is {len(name):,} characters long, more than the {MAX_NAME_LENGTH} a "
+                             f"name may have ({name[:40]!r}...); shorten it")
+        bad = next((c for c in name if unicodedata.category(c) in _FORBIDDEN_CATEGORIES or c in _BIDI_CONTROLS),
+                   None)
+        if bad is not None:
+            raise ValueError(f"{what}[{i}] = {_short(name)} holds the control character {bad!r} "
+                             f"(U+{ord(bad):04X}); names may not hold line breaks, tabs or other control "
+                             "characters: drop it")
+    seen: dict[str, int] = {}
+    for i, name in enumerate(names):
+        if name in seen:
+            raise ValueError(f"{what}[{seen[name]}] and {what}[{i}] are both {name!r}; names must be distinct, "
+                             "or no rule could say which one it reads")
+        seen[name] = i
+    return names
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _named(env: ResolvedEnv, feature_names: tuple[str, ...] | None,
+           action_names: tuple[str, ...] | None) -> ResolvedEnv:
+    """``env`` with its spec's names replaced (each count checked against the env)."""
+    spec, changes = env.spec, {}
+    if feature_names is not None:
+        if len(feature_names) != spec.observation_dim:
+            raise ValueError(f"{spec.name}: {len(feature_names)} feature_names for {spec.observation_dim} "
+                             f"observation dimensions; pass one name per dimension (now: "
+                             f"{', '.join(spec.observation_names)})")
+        changes["observation_names"] = feature_names
+    if action_names is not None:
+        expected = spec.n_actions if spec.discrete else spec.action_dim
+        what = ("discrete actions" if spec.discrete else
+                f"dimension{'s' if expected != 1 else ''} of its continuous action")
+        if len(action_names) != expected:
+            raise ValueError(f"{spec.name}: {len(action_names)} action_names for {expected} {what}; pass one "
+                             f"name per {'action' if spec.discrete else 'dimension'} (now: "
+                             f"{', '.join(spec.action_names)})")
+        changes["action_names"] = action_names
+    changes = {k: v for k, v in changes.items() if getattr(spec, k) != v}
+    if not changes:
+        return env
+    return dataclasses.replace(env, spec=dataclasses.replace(spec, **changes))
+
+
+def _resolve(env, reward_threshold, max_episode_steps) -> ResolvedEnv:
+    """:func:`resolve_env` of anything but a :class:`ResolvedEnv`, before any names are applied."""
     if reward_threshold is not None:
         reward_threshold = float(reward_threshold)
         if not math.isfinite(reward_threshold):
@@ -465,11 +588,16 @@ def _resolve_generic(kind: str, make_one, name: str, gym_id: str | None, limit: 
     if kind == "gym":
         make_one = functools.partial(_checked, make_one, name, (d,))
     discrete = isinstance(actions, int)
+    n_out = actions if discrete else len(actions[0])
+    feature_names = tuple(f"obs_{i}" for i in range(d))
+    action_names = tuple(f"action_{i}" for i in range(n_out))
+    documented = DEFAULT_NAMES.get(gym_id or "")
+    if documented is not None and (len(documented[0]), len(documented[1])) == (d, n_out):
+        feature_names, action_names = documented
     spec = EnvSpec(
         name=name, gym_id=gym_id, reward_threshold=reward_threshold, max_episode_steps=int(limit),
-        observation_names=tuple(f"obs_{i}" for i in range(d)), observation_low=observations[0],
-        observation_high=observations[1], discrete=discrete,
-        action_names=tuple(f"action_{i}" for i in range(actions if discrete else len(actions[0]))),
+        observation_names=feature_names, observation_low=observations[0],
+        observation_high=observations[1], discrete=discrete, action_names=action_names,
         action_low=() if discrete else actions[0], action_high=() if discrete else actions[1],
     )
     return ResolvedEnv(spec, kind, make_one)

@@ -62,9 +62,12 @@ class EnvSpec:
 
     @property
     def registered(self) -> bool:
-        """Whether this is an entry of :data:`ENVS` (the fast path), up to its reward threshold."""
+        """Whether this is an entry of :data:`ENVS` (the fast path), up to its reward threshold and its
+        feature and action names (:func:`~torchrl_trees.envs.resolve_env` may set all three)."""
         entry = ENVS.get(self.name)
-        return entry is not None and replace(entry, reward_threshold=self.reward_threshold) == self
+        return entry is not None and replace(
+            entry, reward_threshold=self.reward_threshold, observation_names=self.observation_names,
+            action_names=self.action_names) == self
 
     @property
     def observation_dim(self) -> int:

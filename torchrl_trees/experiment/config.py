@@ -65,6 +65,10 @@ def result_config(cfg: DictConfig) -> dict[str, Any]:
     if isinstance(params, dict):
         for name in NOT_RESULT_TREE_PARAMS:
             params.pop(name, None)
+    if isinstance(out.get("env"), dict):  # env=custom's names left at null: every earlier run's hash
+        for name in ("feature_names", "action_names"):
+            if out["env"].get(name) is None:
+                out["env"].pop(name, None)
     return out
 
 
@@ -124,14 +128,16 @@ def env_from_config(cfg: DictConfig):
     """The env ``cfg.env`` names, resolved (:func:`~torchrl_trees.envs.resolve_env`).
 
     A registry group (``env=cartpole``) names it by ``env.name``; ``env=custom`` by ``env.id`` (a
-    gymnasium id, any not in the registry included) with optional ``env.reward_threshold`` and
-    ``env.max_episode_steps``.
+    gymnasium id, any not in the registry included) with optional ``env.reward_threshold``,
+    ``env.max_episode_steps``, ``env.feature_names`` and ``env.action_names``.
     """
     env = cfg.env
     if env.get("id") is None:
         return resolve_env(env.name)
+    names = {key: OmegaConf.to_container(value) if isinstance(value, ListConfig) else value
+             for key in ("feature_names", "action_names") if (value := env.get(key)) is not None}
     return resolve_env(str(env.id), reward_threshold=env.get("reward_threshold"),
-                       max_episode_steps=env.get("max_episode_steps"))
+                       max_episode_steps=env.get("max_episode_steps"), **names)
 
 
 def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:

@@ -18,7 +18,7 @@ from torchrl_trees.explain.importance import (
 )
 from torchrl_trees.explain.report import ExplainResult, explain_run
 from torchrl_trees.explain.routing import hyperplane_distance, node_paths, visit_counts
-from torchrl_trees.explain.run import ExplainRun, find_runs, load_oracle_of, load_run
+from torchrl_trees.explain.run import ExplainRun, env_of, find_runs, load_oracle_of, load_run
 from torchrl_trees.explain.sensitivity import (
     SensitivityResult,
     perturbed_trees,
@@ -44,6 +44,7 @@ __all__ = [
     "choose_slice",
     "decision_grid",
     "disagreement",
+    "env_of",
     "explain_run",
     "feature_importance",
     "find_runs",

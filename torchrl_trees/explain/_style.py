@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import io
+import math
 import os
 from pathlib import Path
 
+import numpy as np
+import torch
 from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 
@@ -40,10 +43,40 @@ def axis_label(spec: EnvSpec, name: str) -> str:
 
 
 def action_cmap(n_actions: int) -> ListedColormap:
-    """One colour per discrete action."""
-    if n_actions > len(ACTION_COLORS):
-        raise ValueError(f"at most {len(ACTION_COLORS)} discrete actions can be coloured, got {n_actions}")
-    return ListedColormap(ACTION_COLORS[:n_actions])
+    """One colour per discrete action: the Okabe-Ito colours for up to 8, else ``tab20`` for up to 20,
+    else evenly spaced ``turbo`` colours (an env outside the registry may have any number).
+
+    >>> action_cmap(3).N, action_cmap(12).N, action_cmap(50).N
+    (3, 12, 50)
+    """
+    if not isinstance(n_actions, int) or n_actions < 1:
+        raise ValueError(f"n_actions must be a positive int, got {n_actions!r}")
+    if n_actions <= len(ACTION_COLORS):
+        return ListedColormap(ACTION_COLORS[:n_actions])
+    from matplotlib import colormaps
+
+    if n_actions <= 20:
+        return ListedColormap(colormaps["tab20"].colors[:n_actions])
+    return ListedColormap(colormaps["turbo"](np.linspace(0.0, 1.0, n_actions)))
+
+
+def action_range(spec: EnvSpec, *observed: torch.Tensor) -> tuple[float, float]:
+    """The colour range of a continuous action's first dimension: its bounds, where a bound is
+    infinite (an unbounded action space) the range of the ``observed`` values of that dimension.
+
+    >>> from torchrl_trees.envs import get_spec
+    >>> action_range(get_spec("pendulum"), torch.tensor([5.0]))
+    (-2.0, 2.0)
+    """
+    low, high = spec.action_low[0], spec.action_high[0]
+    if math.isfinite(low) and math.isfinite(high):
+        return float(low), float(high)
+    values = torch.cat([v.detach().reshape(-1).double() for v in observed]) if observed else torch.zeros(0)
+    values = values[torch.isfinite(values)]
+    seen_low, seen_high = (float(values.min()), float(values.max())) if values.numel() else (0.0, 0.0)
+    low = low if math.isfinite(low) else min(seen_low, high if math.isfinite(high) else seen_low)
+    high = high if math.isfinite(high) else max(seen_high, low)
+    return float(low), float(high if high > low else low + 1.0)
 
 
 def save_png(fig: Figure, path: str | os.PathLike, dpi: int) -> Path:

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from torchrl_trees.envs import EnvSpec
-from torchrl_trees.explain._style import CONTINUOUS_CMAP, action_cmap, figure
+from torchrl_trees.explain._style import CONTINUOUS_CMAP, action_cmap, action_range, figure
 from torchrl_trees.explain.routing import hyperplane_distance, node_paths
 from torchrl_trees.modules import ObliqueTree
 from torchrl_trees.modules.export import visible_nodes
@@ -55,8 +55,8 @@ def plot_distances(tree: ObliqueTree, spec: EnvSpec, observations: torch.Tensor,
         colour = {"c": actions.numpy(), "cmap": action_cmap(spec.n_actions), "vmin": -0.5,
                   "vmax": spec.n_actions - 0.5}
     else:
-        colour = {"c": actions[:, 0].numpy(), "cmap": CONTINUOUS_CMAP, "vmin": spec.action_low[0],
-                  "vmax": spec.action_high[0]}
+        low, high = action_range(spec, actions[:, 0])
+        colour = {"c": actions[:, 0].numpy(), "cmap": CONTINUOUS_CMAP, "vmin": low, "vmax": high}
     points = None
     for axis, node in zip(axes, nodes, strict=False):
         on = active[:, node].numpy()

@@ -12,7 +12,7 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 
 from torchrl_trees.envs import EnvSpec
-from torchrl_trees.explain._style import ACTION_COLORS, CONTINUOUS_CMAP, figure
+from torchrl_trees.explain._style import CONTINUOUS_CMAP, action_cmap, action_range, figure
 from torchrl_trees.modules import ObliqueTree
 from torchrl_trees.modules.export import leaf_label, split_rule, visible_nodes
 
@@ -68,7 +68,8 @@ def plot_tree(tree: ObliqueTree, spec: EnvSpec, visits: torch.Tensor, title: str
     axis.set_xlim(-0.15, n_cols - 0.35)
     axis.set_ylim(n_rows - 0.5, -0.8)
     font = 8 if n_rows <= 8 else 6.5
-    cmap = None if spec.discrete else colormaps[CONTINUOUS_CMAP]
+    cmap = action_cmap(spec.n_actions) if spec.discrete else colormaps[CONTINUOUS_CMAP]
+    low, high = (0.0, 1.0) if spec.discrete else action_range(spec, tree.leaf_value[:, 0])
     for v in nodes:
         x, y = pos[v.index]
         share = int(visits[v.index]) / total
@@ -83,10 +84,9 @@ def plot_tree(tree: ObliqueTree, spec: EnvSpec, visits: torch.Tensor, title: str
             j = v.leaf(n)
             text = f"leaf {j}: {leaf_label(tree, j, precision).removeprefix('action = ').split('  #')[0]}\n{count}"
             if spec.discrete:
-                color = ACTION_COLORS[int(tree.leaf_value[j].argmax())]
+                color = cmap(int(tree.leaf_value[j].argmax()))
             else:
-                span = spec.action_high[0] - spec.action_low[0]
-                color = cmap((float(tree.leaf_value[j, 0]) - spec.action_low[0]) / span)
+                color = cmap((float(tree.leaf_value[j, 0]) - low) / (high - low))
             box = {"boxstyle": "round,pad=0.3", "fc": color, "ec": "0.3", "alpha": 0.85}
         else:
             text = f"#{v.index}: {split_rule(tree, v.index, precision)}\n{count}"

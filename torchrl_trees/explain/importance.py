@@ -49,13 +49,18 @@ def disagreement(spec: EnvSpec, tree_actions: torch.Tensor, oracle_actions: torc
     """Where the tree acts differently from the oracle: bool ``[N]``.
 
     Discrete actions: the indices differ. Continuous: some action dimension differs by more than
-    ``tolerance`` times the action range.
+    ``tolerance`` times the action range (of an unbounded dimension: the range both take there).
     """
     if spec.discrete:
         return tree_actions.reshape(-1) != oracle_actions.reshape(-1)
-    span = torch.tensor(spec.action_high) - torch.tensor(spec.action_low)
-    diff = (tree_actions.reshape(-1, span.numel()) - oracle_actions.reshape(-1, span.numel())).abs()
-    return (diff > tolerance * span).any(-1)
+    span = torch.tensor(spec.action_high, dtype=torch.float64) - torch.tensor(spec.action_low, dtype=torch.float64)
+    a = tree_actions.reshape(-1, span.numel()).double()
+    b = oracle_actions.reshape(-1, span.numel()).double()
+    if not bool(torch.isfinite(span).all()):
+        both = torch.cat([a, b])
+        seen = (both.amax(0) - both.amin(0)) if both.shape[0] else torch.zeros_like(span)
+        span = torch.where(torch.isfinite(span), span, seen)
+    return ((a - b).abs() > tolerance * span).any(-1)
 
 
 def node_disagreement(tree: ObliqueTree, x: torch.Tensor, disagree: torch.Tensor

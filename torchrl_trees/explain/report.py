@@ -48,6 +48,7 @@ __all__ = ["ExplainResult", "explain_run"]
 logger = logging.getLogger(__name__)
 
 _RULE_CHARS = 2000  # a rule or leaf label in explain.md is cut beyond this many characters
+_FIGURES = frozenset({"decision_surface", "tree", "distance", "sensitivity", "disagreement", "importance"})
 
 
 @dataclass
@@ -88,7 +89,8 @@ def explain_run(
     dpi: int = 100,
     progress: bool = True,
     num_threads: int | None = 1,
-    oracle: str | os.PathLike | TensorDictModuleBase | None = None,
+    oracle: str | os.PathLike | TensorDictModuleBase | bool | None = None,
+    env=None,
 ) -> ExplainResult:
     """Explain the tree of a finished run: decision surfaces, the tree drawn, hyperplane distances,
     sensitivity, compactness, disagreement with the oracle and feature importance.
@@ -113,6 +115,13 @@ def explain_run(
             SB3 ``.zip``. Default: the env's shipped oracle when ``summary.json`` names none, or
             the file it names if that lies inside ``run_dir``; a summary naming a file elsewhere
             is refused (see :func:`~torchrl_trees.explain.run.load_oracle_of`), so pass it here.
+            A run on an env outside the registry has no shipped oracle: pass the one it was
+            distilled from (``oracle=sb3 oracle.path=...`` of the run: its ``.zip``), or
+            ``False`` to explain the tree alone (no oracle surface, no disagreement; the report
+            says so).
+        env: the run's env (anything :func:`~torchrl_trees.envs.resolve_env` accepts). Default:
+            the registry's, or for a run on another env the gymnasium id its summary records
+            (``config.env_spec``; see :func:`~torchrl_trees.explain.run.env_of`).
 
     Returns:
         An :class:`ExplainResult`.
@@ -121,16 +130,19 @@ def explain_run(
         >>> result = explain_run("outputs/mountaincar/iter-opct-d1-s0/2025-01-01_00-00-00")  # doctest: +SKIP
         >>> sorted(result.figures)                                                            # doctest: +SKIP
         ['decision_surface', 'disagreement', 'distance', 'importance', 'sensitivity', 'tree']
+
+    Without the oracle (``oracle=False``) there is no ``disagreement`` figure, the decision
+    surface has the tree's panel alone, and ``explain.md`` says what was left out.
     """
     with torch_threads(num_threads):
         return _explain(run_dir, episodes=episodes, resolution=resolution, features=features,
                         episode=episode, max_distance_nodes=max_distance_nodes,
                         sensitivity_step=sensitivity_step, threshold_mode=threshold_mode,
-                        tensorboard=tensorboard, dpi=dpi, progress=progress, oracle=oracle)
+                        tensorboard=tensorboard, dpi=dpi, progress=progress, oracle=oracle, env=env)
 
 
 def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_nodes, sensitivity_step,
-             threshold_mode, tensorboard, dpi, progress, oracle) -> ExplainResult:
+             threshold_mode, tensorboard, dpi, progress, oracle, env) -> ExplainResult:
     _check("resolution", resolution, 2)
     _check("max_distance_nodes", max_distance_nodes, 1)
     _check("dpi", dpi, 10)
@@ -138,7 +150,7 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
         _check("episodes", episodes, 1)
     if threshold_mode not in ("shift", "scale"):
         raise ValueError(f"threshold_mode must be 'shift' or 'scale', got {threshold_mode!r}")
-    run = load_run(run_dir, oracle=oracle)
+    run = load_run(run_dir, oracle=oracle, env=env)
     episodes = episodes or run.test_episodes
     if episode is not None and not (isinstance(episode, int) and 0 <= episode < episodes):
         raise ValueError(f"episode must be an int in 0..{episodes - 1}, got {episode!r}")
@@ -157,24 +169,28 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
         result.figures[name] = save_png(fig, out / f"{name}.png", dpi)
         figures[name] = fig
 
-    tree, spec = run.tree, run.spec
+    tree, spec, env = run.tree, run.spec, run.env
+    has_oracle = run.oracle is not None
     with timed("evaluation"):
-        tree_eval, oracle_eval = (evaluate(policy, spec.name, episodes=episodes, seed=run.test_seed,
+        tree_eval, oracle_eval = (None if policy is None else
+                                  evaluate(policy, env, episodes=episodes, seed=run.test_seed,
                                            record_observations=True, progress=progress, num_threads=None)
                                   for policy in (run.tree_policy(), run.oracle))
-    visited, oracle_visited = tree_eval.observations, oracle_eval.observations
-    r_tree, r_oracle = float(tree_eval.mean_return[0]), float(oracle_eval.mean_return[0])
+    visited = tree_eval.observations
+    oracle_visited = oracle_eval.observations if has_oracle else visited[:0]
+    r_tree = float(tree_eval.mean_return[0])
+    r_oracle = float(oracle_eval.mean_return[0]) if has_oracle else None
     algorithm = str(getattr(run.oracle, "oracle_info", {}).get("algorithm", "oracle")).upper()
     tree_name = f"tree (depth {tree.depth})"
 
     with timed("decision_surface"):
         slice_ = choose_slice(tree, spec, torch.cat([visited, oracle_visited]), features)
-        oracle_grid = decision_grid(run.oracle, slice_, resolution)
         tree_grid = decision_grid(run.tree_policy(), slice_, resolution)
-        emit("decision_surface", plot_decision_surfaces(spec, slice_, [
-            (f"oracle ({algorithm}): mean return {r_oracle:.1f}", oracle_grid, oracle_visited),
-            (f"{tree_name}: mean return {r_tree:.1f}", tree_grid, visited),
-        ]))
+        surfaces = [(f"{tree_name}: mean return {r_tree:.1f}", tree_grid, visited)]
+        if has_oracle:
+            oracle_grid = decision_grid(run.oracle, slice_, resolution)
+            surfaces.insert(0, (f"oracle ({algorithm}): mean return {r_oracle:.1f}", oracle_grid, oracle_visited))
+        emit("decision_surface", plot_decision_surfaces(spec, slice_, surfaces))
 
     with timed("tree"):
         visits = visit_counts(tree, visited)
@@ -203,7 +219,7 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
             chosen_nodes = [("all split nodes together" if len(real) > 1 else "the split node", real)]
             if len(real) > 1:
                 chosen_nodes.append((f"root node #{real[0]} alone", [real[0]]))
-            panels = [(label, sensitivity(tree, spec.name, episodes=episodes, seed=run.test_seed, nodes=nodes,
+            panels = [(label, sensitivity(tree, env, episodes=episodes, seed=run.test_seed, nodes=nodes,
                                           step_percent=sensitivity_step, threshold_mode=threshold_mode,
                                           progress=progress, num_threads=None))
                       for label, nodes in chosen_nodes]
@@ -212,15 +228,19 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
                 f"episodes\n({len(panels[0][1].labels) * panels[0][1].changes.numel()} variants per "
                 "panel, one batched rollout each)"))
 
-    with timed("disagreement"):
-        tree_actions = policy_actions(run.tree_policy(), visited)
-        oracle_actions = policy_actions(run.oracle, visited)
-        disagree = disagreement(spec, tree_actions, oracle_actions)
-        node_visits, node_rate = node_disagreement(tree, visited, disagree)
-        share = float(disagree.float().mean())
-        emit("disagreement", plot_disagreement_map(
-            spec, slice_, oracle_grid, tree_grid, visited, disagree,
-            f"{spec.name}: tree and oracle disagree on {share:.1%} of the tree's visited states"))
+    share = None
+    if has_oracle:
+        with timed("disagreement"):
+            tree_actions = policy_actions(run.tree_policy(), visited)
+            oracle_actions = policy_actions(run.oracle, visited)
+            disagree = disagreement(spec, tree_actions, oracle_actions)
+            node_visits, node_rate = node_disagreement(tree, visited, disagree)
+            share = float(disagree.float().mean())
+            emit("disagreement", plot_disagreement_map(
+                spec, slice_, oracle_grid, tree_grid, visited, disagree,
+                f"{spec.name}: tree and oracle disagree on {share:.1%} of the tree's visited states"))
+    else:
+        node_visits, node_rate = node_disagreement(tree, visited, torch.zeros(visited.shape[0], dtype=torch.bool))
 
     with timed("importance"):
         importance = feature_importance(tree, visited)
@@ -238,6 +258,8 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
                 writer.add_figure(f"explain/{name}", fig, close=False)
             writer.close()
 
+    for name in _FIGURES - set(result.figures):  # a figure of an earlier explanation that this one has not
+        (out / f"{name}.png").unlink(missing_ok=True)
     timings = {k: round(v, 3) for k, v in result.timings.items()}
     atomic_write(out / "timings.json", lambda f: f.write(json.dumps(timings, indent=2) + "\n"), binary=False)
     text = _markdown(run, episodes, r_tree, r_oracle, algorithm, slice_, distance_note, panels, share,
@@ -257,17 +279,30 @@ def _markdown(run: ExplainRun, episodes, r_tree, r_oracle, algorithm, slice_, di
     tree, spec, s = run.tree, run.spec, run.summary
     method = md.text(f"{s.get('sampler') or '?'}+{s.get('tree') or '?'}".upper())
     algorithm = md.text(algorithm)
-    oracle_params = sum(p.numel() for p in run.oracle.parameters())
+    has_oracle = run.oracle is not None
     projected = f" ({md.text(slice_.caption)}; the dots are projected onto the slice)." if slice_.held else "."
+    solved = ("no solved threshold" if spec.reward_threshold is None
+              else f"solved at {spec.reward_threshold:g}")
+    if has_oracle:
+        compared = f"oracle ({algorithm}) **{r_oracle:.2f}** on the same episodes"
+    else:
+        compared = "no oracle"
     lines = [
         f"# {md.text(spec.name)}: {method} tree of depth {tree.depth}, seed {int(s['seed'])}",
         "",
-        f"Tree: mean return **{r_tree:.2f}** over {episodes} test episodes; oracle ({algorithm}) "
-        f"**{r_oracle:.2f}** on the same episodes; solved at {spec.reward_threshold:g}.",
+        f"Tree: mean return **{r_tree:.2f}** over {episodes} test episodes; {compared}; {solved}.",
         "",
+    ]
+    if not has_oracle:
+        lines += ["Explained without the oracle (`oracle=False`, on the command line `oracle_path=false`): "
+                  "the oracle's decision surface and return, its parameter count and where tree and oracle "
+                  "disagree are left out. Pass the run's own oracle for them (`oracle=PATH`, on the command "
+                  "line `oracle_path=PATH`).", ""]
+    lines += [
         *_figure("Decision surfaces", "decision surfaces", "decision_surface",
-                 "Colour: the action each agent takes at that state; black dots: the states it visited "
-                 "in the test episodes" + projected),
+                 ("Colour: the action each agent takes at that state" if has_oracle else
+                  "Colour: the action the tree takes at that state") + "; black dots: the states it "
+                 "visited in the test episodes" + projected),
         *_figure("The tree", "the tree", "tree",
                  "Each split sends a state down the `yes` branch when its rule holds; the counts are the "
                  f"tree's visited states over the {episodes} test episodes (edge width: their share). "
@@ -284,32 +319,42 @@ def _markdown(run: ExplainRun, episodes, r_tree, r_oracle, algorithm, slice_, di
                             if panels[0][1].threshold_mode == "shift" else "scaled by (1 + c)")
                          + "; a flat curve means the rule does not depend on that parameter, a steep "
                          "drop left of 0 that the feature is needed.")
+    rows = [[f"tree (depth {tree.depth}, D = {tree.n_features})", f"{tree.n_parameters():,}"]]
+    if has_oracle:
+        oracle_params = sum(p.numel() for p in run.oracle.parameters())
+        rows.insert(0, [f"oracle ({algorithm}, actor network)", f"{oracle_params:,}"])
     lines += [
         "## Compactness",
         "",
-        md.table(["model", "parameters"], [[f"oracle ({algorithm}, actor network)", f"{oracle_params:,}"],
-                 [f"tree (depth {tree.depth}, D = {tree.n_features})", f"{tree.n_parameters():,}"]]),
+        md.table(["model", "parameters"], rows),
         "",
         "The tree as code (`tree.to_python()`):",
         "",
         md.code_block(tree.to_python().rstrip(), "python"),
         "",
-        *_figure("Where tree and oracle disagree", "disagreement", "disagreement",
-                 "Shaded: grid states where the actions differ; dots: the tree's visited states (red: "
-                 f"the oracle would act differently{'' if spec.discrete else ', by more than 10 % of the action range'}); "
-                 f"{share:.1%} of them disagree."),
-        # by hand, not md.table: its safeguard would escape a "|" after a backslash in the code spans again
-        "| node | rule / action | visits | disagreement |",
-        "|---|---|---|---|",
     ]
+    if has_oracle:
+        lines += [
+            *_figure("Where tree and oracle disagree", "disagreement", "disagreement",
+                     "Shaded: grid states where the actions differ; dots: the tree's visited states (red: "
+                     f"the oracle would act differently{'' if spec.discrete else ', by more than 10 % of the action range'}); "
+                     f"{share:.1%} of them disagree."),
+            # by hand, not md.table: its safeguard would escape a "|" after a backslash in the code spans again
+            "| node | rule / action | visits | disagreement |",
+            "|---|---|---|---|",
+        ]
+    else:
+        lines += ["## Visits per node", "", f"The tree's visited states over the {episodes} test episodes "
+                  "at each rule and leaf.", "", "| node | rule / action | visits |", "|---|---|---|"]
     n = tree.n_nodes
     for v in visible_nodes(tree):
         if int(node_visits[v.index]) == 0:
             continue
         what = leaf_label(tree, v.leaf(n), 3) if v.is_leaf else split_rule(tree, v.index, 3)
         name = f"leaf {v.leaf(n)}" if v.is_leaf else f"#{v.index}"
+        rate = f" {float(node_rate[v.index]):.1%} |" if has_oracle else ""
         lines.append(f"| {name} | {md.code(what, table=True, limit=_RULE_CHARS)} | {int(node_visits[v.index])} "
-                     f"| {float(node_rate[v.index]):.1%} |")
+                     f"|{rate}")
     if real:
         lines += [
             "",

@@ -95,14 +95,14 @@ def perturbed_trees(tree: ObliqueTree, changes: torch.Tensor, nodes: list[int],
     return variants, labels
 
 
-def sensitivity(tree: ObliqueTree, env: str, *, episodes: int, seed: int, nodes: list[int] | None = None,
+def sensitivity(tree: ObliqueTree, env, *, episodes: int, seed: int, nodes: list[int] | None = None,
                 step_percent: int = 10, threshold_mode: str = "shift", progress: bool = True,
                 num_threads: int | None = 1) -> SensitivityResult:
     """Mean return of ``tree`` on ``episodes`` episodes (``seed``) as each parameter changes.
 
     Args:
         tree: a single tree.
-        env: the environment's registry name.
+        env: the environment: a registry name or anything :func:`~torchrl_trees.envs.resolve_env` accepts.
         episodes, seed: the evaluation episodes (use the run's test episodes to compare with it).
         nodes: the split nodes whose parameters change together (default: every real split, as in
             the paper's Figure 9; ``[0]``: the root alone).
@@ -143,7 +143,8 @@ def plot_sensitivity(spec: EnvSpec, panels: list[tuple[str, SensitivityResult]],
                 name = "threshold t + c·w̄" if result.threshold_mode == "shift" else "threshold"
             axis.plot(x, curve.numpy(), marker="o", ms=2.5, lw=1.2, label=name,
                       ls="--" if label == "threshold" else "-")
-        axis.axhline(spec.reward_threshold, color="tab:green", lw=0.9, ls="-.", label="solved threshold")
+        if spec.reward_threshold is not None:  # an env outside the registry may have none
+            axis.axhline(spec.reward_threshold, color="tab:green", lw=0.9, ls="-.", label="solved threshold")
         axis.axvline(0.0, color="0.6", lw=0.8)
         axis.set_xlabel("change c of the parameter [%]")
         axis.set_title(f"{subtitle}\nunperturbed return {result.base_return:.1f}", fontsize=9)

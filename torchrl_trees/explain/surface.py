@@ -10,6 +10,7 @@ For a 2-D environment (MountainCar) the slice is the whole observation box.
 from __future__ import annotations
 
 import math
+import textwrap
 from dataclasses import dataclass
 
 import torch
@@ -18,7 +19,13 @@ from matplotlib.patches import Patch
 from tensordict import TensorDict
 
 from torchrl_trees.envs import EnvSpec
-from torchrl_trees.explain._style import CONTINUOUS_CMAP, action_cmap, axis_label, figure
+from torchrl_trees.explain._style import (
+    CONTINUOUS_CMAP,
+    action_cmap,
+    action_range,
+    axis_label,
+    figure,
+)
 from torchrl_trees.modules import ObliqueTree
 
 __all__ = [
@@ -228,12 +235,12 @@ def _image(axis, spec: EnvSpec, slice_: DecisionSlice, grid: DecisionGrid, value
     return image
 
 
-def _draw(axis, spec: EnvSpec, grid: DecisionGrid, slice_: DecisionSlice):
+def _draw(axis, spec: EnvSpec, grid: DecisionGrid, slice_: DecisionSlice, limits: tuple[float, float]):
     if spec.discrete:
         return _image(axis, spec, slice_, grid, grid.actions, cmap=action_cmap(spec.n_actions),
                       vmin=-0.5, vmax=spec.n_actions - 0.5)
     return _image(axis, spec, slice_, grid, grid.actions[..., 0], cmap=CONTINUOUS_CMAP,
-                  vmin=spec.action_low[0], vmax=spec.action_high[0])
+                  vmin=limits[0], vmax=limits[1])
 
 
 def _trajectories(axis, slice_: DecisionSlice, visited: torch.Tensor, **kwargs) -> None:
@@ -249,11 +256,13 @@ def plot_decision_surfaces(spec: EnvSpec, slice_: DecisionSlice, panels: list[tu
     The visited observations (``[N, D]`` or ``None``) are drawn on top as black dots (on a slice:
     projected onto it, whatever their other features).
     """
-    fig = figure(4.6 * len(panels) + 1.2, 4.0)
+    width = 4.6 * len(panels) + 1.2
+    fig = figure(width, 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     image = None
+    limits = (0.0, 1.0) if spec.discrete else action_range(spec, *(grid.actions[..., 0] for _, grid, _ in panels))
     for axis, (title, grid, visited) in zip(axes, panels, strict=True):
-        image = _draw(axis, spec, grid, slice_)
+        image = _draw(axis, spec, grid, slice_, limits)
         if visited is not None:
             _trajectories(axis, slice_, visited)
         axis.set_title(title, fontsize=10)
@@ -265,7 +274,9 @@ def plot_decision_surfaces(spec: EnvSpec, slice_: DecisionSlice, panels: list[tu
     suptitle = f"{spec.name}: action over {'the observation box' if not slice_.held else 'a slice'}"
     if any(v is not None for _, _, v in panels):
         suptitle += " (dots: visited test-episode states" + (", projected)" if slice_.held else ")")
-    fig.suptitle(suptitle + ("\n" + slice_.caption if slice_.caption else ""), fontsize=9)
+    text = suptitle + ("\n" + slice_.caption if slice_.caption else "")
+    # one panel alone (a tree explained without its oracle) is narrow: wrap rather than cut the caption
+    fig.suptitle("\n".join(textwrap.fill(line, int(width * 14)) for line in text.split("\n")), fontsize=9)
     return fig
 
 
@@ -281,8 +292,9 @@ def plot_disagreement_map(spec: EnvSpec, slice_: DecisionSlice, oracle: Decision
         image = _image(axis, spec, slice_, tree, (oracle.actions != tree.actions).float(), cmap="Greys",
                        vmin=0, vmax=2.5)
     else:
+        low, high = action_range(spec, oracle.actions[..., 0], tree.actions[..., 0])
         image = _image(axis, spec, slice_, tree, (oracle.actions - tree.actions).abs().amax(-1), cmap="Greys",
-                       vmin=0, vmax=spec.action_high[0] - spec.action_low[0])
+                       vmin=0, vmax=high - low)
     _trajectories(axis, slice_, visited[~disagree], c="tab:green", alpha=0.3)
     _trajectories(axis, slice_, visited[disagree], c="tab:red", alpha=0.6)
     handles = [Patch(color="tab:red", label="visited, disagree"), Patch(color="tab:green", label="visited, agree")]
