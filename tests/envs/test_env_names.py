@@ -188,3 +188,23 @@ def test_hostile_names_stay_inert_in_the_text_dot_and_python_exports():
     # text: one if/else/action per line, nothing else
     for line in tree.to_text().splitlines():
         assert re.fullmatch(r"( {4})*(if .* <= [^ ]+:|if .* >= [^ ]+:|else:|action = \d+ \(.*\))", line), line
+
+
+@pytest.mark.parametrize("gym_id", sorted((
+    "LunarLanderContinuous-v3", "BipedalWalker-v3", "InvertedPendulum-v5", "InvertedDoublePendulum-v5",
+    "Swimmer-v5", "Hopper-v5", "HalfCheetah-v5", "Walker2d-v5")))
+def test_documented_names_fit_the_real_env(gym_id):
+    # The sizes of gymnasium's own env (the reference), not of the table: a wrong count would silently
+    # fall back to obs_i.
+    import gymnasium as gym
+
+    from torchrl_trees.envs import resolve_env
+    from torchrl_trees.envs.factory import DEFAULT_NAMES
+
+    if "-v5" in gym_id:
+        pytest.importorskip("mujoco", reason="MuJoCo tasks need gymnasium[mujoco]")
+    env = gym.make(gym_id)
+    features, actions = DEFAULT_NAMES[gym_id]
+    assert len(features) == env.observation_space.shape[0] and len(actions) == env.action_space.shape[0]
+    spec = resolve_env(gym_id).spec
+    assert spec.observation_names == features and spec.action_names == actions

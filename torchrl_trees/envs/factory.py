@@ -268,6 +268,13 @@ def resolve_env(
     return _named(_resolve(env, reward_threshold, max_episode_steps), feature_names, action_names)
 
 
+def _planar_walker(*joints: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """A MuJoCo planar walker's observation (torso height and angle, joint angles, then their velocities
+    with the torso's x velocity first) and its actions (one torque per joint)."""
+    return (("z", "torso_angle", *joints, "x_dot", "z_dot", "torso_angle_dot", *(f"{j}_dot" for j in joints)),
+            tuple(f"{j} torque" for j in joints))
+
+
 DEFAULT_NAMES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     # gymnasium's LunarLander docs: an action np.array([main, lateral]), the throttles of the main
     # engine and of the lateral boosters (left below -0.5, right above 0.5)
@@ -278,6 +285,17 @@ DEFAULT_NAMES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
                   ("thigh torque", "leg torque", "foot torque")),
     "InvertedDoublePendulum-v5": (("x", "sin_hinge1", "sin_hinge2", "cos_hinge1", "cos_hinge2", "x_dot",
                                    "hinge1_dot", "hinge2_dot", "constraint_force_x"), ("force",)),
+    "InvertedPendulum-v5": (("x", "pole_angle", "x_dot", "pole_angle_dot"), ("force",)),
+    "Swimmer-v5": (("tip_angle", "rotor1_angle", "rotor2_angle", "tip_x_dot", "tip_y_dot", "tip_angle_dot",
+                    "rotor1_angle_dot", "rotor2_angle_dot"), ("rotor1 torque", "rotor2 torque")),
+    "HalfCheetah-v5": _planar_walker("bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot"),
+    "Walker2d-v5": _planar_walker("thigh", "leg", "foot", "thigh_left", "leg_left", "foot_left"),
+    "BipedalWalker-v3": (("hull_angle", "hull_angle_dot", "x_dot", "y_dot",
+                          *(f"{part}{leg}_{what}" for leg in (1, 2) for part, what in (
+                              ("hip", "angle"), ("hip", "speed"), ("knee", "angle"), ("knee", "speed"),
+                              ("leg", "contact"))),
+                          *(f"lidar_{i}" for i in range(10))),
+                         ("hip1 torque", "knee1 torque", "hip2 torque", "knee2 torque")),
 }
 """Documented ``(feature names, action names)`` of gymnasium ids outside the registry: a spec built
 from one of these envs gets them when its sizes match (another constructor argument, such as
