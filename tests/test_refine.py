@@ -257,3 +257,58 @@ def test_free_parameters_counts_what_the_search_tunes():
     # axis-parallel mountaincar: only the threshold moves (one weight would only rescale) + 2 x 3 scores
     assert refine_module.free_parameters(mountaincar_tree()) == 1 + 2 * 3
     assert refine_module.free_parameters(mountaincar_tree(), keep_sparsity=False) == 2 + 1 + 2 * 3
+
+
+def test_a_time_cap_holds_final_reselection_included_on_a_fake_clock(monkeypatch):
+    # Pendulum's episodes all last 200 steps; every env step costs DT seconds of a fake clock (a slow
+    # simulator): a generation costs (population + 2 or 3) x 3 episodes x 200 steps, the final
+    # re-selection 4 episodes x 200 steps per candidate. The cap used to be checked only before a
+    # generation, so the last one and the final re-selection ran past it.
+    DT, cap, population, episodes, final_episodes = 1e-3, 30.0, 6, 3, 4
+    clock = [0.0]
+
+    def slow(*args, **kwargs):
+        result = evaluate(*args, **kwargs)
+        clock[0] += DT * int(result.lengths.sum())
+        return result
+
+    monkeypatch.setattr(refine_module, "evaluate", slow)
+    monkeypatch.setattr(refine_module, "perf_counter", lambda: clock[0])
+    result = refine(pendulum_tree(), "pendulum", generations=None, max_seconds=cap, population=population,
+                    episodes=episodes, final_episodes=final_episodes, progress=False)
+    assert result.wall_time == pytest.approx(DT * result.env_steps)  # the fake clock is what it measured
+    assert len(result.history) >= 3 and result.wall_time <= cap
+    # and it did not stop much earlier: another generation (at most pop + 3 candidates) and one more
+    # final candidate than it ran would not have fitted
+    generation, candidate = DT * (population + 3) * episodes * 200, DT * final_episodes * 200
+    assert result.wall_time + generation + candidate > cap
+
+
+def test_an_oracle_adds_each_generations_fidelity_and_changes_nothing_else(pendulum_result, monkeypatch):
+    from tensordict import TensorDict
+
+    oracle = TreePolicy(pendulum_tree(), "pendulum")  # any policy: here the start tree itself
+    calls = []
+
+    def spy(policy, env_name, **kwargs):
+        result = evaluate(policy, env_name, **kwargs)
+        calls.append((policy.tree, result))
+        return result
+
+    monkeypatch.setattr(refine_module, "evaluate", spy)
+    result = refine(pendulum_tree(), "pendulum", seed=0, oracle=oracle, **TINY)
+    for name in ("weight", "threshold", "leaf_value"):
+        assert torch.equal(getattr(result.tree, name), getattr(pendulum_result.tree, name))
+    assert [(h.best_return, h.sigma) for h in result.history] == [(h.best_return, h.sigma)
+                                                                   for h in pendulum_result.history]
+    assert all(h.fidelity is None for h in pendulum_result.history)
+    for record, (trees, run) in zip(result.history, calls[1:-1], strict=True):
+        best = int(run.returns.double().mean(-1)[: TINY["population"]].argmax())
+        obs = run.member_observations(best)
+        mine = trees[best].predict_action(obs).detach().double().clamp(-2, 2).numpy()
+        with torch.no_grad():
+            theirs = oracle(TensorDict(observation=obs, batch_size=obs.shape[:1]))["action"].double().numpy()
+        r2 = 1 - ((mine - theirs) ** 2).sum() / ((theirs - theirs.mean(0)) ** 2).sum()
+        assert record.fidelity["states"] == obs.shape[0]
+        assert record.fidelity["r2"] == pytest.approx(r2, rel=1e-6)
+        assert record.fidelity["mean_abs_action_error"] == pytest.approx(np.abs(mine - theirs).mean(), rel=1e-6)

@@ -27,6 +27,8 @@ from torchrl_trees.collectors import (
     EpsOptions,
     IterOptions,
     SamplerOptions,
+    fidelity,
+    fidelity_text,
     make_dataset_buffer,
     sampler_options,
 )
@@ -70,13 +72,16 @@ TREE_KINDS = {"opct": fit_opct, "cart": fit_cart}
 
 @dataclass
 class IterationRecord:
-    """What one iteration did: candidate returns, the best of it and so far, dataset size, times."""
+    """What one iteration did: candidate returns, the best of it and so far, dataset size, the
+    samples it added to the dataset after its evaluation (ITER; fewer than ``n_samp`` when the best
+    tree's evaluation episodes visited fewer states), times."""
 
     iteration: int
     candidate_returns: list[float]
     best_return: float
     best_so_far_return: float
     dataset_size: int
+    samples_added: int
     fit_time: float
     eval_time: float
     label_time: float
@@ -106,6 +111,14 @@ class DistillResult:
         unrefined_test_returns: with ``refine``, the selected tree's returns before refinement on
             the same test episodes, ``[test_episodes]``.
         unrefined_selection_return: with ``refine``, the selection return before refinement.
+        fidelity: the tree's agreement with the oracle on the states of its test episodes
+            (:func:`~torchrl_trees.collectors.fidelity`: ``accuracy``, or ``r2`` and
+            ``mean_abs_action_error``, and ``states``); ``unrefined_fidelity``: with ``refine``, the
+            selected tree's on its own test episodes.
+        env_steps: environment steps per phase: ``sampling`` (the oracle's own episodes: EPS, ITER's
+            initial data, BB's box), ``evaluation`` (selection), ``reselection`` (``final_episodes``),
+            ``test`` (trees and oracle), ``refinement`` and ``total``.
+        steps_per_second: ``env_steps`` per second of each phase (``None`` for a phase without steps).
     """
 
     tree: ObliqueTree
@@ -121,6 +134,10 @@ class DistillResult:
     refinement: RefineResult | None = None
     unrefined_test_returns: torch.Tensor | None = None
     unrefined_selection_return: float | None = None
+    fidelity: dict[str, Any] | None = None
+    unrefined_fidelity: dict[str, Any] | None = None
+    env_steps: dict[str, int] = field(default_factory=dict)
+    steps_per_second: dict[str, float | None] = field(default_factory=dict)
 
     @property
     def test_return(self) -> float:
@@ -133,7 +150,7 @@ class DistillResult:
         test episode, ``oracle_return`` when the oracle was not measured, ``reward_threshold`` and
         ``solved`` for an env without a threshold. A refined run (``refine``) adds ``refine``
         (:meth:`~torchrl_trees.refine.RefineResult.summary` or ``None``), ``unrefined_test_return``
-        and ``unrefined_selection_return`` (see the attributes).
+        ``unrefined_selection_return`` and ``unrefined_fidelity`` (see the attributes).
         """
         spec = self.env_spec or get_spec(self.config["env"])
         threshold = spec.reward_threshold
@@ -145,6 +162,7 @@ class DistillResult:
                 "refine": None if self.refinement is None else self.refinement.summary(),
                 "unrefined_test_return": None if unrefined is None else float(unrefined.double().mean()),
                 "unrefined_selection_return": self.unrefined_selection_return,
+                "unrefined_fidelity": self.unrefined_fidelity,
             }
         return json_ready({
             "env": spec.name,
@@ -160,10 +178,13 @@ class DistillResult:
             "test_return_std": _std(self.test_returns),
             "test_episodes": int(self.test_returns.numel()),
             "solved": None if threshold is None else self.test_return >= threshold,
+            "fidelity": self.fidelity,
             "dataset_size": int(self.dataset.numel()),
             "oracle_queries": int(self.oracle_queries),
             "n_parameters": int(self.tree.n_parameters()),
             "wall_time": dict(self.times),
+            "env_steps": dict(self.env_steps),
+            "steps_per_second": dict(self.steps_per_second),
             **refined,
             "history": [asdict(h) for h in self.history],
             "config": self.config,
@@ -365,6 +386,8 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
                         num_threads=None)  # distill's num_threads holds
 
     times = {"fitting": 0.0, "evaluation": 0.0, "labelling": 0.0}
+    steps = dict.fromkeys(("sampling", "evaluation", "reselection", "test", "refinement"), 0)
+    seconds = dict.fromkeys(steps, 0.0)  # of each phase, for its steps per second
     start = time.perf_counter()
     # ---- initial data (line 1 of Algorithm 1; all of EPS and BB)
     buffer = make_dataset_buffer(options.capacity)
@@ -372,7 +395,9 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
     initial = options.initial_data(oracle, resolved, seed=derive_seed(seed, "initial"), replay_buffer=buffer)
     for _ in initial:
         pass
-    times["labelling"] += time.perf_counter() - t0
+    seconds["sampling"] = time.perf_counter() - t0
+    times["labelling"] += seconds["sampling"]
+    steps["sampling"] = initial.env_steps
     more = options.iteration_data(oracle, resolved, seed=derive_seed(seed, "choice"), replay_buffer=buffer)
 
     # ---- iterations 0 .. I_max
@@ -395,6 +420,7 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
         evaluation = run(candidates, args.eval_episodes, derive_seed(seed, "select", i),
                          record=more is not None)
         eval_time = time.perf_counter() - t0
+        steps["evaluation"] += int(evaluation.lengths.sum())
         returns = evaluation.returns.double().mean(-1)  # [T]
         j = int(returns.argmax())
         finalists.append(candidates[j])
@@ -409,12 +435,13 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
             label_time = time.perf_counter() - t0
         times["fitting"] += fit_time
         times["evaluation"] += eval_time
+        seconds["evaluation"] += eval_time
         times["labelling"] += label_time
         record = IterationRecord(
             iteration=i, candidate_returns=[float(r) for r in returns],
             best_return=float(returns[j]), best_so_far_return=best[0],
-            dataset_size=data.numel(), fit_time=fit_time, eval_time=eval_time,
-            label_time=label_time,
+            dataset_size=data.numel(), samples_added=len(buffer) - data.numel(), fit_time=fit_time,
+            eval_time=eval_time, label_time=label_time,
         )
         history.append(record)
         sink.scalars({
@@ -439,42 +466,64 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
         final = run(ObliqueTree.stack(finalists), args.final_episodes, derive_seed(seed, "final"))
         k = int(final.returns.double().mean(-1).argmax())
         best_tree, selection_return = finalists[k], float(final.returns[k].double().mean())
-        times["evaluation"] += time.perf_counter() - t0
+        seconds["reselection"] = time.perf_counter() - t0
+        times["evaluation"] += seconds["reselection"]
+        steps["reselection"] = int(final.lengths.sum())
     # ---- return-driven refinement of the selected tree, on its own episode seeds
     unrefined_tree, unrefined_selection, refinement = best_tree, selection_return, None
     if args.refine is not None:
-        refinement = _refine_selected(best_tree, args, times=times)
+        refinement = _refine_selected(best_tree, args, times=times, oracle=oracle)
         if refinement is not None:
             best_tree, selection_return = refinement.tree, refinement.refined_return
+            steps["refinement"], seconds["refinement"] = refinement.env_steps, times["refinement"]
     t0 = time.perf_counter()
     test_seed, test_episodes = derive_seed(seed, "test"), args.test_episodes
-    test = run(best_tree, test_episodes, test_seed, progress=args.progress)
+    # the visited states are recorded for the fidelity (the returns are the same either way)
+    test = run(best_tree, test_episodes, test_seed, record=True, progress=args.progress)
     unrefined_test = None
     if args.refine is not None:  # the selected tree before refinement, on the same test episodes
-        unrefined_test = test if refinement is None else run(unrefined_tree, test_episodes, test_seed)
-    oracle_returns = None
+        unrefined_test = test if refinement is None else run(unrefined_tree, test_episodes, test_seed, record=True)
+    oracle_test = None
     if args.evaluate_oracle:
-        oracle_returns = evaluate(  # on the trees' test episodes, whichever runner runs it
+        oracle_test = evaluate(  # on the trees' test episodes, whichever runner runs it
             oracle, resolved, episodes=test_episodes, seed=test_seed, record_observations=False,
             progress=args.progress, backend=episodes_backend(backend, oracle, resolved), num_threads=None,
-        ).returns.reshape(-1)
-    times["evaluation"] += time.perf_counter() - t0
+        )
+    seconds["test"] = time.perf_counter() - t0
+    times["evaluation"] += seconds["test"]
+    tested = {id(r): r for r in (test, unrefined_test, oracle_test) if r is not None}.values()
+    steps["test"] = sum(int(r.lengths.sum()) for r in tested)
+    agreement = fidelity(TreePolicy(best_tree, action_spec), oracle, test.observations, spec)
+    unrefined_agreement = agreement if unrefined_test is None or unrefined_test is test else fidelity(
+        TreePolicy(unrefined_tree, action_spec), oracle, unrefined_test.observations, spec)
     times["total"] = time.perf_counter() - start
+    steps["total"], seconds["total"] = sum(steps.values()), times["total"]
     result = DistillResult(
         tree=best_tree, selection_return=selection_return,
-        test_returns=test.returns.reshape(-1), oracle_returns=oracle_returns, history=history,
+        test_returns=test.returns.reshape(-1),
+        oracle_returns=None if oracle_test is None else oracle_test.returns.reshape(-1), history=history,
         dataset=buffer[:], oracle_queries=oracle_queries, times=times, config=args.config(),
         env_spec=spec, refinement=refinement,
         unrefined_test_returns=None if unrefined_test is None else unrefined_test.returns.reshape(-1),
         unrefined_selection_return=None if args.refine is None else unrefined_selection,
+        fidelity=agreement, unrefined_fidelity=None if args.refine is None else unrefined_agreement,
+        env_steps=steps,
+        steps_per_second={k: n / seconds[k] if n and seconds[k] > 0 else None for k, n in steps.items()},
     )
-    test_scalars = {"test/return_mean": result.test_return, "test/return_std": _std(result.test_returns)}
-    sink.scalars({k: v for k, v in test_scalars.items() if v is not None}, step=options.iterations)
+    scalars = {"test/return_mean": result.test_return, "test/return_std": _std(result.test_returns),
+               **{f"fidelity/{k}": v for k, v in result.fidelity.items() if k != "states"},
+               **{f"env_steps/{k}": v for k, v in steps.items()},
+               **{f"steps_per_second/{k}": v for k, v in result.steps_per_second.items()}}
+    sink.scalars({k: v for k, v in scalars.items() if v is not None}, step=options.iterations)
+    logger.info("test return %.2f over %d episodes; %s; %d env steps in %.1f s (%.0f steps/s)",
+                result.test_return, test_episodes, fidelity_text(result.fidelity), steps["total"],
+                times["total"], steps["total"] / times["total"])
     sink.text("tree/rules", best_tree.to_text())
     return result
 
 
-def _refine_selected(tree: ObliqueTree, args: DistillArguments, *, times: dict[str, float]) -> RefineResult | None:
+def _refine_selected(tree: ObliqueTree, args: DistillArguments, *, times: dict[str, float],
+                     oracle: TensorDictModuleBase | None = None) -> RefineResult | None:
     """Refine the selected tree (``None``, with a warning, when it has too few free parameters).
 
     ``keep_sparsity=None`` means "as the fitter grew it": a CART tree stays axis-parallel, an OPCT
@@ -492,7 +541,7 @@ def _refine_selected(tree: ObliqueTree, args: DistillArguments, *, times: dict[s
                        "it is tested as selected", n_free)
         return None
     t0 = time.perf_counter()
-    result = _refine(tree, args, options)
+    result = _refine(tree, args, options, oracle=oracle)
     times["refinement"] = time.perf_counter() - t0
     return result
 

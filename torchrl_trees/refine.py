@@ -24,15 +24,16 @@ from __future__ import annotations
 
 import functools
 import logging
-import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
+from time import perf_counter
 from typing import Any
 
 import numpy as np
 import torch
 
 from torchrl_trees._seeds import derive_seed
+from torchrl_trees.collectors.base import fidelity, fidelity_text
 from torchrl_trees.collectors.options import check_bool, check_int, check_number
 from torchrl_trees.envs import resolve_env
 from torchrl_trees.modules import ObliqueTree, TreePolicy
@@ -208,6 +209,8 @@ class GenerationRecord:
         restart: how many restarts happened before this generation.
         env_steps: environment steps so far (all candidates, all generations).
         wall_time: seconds since the refinement started.
+        fidelity: with an ``oracle``, the best sample's agreement with it on the states its episodes
+            of this generation visited (:func:`~torchrl_trees.collectors.fidelity`), else ``None``.
     """
 
     generation: int
@@ -219,6 +222,7 @@ class GenerationRecord:
     restart: int
     env_steps: int
     wall_time: float
+    fidelity: dict[str, Any] | None = None
 
 
 @dataclass
@@ -448,6 +452,7 @@ def refine(
     progress: bool = True,
     num_threads: int | None = 1,
     backend: str = "auto",
+    oracle=None,
 ) -> RefineResult:
     """Tune ``tree``'s splits and leaves for mean return on ``env`` with CMA-ES.
 
@@ -456,8 +461,11 @@ def refine(
         env: a registry name or any env :func:`torchrl_trees.envs.resolve_env` accepts.
         generations: stop after this many generations (``None``: no limit).
         max_env_steps: stop before a generation once this many environment steps were spent.
-        max_seconds: stop before a generation once this much wall time has passed (a time budget
-            makes the result depend on the machine's speed; the other two do not).
+        max_seconds: a wall-time cap, the final re-selection included: the first generation
+            starts if the cap has not passed, each later one only if it and the final re-selection
+            still fit, by the estimate of the last generation (its seconds, and its seconds per env
+            step for the final's steps), so a run ends by the cap up to that estimate's error (a
+            time budget makes the result depend on the machine's speed; the other two do not).
         seed: makes the run reproducible (same arguments and seed -> same tree, without
             ``max_seconds``). Episode seeds are ``derive_seed(seed, "refine", ...)``.
         population: CMA-ES population size (``None``: the library's ``4 + 3 ln(dim)``).
@@ -479,6 +487,8 @@ def refine(
         num_threads: torch intra-op threads during the run (restored afterwards; ``None``: leave as
             is). The work is many small tensor ops, for which one thread is fastest.
         backend: the env backend of every evaluation (see :func:`~torchrl_trees.rollout.evaluate`).
+        oracle: the policy ``tree`` was distilled from (optional; it changes nothing in the search):
+            each generation's record then has its best sample's :attr:`GenerationRecord.fidelity`.
 
     The settings from ``generations`` to ``restarts`` are :class:`RefineOptions`'s fields, checked
     by it before any work: ``refine(tree, env, seed=s, **dataclasses.asdict(options))``; ``env``,
@@ -496,7 +506,7 @@ def refine(
         >>> result.refined_return >= result.start_return, result.tree.depth                         # doctest: +SLOW
         (True, 1)
     """
-    values = locals()  # the parameters but the tree are the fields of these two, which check them
+    values = locals()  # the parameters but the tree and oracle are the fields of these two, which check them
     options = RefineOptions(**{f.name: values[f.name] for f in fields(RefineOptions)})
     args = RunArguments(**{f.name: values[f.name] for f in fields(RunArguments)})
     spec = args.env.spec
@@ -514,16 +524,16 @@ def refine(
         raise ValueError(f"the tree has {n_free} free parameter(s) and CMA-ES needs at least 2: "
                          "a deeper tree, or keep_sparsity=False, gives it more")
     with torch_threads(num_threads):
-        return _refine(tree, args, options)
+        return _refine(tree, args, options, oracle=oracle)
 
 
-def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> RefineResult:
+def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions, oracle=None) -> RefineResult:
     """:func:`refine` on checked arguments, in the caller's threads (``distill`` refines with its own)."""
     spec, action_spec, seed, sink = args.env.spec, args.env.action_spec, args.seed, args.sink
     config = args.tagged({"env": spec.name, "seed": seed, **asdict(options)})
     keep_sparsity = _keep_sparsity(tree, options.keep_sparsity)
     episodes = options.episodes
-    start = time.perf_counter()
+    start = perf_counter()
     env_steps = 0
 
     def run(trees: ObliqueTree, n_episodes: int, purpose, record: bool = False):
@@ -535,7 +545,8 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> Re
         return result
 
     # ---- units: the start tree's visited states
-    visited = run(tree, episodes, "scale", record=True).observations.double()
+    scale = run(tree, episodes, "scale", record=True)
+    visited = scale.observations.double()
     bounds = (torch.tensor(spec.action_low), torch.tensor(spec.action_high)) if not spec.discrete else (None, None)
     margin = options.margin if options.margin is not None else 2.5 * options.sigma
     codec = TreeCodec(tree, visited.mean(0), visited.std(0), *bounds, margin=margin,
@@ -561,14 +572,39 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> Re
 
         bar = tqdm(total=options.generations, desc=f"refine {spec.name} d={tree.depth}", unit="gen",
                    leave=True, dynamic_ncols=True)
-    g = 0
+
+    def finalists() -> list[np.ndarray]:
+        """The final re-selection's candidates, each once, in order: the start tree first."""
+        pool = [codec.x0, *incumbents[-options.finalists:], cma.mean.copy(), challenger]
+        return list({x.tobytes(): x for x in pool if x is not None}.values())
+
+    def time_left() -> bool:
+        """Whether the time cap admits another generation (see ``max_seconds``)."""
+        if options.max_seconds is None:
+            return True
+        elapsed = perf_counter() - start
+        if not history:
+            return elapsed < options.max_seconds
+        # at the last generation's seconds per candidate and per env step; the final's candidates
+        # (one more than now at most: a new challenger) each play final_episodes as long as the
+        # longest mean episode of the start tree and the last generation's search mean, incumbent and challenger
+        generation = last_seconds / len(members) * (pop + 2 + (challenger is not None))
+        final = last_seconds / last_steps * (len(finalists()) + 1) * options.final_episodes * last_length
+        return elapsed + generation + final <= options.max_seconds
+
+    g, start_length = 0, float(scale.lengths.double().mean())
     while ((options.generations is None or g < options.generations)
-           and (options.max_env_steps is None or env_steps < options.max_env_steps)
-           and (options.max_seconds is None or time.perf_counter() - start < options.max_seconds)):
+           and (options.max_env_steps is None or env_steps < options.max_env_steps) and time_left()):
+        t0, steps0 = perf_counter(), env_steps
         samples = [cma.ask() for _ in range(pop)]
         members = [*samples, cma.mean.copy(), incumbent] + ([challenger] if challenger is not None else [])
-        result = run(codec.decode(np.stack(members)), episodes, g)
+        trees = codec.decode(np.stack(members))
+        result = run(trees, episodes, g, record=oracle is not None)
         returns = result.returns.double().mean(-1).numpy()
+        agreement = None
+        if oracle is not None:  # the best sample, on the states of its episodes
+            best = int(returns[:pop].argmax())
+            agreement = fidelity(TreePolicy(trees[best], action_spec), oracle, result.member_observations(best), spec)
         cma.tell([(x, -float(r)) for x, r in zip(samples, returns[:pop], strict=True)])
         incumbent_return = float(returns[pop + 1])
         if challenger is not None and returns[pop + 2] > incumbent_return:
@@ -581,17 +617,22 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> Re
             search_mean_return=float(returns[pop]), incumbent_return=incumbent_return,
             sigma=float(cma._sigma),  # cmaes keeps the step size private and offers no getter
             restart=restart, env_steps=env_steps,
-            wall_time=time.perf_counter() - start,
+            wall_time=perf_counter() - start, fidelity=agreement,
         )
         history.append(record)
-        sink.scalars({
+        scalars = {
             "refine/best_return": record.best_return, "refine/mean_return": record.mean_return,
             "refine/search_mean_return": record.search_mean_return,
             "refine/incumbent_return": record.incumbent_return, "refine/sigma": record.sigma,
             "refine/env_steps": env_steps, "time/refine": record.wall_time,
-        }, step=g)
-        logger.info("generation %d: best %.2f, mean %.2f, incumbent %.2f, sigma %.3g",
-                    g, record.best_return, record.mean_return, record.incumbent_return, record.sigma)
+            **{f"refine/fidelity_{k}": v for k, v in (agreement or {}).items() if k != "states"},
+        }
+        sink.scalars({k: v for k, v in scalars.items() if v is not None}, step=g)
+        logger.info("generation %d: best %.2f, mean %.2f, incumbent %.2f, sigma %.3g%s",
+                    g, record.best_return, record.mean_return, record.incumbent_return, record.sigma,
+                    "" if agreement is None else f"; best sample's {fidelity_text(agreement)}")
+        last_seconds, last_steps = perf_counter() - t0, env_steps - steps0
+        last_length = max(start_length, float(result.lengths[pop:].double().mean(-1).max()))
         if bar is not None:
             bar.update(1)
             bar.set_postfix(incumbent=f"{incumbent_return:.1f}", sigma=f"{record.sigma:.3g}")
@@ -604,13 +645,11 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions) -> Re
         bar.close()
 
     # ---- final re-selection on fresh episodes (the start tree itself is the first candidate)
-    pool = [codec.x0, *incumbents[-options.finalists:], cma.mean.copy(), challenger]
-    candidates = list({x.tobytes(): x for x in pool if x is not None}.values())  # each once, in order
-    trees = [tree, *(codec.decode_one(x) for x in candidates[1:])]
+    trees = [tree, *(codec.decode_one(x) for x in finalists()[1:])]
     final = run(ObliqueTree.stack(trees), options.final_episodes, "final").returns.double().mean(-1)
     k = int(final.argmax())  # the first maximum: the start tree wins ties
     best_tree = trees[k]
-    wall = time.perf_counter() - start
+    wall = perf_counter() - start
     out = RefineResult(tree=best_tree, refined_return=float(final[k]), start_return=float(final[0]),
                        history=history, env_steps=env_steps, wall_time=wall, config=config)
     sink.scalars({"refine/start_return": out.start_return, "refine/refined_return": out.refined_return},

@@ -113,6 +113,19 @@ def test_iter_sampler_draws_from_the_pool_without_replacement(pendulum_oracle):
     torch.testing.assert_close(batch["action"], label(pendulum_oracle, batch["observation"]))
 
 
+def test_iter_sampler_takes_the_whole_pool_when_it_is_smaller_than_n_samp_and_warns_once(
+        pendulum_oracle, caplog):
+    sampler = IterativeSampler(pendulum_oracle, n_samp=200, seed=0)
+    with caplog.at_level("WARNING", logger="torchrl_trees.collectors.iterative"):
+        for iteration, size in ((1, 500), (2, 120), (3, 80)):
+            sampler.update_policy(pendulum_oracle, torch.randn(size, 3), iteration=iteration)
+            assert next(iter(sampler)).numel() == min(size, 200)
+    (record,) = [r for r in caplog.records if "n_samp" in r.getMessage()]
+    message = record.getMessage()
+    assert "visited 120 states, fewer than n_samp=200" in message and "Raise eval_episodes" in message
+    assert "adds 120 samples, not 200, for iteration 2" in message
+
+
 def test_iter_sampler_only_disagreements(cartpole_oracle):
     class Always(torch.nn.Module):
         def forward(self, td):

@@ -247,7 +247,7 @@ def test_distill_and_refine_take_their_defaults_from_one_declaration():
         return {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
 
     assert defaults(distill) == fields(DistillArguments)
-    assert defaults(refine) == fields(RunArguments) | fields(RefineOptions)
+    assert defaults(refine) == fields(RunArguments) | fields(RefineOptions) | {"oracle": None}
 
 
 def test_a_fourth_sampler_is_one_options_class(pendulum_oracle):

@@ -201,9 +201,9 @@ def test_refinement_keeps_the_fitters_family_not_the_trees_look(oracle, monkeypa
     monkeypatch.setattr(distillation, "_fit", lambda *a, n_trees, **k: ObliqueTree.stack([axis_parallel] * n_trees))
     seen = {}
 
-    def refine_spy(tree, args, options):
+    def refine_spy(tree, args, options, oracle=None):
         seen.update(asdict(options))
-        return refine_module._refine(tree, args, options)
+        return refine_module._refine(tree, args, options, oracle=oracle)
 
     monkeypatch.setattr(distillation, "_refine", refine_spy)
     result = distill(oracle, "mountaincar", tree=kind, refine=RefineOptions(generations=4, population=8,

@@ -175,6 +175,22 @@ def test_figure2_numbers_equal_a_recomputation(report, sweep):
     assert tables["pendulum"][0]["EPS+OPCT"] == MISSING  # not run, never a number
 
 
+def test_figure2_fidelity_beside_each_method_equals_a_recomputation(report, sweep):
+    runs, tables = summaries(sweep), sections((report / "report.md").read_text())
+    for s in runs:  # accuracy for MountainCar's discrete actions, R^2 for Pendulum's torque
+        s["fid"] = s["fidelity"]["accuracy" if s["env"] == "mountaincar" else "r2"]
+    by = cells(runs, "fid")
+    for env in ("mountaincar", "pendulum"):
+        for row in tables[env]:
+            for method in ("ITER+OPCT", "EPS+OPCT"):
+                values, text = by.get((env, method, int(row["depth"]))), row[f"{method} fidelity"]
+                if values is None:
+                    assert text == MISSING
+                    continue
+                m = re.fullmatch(r"(-?[\d.]+)(?: ± ([\d.]+))?(?: \(n=\d/\d\))?", text)
+                assert m and abs(float(m[1]) - statistics.mean(values)) <= 0.0006, text
+
+
 @pytest.mark.parametrize("criterion", ["solved", "surpass"])
 @pytest.mark.parametrize("value", ["test", "selection"])
 def test_table2_equals_a_recomputation(report, sweep, criterion, value):

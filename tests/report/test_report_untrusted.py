@@ -225,3 +225,29 @@ def test_a_fifo_summary_is_skipped_not_waited_on(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "not a regular file" in proc.stderr
     assert "Read **1 runs**" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_fidelity_is_shown_beside_the_return_and_n_a_for_summaries_without_it(tmp_path):
+    # an old summary (no fidelity field), two new ones (discrete accuracy; one seed on pendulum's R^2)
+    write(tmp_path / "old", summary(seed=0))
+    write(tmp_path / "new", summary(seed=1, fidelity={"accuracy": 0.9, "states": 300}))
+    write(tmp_path / "new2", summary(seed=2, fidelity={"accuracy": 0.7, "states": 300}, depth=2))
+    write(tmp_path / "pendulum", summary(env="pendulum", reward_threshold=-200.0,
+                                         fidelity={"r2": -0.25, "mean_abs_action_error": 1.5, "states": 600}))
+    write(tmp_path / "older", summary(seed=2, depth=3))
+    text = write_report(tmp_path, tmp_path / "out").read_text()
+    assert "skipped **0 summaries**" in text
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")]
+            for line in text.split("### mountaincar")[1].split("###")[0].splitlines() if line.startswith("| ")}
+    header = rows.pop("depth")
+    assert header == ["depth", "ITER+OPCT", "ITER+OPCT fidelity"]
+    # depth 1: seeds 0 (none) and 1 (0.9) -> the one that has it, n=1 of the env's 3 seeds
+    assert rows["1"][2] == "0.900 (n=1/3)" and rows["2"][2] == "0.700 (n=1/3)"
+    assert rows["3"][2] == "n/a" and rows["3"][1] != "n/a"
+    assert "| 1 | -106.00 | -0.250 |" in text.split("### pendulum")[1]  # R^2 for continuous actions
+    for bad, reason in (("high", "'fidelity' must be an object"),
+                        ({"accuracy": "high"}, "fidelity.'accuracy' must be a finite number"),
+                        ({"r2": 1e13}, "fidelity.'r2' must be a finite number")):
+        write(tmp_path / "bad", summary(seed=5, fidelity=bad))
+        text = write_report(tmp_path, tmp_path / "out").read_text()
+        assert "skipped **1 summaries**" in text and reason in text.split("## Skipped")[1], reason

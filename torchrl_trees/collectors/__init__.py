@@ -8,7 +8,13 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from torchrl_trees.collectors.base import SamplerBase, label, make_dataset_buffer
+from torchrl_trees.collectors.base import (
+    SamplerBase,
+    fidelity,
+    fidelity_text,
+    label,
+    make_dataset_buffer,
+)
 from torchrl_trees.collectors.box import BBOptions, BoundingBox, BoundingBoxSampler
 from torchrl_trees.collectors.episodes import EpisodeSampler, EpsOptions
 from torchrl_trees.collectors.iterative import IterativeSampler, IterOptions
@@ -51,5 +57,5 @@ def sampler_options(sampler: str | SamplerOptions | Mapping[str, Any]) -> Sample
 
 
 __all__ = ["SAMPLERS", "SAMPLER_OPTIONS", "BBOptions", "BoundingBox", "BoundingBoxSampler", "EpisodeSampler",
-           "EpsOptions", "IterOptions", "IterativeSampler", "SamplerBase", "SamplerOptions", "label",
-           "make_dataset_buffer", "sampler_options"]
+           "EpsOptions", "IterOptions", "IterativeSampler", "SamplerBase", "SamplerOptions", "fidelity",
+           "fidelity_text", "label", "make_dataset_buffer", "sampler_options"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from collections import OrderedDict
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -14,7 +15,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl_trees.envs.actions import check_action
 from torchrl_trees.envs.registry import EnvSpec
 
-__all__ = ["SamplerBase", "label", "make_dataset_buffer"]
+__all__ = ["SamplerBase", "fidelity", "fidelity_text", "label", "make_dataset_buffer"]
 
 
 def _not_storage_init_info(record: logging.LogRecord) -> bool:
@@ -79,6 +80,54 @@ def label(oracle: TensorDictModuleBase, observations: torch.Tensor, spec: EnvSpe
     return torch.cat(out) if out else torch.empty(0)
 
 
+@torch.no_grad()
+def fidelity(policy: TensorDictModuleBase, oracle: TensorDictModuleBase, observations: torch.Tensor,
+             spec: EnvSpec) -> dict[str, float | int | None]:
+    """How closely ``policy`` (a tree) acts like ``oracle`` on ``observations [N, D]``, both labelled
+    by :func:`label` (discrete: action indices; continuous: actions clipped to the env's bounds).
+
+    Discrete: ``{"accuracy": share of equal actions, "states": N}``. Continuous: ``{"r2": 1 - SSE / SST,
+    "mean_abs_action_error": mean |a_policy - a_oracle|, "states": N}``, the sums over all states
+    and action dimensions, SST around the oracle's mean action per dimension; where the oracle's
+    actions do not vary (SST = 0) ``r2`` is 1 for a policy that matches them exactly, else ``None``
+    (undefined). Every value is ``None`` for ``N = 0``.
+
+    >>> from torchrl_trees import ObliqueTree, TreePolicy
+    >>> from torchrl_trees.envs import get_spec
+    >>> push = lambda t: TreePolicy(ObliqueTree(torch.tensor([[0.0, 0.0, 1.0, t]]), torch.zeros(1),
+    ...                                         torch.eye(2)), "cartpole")
+    >>> fidelity(push(0.0), push(0.0), torch.randn(50, 4), get_spec("cartpole"))
+    {'accuracy': 1.0, 'states': 50}
+    """
+    n, mine, theirs = observations.shape[0], label(policy, observations, spec), label(oracle, observations, spec)
+    if spec.discrete:
+        return {"accuracy": float((mine == theirs).double().mean()) if n else None, "states": n}
+    low, high = (torch.tensor(b, dtype=torch.float64) for b in (spec.action_low, spec.action_high))
+    mine, theirs = mine.double().clamp(low, high), theirs.double().clamp(low, high)
+    sse, sst = float(((mine - theirs) ** 2).sum()), float(((theirs - theirs.mean(0)) ** 2).sum())
+    r2 = 1 - sse / sst if sst > 0 else 1.0 if sse == 0 else None
+    return {"r2": r2 if n else None, "mean_abs_action_error": float((mine - theirs).abs().mean()) if n else None,
+            "states": n}
+
+
+def fidelity_text(values: Any) -> str:
+    """A :func:`fidelity` record (or a summary's copy of one) in words; ``"fidelity n/a"`` without one.
+
+    >>> fidelity_text({"r2": 0.8123, "mean_abs_action_error": 0.05, "states": 100})
+    'fidelity R² 0.812, mean action error 0.05 on 100 states'
+    """
+    def number(key: str, spec: str) -> str:
+        value = values.get(key)
+        return f"{value:{spec}}" if isinstance(value, int | float) and not isinstance(value, bool) else "n/a"
+
+    if not isinstance(values, dict):
+        return "fidelity n/a"
+    states = f" on {number('states', ',')} states"
+    if "accuracy" in values:
+        return f"fidelity accuracy {number('accuracy', '.3f')}{states}"
+    return f"fidelity R² {number('r2', '.3f')}, mean action error {number('mean_abs_action_error', '.3g')}{states}"
+
+
 def as_samples(observations: torch.Tensor, actions: torch.Tensor, iteration: int) -> TensorDict:
     """Pack labelled observations as dataset entries (``observation``, ``action``, ``iteration``)."""
     n = observations.shape[0]
@@ -119,6 +168,7 @@ class SamplerBase(BaseCollector):
         self.requested_frames_per_batch = self.frames_per_batch = int(frames_per_batch)
         self.frames_collected = 0
         self.oracle_queries = 0  # observations the oracle was asked about (acting or labelling)
+        self.env_steps = 0  # environment steps taken (the oracle acting in its own episodes)
 
     def _emit(self, samples: TensorDict) -> TensorDict:
         if self.replay_buffer is not None:

@@ -171,11 +171,11 @@ class BoundingBoxSampler(SamplerBase):
     def fit_box(self) -> BoundingBox:
         """Run the oracle's episodes and compute the box (done once per seed, on first use)."""
         if self.box is None:
-            visited = EpisodeSampler(
-                self.oracle, self.env, n_samples=self.bound_samples,
-                num_envs=self.num_envs, seed=self.seed,
-            ).collect()["observation"]
+            episodes = EpisodeSampler(self.oracle, self.env, n_samples=self.bound_samples,
+                                      num_envs=self.num_envs, seed=self.seed)
+            visited = episodes.collect()["observation"]
             self.oracle_queries += visited.shape[0]
+            self.env_steps += episodes.env_steps
             self.box = BoundingBox.from_observations(visited, self.spec, self.iqr_factor)
         return self.box
 

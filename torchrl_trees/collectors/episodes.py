@@ -134,6 +134,7 @@ class EpisodeSampler(SamplerBase):
                 samples.update({"episode": flat["collector", "traj_ids"], "step": step.reshape(-1)[:remaining]})
                 remaining -= samples.numel()
                 self.oracle_queries += batch.numel()  # the oracle acted on every collected frame
+                self.env_steps += batch.numel()
                 yield self._emit(samples)
                 if remaining <= 0:
                     break

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -19,6 +20,8 @@ from torchrl_trees.envs import EnvSpec, resolve_env
 from torchrl_trees.envs.actions import check_action
 
 __all__ = ["IterOptions", "IterativeSampler"]
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -76,7 +79,8 @@ class IterativeSampler(SamplerBase):
     It never rolls out by itself: the observations are those the best tree visited during its
     evaluation episodes, which the distillation loop hands over with :meth:`update_policy` (reusing them
     costs no extra environment steps). Each batch drawn is ``n_samp`` of them chosen uniformly at random
-    without replacement (lines 10-11 of Algorithm 1), relabelled by the oracle.
+    without replacement (lines 10-11 of Algorithm 1), relabelled by the oracle; when the episodes
+    visited fewer, all of them (a warning, once per sampler, says so).
 
     Args:
         oracle: deterministic actor, ``"observation"`` -> ``"action"``.
@@ -123,6 +127,7 @@ class IterativeSampler(SamplerBase):
         self.policy: TensorDictModuleBase | None = None
         self.observations: torch.Tensor | None = None
         self.iteration = 0
+        self.warned = False  # the "fewer visited states than n_samp" warning, once
 
     def set_seed(self, seed: int, static_seed: bool = False) -> int:
         """Restart the random choice from ``seed``."""
@@ -161,6 +166,13 @@ class IterativeSampler(SamplerBase):
                 raise RuntimeError("call update_policy(policy, observations, iteration=...) first")
             pool = self.observations
             n = min(self.n_samp, pool.shape[0])
+            if n < self.n_samp and not self.warned:
+                self.warned = True
+                logger.warning("ITER: the best tree's evaluation episodes visited %d states, fewer than "
+                               "n_samp=%d, so it adds %d samples, not %d, for iteration %d (later ones "
+                               "may too: the history's samples_added counts them; warned once). Raise "
+                               "eval_episodes for more visited states, or lower n_samp",
+                               n, self.n_samp, n, self.n_samp, self.iteration)
             idx = torch.randperm(pool.shape[0], generator=self.generator)[:n]
             obs = pool[idx]
             actions = label(self.oracle, obs, self.spec)

@@ -30,6 +30,11 @@ DEFINITIONS = """\
 - **Test return**: a run's `test_return_mean`, the final tree on fresh episodes never used for
   selection. **Selection return**: a run's `selection_return`, the return the tree was picked by
   (the paper reports this one).
+- **Fidelity** (beside each method in Figure 2's numbers): how closely the tree acts like the
+  oracle on the states of its test episodes, a run's `fidelity`: the share of equal actions
+  (discrete) or R² = 1 − SSE/SST of the tree's actions against the oracle's (continuous, clipped to
+  the action bounds); `n/a` for runs that did not record it. A high return at a low fidelity is a
+  tree that found another way to score than the oracle's.
 - **Solved**: the cell's mean return ≥ the env's threshold (the summaries' `reward_threshold`).
   **Surpass**: the cell's mean return > the oracle's return, the mean of the summaries'
   `oracle_return` for the env (no oracle measured: `—`).

@@ -17,7 +17,7 @@ from torchrl_trees.report.summaries import Run
 __all__ = ["Cell", "DepthEntry", "Grid", "column_sum"]
 
 Method = tuple[str, str]  # Run.method_key: (sampler, tree), the tree part "opct+r" for a refined run
-VALUES = {"test": "test_return", "selection": "selection_return"}
+VALUES = {"test": "test_return", "selection": "selection_return", "fidelity": "fidelity"}
 
 
 @dataclass(frozen=True)
@@ -131,12 +131,11 @@ class Grid:
         return [r for d in depths for r in self._cells.get((env, *method, d), ())]
 
     def cell(self, env: str, method: Method, depth: int, value: str = "test") -> Cell | None:
-        """The ``value`` (``"test"`` or ``"selection"`` return) over seeds; ``None`` if no run."""
-        runs = self._cells.get((env, *method, depth))
-        if not runs:
-            return None
-        field = VALUES[value]
-        return Cell(tuple(getattr(r, field) for r in runs), expected=len(self.seeds[env]))
+        """The ``value`` (``"test"`` or ``"selection"`` return, or the ``"fidelity"`` of the runs
+        that record one) over seeds; ``None`` if no run (has one)."""
+        values = tuple(v for r in self._cells.get((env, *method, depth), ())
+                       if (v := getattr(r, VALUES[value])) is not None)
+        return Cell(values, expected=len(self.seeds[env])) if values else None
 
     def min_depth(self, env: str, method: Method, criterion: str, value: str = "test") -> DepthEntry:
         """Table 2's entry: the shallowest complete depth at which ``criterion`` holds.

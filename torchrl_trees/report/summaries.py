@@ -79,6 +79,9 @@ class Run:
         config: the run's distillation settings (``summary["config"]``).
         refined: whether the run refined its tree for return before the test
             (``config["refine"]`` set, ``experiment=shallowest``): a method of its own.
+        fidelity: the tree's agreement with the oracle on its test episodes' states: the summary's
+            ``fidelity.accuracy`` (discrete actions) or ``fidelity.r2`` (continuous); ``None`` where
+            the summary has none (older runs).
     """
 
     path: Path
@@ -98,6 +101,7 @@ class Run:
     oracle: dict[str, Any] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)
     refined: bool = False
+    fidelity: float | None = None
 
     @property
     def method_key(self) -> tuple[str, str]:
@@ -184,6 +188,14 @@ def parse_summary(summary: Any, path: Path) -> Run:
         _string(oracle, "algorithm", _ALGORITHM_PATTERN, optional=True)
     except ValueError as err:
         raise ValueError(f"config.oracle.{err}") from None
+    agreement = summary.get("fidelity")
+    if agreement is not None and not isinstance(agreement, dict):
+        raise ValueError(f"'fidelity' must be an object (accuracy or r2, ...), got {_show(agreement)}")
+    try:
+        fidelity = None if agreement is None else _number(
+            agreement, "accuracy" if "accuracy" in agreement else "r2", optional=True)
+    except ValueError as err:
+        raise ValueError(f"fidelity.{err}") from None
     return Run(
         path=path,
         env=_string(summary, "env", NAME_PATTERN),
@@ -202,6 +214,7 @@ def parse_summary(summary: Any, path: Path) -> Run:
         oracle=oracle,
         config=config,
         refined=config.get("refine") is not None,
+        fidelity=fidelity,
     )
 
 

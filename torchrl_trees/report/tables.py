@@ -24,22 +24,28 @@ def _sec(x: float | None) -> str:
     return MISSING if x is None else f"{x:.4g}"
 
 
+def _cell(cell, digits: int, missing: str = MISSING) -> str:
+    """``mean ± std``, with ``(n=2/3)`` for fewer seeds than the env's grid; ``missing`` for none."""
+    if cell is None:
+        return missing
+    text = f"{cell.mean:.{digits}f}" + ("" if cell.std is None else f" ± {cell.std:.{digits}f}")
+    return text if cell.complete else f"{text} (n={cell.n}/{cell.expected})"
+
+
 def figure_table(grid: Grid, env: str, value: str = "test") -> str:
-    """Figure 2's numbers for ``env``: per depth and method, ``mean ± std`` over seeds.
+    """Figure 2's numbers for ``env``: per depth and method, ``mean ± std`` over seeds, and beside
+    each method the trees' fidelity to the oracle the same way (``n/a``: no run of the cell has one).
 
     A cell with fewer seeds than the env's grid reads ``mean ± std (n=2/3)``; a missing one ``—``.
     """
-    header = ["depth", *(_method(m) for m in grid.methods)]
+    header = ["depth", *(h for m in grid.methods for h in (_method(m), f"{_method(m)} fidelity"))]
     rows = []
     for depth in grid.depths[env]:
         row: list[object] = [depth]
         for method in grid.methods:
             cell = grid.cell(env, method, depth, value)
-            if cell is None:
-                row.append(MISSING)
-                continue
-            text = f"{cell.mean:.2f}" + ("" if cell.std is None else f" ± {cell.std:.2f}")
-            row.append(text if cell.complete else f"{text} (n={cell.n}/{cell.expected})")
+            row += [_cell(cell, 2), _cell(grid.cell(env, method, depth, "fidelity"), 3,
+                                          MISSING if cell is None else "n/a")]
         rows.append(row)
     return md.table(header, rows)
 
