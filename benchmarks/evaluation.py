@@ -15,6 +15,18 @@ speed-up over it; for envs EnvPool has (LunarLander; when envpool is installed) 
 ``backend="envpool"`` (EnvPool's C++ threads, one per core by default), its ratio against (b) and
 (b') of the same run.
 
+Envs outside the registry (``--custom``, on by default; ``--no-custom`` skips them), 10 depth-5
+trees each, in one run:
+(d) a custom gymnasium id (``LunarLanderContinuous-v3``): ``evaluate``'s default (the gymnasium pool,
+    one process) against the plain gymnasium loop with the numpy node walk (b'), and
+    ``backend="envpool"`` on the same id against both;
+(e) a TorchRL env, ``TransformedEnv(GymEnv("Pendulum-v1"), StepCounter())``: the TorchRL runner's
+    batch (``TorchRLRunner()``, the default) against its copies stepped one by one
+    (``TorchRLRunner(batched=False)``, the path before the batch) on the same episodes
+    (``--torchrl-episodes`` per tree; the results are checked equal), then the batch on
+    ``--episodes``;
+(f) where gymnasium's MuJoCo is installed, ``Hopper-v5`` on EnvPool against gymnasium's pool.
+
 (b) and (c) are slow, so by default they run a subset of the episodes (``--b-episodes``,
 ``--c-episodes`` per tree) and their time is extrapolated to the env steps (a) made, from their own
 measured time per env step (printed as "scaled"). The trees are random depth-5 oblique trees whose
@@ -177,6 +189,10 @@ def main():
     parser.add_argument("--c-episodes", type=int, default=1, help="episodes per tree timed for (c)")
     parser.add_argument("--workers", type=int, default=os.cpu_count(),
                         help="worker processes for the extra (a, async) run of gym-backed envs")
+    parser.add_argument("--custom", action=argparse.BooleanOptionalAction, default=True,
+                        help="also time envs outside the registry: rows (d)-(f)")
+    parser.add_argument("--torchrl-episodes", type=int, default=10,
+                        help="episodes per tree of (e)'s one-by-one TorchRL path and of the batch beside it")
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"cores: {os.cpu_count()}, torch threads: {torch.get_num_threads()}, "
@@ -244,6 +260,108 @@ def main():
             print(f"{'':<12} (a) async with {args.workers} workers: {t_async:.2f}s "
                   f"(startup included), (b)/(a async) {scaled_b / t_async:.1f}x, "
                   f"(b')/(a async) {scaled_n / t_async:.1f}x", flush=True)
+    if args.custom:
+        custom_rows(args)
+
+
+def random_trees(spec, n_trees: int = 10, depth: int = 5, seed: int = 0) -> ObliqueTree:
+    """Random depth-``depth`` regression trees for a continuous env outside the registry."""
+    g = torch.Generator().manual_seed(seed)
+    n_nodes, n_leaves = 2**depth - 1, 2**depth
+    weight = torch.randn(n_trees, n_nodes, spec.observation_dim, generator=g)
+    threshold = 0.1 * torch.randn(n_trees, n_nodes, generator=g)
+    low, high = torch.tensor(spec.action_low), torch.tensor(spec.action_high)
+    leaf = low + (high - low) * torch.rand(n_trees, n_leaves, spec.action_dim, generator=g)
+    return ObliqueTree(weight, threshold, leaf, kind="regression")
+
+
+def _timed(fn):
+    start = time.perf_counter()
+    result = fn()
+    return time.perf_counter() - start, result
+
+
+def custom_rows(args):
+    """(d)-(f): a custom gymnasium id on the gymnasium pool and on EnvPool, a TorchRL env batched and
+    copy by copy, EnvPool's MuJoCo; steps/s and the ratios of this run."""
+    from torchrl.envs import GymEnv, StepCounter, TransformedEnv
+
+    from torchrl_trees.envs import resolve_env
+    from torchrl_trees.rollout import TorchRLRunner
+
+    print(f"\nenvs outside the registry, {args.trees} depth-5 trees x {args.episodes} episodes unless said")
+    gym_id = "LunarLanderContinuous-v3"
+    env = resolve_env(gym_id)
+    trees = random_trees(env.spec, args.trees)
+    policy = TreePolicy(trees, env)
+    evaluate(policy, env, episodes=2, seed=123, progress=False)  # warm-up
+    t_pool, pooled = _timed(lambda: evaluate(policy, env, episodes=args.episodes, seed=0, progress=False))
+    steps_pool = int(pooled.lengths.sum())
+    walker = _numpy_walk_loop(env, single_trees(trees), args.b_episodes)
+    t_n, steps_n = walker
+    print(f"(d) {gym_id}: gymnasium pool {t_pool:.2f}s, {steps_pool} steps ({steps_pool / t_pool:,.0f}/s), "
+          f"mean R {float(pooled.mean_return.mean()):.1f}; (b') numpy-walk loop {steps_n / t_n:,.0f}/s: "
+          f"pool/(b') {(steps_pool / t_pool) / (steps_n / t_n):.1f}x", flush=True)
+    if _has_envpool(gym_id):
+        evaluate(policy, env, episodes=2, seed=123, backend="envpool", progress=False)
+        t_ep, ep = _timed(lambda: evaluate(policy, env, episodes=args.episodes, seed=0, backend="envpool",
+                                           progress=False))
+        steps_ep = int(ep.lengths.sum())
+        print(f"    {gym_id} on EnvPool: {t_ep:.2f}s, {steps_ep} steps ({steps_ep / t_ep:,.0f}/s), mean R "
+              f"{float(ep.mean_return.mean()):.1f}; per step {(t_pool / steps_pool) / (t_ep / steps_ep):.1f}x "
+              f"the gymnasium pool, {(t_n / steps_n) / (t_ep / steps_ep):.1f}x (b')", flush=True)
+
+    def make():
+        return TransformedEnv(GymEnv("Pendulum-v1"), StepCounter())
+
+    tenv = resolve_env(make)
+    trees = make_trees("pendulum", args.trees)
+    policy = TreePolicy(trees, tenv)
+    k = args.torchrl_episodes
+    TorchRLRunner().run(policy, tenv, episodes=2, seed=123, progress=False)  # warm-up
+    t_old, old = _timed(lambda: TorchRLRunner(batched=False).run(policy, tenv, episodes=k, seed=0))
+    t_new, new = _timed(lambda: TorchRLRunner().run(policy, tenv, episodes=k, seed=0))
+    same = torch.equal(old.returns, new.returns) and torch.equal(old.observations, new.observations)
+    steps = int(old.lengths.sum())
+    print(f"(e) TransformedEnv(GymEnv('Pendulum-v1'), StepCounter()), {args.trees} trees x {k} episodes: "
+          f"one by one {t_old:.2f}s ({steps / t_old:,.0f}/s), batched {t_new:.2f}s ({steps / t_new:,.0f}/s): "
+          f"{t_old / t_new:.1f}x; same returns and observations: {same}", flush=True)
+    t_full, full = _timed(lambda: evaluate(policy, tenv, episodes=args.episodes, seed=0, progress=False))
+    steps_full = int(full.lengths.sum())
+    print(f"    batched, {args.trees} trees x {args.episodes} episodes: {t_full:.2f}s ({steps_full / t_full:,.0f}/s), "
+          f"{(steps_full / t_full) / (steps / t_old):.1f}x the one-by-one rate above", flush=True)
+    if _has_envpool("Hopper-v5"):
+        try:
+            hopper = resolve_env("Hopper-v5")
+        except Exception as err:  # gymnasium's MuJoCo not installed
+            print(f"(f) Hopper-v5: skipped, gymnasium cannot make it ({type(err).__name__}); "
+                  "pip install 'gymnasium[mujoco]'", flush=True)
+            return
+        policy = TreePolicy(random_trees(hopper.spec, args.trees), hopper)
+        t_g, g = _timed(lambda: evaluate(policy, hopper, episodes=args.episodes, seed=0, progress=False))
+        t_e, e = _timed(lambda: evaluate(policy, hopper, episodes=args.episodes, seed=0, backend="envpool",
+                                         progress=False))
+        sg, se = int(g.lengths.sum()), int(e.lengths.sum())
+        print(f"(f) Hopper-v5: gymnasium pool {sg / t_g:,.0f}/s, EnvPool {se / t_e:,.0f}/s: "
+              f"{(t_g / sg) / (t_e / se):.1f}x per step", flush=True)
+
+
+def _numpy_walk_loop(env, trees, episodes_per_tree, seed=0):
+    """(b') on a resolved env: one gymnasium env, a numpy node walk per step. (seconds, env steps)"""
+    spec = env.spec
+    one = env.make_one()
+    steps = 0
+    start = time.perf_counter()
+    for t, tree in enumerate(trees):
+        act = numpy_tree_call(tree, spec)
+        for e in range(episodes_per_tree):
+            obs, _ = one.reset(seed=seed + 1000 * t + e)
+            while True:
+                obs, _, term, trunc, _ = one.step(act(obs))
+                steps += 1
+                if term or trunc:
+                    break
+    return time.perf_counter() - start, steps
 
 
 def _has_envpool(gym_id: str) -> bool:

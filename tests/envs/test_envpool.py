@@ -7,6 +7,7 @@ seeds, so the outcome is deterministic) for fixed controllers. ``evaluate(backen
 compared exactly with plain loops over raw EnvPool envs built independently of the wrapper.
 """
 
+import functools
 import sys
 
 import gymnasium as gym
@@ -234,3 +235,210 @@ def test_envpool_cartpole_agrees_with_gymnasium_in_distribution():
     assert gym_len.std() > 0
     assert stats.ks_2samp(gym_len, pool_len).pvalue > ALPHA
     assert make_env("cartpole").env_spec.max_episode_steps >= pool_len.max()
+
+
+# ---- gymnasium ids outside the registry: LunarLanderContinuous-v3, BipedalWalker-v3, MuJoCo
+
+from torchrl_trees import ObliqueTree, TreePolicy  # noqa: E402
+from torchrl_trees.envs import resolve_env  # noqa: E402
+from torchrl_trees.rollout import check_backend, select_runner  # noqa: E402
+from torchrl_trees.rollout.envpool_env import envpool_task  # noqa: E402
+
+
+def _module(fn):
+    return TensorDictModule(fn, in_keys=["observation"], out_keys=["action"])
+
+
+def _continuous_heuristic(obs):
+    """gymnasium's LunarLander heuristic (continuous actions), on a batch of observations."""
+    s = obs.double()
+    angle_targ = (0.5 * s[..., 0] + s[..., 2]).clamp(-0.4, 0.4)
+    hover_targ = 0.55 * s[..., 0].abs()
+    angle_todo = 0.5 * (angle_targ - s[..., 4]) - s[..., 5]
+    hover_todo = 0.5 * (hover_targ - s[..., 1]) - 0.5 * s[..., 3]
+    legs = (s[..., 6] != 0) | (s[..., 7] != 0)
+    angle_todo = torch.where(legs, 0.0, angle_todo)
+    hover_todo = torch.where(legs, -0.5 * s[..., 3], hover_todo)
+    return torch.stack((20 * hover_todo - 1, -20 * angle_todo), -1).clamp(-1, 1).float()
+
+
+def test_the_gymnasium_heuristic_transcription_is_gymnasiums():
+    env = gym.make("LunarLanderContinuous-v3")
+    obs, _ = env.reset(seed=0)
+    for _ in range(60):
+        expected = gym_heuristic(env.unwrapped, obs)
+        np.testing.assert_allclose(_continuous_heuristic(torch.as_tensor(obs)).numpy(), expected, atol=1e-5)
+        obs, *_ = env.step(expected)
+
+
+def _hover_tree():
+    """A depth-1 regression tree: main engine full on while falling faster than 0.2, else off."""
+    weight = torch.zeros(1, 8)
+    weight[0, 3] = -1.0  # right iff -vy > 0.2
+    leaves = torch.tensor([[-1.0, 0.0], [1.0, 0.0]])
+    return TreePolicy(ObliqueTree(weight, torch.tensor([0.2]), leaves, kind="regression"),
+                      resolve_env("LunarLanderContinuous-v3"))
+
+
+CONTINUOUS = {
+    "heuristic": lambda: _module(_continuous_heuristic),
+    "noop": lambda: _module(lambda obs: torch.zeros(*obs.shape[:-1], 2)),
+    "tree": _hover_tree,
+}
+
+
+@pytest.mark.parametrize("controller", sorted(CONTINUOUS))
+def test_envpool_lunarlander_continuous_matches_gymnasium_in_distribution(controller):
+    """The custom id on EnvPool against gymnasium (``backend="auto"``), 100 episodes each."""
+    policy = CONTINUOUS[controller]()
+    runs = {backend: evaluate(policy, "LunarLanderContinuous-v3", episodes=100, seed=seed, backend=backend,
+                              record_observations=False, progress=False)
+            for backend, seed in (("auto", 1), ("envpool", 2))}
+    for what in ("returns", "lengths"):
+        g, p = (getattr(runs[b], what)[0].double().numpy() for b in ("auto", "envpool"))
+        assert np.ptp(g) > 0 and np.ptp(p) > 0
+        assert stats.ttest_ind(g, p, equal_var=False).pvalue > ALPHA, what
+        assert stats.ks_2samp(g, p).pvalue > ALPHA, what
+    assert runs["envpool"].lengths.max() <= 1000
+
+
+def test_evaluate_envpool_on_a_custom_id_equals_plain_envpool_loop_with_the_specs_step_limit():
+    env = resolve_env("LunarLanderContinuous-v3", max_episode_steps=70)  # free fall lands in 50-90 steps
+    def act(obs):  # the main engine off, the boosters steering: a crash or the time limit
+        return torch.stack((-torch.ones(obs.shape[:-1]), (-4 * obs[..., 4]).clamp(-1, 1)), -1)
+
+    result = evaluate(_module(act), env, episodes=8, seed=4, backend="envpool", num_workers=2, progress=False)
+    seeds_ = np.random.SeedSequence(4).generate_state(8) >> 1  # documented rule
+    raw = envpool.make("LunarLanderContinuous-v3", env_type="gymnasium", num_envs=8, batch_size=8, seed=0,
+                       env_seed=seeds_.tolist(), num_threads=1, max_episode_steps=70)
+    obs, _ = raw.reset()
+    returns, lengths, active = np.zeros(8), np.zeros(8, dtype=np.int64), np.ones(8, dtype=bool)
+    while active.any():
+        for i in np.flatnonzero(active):
+            a = act(torch.as_tensor(obs[i])).numpy()[None]
+            o, r, term, trunc, _ = raw.step(a, np.array([i], np.int32))
+            obs[i], returns[i], lengths[i] = o[0], returns[i] + float(r[0]), lengths[i] + 1
+            active[i] = not (term[0] or trunc[0])
+    assert result.lengths[0].tolist() == lengths.tolist()
+    np.testing.assert_allclose(result.returns[0].numpy(), returns, rtol=0, atol=1e-9)
+    assert lengths.max() == 70 and lengths.min() < 70  # truncated at the spec's limit, some crashed
+
+
+def test_a_tighter_step_limit_truncates_envpool_as_gymnasiums_time_limit():
+    hover = _module(lambda obs: torch.stack((torch.where(obs[..., 3] < -0.1, 1.0, -1.0),
+                                             torch.zeros(obs.shape[:-1])), -1))
+    env = resolve_env("LunarLanderContinuous-v3", max_episode_steps=40)
+    for backend in ("auto", "envpool"):
+        result = evaluate(hover, env, episodes=8, seed=0, backend=backend, progress=False)
+        assert (result.lengths == 40).all(), backend
+
+
+@pytest.mark.parametrize(("make", "task"), [
+    pytest.param(lambda: "LunarLanderContinuous-v3", "LunarLanderContinuous-v3", id="id"),
+    pytest.param(lambda: lambda: gym.make("LunarLander-v3", continuous=True), "LunarLanderContinuous-v3",
+                 id="another-id-of-the-same-arguments"),
+    pytest.param(lambda: lambda: gym.make("LunarLanderContinuous-v3", continuous=True, gravity=-10.0),
+                 "LunarLanderContinuous-v3", id="defaults-given"),
+    pytest.param(lambda: gym.make("BipedalWalker-v3"), "BipedalWalker-v3", id="instance"),
+    pytest.param(lambda: lambda: gym.make("BipedalWalker-v3", hardcore=True), "BipedalWalkerHardcore-v3",
+                 id="hardcore"),
+    pytest.param(lambda: "CartPole-v0", "CartPole-v0", id="discrete"),
+    pytest.param(lambda: "lunarlander", "LunarLander-v3", id="registry"),
+])
+def test_envpool_task_of_gymnasium_envs(make, task):
+    env = resolve_env(make())
+    assert envpool_task(env) == (task, None)
+    assert select_runner("envpool", None, env).name == "envpool"
+
+
+class _Unregistered(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,))
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(2, np.float32), 0.0, True, False, {}
+
+
+def _gym_env_of_torchrl():
+    from torchrl.envs import GymEnv
+
+    return GymEnv("Pendulum-v1")
+
+
+@pytest.mark.parametrize(("env", "message"), [
+    (lambda: lambda: gym.make("Pendulum-v1", g=9.81), r"made with the arguments \{'g': 9.81\}"),
+    (lambda: lambda: gym.wrappers.ClipAction(gym.make("LunarLanderContinuous-v3")), "wrapped in ClipAction"),
+    (lambda: resolve_env(_Unregistered, max_episode_steps=10), "not made by gymnasium.make from a registered id"),
+    (lambda: _gym_env_of_torchrl, "is a TorchRL env"),
+])
+def test_envpool_refuses_what_it_cannot_run_and_names_the_backend_to_use(env, message):
+    env = resolve_env(env())
+    with pytest.raises(ValueError, match=message + ".*use backend='auto'"):
+        check_backend("envpool", env)
+    with pytest.raises(ValueError, match=message):
+        evaluate(_module(lambda obs: torch.zeros(obs.shape[:-1], dtype=torch.int64)), env, episodes=1, seed=0,
+                 backend="envpool", progress=False)
+
+
+def test_other_named_backends_still_refuse_custom_ids_and_point_to_envpool():
+    with pytest.raises(ValueError, match="backend must be 'auto', got 'gym'; backend='envpool' runs"):
+        check_backend("gym", "LunarLanderContinuous-v3")
+
+
+def test_envpool_mujoco_runs_without_gymnasiums_mujoco():
+    """EnvPool ships its own MuJoCo: Hopper-v5 (float64 observations and actions) in the pool."""
+    pool = EnvPoolPool("Hopper-v5", seeds(6, 7).tolist(), num_threads=1, max_episode_steps=25)
+    obs = pool.reset()
+    assert obs.dtype == np.float32 and obs.shape == (6, 11)
+    active, lengths = np.ones(6, dtype=bool), np.zeros(6, dtype=np.int64)
+    while active.any():
+        obs, reward, done = pool.step(np.zeros((6, 3), np.float32), active)
+        assert np.isfinite(obs).all() and np.isfinite(reward).all()
+        lengths += active
+        active &= ~done
+    assert lengths.max() == 25  # standing still: truncated at the given limit (falling ends earlier)
+
+
+@functools.cache
+def _mujoco():
+    try:
+        import mujoco  # noqa: F401
+
+        gym.make("InvertedPendulum-v5").close()
+    except Exception as err:
+        return f"gymnasium's MuJoCo envs are not installed ({type(err).__name__}): pip install 'gymnasium[mujoco]'"
+    return None
+
+
+@pytest.mark.skipif(_mujoco() is not None, reason=str(_mujoco()))
+@pytest.mark.parametrize(("task", "gain", "n"), [("InvertedPendulum-v5", (0.0, 2.0, 0.0, 0.0), 100),
+                                                  ("Hopper-v5", None, 60)])
+def test_envpool_mujoco_matches_gymnasium_in_distribution(task, gain, n):
+    """A MuJoCo task's returns and lengths on EnvPool and on gymnasium's MuJoCo, fixed controllers:
+    a weak proportional balance for InvertedPendulum (the pole falls after 110-140 steps), zero
+    torques for Hopper (it falls after 100-250 steps)."""
+    env = resolve_env(task)
+    if gain is None:
+        policy = _module(lambda obs: torch.zeros(*obs.shape[:-1], env.spec.action_dim))
+    else:
+        k = torch.tensor(gain)
+        policy = _module(lambda obs: (obs.float() @ k).clamp(-3, 3).unsqueeze(-1))
+    assert envpool_task(env) == (task, None)
+    runs = [evaluate(policy, env, episodes=n, seed=seed, backend=backend, record_observations=False,
+                     progress=False) for backend, seed in (("auto", 1), ("envpool", 2))]
+    for what in ("returns", "lengths"):
+        g, p = (getattr(r, what)[0].double().numpy() for r in runs)
+        assert np.ptp(g) > 0 and np.ptp(p) > 0 and p.max() < 1000
+        assert stats.ttest_ind(g, p, equal_var=False).pvalue > ALPHA, what
+        assert stats.ks_2samp(g, p).pvalue > ALPHA, what
+
+
+def test_a_time_limit_inside_the_env_tighter_than_its_spec_limits_envpool_too():
+    inner = resolve_env(lambda: gym.wrappers.TimeLimit(gym.make("CartPole-v1", max_episode_steps=40), 300))
+    balance = _module(lambda obs: (obs[..., 2] + 0.5 * obs[..., 3] > 0).long())
+    for backend in ("auto", "envpool"):
+        assert (evaluate(balance, inner, episodes=6, seed=0, backend=backend, progress=False).lengths == 40).all()

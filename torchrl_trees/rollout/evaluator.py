@@ -43,9 +43,10 @@ def _named(backend: str, env) -> Runner | None:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "auto":
         return None
-    if env.kind != "registry":
+    if env.kind != "registry" and not RUNNERS[backend].custom_envs:
+        envpool = "; backend='envpool' runs the gymnasium ids EnvPool has" if env.kind == "gym" else ""
         raise ValueError(f"{env.spec.name} is not a registry env: it runs on its own implementation, "
-                         f"backend must be 'auto', got {backend!r}")
+                         f"backend must be 'auto', got {backend!r}{envpool}")
     if (why := RUNNERS[backend].supports_env(env)) is not None:
         raise ValueError(why)
     return RUNNERS[backend]
@@ -126,7 +127,8 @@ def evaluate(
         record_observations: also return the visited observations (see :class:`EvaluationResult`).
         backend: ``"auto"`` (see :func:`select_runner`) or a key of :data:`RUNNERS`: ``"torch"``,
             ``"fused"``, ``"gym"`` (the yardstick for oracles), ``"envpool"``; one runner class each
-            in :mod:`torchrl_trees.rollout`. Envs outside the registry take ``"auto"``.
+            in :mod:`torchrl_trees.rollout`. Envs outside the registry take ``"auto"``, and
+            ``"envpool"`` where EnvPool has the gymnasium id (:func:`~torchrl_trees.rollout.envpool_env.envpool_task`).
         vectorization: for the gym backend, ``"sync"`` (in this process) or ``"async"``
             (``num_workers`` worker processes; needs a ``__main__`` guard in scripts).
         num_workers: worker processes for ``vectorization="async"``, EnvPool's or the fused

@@ -108,6 +108,8 @@ class Runner:
     Attributes:
         name: the ``backend=`` value that names it.
         twin: the backend that runs this runner's episodes for the policies it cannot run, or ``None``.
+        custom_envs: whether ``backend=name`` may be asked for an env outside the registry (its
+            :meth:`supports_env` then decides); otherwise only ``"auto"`` runs those.
 
     Example:
         >>> from torchrl_trees.envs import resolve_env
@@ -118,6 +120,7 @@ class Runner:
 
     name: str = ""
     twin: str | None = None
+    custom_envs: bool = False
 
     def supports_env(self, env) -> str | None:
         """Why it cannot run the :class:`~torchrl_trees.envs.ResolvedEnv` ``env``, with the fix; ``None``: it can."""
