@@ -46,6 +46,7 @@ from torchrl_trees.refine import (
     refine_options,
 )
 from torchrl_trees.rollout import episodes_backend, evaluate
+from torchrl_trees.rollout.loop import progress_bar
 from torchrl_trees.rundir import RunDir
 
 __all__ = [
@@ -350,7 +351,8 @@ def distill(
             (scalars per iteration, a progress bar over iterations).
         backend: the env backend of every evaluation (selection, test, oracle, refinement):
             ``"auto"`` or any backend of :func:`~torchrl_trees.rollout.evaluate`, e.g.
-            ``"envpool"`` for a much faster LunarLander (EnvPool's simulation, not gymnasium's).
+            ``"envpool"`` for EnvPool's much faster simulation of every gymnasium id it has
+            (LunarLander, LunarLanderContinuous, BipedalWalker, the MuJoCo v5 tasks).
             ``"fused"`` (what ``"auto"`` picks for the trees on the six torch envs) evaluates the
             trees in C and the oracle on the torch env, on the same episodes.
 
@@ -404,12 +406,8 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
     best: tuple[float, ObliqueTree, torch.Tensor | None] | None = None
     finalists: list[ObliqueTree] = []  # the best candidate of every iteration
     history: list[IterationRecord] = []
-    bar = range(options.iterations + 1)
-    if args.progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(bar, desc=f"{options.name.upper()} {args.tree.upper()} d={args.depth} {spec.name}",
-                   unit="it", leave=True, dynamic_ncols=True)
+    bar = progress_bar(args.progress, range(options.iterations + 1), unit="it", leave=True, dynamic_ncols=True,
+                       desc=f"{options.name.upper()} {args.tree.upper()} d={args.depth} {spec.name}")
     for i in bar:
         data = buffer[:]
         t0 = time.perf_counter()
@@ -451,8 +449,7 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
             "dataset/size": record.dataset_size,
             "time/fit": fit_time, "time/eval": eval_time, "time/label": label_time,
         }, step=i)
-        if hasattr(bar, "set_postfix"):
-            bar.set_postfix(best=f"{record.best_so_far_return:.1f}", data=str(record.dataset_size))
+        bar.set_postfix(best=f"{record.best_so_far_return:.1f}", data=str(record.dataset_size))
         logger.info("iteration %d: best %.2f, best so far %.2f, dataset %d",
                     i, record.best_return, record.best_so_far_return, record.dataset_size)
     oracle_queries = initial.oracle_queries + (0 if more is None else more.oracle_queries)

@@ -39,6 +39,7 @@ from torchrl_trees.envs import resolve_env
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.native.threads import torch_threads
 from torchrl_trees.rollout import check_backend, evaluate
+from torchrl_trees.rollout.loop import progress_bar
 
 __all__ = ["GenerationRecord", "RefineOptions", "RefineResult", "RunArguments", "TreeCodec", "free_parameters",
            "refine", "refine_options"]
@@ -566,12 +567,8 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions, oracl
     incumbent, challenger = codec.x0.copy(), None
     incumbents = [incumbent]
     history: list[GenerationRecord] = []
-    bar = None
-    if args.progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=options.generations, desc=f"refine {spec.name} d={tree.depth}", unit="gen",
-                   leave=True, dynamic_ncols=True)
+    bar = progress_bar(args.progress, total=options.generations, desc=f"refine {spec.name} d={tree.depth}",
+                       unit="gen", leave=True, dynamic_ncols=True)
 
     def finalists() -> list[np.ndarray]:
         """The final re-selection's candidates, each once, in order: the start tree first."""
@@ -633,16 +630,14 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions, oracl
                     "" if agreement is None else f"; best sample's {fidelity_text(agreement)}")
         last_seconds, last_steps = perf_counter() - t0, env_steps - steps0
         last_length = max(start_length, float(result.lengths[pop:].double().mean(-1).max()))
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(incumbent=f"{incumbent_return:.1f}", sigma=f"{record.sigma:.3g}")
+        bar.update(1)
+        bar.set_postfix(incumbent=f"{incumbent_return:.1f}", sigma=f"{record.sigma:.3g}")
         g += 1
         if options.restarts and cma.should_stop():
             restart += 1
             cma = make_cma(incumbent, restart)
             challenger = None
-    if bar is not None:
-        bar.close()
+    bar.close()
 
     # ---- final re-selection on fresh episodes (the start tree itself is the first candidate)
     trees = [tree, *(codec.decode_one(x) for x in finalists()[1:])]

@@ -22,8 +22,9 @@ evaluate_oracle: true # also measure the oracle on the test episodes, for compar
 refine: null          # return-driven refinement of the selected tree before the test (see
                       #   experiment=shallowest; keys: torchrl_trees.refine.RefineOptions)
 env_backend: null     # env simulation of every evaluation: null (auto: the pure-torch envs, gymnasium
-                      #   for LunarLander) or envpool (EnvPool's C++ envs, several times faster for
-                      #   LunarLander, its own physics build; pip install "torchrl-trees[envpool]")
+                      #   for LunarLander) or envpool (EnvPool's C++ envs for every gymnasium id it has:
+                      #   LunarLander(Continuous), BipedalWalker, the MuJoCo v5 tasks; several times
+                      #   faster, its own physics build; pip install "torchrl-trees[envpool]")
 progress: true        # progress bar over iterations
 num_threads: 1        # torch threads during the run: the work is many small ops, fastest on one thread
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
@@ -137,6 +139,16 @@ def _check_env_output(spec, obs: torch.Tensor, reward: torch.Tensor | None, acti
                              "Fix the env's reward")
 
 
+def progress_bar(enabled: bool, iterable=None, **kwargs) -> tqdm:
+    """A tqdm bar where a person watches: ``enabled`` and stderr a terminal (or a notebook's).
+
+    Redirected into a log file (``nohup ... > run.log 2>&1``) a bar is a line of carriage returns
+    per update: there it is disabled, and the INFO log lines say the progress instead.
+    """
+    watched = enabled and (sys.stderr.isatty() or "ipykernel" in sys.modules)
+    return tqdm(iterable, disable=not watched, **kwargs)
+
+
 def _loop(stepper, act, n, spec, record, progress):
     """Step until every env is done: ``returns float64 [n]``, ``lengths int64 [n]`` and, with
     ``record``, the visited observations ``[lengths.sum(), D]`` ordered by env, then step."""
@@ -146,8 +158,8 @@ def _loop(stepper, act, n, spec, record, progress):
     returns = torch.zeros(n, dtype=torch.float64)
     lengths = torch.zeros(n, dtype=torch.int64)
     obs_list, active_list = [], []
-    bar = tqdm(total=spec.max_episode_steps, desc=f"evaluate {spec.name}", disable=not progress,
-               delay=2.0, leave=False)
+    bar = progress_bar(progress, total=spec.max_episode_steps, desc=f"evaluate {spec.name}", delay=2.0,
+                       leave=False)
     with torch.no_grad(), bar:
         for _ in range(spec.max_episode_steps + 1):  # the env truncates at max_episode_steps
             if record:

@@ -8,7 +8,9 @@
 refine:
   generations: 150      # CMA-ES generations (one batched rollout of the whole population each)
   max_env_steps: null   # or stop once this many env steps were spent
-  max_seconds: 240      # and stop at this wall time (a safety cap; it makes a capped run machine-dependent)
+  max_seconds: 240      # and a cap on the whole refinement, final re-selection included: a generation starts only
+                        #   if it and the final fit, by the last one's cost (a safety cap; it makes a capped run
+                        #   machine-dependent)
   population: 40        # candidates per generation (null: CMA-ES's 4 + 3 ln(free parameters), ~15;
                         #   too few to see past the noise on CartPole-SwingUp at depth 3)
   episodes: ${oc.select:refine_episodes.${env.name},20}  # per candidate and generation (common to all
