@@ -310,3 +310,30 @@ def test_the_command_line_passes_the_oracle_as_oracle_path():
         assert compose("explain", overrides=["run_dir=x"]).oracle is None
         assert compose("explain", overrides=["run_dir=x", "oracle_path=false"]).oracle is False
         assert compose("explain", overrides=["run_dir=x", f"oracle_path={A2C}"]).oracle == str(A2C)
+
+
+def test_explain_runs_on_the_backend_the_run_recorded(cartpole_v0, tmp_path, monkeypatch):
+    import importlib
+
+    report = importlib.import_module("torchrl_trees.explain.report")
+    sens = importlib.import_module("torchrl_trees.explain.sensitivity")  # the package re-exports a function
+
+    seen = []
+
+    def spy(real):
+        def evaluate(*args, backend="auto", **kwargs):
+            seen.append(backend)
+            return real(*args, backend="auto", **kwargs)  # envpool has no CartPole-v0: run it as before
+        return evaluate
+
+    monkeypatch.setattr(report, "evaluate", spy(report.evaluate))
+    monkeypatch.setattr(sens, "evaluate", spy(sens.evaluate))
+    run = edited(cartpole_v0, tmp_path, backend="envpool",  # and `oracle.obs_normalization=false`
+                 oracle={"algorithm": "sb3", "path": str(A2C), "obs_normalization": False})
+    assert load_run(run, oracle=A2C).backend == "envpool"
+    explain_run(run, oracle=A2C, **FAST)
+    assert seen and set(seen) == {"envpool"}  # tree, oracle and every sensitivity variant
+    bogus = tmp_path / "bogus"
+    bogus.mkdir()
+    with pytest.raises(UntrustedInputError, match=r"config\.backend"):
+        load_run(edited(cartpole_v0, bogus, backend="os.system"))

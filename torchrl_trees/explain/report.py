@@ -41,7 +41,7 @@ from torchrl_trees.explain.surface import (
 )
 from torchrl_trees.modules.export import leaf_label, split_rule, visible_nodes
 from torchrl_trees.native.threads import torch_threads
-from torchrl_trees.rollout import evaluate
+from torchrl_trees.rollout import episodes_backend, evaluate
 
 __all__ = ["ExplainResult", "explain_run"]
 
@@ -172,9 +172,10 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
     tree, spec, env = run.tree, run.spec, run.env
     has_oracle = run.oracle is not None
     with timed("evaluation"):
-        tree_eval, oracle_eval = (None if policy is None else
+        tree_eval, oracle_eval = (None if policy is None else  # on the run's own backend, as its test
                                   evaluate(policy, env, episodes=episodes, seed=run.test_seed,
-                                           record_observations=True, progress=progress, num_threads=None)
+                                           record_observations=True, progress=progress, num_threads=None,
+                                           backend=episodes_backend(run.backend, policy, env))
                                   for policy in (run.tree_policy(), run.oracle))
     visited = tree_eval.observations
     oracle_visited = oracle_eval.observations if has_oracle else visited[:0]
@@ -221,7 +222,8 @@ def _explain(run_dir, *, episodes, resolution, features, episode, max_distance_n
                 chosen_nodes.append((f"root node #{real[0]} alone", [real[0]]))
             panels = [(label, sensitivity(tree, env, episodes=episodes, seed=run.test_seed, nodes=nodes,
                                           step_percent=sensitivity_step, threshold_mode=threshold_mode,
-                                          progress=progress, num_threads=None))
+                                          progress=progress, num_threads=None,
+                                          backend=episodes_backend(run.backend, run.tree_policy(), env)))
                       for label, nodes in chosen_nodes]
             emit("sensitivity", plot_sensitivity(
                 spec, panels, f"{spec.name}: sensitivity of the mean return over {episodes} test "

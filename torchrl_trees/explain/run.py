@@ -40,6 +40,7 @@ from torchrl_trees._io import MiB, UntrustedInputError, check_file_size
 from torchrl_trees.distillation import derive_seed
 from torchrl_trees.envs import ENVS, EnvSpec, ResolvedEnv, resolve_env
 from torchrl_trees.modules import ObliqueTree, TreePolicy
+from torchrl_trees.rollout import BACKENDS
 from torchrl_trees.rundir import RunDir, find_runs
 from torchrl_trees.rundir import shown as _show
 
@@ -81,6 +82,8 @@ class ExplainRun:
         test_episodes: number of test episodes of the run.
         env: the environment, resolved (:class:`~torchrl_trees.envs.ResolvedEnv`): what the
             explanations run episodes on.
+        backend: the env backend the run evaluated on (``config.backend``, e.g. ``"envpool"``),
+            which the explanations use too.
     """
 
     run_dir: Path
@@ -92,6 +95,7 @@ class ExplainRun:
     test_seed: int
     test_episodes: int
     env: ResolvedEnv | None = None
+    backend: str = "auto"
 
     def tree_policy(self, tree: ObliqueTree | None = None) -> TreePolicy:
         """``TreePolicy`` of ``tree`` (default: the run's tree) for this environment."""
@@ -183,7 +187,9 @@ def _check_summary(data: dict[str, Any], path: Path) -> dict[str, Any]:
     fields.name("config.oracle.activation", _ACTIVATION)
     fields.flag("config.oracle.squash_output")
     fields.number("config.oracle.clip_mean")
-    fields.path("config.oracle.obs_normalization")
+    if fields.get("config.oracle.obs_normalization") is not False:  # false: none (from_sb3's)
+        fields.path("config.oracle.obs_normalization")
+    fields.checked("config.backend", lambda v: v is None or v in BACKENDS, f"null or one of {', '.join(BACKENDS)}")
     return data
 
 
@@ -316,8 +322,8 @@ def load_oracle_of(summary: dict[str, Any], *,
             return from_sb3(path, env=target, activation=fields.name("config.oracle.activation", _ACTIVATION),
                             squash_output=fields.flag("config.oracle.squash_output"),
                             clip_mean=fields.number("config.oracle.clip_mean"),
-                            obs_normalization=None if (norm := named("config.oracle.obs_normalization")) is None
-                            else str(norm))
+                            obs_normalization=False if fields.get("config.oracle.obs_normalization") is False
+                            else None if (norm := named("config.oracle.obs_normalization")) is None else str(norm))
     if path is None and resolved.kind != "registry":
         raise ValueError(f"{source!r}: the run's env {resolved.spec.name!r} is not in the registry, so it has no "
                          "shipped oracle, and the summary names no oracle file (config.oracle.path); "
@@ -387,4 +393,5 @@ def load_run(run_dir: str | os.PathLike, *,
         oracle=load_oracle_of(summary, oracle=oracle, run_dir=run.path, env=resolved),
         action_spec=resolved.action_spec, test_seed=derive_seed(summary["seed"], "test"),
         test_episodes=summary["test_episodes"], env=resolved,
+        backend=(summary.get("config") or {}).get("backend") or "auto",
     )

@@ -97,7 +97,7 @@ def perturbed_trees(tree: ObliqueTree, changes: torch.Tensor, nodes: list[int],
 
 def sensitivity(tree: ObliqueTree, env, *, episodes: int, seed: int, nodes: list[int] | None = None,
                 step_percent: int = 10, threshold_mode: str = "shift", progress: bool = True,
-                num_threads: int | None = 1) -> SensitivityResult:
+                num_threads: int | None = 1, backend: str = "auto") -> SensitivityResult:
     """Mean return of ``tree`` on ``episodes`` episodes (``seed``) as each parameter changes.
 
     Args:
@@ -109,7 +109,8 @@ def sensitivity(tree: ObliqueTree, env, *, episodes: int, seed: int, nodes: list
         step_percent: the grid of changes, ``-100 % .. +200 %`` in these steps.
         threshold_mode: ``"shift"`` (``t + c·w̄``, the paper's) or ``"scale"`` (``(1 + c)·t``).
         progress: show a progress bar over the rollout.
-        num_threads: torch threads during the rollout (see :func:`~torchrl_trees.rollout.evaluate`).
+        num_threads, backend: as in :func:`~torchrl_trees.rollout.evaluate` (``backend="envpool"``:
+            the P × C variants' episodes on EnvPool, several times faster on Box2D and MuJoCo).
 
     Example:
         >>> tree = ObliqueTree(torch.tensor([[0.0, 0.0, 1.0, 0.0]]), torch.zeros(1), torch.eye(2))
@@ -125,7 +126,7 @@ def sensitivity(tree: ObliqueTree, env, *, episodes: int, seed: int, nodes: list
     variants, labels = perturbed_trees(tree, changes, list(nodes), threshold_mode)
     env = resolve_env(env)
     result = evaluate(TreePolicy(variants, env.action_spec), env, episodes=episodes, seed=seed,
-                      record_observations=False, progress=progress, num_threads=num_threads)
+                      record_observations=False, progress=progress, num_threads=num_threads, backend=backend)
     returns = result.returns.double().mean(-1).reshape(len(labels), changes.shape[0])
     return SensitivityResult(changes=changes, labels=labels, returns=returns, nodes=list(nodes),
                              threshold_mode=threshold_mode)
