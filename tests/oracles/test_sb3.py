@@ -615,3 +615,11 @@ class OneDim(gym.Env):
 
     def step(self, action):
         return np.zeros(1, np.float32), 0.0, False, True, {}
+
+
+def test_a_users_lunarlandercontinuous_agent_acts_as_sb3_predicts():
+    # scripts/train_sb3_agents.py's PPO agent (the README's own-env example), SB3's actions recorded
+    obs, expected = recorded("ppo_lunarlandercontinuous")
+    actor = from_sb3(DATA / "ppo_lunarlandercontinuous.zip", env="LunarLanderContinuous-v3")
+    np.testing.assert_allclose(act(actor, obs), np.clip(expected, -1, 1), atol=1e-5)
+    assert actor.oracle_info["architecture"]["obs_normalization"] is False
