@@ -156,12 +156,18 @@ def test_an_sb3_checkpoint_is_the_oracle(tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
-@pytest.mark.parametrize(("overrides", "message"), [
-    (["depth=0"], "depth must be an integer >= 1"),  # every option: tests/test_configs.py
-    (["env=cartpole", "oracle=td3"], "the shipped cartpole oracle is PPO, not TD3"),
-    (["+eval_episode=10"], "unknown option 'eval_episode' (added by '+eval_episode=10')"),  # a typo, added
+SLOW = pytest.mark.slow  # the explicit run directory's cleanup is the same path for every refusal
+
+
+@pytest.mark.parametrize(("overrides", "message", "explicit_run_dir"), [
+    (["depth=0"], "depth must be an integer >= 1", True),  # every option: tests/test_configs.py
+    (["depth=0"], "depth must be an integer >= 1", False),
+    pytest.param(["env=cartpole", "oracle=td3"], "the shipped cartpole oracle is PPO, not TD3", True, marks=SLOW),
+    (["env=cartpole", "oracle=td3"], "the shipped cartpole oracle is PPO, not TD3", False),
+    pytest.param(["+eval_episode=10"], "unknown option 'eval_episode' (added by '+eval_episode=10')", True,
+                 marks=SLOW),
+    (["+eval_episode=10"], "unknown option 'eval_episode' (added by '+eval_episode=10')", False),  # a typo
 ])
-@pytest.mark.parametrize("explicit_run_dir", [True, False])
 def test_bad_config_fails_with_a_clear_message_and_leaves_nothing(overrides, message, explicit_run_dir, tmp_path):
     run_dir = tmp_path / "run"
     extra = [f"hydra.run.dir={run_dir}"] if explicit_run_dir else []  # else outputs/<env>/<run>

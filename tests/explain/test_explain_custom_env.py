@@ -277,6 +277,7 @@ def test_a_tree_of_other_actions_or_with_unusable_names_is_caught(cartpole_v0, t
     assert "feature_names do not fit CartPole-v0" in caplog.text
 
 
+@pytest.mark.slow  # the Python API's tests above cover what it explains; this is the scripts' plumbing
 def test_the_scripts_distil_and_explain_a_custom_env(tmp_path):
     """The user's flow: examples/iter.py env=custom ... oracle=sb3, then examples/explain.py."""
     env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
