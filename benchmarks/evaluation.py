@@ -145,9 +145,10 @@ def numpy_tree_call(tree, spec):
 
 
 def plain_gym_loop(name, trees, episodes_per_tree, tree_call, seed=0):
-    """(b)/(b'): one gymnasium env, one tree call per step. Returns (seconds, env steps, mean return)."""
-    spec = ENVS[name]
-    env = gym.make(spec.gym_id)
+    """(b)/(b'): one gymnasium env, one tree call per step. Returns (seconds, env steps, mean return).
+
+    ``name``: a registry name, or a resolved env (its own gymnasium env, ``make_one``)."""
+    spec, env = (ENVS[name], gym.make(ENVS[name].gym_id)) if isinstance(name, str) else (name.spec, name.make_one())
     steps, total = 0, 0.0
     start = time.perf_counter()
     with torch.no_grad():
@@ -297,8 +298,7 @@ def custom_rows(args):
     evaluate(policy, env, episodes=2, seed=123, progress=False)  # warm-up
     t_pool, pooled = _timed(lambda: evaluate(policy, env, episodes=args.episodes, seed=0, progress=False))
     steps_pool = int(pooled.lengths.sum())
-    walker = _numpy_walk_loop(env, single_trees(trees), args.b_episodes)
-    t_n, steps_n = walker
+    t_n, steps_n, _ = plain_gym_loop(env, single_trees(trees), args.b_episodes, numpy_tree_call)
     print(f"(d) {gym_id}: gymnasium pool {t_pool:.2f}s, {steps_pool} steps ({steps_pool / t_pool:,.0f}/s), "
           f"mean R {float(pooled.mean_return.mean()):.1f}; (b') numpy-walk loop {steps_n / t_n:,.0f}/s: "
           f"pool/(b') {(steps_pool / t_pool) / (steps_n / t_n):.1f}x", flush=True)
@@ -344,24 +344,6 @@ def custom_rows(args):
         sg, se = int(g.lengths.sum()), int(e.lengths.sum())
         print(f"(f) Hopper-v5: gymnasium pool {sg / t_g:,.0f}/s, EnvPool {se / t_e:,.0f}/s: "
               f"{(t_g / sg) / (t_e / se):.1f}x per step", flush=True)
-
-
-def _numpy_walk_loop(env, trees, episodes_per_tree, seed=0):
-    """(b') on a resolved env: one gymnasium env, a numpy node walk per step. (seconds, env steps)"""
-    spec = env.spec
-    one = env.make_one()
-    steps = 0
-    start = time.perf_counter()
-    for t, tree in enumerate(trees):
-        act = numpy_tree_call(tree, spec)
-        for e in range(episodes_per_tree):
-            obs, _ = one.reset(seed=seed + 1000 * t + e)
-            while True:
-                obs, _, term, trunc, _ = one.step(act(obs))
-                steps += 1
-                if term or trunc:
-                    break
-    return time.perf_counter() - start, steps
 
 
 def _has_envpool(gym_id: str) -> bool:
