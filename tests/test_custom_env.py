@@ -28,7 +28,8 @@ QUICK = dict(depth=2, n_trees=2, eval_episodes=2, test_episodes=2, final_episode
 
 
 def test_lunarlander_continuous_by_id_with_a_two_dimensional_box_action():
-    """A tiny linear "oracle" with 2 actions: the regression tree's leaves hold the 2-vector."""
+    """A tiny linear "oracle" with 2 actions: the regression tree's leaves hold the 2-vector. The id
+    is the registry's lunarlander_continuous (#25), run as gymnasium makes it."""
     torch.manual_seed(0)
     oracle = TensorDictModule(nn.Sequential(nn.Linear(8, 2), nn.Tanh()), in_keys=["observation"],
                               out_keys=["action"])
@@ -37,9 +38,9 @@ def test_lunarlander_continuous_by_id_with_a_two_dimensional_box_action():
     assert result.tree.leaf_value.shape[-1] == 2 and result.tree.n_features == 8
     assert result.dataset["action"].shape == (400, 2)
     summary = result.summary()
-    assert summary["env"] == "LunarLanderContinuous-v3" and summary["reward_threshold"] == 200.0
+    assert summary["env"] == "lunarlander_continuous" and summary["reward_threshold"] == 200.0
     assert summary["solved"] == (summary["test_return_mean"] >= 200.0)
-    assert summary["config"]["env_spec"]["max_episode_steps"] == 1000
+    assert summary["config"]["env"] == "lunarlander_continuous"
 
 
 def test_transformed_torchrl_env_without_threshold_reports_no_solved():

@@ -5,7 +5,7 @@ import torch
 
 from torchrl_trees.collectors import BBOptions, EpsOptions, IterOptions, label
 from torchrl_trees.distillation import MAX_DEPTH, _fit, derive_seed, distill
-from torchrl_trees.envs import ENVS, make_env
+from torchrl_trees.envs import CONTROL_ENVS, ENVS, PAPER_ENVS, make_env
 from torchrl_trees.fitting import fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.oracles import load_oracle
@@ -96,9 +96,9 @@ def test_eps_and_bb_are_one_iteration(pendulum_oracle, sampler):
     assert (result.dataset["iteration"] == 0).all()
 
 
-@pytest.mark.parametrize("name", sorted(ENVS))
+@pytest.mark.parametrize("name", sorted(PAPER_ENVS))
 @pytest.mark.parametrize("tree", ["opct", "cart"])
-def test_loop_runs_for_every_env(name, tree):
+def test_loop_runs_for_every_paper_env(name, tree):
     small = dict(TINY, sampler=IterOptions(n_base=300, n_samp=50, iterations=1), eval_episodes=2,
                  test_episodes=2)
     result = distill(load_oracle(name), name, tree=tree, **small)
@@ -283,3 +283,30 @@ def test_a_fourth_sampler_is_one_options_class(pendulum_oracle):
     assert result.dataset.numel() == 50 and not result.dataset["observation"].any()
     assert len(result.history) == 1 and result.oracle_queries == 50
     assert result.summary()["sampler"] == "zeros"
+
+
+def _untrained_oracle(name: str):
+    """A randomly initialised deterministic oracle (no zoo checkpoint exists for most control envs)."""
+    from torchrl_trees.oracles import OracleNet, oracle_actor
+
+    spec = ENVS[name]
+    torch.manual_seed(0)
+    net = OracleNet(spec.observation_dim, spec.action_dim, (16,), head="tanh",
+                    action_low=torch.tensor(spec.action_low), action_high=torch.tensor(spec.action_high))
+    return oracle_actor(net, name)
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in ("swimmer", "half_cheetah")
+                                  else n for n in sorted(CONTROL_ENVS)])
+def test_loop_runs_for_every_control_env(name):
+    """The control envs beyond the paper: gymnasium-backed registry entries with multi-dimensional
+    continuous actions (an untrained oracle is enough to check the loop's shapes and summary)."""
+    pytest.importorskip("mujoco", reason="the MuJoCo tasks need gymnasium[mujoco]")
+    small = dict(TINY, sampler=IterOptions(n_base=300, n_samp=50, iterations=1), eval_episodes=2,
+                 test_episodes=2)
+    result = distill(_untrained_oracle(name), name, **small)
+    spec = ENVS[name]
+    assert result.tree.n_features == spec.observation_dim and result.tree.n_outputs == spec.action_dim
+    assert result.tree.kind == "regression" and 300 < result.dataset.numel() <= 350  # falls: fewer states
+    summary = result.summary()
+    assert summary["env"] == name and summary["reward_threshold"] == spec.reward_threshold

@@ -106,7 +106,7 @@ def test_continuous_action_names_count_the_action_dimensions():
     assert spec.observation_names == ENVS["lunarlander"].observation_names
     assert spec.action_names == ("main engine", "lateral boosters")
     assert resolve_env("LunarLanderContinuous-v3", action_names=["main", "side"]).spec.action_names == ("main", "side")
-    with pytest.raises(ValueError, match=r"LunarLanderContinuous-v3: 4 action_names for 2 dimensions of its "
+    with pytest.raises(ValueError, match=r"lunarlander_continuous: 4 action_names for 2 dimensions of its "
                                          r"continuous action; pass one name per dimension \(now: main engine, "):
         resolve_env("LunarLanderContinuous-v3", action_names=["a", "b", "c", "d"])
     with pytest.raises(ValueError, match=r"pendulum: 2 action_names for 1 dimension of its continuous action"):

@@ -289,7 +289,7 @@ CONTINUOUS = {
 
 @pytest.mark.parametrize("controller", sorted(CONTINUOUS))
 def test_envpool_lunarlander_continuous_matches_gymnasium_in_distribution(controller):
-    """The custom id on EnvPool against gymnasium (``backend="auto"``), 100 episodes each."""
+    """The registry's lunarlander_continuous on EnvPool against gymnasium (``backend="auto"``), 100 episodes each."""
     policy = CONTINUOUS[controller]()
     runs = {backend: evaluate(policy, "LunarLanderContinuous-v3", episodes=100, seed=seed, backend=backend,
                               record_observations=False, progress=False)
@@ -303,7 +303,8 @@ def test_envpool_lunarlander_continuous_matches_gymnasium_in_distribution(contro
 
 
 def test_evaluate_envpool_on_a_custom_id_equals_plain_envpool_loop_with_the_specs_step_limit():
-    env = resolve_env("LunarLanderContinuous-v3", max_episode_steps=70)  # free fall lands in 50-90 steps
+    env = resolve_env(lambda: gym.make("LunarLander-v3", continuous=True),  # a user's env: free fall lands
+                      max_episode_steps=70)                                # in 50-90 steps
     def act(obs):  # the main engine off, the boosters steering: a crash or the time limit
         return torch.stack((-torch.ones(obs.shape[:-1]), (-4 * obs[..., 4]).clamp(-1, 1)), -1)
 
@@ -327,14 +328,15 @@ def test_evaluate_envpool_on_a_custom_id_equals_plain_envpool_loop_with_the_spec
 def test_a_tighter_step_limit_truncates_envpool_as_gymnasiums_time_limit():
     hover = _module(lambda obs: torch.stack((torch.where(obs[..., 3] < -0.1, 1.0, -1.0),
                                              torch.zeros(obs.shape[:-1])), -1))
-    env = resolve_env("LunarLanderContinuous-v3", max_episode_steps=40)
+    env = resolve_env(lambda: gym.make("LunarLander-v3", continuous=True), max_episode_steps=40)
     for backend in ("auto", "envpool"):
         result = evaluate(hover, env, episodes=8, seed=0, backend=backend, progress=False)
         assert (result.lengths == 40).all(), backend
 
 
 @pytest.mark.parametrize(("make", "task"), [
-    pytest.param(lambda: "LunarLanderContinuous-v3", "LunarLanderContinuous-v3", id="id"),
+    pytest.param(lambda: "BipedalWalkerHardcore-v3", "BipedalWalkerHardcore-v3", id="id"),
+    pytest.param(lambda: "LunarLanderContinuous-v3", "LunarLanderContinuous-v3", id="registry-id"),
     pytest.param(lambda: lambda: gym.make("LunarLander-v3", continuous=True), "LunarLanderContinuous-v3",
                  id="another-id-of-the-same-arguments"),
     pytest.param(lambda: lambda: gym.make("LunarLanderContinuous-v3", continuous=True, gravity=-10.0),
@@ -386,7 +388,7 @@ def test_envpool_refuses_what_it_cannot_run_and_names_the_backend_to_use(env, me
 
 def test_other_named_backends_still_refuse_custom_ids_and_point_to_envpool():
     with pytest.raises(ValueError, match="backend must be 'auto', got 'gym'; backend='envpool' runs"):
-        check_backend("gym", "LunarLanderContinuous-v3")
+        check_backend("gym", "BipedalWalkerHardcore-v3")
 
 
 def test_envpool_mujoco_runs_without_gymnasiums_mujoco():
@@ -414,25 +416,49 @@ def _mujoco():
     return None
 
 
+def _linear_controller(spec, scale: float, seed: int):
+    """``a = clip(W x)`` with a fixed Gaussian ``W`` (``scale`` / sqrt(D)): a deterministic controller
+    that makes every task's episodes vary (falls at different times, different distances)."""
+    gen = torch.Generator().manual_seed(seed)
+    w = torch.randn(spec.observation_dim, spec.action_dim, generator=gen, dtype=torch.float64)
+    w *= scale / spec.observation_dim ** 0.5
+    low, high = (torch.tensor(b, dtype=torch.float64) for b in (spec.action_low, spec.action_high))
+    return _module(lambda obs: torch.minimum(torch.maximum(obs.double() @ w, low), high).float())
+
+
+# registry name -> (controller, episodes): a weak proportional balance for InvertedPendulum (the pole
+# falls after 110-140 steps), zero torques for Hopper (it falls after 100-250 steps), fixed random
+# linear controllers for the others
+_MUJOCO_CASES = {
+    "inverted_pendulum": ("balance", 100), "hopper": ("zero", 60), "inverted_double_pendulum": (0.5, 60),
+    "walker2d": (1.0, 40), "swimmer": (3.0, 20), "half_cheetah": (1.0, 16), "bipedal_walker": (1.0, 30),
+}
+
+
 @pytest.mark.skipif(_mujoco() is not None, reason=str(_mujoco()))
-@pytest.mark.parametrize(("task", "gain", "n"), [("InvertedPendulum-v5", (0.0, 2.0, 0.0, 0.0), 100),
-                                                  ("Hopper-v5", None, 60)])
-def test_envpool_mujoco_matches_gymnasium_in_distribution(task, gain, n):
-    """A MuJoCo task's returns and lengths on EnvPool and on gymnasium's MuJoCo, fixed controllers:
-    a weak proportional balance for InvertedPendulum (the pole falls after 110-140 steps), zero
-    torques for Hopper (it falls after 100-250 steps)."""
-    env = resolve_env(task)
-    if gain is None:
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in ("swimmer", "half_cheetah")
+                                  else n for n in _MUJOCO_CASES])
+def test_envpool_control_envs_match_gymnasium_in_distribution(name):
+    """Each control env's returns (and lengths, where episodes end early) on EnvPool and on gymnasium,
+    one fixed controller each (:data:`_MUJOCO_CASES`); LunarLanderContinuous has its own test above."""
+    env = resolve_env(name)
+    controller, n = _MUJOCO_CASES[name]
+    if controller == "zero":
         policy = _module(lambda obs: torch.zeros(*obs.shape[:-1], env.spec.action_dim))
-    else:
-        k = torch.tensor(gain)
+    elif controller == "balance":
+        k = torch.tensor((0.0, 2.0, 0.0, 0.0))
         policy = _module(lambda obs: (obs.float() @ k).clamp(-3, 3).unsqueeze(-1))
-    assert envpool_task(env) == (task, None)
+    else:
+        policy = _linear_controller(env.spec, controller, seed=7)
+    assert env.kind == "registry" and envpool_task(env) == (env.spec.gym_id, None)
     runs = [evaluate(policy, env, episodes=n, seed=seed, backend=backend, record_observations=False,
-                     progress=False) for backend, seed in (("auto", 1), ("envpool", 2))]
+                     progress=False) for backend, seed in (("gym", 1), ("envpool", 2))]
     for what in ("returns", "lengths"):
         g, p = (getattr(r, what)[0].double().numpy() for r in runs)
-        assert np.ptp(g) > 0 and np.ptp(p) > 0 and p.max() < 1000
+        if what == "lengths" and (g == env.spec.max_episode_steps).all():  # no early end: truncated alike
+            assert (p == env.spec.max_episode_steps).all()
+            continue
+        assert np.ptp(g) > 0 and np.ptp(p) > 0, what
         assert stats.ttest_ind(g, p, equal_var=False).pvalue > ALPHA, what
         assert stats.ks_2samp(g, p).pvalue > ALPHA, what
 
@@ -442,3 +468,27 @@ def test_a_time_limit_inside_the_env_tighter_than_its_spec_limits_envpool_too():
     balance = _module(lambda obs: (obs[..., 2] + 0.5 * obs[..., 3] > 0).long())
     for backend in ("auto", "envpool"):
         assert (evaluate(balance, inner, episodes=6, seed=0, backend=backend, progress=False).lengths == 40).all()
+
+
+@pytest.mark.skipif(_mujoco() is not None, reason=str(_mujoco()))
+@pytest.mark.parametrize("name", ["hopper", "walker2d", "swimmer"])
+def test_distance_travelled_agrees_with_mujocos_x_position(name):
+    """``EvaluationResult.distance`` (observed forward velocity x dt) against gymnasium's
+    ``info["x_position"]``, a plain loop with the same controller and seeds (the reference)."""
+    env = resolve_env(name)
+    policy = _linear_controller(env.spec, 1.0, seed=3)
+    result = evaluate(policy, env, episodes=4, seed=9, backend="gym", progress=False)
+    reference = []
+    for s in np.random.SeedSequence(9).generate_state(4):
+        raw = gym.make(env.spec.gym_id)
+        obs, _ = raw.reset(seed=int(s))
+        start = float(raw.unwrapped.data.qpos[0])
+        done = False
+        while not done:
+            action = policy.module(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+            obs, _, term, trunc, info = raw.step(action)
+            done = term or trunc
+        reference.append(info["x_position"] - start)
+    moved = result.distance(env.spec)[0].numpy()
+    np.testing.assert_allclose(moved, reference, rtol=0.12, atol=0.02)  # one velocity sample per step
+    assert result.distance(resolve_env("pendulum").spec) is None

@@ -4,7 +4,7 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_trees.envs import ENVS, get_spec, make_env
+from torchrl_trees.envs import CONTROL_ENVS, ENVS, PAPER_ENVS, get_spec, make_env
 
 # Table 1 of the paper (LunarLander moved from v2 to v3 with gymnasium 1.x).
 TABLE_1 = {
@@ -18,17 +18,36 @@ TABLE_1 = {
 }
 
 
-def test_registry_matches_table_1():
-    assert set(ENVS) == set(TABLE_1)
-    for name, (gym_id, threshold) in TABLE_1.items():
+# Issue #25's table: gymnasium's thresholds (Walker2d has none: 3000).
+CONTROL = {
+    "inverted_pendulum": ("InvertedPendulum-v5", 950), "inverted_double_pendulum": ("InvertedDoublePendulum-v5", 9100),
+    "swimmer": ("Swimmer-v5", 360), "hopper": ("Hopper-v5", 3800), "half_cheetah": ("HalfCheetah-v5", 4800),
+    "walker2d": ("Walker2d-v5", 3000), "lunarlander_continuous": ("LunarLanderContinuous-v3", 200),
+    "bipedal_walker": ("BipedalWalker-v3", 300),
+}
+
+
+def test_registry_matches_table_1_and_the_control_table():
+    assert set(PAPER_ENVS) == set(TABLE_1) and set(CONTROL_ENVS) == set(CONTROL)
+    assert ENVS == {**PAPER_ENVS, **CONTROL_ENVS}
+    for name, (gym_id, threshold) in {**TABLE_1, **CONTROL}.items():
         assert ENVS[name].gym_id == gym_id
         assert ENVS[name].reward_threshold == threshold
 
 
-@pytest.mark.parametrize("name", sorted(TABLE_1))
+def _gym_make(gym_id):
+    try:
+        return gym.make(gym_id)
+    except (gym.error.DependencyNotInstalled, ImportError) as err:
+        pytest.skip(f"{gym_id} needs gymnasium[mujoco] / [box2d]: {err}")
+
+
+@pytest.mark.parametrize("name", sorted(ENVS))
 def test_spec_agrees_with_gymnasium(name):
     spec = ENVS[name]
-    env = gym.make(spec.gym_id)
+    env = _gym_make(spec.gym_id)
+    if name in CONTROL and name != "walker2d":
+        assert env.spec.reward_threshold == spec.reward_threshold
     assert env.spec.max_episode_steps == spec.max_episode_steps
     obs_space = env.observation_space
     assert obs_space.shape == (spec.observation_dim,)
@@ -50,7 +69,7 @@ def test_spec_agrees_with_gymnasium(name):
 
 
 def test_unknown_name_lists_valid_names():
-    with pytest.raises(KeyError, match="valid names are: acrobot, cartpole"):
+    with pytest.raises(KeyError, match="valid names are: acrobot, bipedal_walker, cartpole"):
         get_spec("cartpol")
     with pytest.raises(KeyError, match="valid names"):
         make_env("nope")

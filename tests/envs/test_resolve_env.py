@@ -18,7 +18,7 @@ def test_registry_names_and_their_gym_ids_are_the_registry():
         assert resolve_env(spec.gym_id).spec is spec
 
 
-@pytest.mark.parametrize("gym_id", ["LunarLanderContinuous-v3", "CartPole-v0"])
+@pytest.mark.parametrize("gym_id", ["BipedalWalkerHardcore-v3", "CartPole-v0"])
 def test_a_gym_id_outside_the_registry_gets_its_spec_from_gymnasium(gym_id):
     spec, factory = resolve_env(gym_id)
     ref = gym.make(gym_id)
@@ -26,8 +26,8 @@ def test_a_gym_id_outside_the_registry_gets_its_spec_from_gymnasium(gym_id):
     assert spec.max_episode_steps == ref.spec.max_episode_steps
     assert spec.reward_threshold == ref.spec.reward_threshold
     d = ref.observation_space.shape[0]
-    # LunarLanderContinuous-v3 observes what LunarLander-v3 does: the registry's names; others obs_i
-    default = ENVS["lunarlander"].observation_names if gym_id.startswith("LunarLander") else None
+    # BipedalWalkerHardcore-v3 observes what BipedalWalker-v3 does, but is another id: obs_i
+    default = None
     assert spec.observation_names == (default or tuple(f"obs_{i}" for i in range(d)))
     np.testing.assert_allclose(spec.observation_low, ref.observation_space.low, rtol=1e-6)
     if isinstance(ref.action_space, gym.spaces.Discrete):

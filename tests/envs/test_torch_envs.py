@@ -21,7 +21,7 @@ from scipy import stats
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_trees.envs import ENVS, make_env
+from torchrl_trees.envs import ENVS, PAPER_ENVS, make_env
 from torchrl_trees.envs.factory import TORCH_ENVS
 
 OBS_ATOL = 0.0
@@ -97,8 +97,8 @@ def outcome(episodes):
     }
 
 
-def test_every_registry_env_but_lunarlander_has_a_torch_version():
-    assert set(TORCH_ENVS) == set(ENVS) - {"lunarlander"}
+def test_every_paper_env_but_lunarlander_has_a_torch_version():
+    assert set(TORCH_ENVS) == set(PAPER_ENVS) - {"lunarlander"}
 
 
 def test_cartpole_random_actions():

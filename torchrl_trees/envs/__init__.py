@@ -10,7 +10,7 @@ use of their names, so that the worker processes of
 import gymnasium as gym
 
 from torchrl_trees._lazy import lazy_attributes
-from torchrl_trees.envs.registry import ENVS, EnvSpec, get_spec
+from torchrl_trees.envs.registry import CONTROL_ENVS, ENVS, PAPER_ENVS, EnvSpec, get_spec
 
 if "CartPoleSwingUp-v1" not in gym.registry:
     gym.register(
@@ -30,7 +30,7 @@ _LAZY = {name: f"{__name__}.{module}" for module, names in {
 }.items() for name in names}
 __getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())
 
-__all__ = ["BACKENDS", "ENVS", "TORCH_ENVS", "AcrobotTorchEnv", "BatchedEnv", "CartPoleSwingUpEnv",
+__all__ = ["BACKENDS", "CONTROL_ENVS", "ENVS", "PAPER_ENVS", "TORCH_ENVS", "AcrobotTorchEnv", "BatchedEnv", "CartPoleSwingUpEnv",
            "CartPoleSwingUpTorchEnv", "CartPoleTorchEnv", "EnvSpec", "MountainCarContinuousTorchEnv",
            "MountainCarTorchEnv", "PendulumTorchEnv", "ResolvedEnv", "check_action", "get_spec", "make_env",
            "resolve_env"]

@@ -23,7 +23,7 @@ from torchrl_trees.envs.classic_control import (
     MountainCarTorchEnv,
     PendulumTorchEnv,
 )
-from torchrl_trees.envs.registry import ENVS, EnvSpec, get_spec
+from torchrl_trees.envs.registry import CONTROL_ENVS, ENVS, EnvSpec, get_spec
 from torchrl_trees.envs.swingup import CartPoleSwingUpTorchEnv
 
 __all__ = ["BACKENDS", "DEFAULT_NAMES", "TORCH_ENVS", "ResolvedEnv", "make_env", "resolve_env"]
@@ -102,18 +102,24 @@ def _make_gym_env(gym_id: str, batch_size: torch.Size, device, vectorization_mod
     from torchrl.envs import GymEnv, GymWrapper
 
     if len(batch_size) == 0:
-        return GymEnv(gym_id, device=device, categorical_action_encoding=True)
-    from gymnasium.vector import AutoresetMode
+        env = GymEnv(gym_id, device=device, categorical_action_encoding=True)
+    else:
+        from gymnasium.vector import AutoresetMode
 
-    # GymEnv(num_envs=...) records wrong data at episode ends; wrap a vector env with autoreset
-    # disabled instead (TorchRL resets the finished sub-envs itself).
-    vec = gym.make_vec(
-        gym_id,
-        num_envs=batch_size[0],
-        vectorization_mode=vectorization_mode,
-        vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED},
-    )
-    return GymWrapper(vec, device=device, categorical_action_encoding=True)
+        # GymEnv(num_envs=...) records wrong data at episode ends; wrap a vector env with autoreset
+        # disabled instead (TorchRL resets the finished sub-envs itself).
+        vec = gym.make_vec(
+            gym_id,
+            num_envs=batch_size[0],
+            vectorization_mode=vectorization_mode,
+            vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED},
+        )
+        env = GymWrapper(vec, device=device, categorical_action_encoding=True)
+    if env.observation_spec["observation"].dtype == torch.float64:  # MuJoCo: float32, as every policy takes
+        from torchrl.envs import DoubleToFloat, TransformedEnv
+
+        env = TransformedEnv(env, DoubleToFloat(in_keys=["observation"]))
+    return env
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -268,37 +274,12 @@ def resolve_env(
     return _named(_resolve(env, reward_threshold, max_episode_steps), feature_names, action_names)
 
 
-def _planar_walker(*joints: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """A MuJoCo planar walker's observation (torso height and angle, joint angles, then their velocities
-    with the torso's x velocity first) and its actions (one torque per joint)."""
-    return (("z", "torso_angle", *joints, "x_dot", "z_dot", "torso_angle_dot", *(f"{j}_dot" for j in joints)),
-            tuple(f"{j} torque" for j in joints))
-
-
 DEFAULT_NAMES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
-    # gymnasium's LunarLander docs: an action np.array([main, lateral]), the throttles of the main
-    # engine and of the lateral boosters (left below -0.5, right above 0.5)
-    "LunarLanderContinuous-v3": (ENVS["lunarlander"].observation_names, ("main engine", "lateral boosters")),
-    # the observation and action tables of gymnasium's MuJoCo docs (default constructor arguments)
-    "Hopper-v5": (("z", "torso_angle", "thigh_angle", "leg_angle", "foot_angle", "x_dot", "z_dot",
-                   "torso_angle_dot", "thigh_angle_dot", "leg_angle_dot", "foot_angle_dot"),
-                  ("thigh torque", "leg torque", "foot torque")),
-    "InvertedDoublePendulum-v5": (("x", "sin_hinge1", "sin_hinge2", "cos_hinge1", "cos_hinge2", "x_dot",
-                                   "hinge1_dot", "hinge2_dot", "constraint_force_x"), ("force",)),
-    "InvertedPendulum-v5": (("x", "pole_angle", "x_dot", "pole_angle_dot"), ("force",)),
-    "Swimmer-v5": (("tip_angle", "rotor1_angle", "rotor2_angle", "tip_x_dot", "tip_y_dot", "tip_angle_dot",
-                    "rotor1_angle_dot", "rotor2_angle_dot"), ("rotor1 torque", "rotor2 torque")),
-    "HalfCheetah-v5": _planar_walker("bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot"),
-    "Walker2d-v5": _planar_walker("thigh", "leg", "foot", "thigh_left", "leg_left", "foot_left"),
-    "BipedalWalker-v3": (("hull_angle", "hull_angle_dot", "x_dot", "y_dot",
-                          *(f"{part}{leg}_{what}" for leg in (1, 2) for part, what in (
-                              ("hip", "angle"), ("hip", "speed"), ("knee", "angle"), ("knee", "speed"),
-                              ("leg", "contact"))),
-                          *(f"lidar_{i}" for i in range(10))),
-                         ("hip1 torque", "knee1 torque", "hip2 torque", "knee2 torque")),
+    spec.gym_id: (spec.observation_names, spec.action_names) for spec in CONTROL_ENVS.values()
 }
-"""Documented ``(feature names, action names)`` of gymnasium ids outside the registry: a spec built
-from one of these envs gets them when its sizes match (another constructor argument, such as
+"""Documented ``(feature names, action names)`` of the gymnasium ids of :data:`CONTROL_ENVS`: a spec
+built from an env of one of these ids (a ``gymnasium.Env`` or constructor, not the id itself, which is
+the registry's) gets them when its sizes match (another constructor argument, such as
 Hopper's ``exclude_current_positions_from_observation=False``, changes them: then ``obs_i``)."""
 
 

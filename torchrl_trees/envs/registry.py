@@ -1,11 +1,13 @@
-"""The seven environments of the paper (Table 1) and what the library needs to know about them."""
+"""The environments the library knows by name: the paper's seven (Table 1, :data:`PAPER_ENVS`) and eight
+continuous-control tasks beyond them (:data:`CONTROL_ENVS`: MuJoCo and Box2D), with what the library
+needs to know about them."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
 
-__all__ = ["ENVS", "EnvSpec", "get_spec"]
+__all__ = ["CONTROL_ENVS", "ENVS", "PAPER_ENVS", "EnvSpec", "get_spec"]
 
 
 @dataclass(frozen=True)
@@ -26,6 +28,10 @@ class EnvSpec:
         discrete: ``True`` for a discrete action space (``n_actions`` choices), else continuous.
         action_names: readable names of the discrete actions (or of the action dimensions).
         action_low / action_high: bounds of a continuous action (empty for discrete actions).
+        forward_velocity: ``(index, dt)`` for a locomotion task: observation ``index`` is the body's
+            forward velocity and ``dt`` the time per step, so ``dt * sum(obs[index])`` over an episode
+            estimates the distance it travelled (within ~10 % of MuJoCo's ``x_position``:
+            the velocity is sampled once per step); ``None`` for other tasks.
 
     Example:
         >>> from torchrl_trees.envs import ENVS
@@ -47,6 +53,7 @@ class EnvSpec:
     angle_pairs: tuple[tuple[int, int], ...] = ()
     action_low: tuple[float, ...] = field(default=())
     action_high: tuple[float, ...] = field(default=())
+    forward_velocity: tuple[int, float] | None = None
 
     def __post_init__(self) -> None:
         d = len(self.observation_names)
@@ -59,6 +66,8 @@ class EnvSpec:
             raise ValueError(f"{self.name}: max_episode_steps must be an int >= 1, got {self.max_episode_steps!r}")
         if not self.discrete and not (len(self.action_low) == len(self.action_high) == len(self.action_names)):
             raise ValueError(f"{self.name}: continuous actions need one bound per action name")
+        if self.forward_velocity is not None and not (0 <= self.forward_velocity[0] < d and self.forward_velocity[1] > 0):
+            raise ValueError(f"{self.name}: forward_velocity {self.forward_velocity} must be (index < {d}, dt > 0)")
 
     @property
     def registered(self) -> bool:
@@ -88,7 +97,8 @@ class EnvSpec:
 _INF = math.inf
 _PI = math.pi
 
-ENVS: dict[str, EnvSpec] = {
+#: The paper's seven environments (its Table 1).
+PAPER_ENVS: dict[str, EnvSpec] = {
     spec.name: spec
     for spec in (
         EnvSpec(
@@ -179,6 +189,69 @@ ENVS: dict[str, EnvSpec] = {
         ),
     )
 }
+
+
+def _planar_walker(*joints: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """A MuJoCo planar walker's observation (torso height and angle, joint angles, then their velocities
+    with the torso's x velocity first) and its actions (one torque per joint)."""
+    return (("z", "torso_angle", *joints, "x_dot", "z_dot", "torso_angle_dot", *(f"{j}_dot" for j in joints)),
+            tuple(f"{j} torque" for j in joints))
+
+
+def _control(name: str, gym_id: str, threshold: float, names: tuple[tuple[str, ...], tuple[str, ...]],
+             *, max_steps: int = 1000, bound: float = 1.0, low=None, high=None, dt: float | None = None,
+             forward: str = "x_dot") -> EnvSpec:
+    """A continuous-control entry: unbounded observations unless ``low``/``high`` are given, actions in
+    ``[-bound, bound]``; ``dt`` (seconds per step) makes it a locomotion task moving along ``forward``."""
+    features, actions = names
+    d = len(features)
+    return EnvSpec(name=name, gym_id=gym_id, reward_threshold=threshold, max_episode_steps=max_steps,
+                   observation_names=features, observation_low=tuple(low or (-_INF,) * d),
+                   observation_high=tuple(high or (_INF,) * d), discrete=False, action_names=actions,
+                   action_low=(-bound,) * len(actions), action_high=(bound,) * len(actions),
+                   forward_velocity=None if dt is None else (features.index(forward), dt))
+
+
+_BIPEDAL_HIGH = (_PI, 5.0, 5.0, 5.0, *(_PI, 5.0, _PI, 5.0, 5.0) * 2, *(1.0,) * 10)
+_BIPEDAL_LOW = tuple(-h if i not in (8, 13) else 0.0 for i, h in enumerate(_BIPEDAL_HIGH))
+
+#: Beyond the paper: gymnasium's MuJoCo v5 tasks (the observation and action tables of gymnasium's
+#: docs, default constructor arguments) and the two continuous Box2D tasks. The thresholds are
+#: gymnasium's ``reward_threshold``; Walker2d has none and gets 3000 (the interpretable-RL zoo's 2000
+#: is lower).
+CONTROL_ENVS: dict[str, EnvSpec] = {
+    spec.name: spec
+    for spec in (
+        _control("inverted_pendulum", "InvertedPendulum-v5", 950.0,
+                 (("x", "pole_angle", "x_dot", "pole_angle_dot"), ("force",)), bound=3.0),
+        _control("inverted_double_pendulum", "InvertedDoublePendulum-v5", 9100.0,
+                 (("x", "sin_hinge1", "sin_hinge2", "cos_hinge1", "cos_hinge2", "x_dot", "hinge1_dot",
+                   "hinge2_dot", "constraint_force_x"), ("force",))),
+        _control("swimmer", "Swimmer-v5", 360.0,
+                 (("tip_angle", "rotor1_angle", "rotor2_angle", "tip_x_dot", "tip_y_dot", "tip_angle_dot",
+                   "rotor1_angle_dot", "rotor2_angle_dot"), ("rotor1 torque", "rotor2 torque")),
+                 dt=0.04, forward="tip_x_dot"),
+        _control("hopper", "Hopper-v5", 3800.0, _planar_walker("thigh", "leg", "foot"), dt=0.008),
+        _control("half_cheetah", "HalfCheetah-v5", 4800.0,
+                 _planar_walker("bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot"), dt=0.05),
+        _control("walker2d", "Walker2d-v5", 3000.0,
+                 _planar_walker("thigh", "leg", "foot", "thigh_left", "leg_left", "foot_left"), dt=0.008),
+        _control("lunarlander_continuous", "LunarLanderContinuous-v3", 200.0,
+                 (PAPER_ENVS["lunarlander"].observation_names, ("main engine", "lateral boosters")),
+                 low=PAPER_ENVS["lunarlander"].observation_low, high=PAPER_ENVS["lunarlander"].observation_high),
+        _control("bipedal_walker", "BipedalWalker-v3", 300.0,
+                 (("hull_angle", "hull_angle_dot", "x_dot", "y_dot",
+                   *(f"{part}{leg}_{what}" for leg in (1, 2) for part, what in (
+                       ("hip", "angle"), ("hip", "speed"), ("knee", "angle"), ("knee", "speed"),
+                       ("leg", "contact"))),
+                   *(f"lidar_{i}" for i in range(10))),
+                  ("hip1 torque", "knee1 torque", "hip2 torque", "knee2 torque")),
+                 max_steps=1600, low=_BIPEDAL_LOW, high=_BIPEDAL_HIGH),
+    )
+}
+
+#: Every named env: :data:`PAPER_ENVS` then :data:`CONTROL_ENVS`.
+ENVS: dict[str, EnvSpec] = {**PAPER_ENVS, **CONTROL_ENVS}
 
 
 def get_spec(name: str) -> EnvSpec:

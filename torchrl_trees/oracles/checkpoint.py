@@ -38,7 +38,8 @@ MAX_CHECKPOINT_BYTES = 64 * MiB
 MAX_HIDDEN_LAYERS = 64
 
 # The minimum mean return over 100 unseen-seed episodes a shipped oracle must reach: the level of the
-# paper's own oracles measured with gymnasium 1.4, or of an SB3 TD3 for pendulum.
+# paper's own oracles measured with gymnasium 1.4, or of an SB3 TD3 for pendulum; for the control envs
+# beyond the paper, that of SB3 / RL-Zoo-class agents (a zoo checkpoint may be missing for these).
 MIN_RETURNS = {
     "acrobot": -75.0,
     "cartpole": 495.0,
@@ -47,6 +48,15 @@ MIN_RETURNS = {
     "mountaincar": -106.0,
     "mountaincar_continuous": 92.0,
     "pendulum": -155.0,
+    # beyond the paper (#25): what SB3 / RL-Zoo-class agents reach
+    "inverted_pendulum": 1000.0,
+    "inverted_double_pendulum": 9300.0,
+    "swimmer": 300.0,
+    "hopper": 3000.0,
+    "half_cheetah": 5000.0,
+    "walker2d": 3000.0,
+    "lunarlander_continuous": 250.0,
+    "bipedal_walker": 280.0,
 }
 # The seed of the shipped oracles' benchmark episodes (examples/train_oracle.py, benchmarks/oracles.py);
 # training never uses it.

@@ -72,6 +72,21 @@ class EvaluationResult:
         """Standard deviation of the return per member, ``float64 [T]``."""
         return self.returns.std(-1)
 
+    def distance(self, spec) -> torch.Tensor | None:
+        """How far each episode travelled forward, ``float64 [T, E]``, for a locomotion task (an
+        :class:`~torchrl_trees.envs.EnvSpec` with ``forward_velocity``): ``dt`` times the sum of the
+        observed forward velocity over the episode's steps. ``None`` for other tasks or when no
+        observations were recorded. A return without distance can be a reward exploit: a Hopper that
+        stands still collects its alive bonus for 1,000 steps.
+        """
+        if spec.forward_velocity is None or self.observations is None:
+            return None
+        index, dt = spec.forward_velocity
+        flat = self.member * self.episodes + self.episode
+        total = torch.zeros(self.returns.numel(), dtype=torch.float64)
+        total.index_add_(0, flat, self.observations[:, index].double())
+        return (dt * total).reshape(self.returns.shape)
+
     def member_observations(self, t: int) -> torch.Tensor:
         """The observations member ``t`` visited, ``[N_t, D]`` (``N_t = lengths[t].sum()``)."""
         if self.observations is None:
