@@ -1,4 +1,5 @@
-"""Builders for examples/train_oracle.py: config, env, networks, losses, replay, checkpoint keeper.
+"""Builders for examples/train_oracle.py: config, env, networks, losses, replay, checkpoint keeper,
+and the training state that lets an interrupted run go on (``resume=true``).
 
 Each ``make_*`` function builds one algorithm's parts (:class:`Learner`); the training loop, the same
 for every algorithm, lives in the script.
@@ -9,12 +10,13 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from itertools import pairwise
 from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
@@ -31,7 +33,7 @@ from torchrl.objectives import ClipPPOLoss, DQNLoss, HardUpdate, SACLoss, SoftUp
 from torchrl.objectives.value import GAE
 from train_oracle_shaping import check_shaping
 
-from torchrl_trees._io import atomic_write
+from torchrl_trees._io import MiB, atomic_write, safe_torch_load
 from torchrl_trees.envs import get_spec, make_env
 from torchrl_trees.oracles import (
     BENCHMARK_SEED,
@@ -171,6 +173,40 @@ class Learner:
     advantage: nn.Module | None = None
     target_updater: object | None = None
     exploration: nn.Module | None = None
+
+    def state_dict(self) -> dict:
+        """What training changes, as tensors and plain values (``torch.load(weights_only=True)`` reads it).
+
+        ``"loss"``: every network of the loss (actor, critics, their targets, SAC's ``log_alpha``;
+        the frozen normalisation buffers included); ``"policy"``: the collector's policy (the actor
+        again, and the exploration module's annealed epsilon or sigma); ``"optimizers"``; the hard
+        target updater's step ``"counter"``; ``"replay"``: the filled rows of the replay buffer
+        (``"transitions"``, flat keys such as ``"next.observation"``) and its writer's cursor.
+        """
+        state = {"loss": self.loss.state_dict(), "policy": self.policy.state_dict(),
+                 "optimizers": {name: opt.state_dict() for name, opt in self.optimizers.items()}}
+        if isinstance(self.target_updater, HardUpdate):
+            state["target_updater"] = {"counter": int(self.target_updater.counter)}
+        if self.buffer is not None:
+            rows = self.buffer.storage.get(slice(0, len(self.buffer)))  # views: clone, or the whole storage is saved
+            state["replay"] = {"transitions": rows.flatten_keys(".").clone().to_dict(),
+                               "writer": dict(self.buffer.writer.state_dict())}
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Put back what :meth:`state_dict` returned (in place: the optimisers keep their parameters)."""
+        self.loss.load_state_dict(state["loss"])
+        self.policy.load_state_dict(state["policy"])
+        for name, optimizer in self.optimizers.items():
+            optimizer.load_state_dict(state["optimizers"][name])
+        if isinstance(self.target_updater, HardUpdate):
+            self.target_updater.counter = int(state["target_updater"]["counter"])
+        if self.buffer is not None:
+            transitions = state["replay"]["transitions"]
+            n = len(next(iter(transitions.values())))
+            self.buffer.empty()
+            self.buffer.extend(TensorDict(transitions, batch_size=[n]).unflatten_keys("."))
+            self.buffer.writer.load_state_dict(state["replay"]["writer"])
 
 
 def make_learner(algorithm: str, spec, env, warm: TensorDictBase, loc, scale, hp: dict) -> Learner:
@@ -380,7 +416,30 @@ class CheckpointKeeper:
                         "torch_version": torch.__version__, "config": self.config}
                 self.best_path = save_checkpoint(self.path, self.net, env=self.env,
                                                  algorithm=self.algorithm, metadata=meta)
-        return self.stop_return is not None and mean >= self.stop_return
+        return self.reached_stop
+
+    @property
+    def reached_stop(self) -> bool:
+        """``True`` once the last evaluation's mean reached ``stop_return``."""
+        return self.stop_return is not None and bool(self.history) and self.history[-1][1] >= self.stop_return
+
+    def state_dict(self) -> dict:
+        """``best``, ``best_path`` (a string or ``None``) and ``history`` (``[frames, mean]`` pairs)."""
+        return {"best": float(self.best), "best_path": None if self.best_path is None else str(self.best_path),
+                "history": [[int(f), float(m)] for f, m in self.history]}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Go on from :meth:`state_dict`: the next evaluation uses the next seeds, beats the same best.
+
+        When the best checkpoint file has gone meanwhile, the next evaluation writes a new one.
+        """
+        self.best = float(state["best"])
+        self.best_path = None if state["best_path"] is None else Path(state["best_path"])
+        self.history = [(int(f), float(m)) for f, m in state["history"]]
+        if self.best_path is not None and not self.best_path.is_file():
+            log.warning("the best checkpoint %s (eval return %.1f) is gone; the next evaluation writes a "
+                        "new one", self.best_path, self.best)
+            self.best, self.best_path = -math.inf, None
 
 
 def benchmark_checkpoint(path, *, episodes: int = 100, seed: int = BENCHMARK_SEED,
@@ -417,3 +476,185 @@ def ship_checkpoint(path, *, force: bool = False) -> Path:
         raise ValueError(f"{ckpt['env']}: benchmark return {mean:.1f} is below the minimum {minimum}")
     data = Path(path).read_bytes()
     return atomic_write(zoo_path(ckpt["env"]), lambda f: f.write(data))
+
+
+# --- training state: resume an interrupted run ------------------------------------------------
+
+STATE_FORMAT = "torchrl_trees.training_state"
+STATE_VERSION = 1
+# What a resumed run may set differently from the interrupted one: the budget (a finished run can be
+# extended). Every other entry of the state's config must match (env, algorithm, seed, backend and the
+# hyperparameters).
+RESUME_MAY_CHANGE = ("total_frames", "stop_return")
+_STATE_ENTRIES = ("config", "progress", "keeper", "learner", "obs_loc", "obs_scale", "wall_time_s", "rng")
+_RUN_KEYS = {"env": "env", "algorithm": "oracle", "seed": "seed", "backend": "backend"}
+
+
+def training_state_path(out: str | Path) -> Path:
+    """Where the training state of the run whose best checkpoint is ``out`` goes: ``<out>.state.pt``.
+
+    >>> training_state_path("runs/oracles/pendulum_td3_s0.pt").name
+    'pendulum_td3_s0.state.pt'
+    """
+    return Path(out).with_suffix(".state.pt")
+
+
+def max_state_bytes(spec, hp: dict) -> int:
+    """An upper bound of the training-state file this config writes (checked before torch reads one).
+
+    The replay capacity at 8 bytes per stored number, 16 copies of the widest network this config
+    builds (actor, critics, targets, two Adam moments each) at 4 bytes, and 16 MiB for the rest.
+    """
+    obs, act = spec.observation_dim, spec.action_dim
+    widths = [obs + act, *hp["hidden"], 2 * max(act, spec.n_actions)]
+    net = sum(a * b + b for a, b in pairwise(widths))
+    replay = int(hp.get("buffer_size", 0)) * (2 * obs + act + 3) * 8
+    return 16 * MiB + 16 * 4 * net + replay
+
+
+@dataclass
+class Progress:
+    """The training loop's counters.
+
+    Attributes:
+        frames: env frames counted (warm-up frames included for the off-policy algorithms).
+        next_eval: frames at which the next evaluation is due.
+        batches: collector batches consumed (PPO anneals its learning rate by it).
+        update_credit: gradient steps owed to the frames collected so far (``utd`` per frame).
+        n_updates: gradient steps taken.
+    """
+
+    frames: int
+    next_eval: int
+    batches: int = 0
+    update_credit: float = 0.0
+    n_updates: int = 0
+
+
+def _plain_config(config: dict) -> dict:
+    """``config`` with tuples as lists: as a state file stores it, comparable with ``==``."""
+    return {str(k): list(v) if isinstance(v, tuple) else v for k, v in config.items()}
+
+
+@dataclass
+class TrainingState:
+    """Everything an interrupted training run needs to go on where it stopped (``resume=true``).
+
+    The file (``torch.save`` of a dict of tensors and plain values, written atomically, read back with
+    ``weights_only=True``) holds ``format``/``version`` and:
+
+    - ``config``: env, algorithm, seed, backend and the hyperparameters; a resumed run must match it
+      but for :data:`RESUME_MAY_CHANGE`;
+    - ``progress``: the loop's counters (:class:`Progress`);
+    - ``keeper``: the :class:`CheckpointKeeper`'s ``best``, ``best_path`` and ``history``;
+    - ``learner``: :meth:`Learner.state_dict` (networks, targets, ``log_alpha``, optimisers, the
+      exploration annealing, the replay buffer's rows and cursor);
+    - ``obs_loc``, ``obs_scale``: the frozen observation normalisation (also inside the networks);
+    - ``wall_time_s``: training time so far; ``rng``: torch's global RNG state.
+
+    What it does not hold: the training envs' episodes. A resumed run starts fresh episodes (the env
+    re-seeded from the run's seed), so it does not repeat the uninterrupted run's frames exactly.
+
+    Example:
+        >>> import tempfile
+        >>> path = Path(tempfile.mkdtemp()) / "run.state.pt"
+        >>> TrainingState.load(path, {})  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: no training state at ...
+    """
+
+    config: dict
+    progress: Progress
+    keeper: dict
+    learner: dict
+    obs_loc: torch.Tensor
+    obs_scale: torch.Tensor
+    wall_time_s: float
+    rng: torch.Tensor
+
+    @classmethod
+    def capture(cls, config: dict, progress: Progress, learner: Learner, keeper: CheckpointKeeper,
+                loc: torch.Tensor, scale: torch.Tensor, *, wall_time_s: float) -> TrainingState:
+        """The state of a run now, to :meth:`save` at once (the networks' tensors are the live ones)."""
+        return cls(_plain_config(config), replace(progress), keeper.state_dict(), learner.state_dict(),
+                   loc.clone(), scale.clone(), float(wall_time_s), torch.get_rng_state())
+
+    def save(self, path: str | Path) -> Path:
+        """Write the state to ``path`` atomically: a run killed while writing leaves the previous one."""
+        payload = {"format": STATE_FORMAT, "version": STATE_VERSION, "config": self.config,
+                   "progress": vars(self.progress), "keeper": self.keeper, "learner": self.learner,
+                   "obs_loc": self.obs_loc, "obs_scale": self.obs_scale, "wall_time_s": self.wall_time_s,
+                   "rng": self.rng}
+        return atomic_write(path, lambda f: torch.save(payload, f))
+
+    @classmethod
+    def load(cls, path: str | Path, config: dict, *, max_bytes: int = 256 * MiB) -> TrainingState:
+        """Read a state file (bounded by ``max_bytes``, ``weights_only=True``) written for ``config``.
+
+        Raises ``FileNotFoundError`` when there is none, ``ValueError`` when the file is unreadable
+        (truncated, not a state file) or was written for another env, algorithm, seed, backend or
+        hyperparameter than ``config`` has (the message names the entry and how to resume).
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no training state at {str(path)!r}")
+        try:
+            raw = safe_torch_load(path, max_bytes=max_bytes, what="training state")
+        except ValueError as err:  # a truncated write, another file, a file over the bound
+            raise type(err)(f"{err}; delete it or start afresh with resume=false") from err
+        if not isinstance(raw, dict) or raw.get("format") != STATE_FORMAT:
+            raise ValueError(f"{str(path)!r} is a torch file but not a training state of "
+                             f"examples/train_oracle.py (expected a dict with format={STATE_FORMAT!r})")
+        if raw.get("version") != STATE_VERSION:
+            raise ValueError(f"{str(path)!r} has training-state version {raw.get('version')}, expected "
+                             f"{STATE_VERSION}; start afresh with resume=false")
+        missing = [k for k in _STATE_ENTRIES if k not in raw]
+        if missing:
+            raise ValueError(f"{str(path)!r} lacks the training-state entries {missing}")
+        _check_same_run(path, raw["config"], _plain_config(config))
+        try:
+            progress = Progress(**raw["progress"])
+        except TypeError as err:
+            raise ValueError(f"{str(path)!r}: its progress entry is not the training loop's counters: "
+                             f"{err}") from err
+        return cls(raw["config"], progress, raw["keeper"], raw["learner"], raw["obs_loc"], raw["obs_scale"],
+                   float(raw["wall_time_s"]), raw["rng"])
+
+    def restore(self, learner: Learner, keeper: CheckpointKeeper, path: str | Path = "the state") -> Progress:
+        """Load the networks, optimisers, replay and keeper back; return the loop's counters.
+
+        The RNG is not set here: the script sets it right before collecting (:attr:`rng`).
+        """
+        try:
+            learner.load_state_dict(self.learner)
+            keeper.load_state_dict(self.keeper)
+        except (KeyError, TypeError, RuntimeError, ValueError) as err:
+            raise ValueError(f"{str(path)!r} does not fit the learner this config builds "
+                             f"({type(err).__name__}: {str(err).strip()[:300]}); start afresh with "
+                             "resume=false") from err
+        keeper.start = time.perf_counter() - self.wall_time_s
+        return replace(self.progress)
+
+
+def _check_same_run(path: Path, saved: dict, current: dict) -> None:
+    """Refuse a state whose run differs from ``current`` in anything but :data:`RESUME_MAY_CHANGE`."""
+    if not isinstance(saved, dict):
+        raise ValueError(f"{str(path)!r}: its config entry is not a mapping")
+    for key in sorted(set(saved) | set(current), key=lambda k: (k not in _RUN_KEYS, k)):
+        if key in RESUME_MAY_CHANGE or saved.get(key) == current.get(key):
+            continue
+        option = _RUN_KEYS.get(key) or (f"env.train.{key}" if key in TRAIN_DEFAULTS else f"oracle.{key}")
+        raise ValueError(
+            f"{str(path)!r} is the training state of another run: {key}={saved.get(key)!r} there, "
+            f"{current.get(key)!r} now. Resume it with {option}={_override(saved.get(key))}, or start "
+            f"afresh with resume=false (or another out=)")
+
+
+def _override(value) -> str:
+    """``value`` as a Hydra command-line value (``null``, ``true``, ``[64,64]``, ``pendulum``)."""
+    if value is None or isinstance(value, bool):
+        return {None: "null", True: "true", False: "false"}[value]
+    if isinstance(value, list):
+        return f"[{','.join(_override(v) for v in value)}]"
+    return str(value)

@@ -13,6 +13,8 @@ defaults:
 seed: 0                  # seeds torch and the training envs (evaluation seeds are disjoint from it)
 backend: auto            # training envs: auto (pure torch where available, else gymnasium), torch, gym
 out: null                # best-checkpoint path; null = runs/oracles/<env>_<algo>_s<seed>.pt
+state_interval: 50000    # frames between training-state files <out>.state.pt (nets, optimisers, replay, counters, RNG; also written at the end); 0 = never
+resume: false            # go on from <out>.state.pt (start afresh, logged, when there is none); it must be the same env, algorithm, seed, backend and hyperparameters but total_frames / stop_return
 benchmark_episodes: 100  # final evaluation of the best checkpoint (seeded by 1_000_000, never used in training); 0 = skip
 ship: false              # copy the checkpoint into torchrl_trees/oracles/zoo/ if it meets the minimum
 log_dir: runs/tb         # directory of the logger's files (TensorBoard events or CSV)
