@@ -12,7 +12,8 @@ import torchrl_trees.fitting as fitting
 
 def test_fitting_exports_exactly_its_public_names_from_public_modules():
     assert set(fitting.__all__) == {
-        "OPCT_DEFAULTS", "OPCTClassifier", "OPCTRegressor", "fit_cart", "fit_opct", "tree_seeds",
+        "LINEAR_DEFAULTS", "OPCT_DEFAULTS", "OPCTClassifier", "OPCTRegressor", "fit_cart", "fit_linear",
+        "fit_linear_leaves", "fit_opct", "tree_seeds",
     }
     for name in fitting.__all__:
         module = getattr(getattr(fitting, name), "__module__", "torchrl_trees.fitting.opct")
@@ -27,7 +28,8 @@ def test_fit_opct_has_no_private_parameters():
 def test_each_lazy_name_is_the_defining_modules_object():
     for name in fitting.__all__:
         module = {"OPCTClassifier": "estimators", "OPCTRegressor": "estimators", "fit_cart": "cart",
-                  "tree_seeds": "seeds"}.get(name, "opct")
+                  "tree_seeds": "seeds", "LINEAR_DEFAULTS": "linear", "fit_linear": "linear",
+                  "fit_linear_leaves": "linear"}.get(name, "opct")
         assert getattr(fitting, name) is getattr(importlib.import_module(f"torchrl_trees.fitting.{module}"), name)
         assert name in dir(fitting)
     with pytest.raises(AttributeError, match="no attribute 'nope'"):

@@ -7,6 +7,8 @@ the visited states that took it.
 
 from __future__ import annotations
 
+import logging
+
 import torch
 from matplotlib import colormaps
 from matplotlib.figure import Figure
@@ -17,6 +19,8 @@ from torchrl_trees.modules import ObliqueTree
 from torchrl_trees.modules.export import leaf_label, split_rule, visible_nodes
 
 __all__ = ["plot_tree"]
+
+logger = logging.getLogger(__name__)
 
 
 def _layout(tree: ObliqueTree) -> dict[int, tuple[float, float]]:
@@ -70,6 +74,10 @@ def plot_tree(tree: ObliqueTree, spec: EnvSpec, visits: torch.Tensor, title: str
     font = 8 if n_rows <= 8 else 6.5
     cmap = action_cmap(spec.n_actions) if spec.discrete else colormaps[CONTINUOUS_CMAP]
     low, high = (0.0, 1.0) if spec.discrete else action_range(spec, tree.leaf_value[:, 0])
+    linear = tree.leaf_weight is not None and bool((tree.leaf_weight != 0).any())
+    if linear:
+        logger.info("plot_tree: the tree has linear leaves, whose action varies with the state: their boxes "
+                    "show the rule, uncoloured (the colour scale shows a constant leaf's action)")
     for v in nodes:
         x, y = pos[v.index]
         share = int(visits[v.index]) / total
@@ -85,6 +93,8 @@ def plot_tree(tree: ObliqueTree, spec: EnvSpec, visits: torch.Tensor, title: str
             text = f"leaf {j}: {leaf_label(tree, j, precision).removeprefix('action = ').split('  #')[0]}\n{count}"
             if spec.discrete:
                 color = cmap(int(tree.leaf_value[j].argmax()))
+            elif linear and bool((tree.leaf_weight[j] != 0).any()):
+                color = "0.93"  # no single action to colour
             else:
                 color = cmap((float(tree.leaf_value[j, 0]) - low) / (high - low))
             box = {"boxstyle": "round,pad=0.3", "fc": color, "ec": "0.3", "alpha": 0.85}

@@ -89,9 +89,11 @@ def perturbed_trees(tree: ObliqueTree, changes: torch.Tensor, nodes: list[int],
     else:
         threshold[-1][:, idx] = t[idx] * (1 + c[:, None])
     leaf = tree.leaf_value.detach().expand(n_p * n_c, *tree.leaf_value.shape)
+    slope = None if tree.leaf_weight is None else tree.leaf_weight.detach().expand(n_p * n_c, *tree.leaf_weight.shape)
     variants = ObliqueTree(weight.reshape(n_p * n_c, *w.shape), threshold.reshape(n_p * n_c, *t.shape),
                            leaf.clone(), kind=tree.kind, feature_names=tree.feature_names,
-                           action_names=tree.action_names)
+                           action_names=tree.action_names, leaf_weight=None if slope is None else slope.clone(),
+                           action_low=tree.action_low, action_high=tree.action_high)
     return variants, labels
 
 

@@ -8,8 +8,8 @@ Pass-through nodes (``w = 0``) never appear: the child they send everything to t
 Names are escaped in every format, whatever the tree was built from: in the rules (text, and the
 DOT labels and explanations built from them) a name that is not plain printable text is shown as
 its Python ``repr`` (``'a\\nb'``), so no name can start a line; DOT labels are quoted with ``\\`` and
-``"`` escaped; the Python code takes its identifiers from nothing but ``x[j]`` and shows the names
-only in its docstring, escaped as in a string literal. The exports refuse trees with NaN or
+``"`` escaped; the Python code takes its identifiers from nothing but ``x[j]`` (and ``a0``, ``a1``, ...,
+a linear leaf's outputs) and shows the names only in its docstring, escaped as in a string literal. The exports refuse trees with NaN or
 infinite values and trees with more than :data:`MAX_EXPORT_NODES` visible nodes.
 
 A tree file is untrusted input (it may come from anyone's run directory): :func:`read_tree_file`
@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FORMAT", "MAX_EXPORT_NODES", "MAX_LOAD_DEPTH", "MAX_LOAD_ELEMENTS", "MAX_LOAD_TREES", "MAX_TREE_FILE_BYTES",
-    "VERSION", "VisibleNode", "leaf_label", "read_tree_file", "save", "split_rule", "to_dot", "to_python",
+    "VERSION", "VisibleNode", "leaf_label", "leaf_lines", "read_tree_file", "save", "split_rule", "to_dot", "to_python",
     "to_text", "visible_nodes",
 ]
 
@@ -45,7 +45,11 @@ export: those of a full depth-12 tree, the deepest distillation fits (a full dep
 be 200,000 lines, and take seconds to minutes to write)."""
 
 FORMAT = "torchrl_trees.ObliqueTree"
-VERSION = 1
+VERSION = 2
+"""The newest file format version :func:`read_tree_file` reads. Version 1: ``weight``, ``threshold``,
+``leaf_value`` and the names; version 2 adds the optional ``leaf_weight`` (linear leaves) and
+``action_low`` / ``action_high`` (the output's clip). :func:`save` writes version 1 for a tree
+without them, so that older releases still read every constant-leaf tree."""
 
 MAX_LOAD_DEPTH = 12
 """Deepest tree :func:`read_tree_file` accepts by default: the deepest tree distillation fits
@@ -53,7 +57,7 @@ MAX_LOAD_DEPTH = 12
 ``2**d - 1`` nodes. ``ObliqueTree.load(path, max_depth=...)`` raises it for a file one trusts."""
 
 MAX_LOAD_ELEMENTS = 1 << 24
-"""Most tensor elements (weight, threshold and leaf values together) a tree file may hold: 64 MiB of
+"""Most tensor elements (weight, threshold, leaf values and leaf weights together) a tree file may hold: 64 MiB of
 float32, e.g. a depth-12 tree of 4,000 features or 500 depth-12 trees of 8 features."""
 
 MAX_LOAD_TREES = 1 << 16
@@ -87,8 +91,11 @@ def _non_finite(what: str, field: str, where: str, value: float) -> ValueError:
 def _exportable(tree: ObliqueTree, what: str) -> None:
     """A single tree with finite values and at most :data:`MAX_EXPORT_NODES` visible nodes."""
     _single(tree, what)
-    for field, tensor, unit in (("weight", tree.weight, "node"), ("threshold", tree.threshold, "node"),
-                                ("leaf_value", tree.leaf_value, "leaf")):
+    tensors = [("weight", tree.weight, "node"), ("threshold", tree.threshold, "node"),
+               ("leaf_value", tree.leaf_value, "leaf")]
+    if _leaf_weight(tree) is not None:
+        tensors.append(("leaf_weight", tree.leaf_weight, "leaf"))
+    for field, tensor, unit in tensors:
         bad = ~torch.isfinite(tensor.detach())
         if bool(bad.any()):
             row = int(bad.reshape(tensor.shape[0], -1).any(-1).to(torch.uint8).argmax())
@@ -101,6 +108,25 @@ def _exportable(tree: ObliqueTree, what: str) -> None:
                          f"reachable leaves), more than the {MAX_EXPORT_NODES:,} (a full depth-12 tree) an "
                          "export may hold, as no one could read it: export a shallower tree, or use its "
                          "tensors (tree.weight, tree.threshold, tree.leaf_value) directly")
+
+
+def _leaf_weight(tree: ObliqueTree) -> torch.Tensor | None:
+    """The tree's linear-leaf weights ``[*E, L, K, D]``, or ``None`` (constant leaves)."""
+    return getattr(tree, "leaf_weight", None)
+
+
+def _bounds(tree: ObliqueTree) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+    """The tree's output clip ``(low, high)``, or ``None``."""
+    low, high = getattr(tree, "action_low", None), getattr(tree, "action_high", None)
+    return None if low is None or high is None else (tuple(low), tuple(high))
+
+
+def _clipped(value: torch.Tensor, bounds) -> torch.Tensor:
+    """``value [..., K]`` clipped to ``bounds`` in its own dtype, as the tree's forward pass clips it."""
+    if bounds is None:
+        return value
+    low, high = (torch.tensor(b, dtype=value.dtype) for b in bounds)
+    return torch.clamp(value, low, high)
 
 
 def _shown(name: str) -> str:
@@ -219,15 +245,46 @@ def split_rule(tree: ObliqueTree, node: int, precision: int = 4) -> str:
     return f"{' '.join(parts)} <= {fmt(t_node + 0.0)}"
 
 
-def leaf_label(tree: ObliqueTree, leaf: int, precision: int = 4) -> str:
-    """The action of leaf ``leaf`` as :func:`to_text` words it (``action = 2 (accelerate right)``).
+def _linear_expression(weights: list[float], bias: float, names, fmt) -> str:
+    """``0.31*x - 1.2*theta_dot + 0.05``: the non-zero terms in feature order, then the bias."""
+    parts = []
+    for j, w in enumerate(weights):
+        if w == 0:
+            continue
+        mag = fmt(abs(w))
+        term = names[j] if mag == "1" else f"{mag}*{names[j]}"
+        parts.append((f"-{term}" if w < 0 else term) if not parts else f"{'-' if w < 0 else '+'} {term}")
+    if not parts:
+        return fmt(bias + 0.0)
+    if bias != 0:
+        parts.append(f"{'-' if bias < 0 else '+'} {fmt(abs(bias))}")
+    return " ".join(parts)
+
+
+def _clip_expression(expression: str, low: float, high: float, fmt) -> str:
+    """``clip(e, low, high)``, ``max(e, low)`` or ``min(e, high)`` as the finite bounds ask."""
+    if math.isfinite(low) and math.isfinite(high):
+        return f"clip({expression}, {fmt(low + 0.0)}, {fmt(high + 0.0)})"
+    if math.isfinite(low):
+        return f"max({expression}, {fmt(low + 0.0)})"
+    if math.isfinite(high):
+        return f"min({expression}, {fmt(high + 0.0)})"
+    return expression
+
+
+def leaf_lines(tree: ObliqueTree, leaf: int, precision: int = 4) -> list[str]:
+    """The action of leaf ``leaf`` as the lines :func:`to_text` shows: one line, or for linear
+    leaves one rule per action dimension, ``name = clip(w·x + b, low, high)`` with only the
+    non-zero terms (no ``clip`` without bounds; a dimension without terms shows its clipped value).
 
     Example:
         >>> from torchrl_trees.modules import ObliqueTree
-        >>> tree = ObliqueTree(torch.ones(1, 1), torch.zeros(1), torch.tensor([[0.25], [1.5]]),
-        ...                    kind="regression", action_names=["torque"])
-        >>> leaf_label(tree, 1)
-        'action = [1.5]  # torque'
+        >>> tree = ObliqueTree(torch.ones(1, 2), torch.zeros(1), torch.tensor([[0.05], [1.0]]),
+        ...                    kind="regression", leaf_weight=torch.tensor([[[0.31, -1.2]], [[0.0, 0.0]]]),
+        ...                    feature_names=["x", "theta_dot"], action_names=["force"],
+        ...                    action_low=[-3.0], action_high=[3.0])
+        >>> leaf_lines(tree, 0), leaf_lines(tree, 1)
+        (['force = clip(0.31*x - 1.2*theta_dot + 0.05, -3, 3)'], ['force = 1'])
     """
     _single(tree, "leaf_label")
     value = tree.leaf_value[leaf].detach().cpu()
@@ -237,9 +294,46 @@ def leaf_label(tree: ObliqueTree, leaf: int, precision: int = 4) -> str:
     fmt = _fmt(precision)
     if tree.kind == "classification":
         a = int(value.argmax())
-        return f"action = {a}" + (f" ({_shown(tree.action_names[a])})" if tree.action_names else "")
-    names = f"  # {', '.join(map(_shown, tree.action_names))}" if tree.action_names else ""
-    return f"action = [{', '.join(fmt(v) for v in value.tolist())}]{names}"
+        return [f"action = {a}" + (f" ({_shown(tree.action_names[a])})" if tree.action_names else "")]
+    bounds = _bounds(tree)
+    slope = _leaf_weight(tree)
+    if slope is None:
+        names = f"  # {', '.join(map(_shown, tree.action_names))}" if tree.action_names else ""
+        return [f"action = [{', '.join(fmt(v) for v in _clipped(value, bounds).tolist())}]{names}"]
+    weights = slope[leaf].detach().cpu()
+    bad = next((v for v in weights.reshape(-1).tolist() if not math.isfinite(v)), None)
+    if bad is not None:
+        raise _non_finite("leaf_label", "leaf_weight", f"leaf {leaf}", bad)
+    features = tuple(map(_shown, tree.feature_names or ())) or tuple(f"x[{j}]" for j in range(tree.n_features))
+    k = tree.n_outputs
+    outputs = (tuple(map(_shown, tree.action_names)) if tree.action_names
+               else ("action",) if k == 1 else tuple(f"action[{i}]" for i in range(k)))
+    constant = _clipped(value, bounds).tolist()
+    lines = []
+    for i in range(k):
+        row = weights[i].tolist()
+        if not any(row):
+            lines.append(f"{outputs[i]} = {fmt(constant[i] + 0.0)}")
+            continue
+        expression = _linear_expression(row, float(value[i]), features, fmt)
+        if bounds is not None:
+            expression = _clip_expression(expression, bounds[0][i], bounds[1][i], fmt)
+        lines.append(f"{outputs[i]} = {expression}")
+    return lines
+
+
+def leaf_label(tree: ObliqueTree, leaf: int, precision: int = 4) -> str:
+    """The action of leaf ``leaf`` as :func:`to_text` words it (``action = 2 (accelerate right)``),
+    on one line: a linear leaf's rules (:func:`leaf_lines`) are joined by ``"; "``.
+
+    Example:
+        >>> from torchrl_trees.modules import ObliqueTree
+        >>> tree = ObliqueTree(torch.ones(1, 1), torch.zeros(1), torch.tensor([[0.25], [1.5]]),
+        ...                    kind="regression", action_names=["torque"])
+        >>> leaf_label(tree, 1)
+        'action = [1.5]  # torque'
+    """
+    return "; ".join(leaf_lines(tree, leaf, precision))
 
 
 def _quote(text: str) -> str:
@@ -277,7 +371,7 @@ def to_dot(tree: ObliqueTree, precision: int = 4, name: str = "tree") -> str:
     lines = [f"digraph {name} {{", '  node [shape=box, fontname="Helvetica", fontsize=10];']
     for v in nodes:
         if v.is_leaf:
-            label = f"leaf {v.leaf(tree.n_nodes)}\n{leaf_label(tree, v.leaf(tree.n_nodes), precision)}"
+            label = f"leaf {v.leaf(tree.n_nodes)}\n" + "\n".join(leaf_lines(tree, v.leaf(tree.n_nodes), precision))
             lines.append(f'  n{v.index} [label={_quote(label)}, style="rounded,filled", fillcolor="#dde8f5"];')
         else:
             lines.append(f"  n{v.index} [label={_quote(f'#{v.index}' + chr(10) + split_rule(tree, v.index, precision))}];")
@@ -289,14 +383,17 @@ def to_dot(tree: ObliqueTree, precision: int = 4, name: str = "tree") -> str:
 
 
 def _if_else(tree: ObliqueTree, indent: int, leaf, condition) -> list[str]:
-    """The visible nodes as if/else lines, ``indent`` levels in: ``leaf(j)`` for leaf ``j``,
+    """The visible nodes as if/else lines, ``indent`` levels in: the lines ``leaf(j)`` for leaf ``j``,
     ``if condition(k):`` for split ``k`` (its left branch), then ``else:`` (its right branch)."""
     lines = []
     for v in visible_nodes(tree):
         if v.branch == "right":
             lines.append("    " * (indent + v.level - 1) + "else:")
         pad = "    " * (indent + v.level)
-        lines.append(pad + (leaf(v.leaf(tree.n_nodes)) if v.is_leaf else f"if {condition(v.index)}:"))
+        if v.is_leaf:
+            lines += [pad + line for line in leaf(v.leaf(tree.n_nodes))]
+        else:
+            lines.append(f"{pad}if {condition(v.index)}:")
     return lines
 
 
@@ -304,7 +401,7 @@ def to_text(tree: ObliqueTree, precision: int = 4) -> str:
     """Indented if/else rules of a single tree: see :meth:`ObliqueTree.to_text`."""
     _exportable(tree, "to_text")
     _fmt(precision)
-    return "\n".join(_if_else(tree, 0, lambda j: leaf_label(tree, j, precision),
+    return "\n".join(_if_else(tree, 0, lambda j: leaf_lines(tree, j, precision),
                               lambda k: split_rule(tree, k, precision)))
 
 
@@ -317,24 +414,49 @@ def to_python(tree: ObliqueTree, name: str = "policy") -> str:
     threshold = tree.threshold.detach().cpu().double().tolist()
     leaves = tree.leaf_value.detach().cpu()
     names = tree.feature_names or tuple(f"x[{j}]" for j in range(tree.n_features))
+    bounds = _bounds(tree)
+    clipped = _clipped(leaves, bounds).double().tolist()  # constant outputs, as the forward pass has them
+    slope = None if _leaf_weight(tree) is None else tree.leaf_weight.detach().cpu().double().tolist()
 
     def projection(node: int) -> str:
         terms = [f"x[{j}]" if w == 1.0 else f"{w!r} * x[{j}]" for j, w in enumerate(weight[node]) if w != 0]
         return " + ".join(terms)
 
-    def leaf(index: int) -> str:
+    def linear(index: int) -> list[str]:
+        """``a<i> = b + w·x``, clipped by conditional expressions (no builtins), per output."""
+        lines = []
+        for i, row in enumerate(slope[index]):
+            if not any(row):
+                lines.append(f"a{i} = {clipped[index][i]!r}")
+                continue
+            terms = [f"x[{j}]" if w == 1.0 else f"{w!r} * x[{j}]" for j, w in enumerate(row) if w != 0]
+            lines.append(f"a{i} = {' + '.join([repr(float(leaves[index][i])), *terms])}")
+            if bounds is not None:  # as torch.clamp, at the bounds in the tree's dtype; NaN stays NaN
+                low, high = (float(torch.tensor(b[i], dtype=leaves.dtype)) for b in bounds)
+                if math.isfinite(low) and math.isfinite(high):
+                    lines.append(f"a{i} = {low!r} if a{i} < {low!r} else {high!r} if a{i} > {high!r} else a{i}")
+                elif math.isfinite(low):
+                    lines.append(f"a{i} = {low!r} if a{i} < {low!r} else a{i}")
+                elif math.isfinite(high):
+                    lines.append(f"a{i} = {high!r} if a{i} > {high!r} else a{i}")
+        return [*lines, f"return [{', '.join(f'a{i}' for i in range(tree.n_outputs))}]"]
+
+    def leaf(index: int) -> list[str]:
         if tree.kind == "classification":
-            return f"return {int(leaves[index].argmax())}"
-        return f"return {[float(v) for v in leaves[index].double().tolist()]!r}"
+            return [f"return {int(leaves[index].argmax())}"]
+        if slope is not None:
+            return linear(index)
+        return [f"return {[float(v) for v in clipped[index]]!r}"]
 
     # names only appear in the docstring, escaped as in a string literal: none can close it or
     # break its line, and the docstring reads them as the rules show them
     shown = [_escape_chars(_shown(n), {"\\": "\\\\", '"': '\\"'}, "\\") for n in names]
     floats = "1 float" if tree.n_outputs == 1 else f"{tree.n_outputs} floats"
     out = "an action index" if tree.kind == "classification" else f"a list of {floats}"
+    leaves_kind = " with linear leaves" if slope is not None else ""
     lines = [
         f"def {name}(x):",
-        f'    """Depth-{tree.depth} oblique decision tree (generated by torchrl_trees).',
+        f'    """Depth-{tree.depth} oblique decision tree{leaves_kind} (generated by torchrl_trees).',
         "",
         f"    x: a sequence of {tree.n_features} numbers ({', '.join(shown)}); returns {out}.",
         '    """',
@@ -347,7 +469,9 @@ def to_python(tree: ObliqueTree, name: str = "policy") -> str:
 # ---------------------------------------------------------------------------------------- files
 def _check_finite(tensors: dict, what: str) -> None:
     """Refuse NaN or infinite weights, thresholds or leaf values, naming the tensor and one position."""
-    for key in ("weight", "threshold", "leaf_value"):
+    for key in ("weight", "threshold", "leaf_value", "leaf_weight"):
+        if tensors.get(key) is None:
+            continue
         t = tensors[key].detach()
         bad = ~torch.isfinite(t)
         if bool(bad.any()):
@@ -365,9 +489,10 @@ def save(tree: ObliqueTree, path: str | os.PathLike) -> None:
     """
     _tree(tree, "save")
     path = Path(path)
+    slope, bounds = _leaf_weight(tree), _bounds(tree)
     payload = {
         "format": FORMAT,
-        "version": VERSION,
+        "version": 1 if slope is None and bounds is None else VERSION,  # see VERSION
         "kind": tree.kind,
         "depth": tree.depth,
         "feature_names": list(tree.feature_names) if tree.feature_names is not None else None,
@@ -376,6 +501,10 @@ def save(tree: ObliqueTree, path: str | os.PathLike) -> None:
         "threshold": tree.threshold.detach().cpu().clone(),
         "leaf_value": tree.leaf_value.detach().cpu().clone(),
     }
+    if slope is not None:
+        payload["leaf_weight"] = slope.detach().cpu().clone()
+    if bounds is not None:
+        payload["action_low"], payload["action_high"] = list(bounds[0]), list(bounds[1])
     _check_finite(payload, f"cannot save this tree to {path}")
     atomic_write(path, lambda f: torch.save(payload, f))
 
@@ -387,6 +516,16 @@ def _names(value, what: str, path) -> list[str] | None:
         raise ValueError(f"{path}: inconsistent ObliqueTree file: '{what}' must be a list of strings or None, "
                          f"got {type(value).__name__}")
     return list(value)
+
+
+def _action_bound(value, what: str, path) -> list[float] | None:
+    if value is None:
+        return None
+    if (not isinstance(value, list | tuple) or len(value) > MAX_LOAD_ELEMENTS
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
+        raise ValueError(f"{path}: inconsistent ObliqueTree file: '{what}' must be a list of numbers or None, "
+                         f"got {type(value).__name__}")
+    return [float(v) for v in value]
 
 
 def _check_bounds(payload: dict, path: Path, max_depth: int) -> None:
@@ -411,10 +550,13 @@ def _check_bounds(payload: dict, path: Path, max_depth: int) -> None:
     if members > MAX_LOAD_TREES:
         raise ValueError(f"{path}: tensor 'weight' of shape {tuple(weight.shape)} holds an ensemble of "
                          f"{members:,} trees, more than the {MAX_LOAD_TREES:,} a tree file may hold")
-    total = weight.numel() + threshold.numel() + leaf_value.numel()
+    slope = payload.get("leaf_weight")
+    total = weight.numel() + threshold.numel() + leaf_value.numel() + (0 if slope is None else slope.numel())
     if total > MAX_LOAD_ELEMENTS:
-        raise ValueError(f"{path}: tensors 'weight', 'threshold' and 'leaf_value' hold {total:,} elements, "
-                         f"more than the {MAX_LOAD_ELEMENTS:,} a tree file may hold")
+        names = "'weight', 'threshold' and 'leaf_value'" if slope is None else \
+            "'weight', 'threshold', 'leaf_value' and 'leaf_weight'"
+        raise ValueError(f"{path}: tensors {names} hold {total:,} elements, more than the "
+                         f"{MAX_LOAD_ELEMENTS:,} a tree file may hold")
 
 
 def read_tree_file(path: str | os.PathLike, map_location: str | torch.device = "cpu",
@@ -422,7 +564,8 @@ def read_tree_file(path: str | os.PathLike, map_location: str | torch.device = "
     """The checked contents of a file :func:`save` wrote, for :meth:`ObliqueTree.load`.
 
     Returns the constructor's arguments (``weight``, ``threshold``, ``leaf_value``, ``kind``,
-    ``feature_names``, ``action_names``) and the stored ``depth``, which the tree built from them
+    ``feature_names``, ``action_names``; from a version-2 file also ``leaf_weight``, ``action_low``
+    and ``action_high`` where the tree has them) and the stored ``depth``, which the tree built from them
     must have. ``max_depth`` defaults to :data:`MAX_LOAD_DEPTH`; the other limits are listed in
     :meth:`ObliqueTree.load`.
 
@@ -453,12 +596,22 @@ def read_tree_file(path: str | os.PathLike, map_location: str | torch.device = "
     missing = [k for k in ("kind", "depth", "weight", "threshold", "leaf_value") if k not in payload]
     if missing:
         raise ValueError(f"{path}: ObliqueTree file lacks {missing}; the file is damaged")
-    for key in ("weight", "threshold", "leaf_value"):
+    newer = [k for k in ("leaf_weight", "action_low", "action_high") if payload.get(k) is not None]
+    if newer and version < 2:
+        raise ValueError(f"{path}: an ObliqueTree file of version {version} holds {newer}, which only "
+                         "version 2 files have; the file is damaged")
+    for key in ("weight", "threshold", "leaf_value", *(["leaf_weight"] if "leaf_weight" in newer else [])):
         if not isinstance(payload[key], torch.Tensor):
             raise ValueError(f"{path}: '{key}' is a {type(payload[key]).__name__}, not a tensor")
     if not isinstance(payload["kind"], str):
         raise ValueError(f"{path}: field 'kind' is a {type(payload['kind']).__name__}, not a string")
     _check_bounds(payload, path, max_depth)
     _check_finite(payload, str(path))
-    return {**{k: payload[k] for k in ("weight", "threshold", "leaf_value", "kind", "depth")},
-            **{k: _names(payload.get(k), k, path) for k in ("feature_names", "action_names")}}
+    out = {**{k: payload[k] for k in ("weight", "threshold", "leaf_value", "kind", "depth")},
+           **{k: _names(payload.get(k), k, path) for k in ("feature_names", "action_names")}}
+    if "leaf_weight" in newer:
+        out["leaf_weight"] = payload["leaf_weight"]
+    for key in ("action_low", "action_high"):
+        if key in newer:
+            out[key] = _action_bound(payload[key], key, path)
+    return out

@@ -62,6 +62,45 @@ def _check_names(names: Sequence[str] | None, what: str, expected: int, count: s
     return names
 
 
+def _check_leaf_weight(leaf_weight, kind: str, leaf_value: torch.Tensor, n_features: int) -> None:
+    """Refuse linear-leaf weights that do not fit ``leaf_value [*E, L, K]`` and ``D`` features."""
+    if not isinstance(leaf_weight, torch.Tensor) or not leaf_weight.is_floating_point():
+        raise TypeError(f"leaf_weight must be a floating-point torch.Tensor or None, got {type(leaf_weight).__name__}"
+                        + (f" of dtype {leaf_weight.dtype}" if isinstance(leaf_weight, torch.Tensor) else ""))
+    if kind != "regression":
+        raise ValueError("leaf_weight (linear leaves) needs kind='regression': a classification leaf holds "
+                         "class scores, not an action a linear model could compute")
+    expected = (*leaf_value.shape, n_features)
+    if tuple(leaf_weight.shape) != expected:
+        raise ValueError(f"leaf_weight has shape {tuple(leaf_weight.shape)}, expected [*E, 2**d, K, D] = "
+                         f"{expected} (leaf_value {tuple(leaf_value.shape)}, D = {n_features})")
+    if leaf_weight.dtype != leaf_value.dtype:
+        raise TypeError(f"leaf_weight and leaf_value must share a dtype, got {leaf_weight.dtype}, {leaf_value.dtype}")
+
+
+def _check_action_bounds(low, high, kind: str, k: int) -> tuple[tuple[float, ...] | None, tuple[float, ...] | None]:
+    """``action_low`` / ``action_high`` as tuples of ``K`` floats (both or neither), ``low <= high``."""
+    if low is None and high is None:
+        return None, None
+    if low is None or high is None:
+        raise ValueError("pass both action_low and action_high, or neither")
+    if kind != "regression":
+        raise ValueError("action_low / action_high (the clip of the output) need kind='regression'")
+    out = []
+    for what, bound in (("action_low", low), ("action_high", high)):
+        if isinstance(bound, str | bytes):
+            raise TypeError(f"{what} must be a sequence of {k} numbers, not a {type(bound).__name__}")
+        values = tuple(float(v) for v in (bound.tolist() if isinstance(bound, torch.Tensor) else bound))
+        if len(values) != k:
+            raise ValueError(f"{what} has {len(values)} values for {k} outputs")
+        if any(math.isnan(v) for v in values):
+            raise ValueError(f"{what} = {values} holds NaN")
+        out.append(values)
+    if any(lo > hi for lo, hi in zip(*out, strict=True)):
+        raise ValueError(f"action_low {out[0]} exceeds action_high {out[1]} somewhere")
+    return out[0], out[1]
+
+
 @functools.lru_cache(maxsize=64)
 def _path_matrix(depth: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """``A [2**d - 1, 2**d]``: -1 where the leaf lies in the node's left subtree, +1 right, else 0."""
@@ -93,6 +132,13 @@ class ObliqueTree(nn.Module):
         action_names: optional names of the ``K`` outputs (classes or action dimensions).
             Names are at most :data:`MAX_NAME_LENGTH` characters and hold no control characters
             (newlines, tabs, ...); the exports escape whatever else they need to.
+        leaf_weight: optional, ``kind="regression"`` only: **linear leaves**, shape
+            ``[*E, 2**d, K, D]``. Leaf ``l`` then outputs ``leaf_value[l] + leaf_weight[l] @ x``
+            (``leaf_value`` is the bias); a zero row is a constant leaf. Routing is unchanged.
+        action_low / action_high: optional, ``kind="regression"`` only: ``K`` bounds (infinite
+            allowed) to which every output is clipped, so that the tree computes the action the
+            env receives (a linear leaf extrapolates past the bounds; :class:`TreePolicy` clips to
+            its action spec either way). Both or neither.
 
     The tensors are copied into parameters with ``requires_grad=False``; call
     ``tree.requires_grad_(True)`` to train them through the soft mode (``forward(x, temperature=τ)``).
@@ -110,6 +156,13 @@ class ObliqueTree(nn.Module):
                 [0.]])
         >>> tree.leaf_index(torch.tensor([[1.0, 0.0], [0.5, 0.0]]))   # 0.5 > 0.5 is false: left
         tensor([1, 0])
+        >>> linear = ObliqueTree(w, torch.tensor([0.5]), torch.tensor([[0.0], [1.0]]), kind="regression",
+        ...                      leaf_weight=torch.tensor([[[0.0, 2.0]], [[0.0, 0.0]]]),  # leaf 0: 2*x1
+        ...                      action_low=[-1.0], action_high=[1.0])
+        >>> linear(torch.tensor([[0.0, 0.25], [0.0, 3.0], [1.0, 0.0]]))          # clipped to [-1, 1]
+        tensor([[0.5000],
+                [1.0000],
+                [1.0000]])
     """
 
     def __init__(
@@ -121,6 +174,9 @@ class ObliqueTree(nn.Module):
         kind: str = "classification",
         feature_names: Sequence[str] | None = None,
         action_names: Sequence[str] | None = None,
+        leaf_weight: torch.Tensor | None = None,
+        action_low: Sequence[float] | None = None,
+        action_high: Sequence[float] | None = None,
     ):
         super().__init__()
         if kind not in ("classification", "regression"):
@@ -152,13 +208,22 @@ class ObliqueTree(nn.Module):
                             f"{threshold.dtype}, {leaf_value.dtype}")
         feature_names = _check_names(feature_names, "feature_names", weight.shape[-1], "features")
         action_names = _check_names(action_names, "action_names", leaf_value.shape[-1], "outputs")
+        if leaf_weight is not None:
+            _check_leaf_weight(leaf_weight, kind, leaf_value, weight.shape[-1])
+        action_low, action_high = _check_action_bounds(action_low, action_high, kind, leaf_value.shape[-1])
         self.weight = nn.Parameter(weight.detach().clone(), requires_grad=False)
         self.threshold = nn.Parameter(threshold.detach().clone(), requires_grad=False)
         self.leaf_value = nn.Parameter(leaf_value.detach().clone(), requires_grad=False)
+        if leaf_weight is None:
+            self.register_parameter("leaf_weight", None)
+        else:
+            self.leaf_weight = nn.Parameter(leaf_weight.detach().clone(), requires_grad=False)
         self.kind = kind
         self.depth = depth
         self.feature_names = feature_names
         self.action_names = action_names
+        self.action_low = action_low
+        self.action_high = action_high
 
     # ------------------------------------------------------------------ shapes
     @property
@@ -186,8 +251,26 @@ class ObliqueTree(nn.Module):
         """Number of leaves ``2**d``."""
         return self.leaf_value.shape[-2]
 
+    @property
+    def has_linear_leaves(self) -> bool:
+        """Whether the leaves are linear models (``leaf_weight`` is set)."""
+        return self.leaf_weight is not None
+
     def _meta(self) -> dict:
-        return {"kind": self.kind, "feature_names": self.feature_names, "action_names": self.action_names}
+        return {"kind": self.kind, "feature_names": self.feature_names, "action_names": self.action_names,
+                "action_low": self.action_low, "action_high": self.action_high}
+
+    def _like(self, weight, threshold, leaf_value, leaf_weight=None) -> ObliqueTree:
+        """A tree of these tensors with this tree's kind, names and bounds."""
+        return ObliqueTree(weight, threshold, leaf_value, leaf_weight=leaf_weight, **self._meta())
+
+    def _clip(self, value: torch.Tensor) -> torch.Tensor:
+        """``value [..., K]`` clipped to ``action_low``/``action_high`` (as it is without bounds)."""
+        if self.action_low is None:
+            return value
+        low = torch.tensor(self.action_low, dtype=value.dtype, device=value.device)
+        high = torch.tensor(self.action_high, dtype=value.dtype, device=value.device)
+        return torch.clamp(value, low, high)
 
     def _flatten_input(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Size]:
         """``[*E, *B, D] -> ([e, b, D], *B)`` after checking the shape."""
@@ -280,7 +363,8 @@ class ObliqueTree(nn.Module):
         return values.reshape(-1, *tail)[leaf + offset].reshape((*ens, *batch, *tail))
 
     def forward(self, x: torch.Tensor, temperature: float | None = None) -> torch.Tensor:
-        """Leaf values: ``[*E, *B, D] -> [*E, *B, K]``.
+        """Leaf values: ``[*E, *B, D] -> [*E, *B, K]`` (linear leaves: ``leaf_value[l] + leaf_weight[l] @ x``
+        at the reached leaf ``l``), clipped to ``action_low``/``action_high`` where the tree has them.
 
         Args:
             x: observations ``[*E, *B, D]``.
@@ -289,11 +373,22 @@ class ObliqueTree(nn.Module):
         """
         if temperature is not None:
             return self.soft_forward(x, temperature)
-        return self._at_leaves(x, self.leaf_value)
+        if self.leaf_weight is None:
+            return self._clip(self._at_leaves(x, self.leaf_value))
+        xf, batch = self._flatten_input(x)
+        n_ens, _, dim = xf.shape
+        leaf = self._route(xf)
+        offset = (torch.arange(n_ens, device=leaf.device) * self.n_leaves).unsqueeze(-1)
+        flat = (leaf + offset).reshape(-1)  # [e*b] rows of the flattened leaves
+        k = self.n_outputs
+        bias = self.leaf_value.reshape(-1, k).index_select(0, flat)
+        slope = self.leaf_weight.reshape(-1, k, dim).index_select(0, flat)  # [e*b, K, D]
+        out = torch.baddbmm(bias.unsqueeze(-1), slope, xf.reshape(-1, dim, 1)).squeeze(-1)
+        return self._clip(out).reshape((*self.ensemble_shape, *batch, k))
 
     def predict_action(self, x: torch.Tensor) -> torch.Tensor:
-        """The action: argmax index ``[*E, *B]`` (int64) for classification, the leaf value
-        ``[*E, *B, K]`` for regression.
+        """The action: argmax index ``[*E, *B]`` (int64) for classification, the output
+        ``[*E, *B, K]`` (:meth:`forward`) for regression.
 
         Example:
             >>> tree = ObliqueTree(torch.ones(1, 1), torch.zeros(1), torch.tensor([[1.0, 0.0], [0.0, 1.0]]))
@@ -310,8 +405,8 @@ class ObliqueTree(nn.Module):
 
         Each node sends ``x`` right with probability ``sigmoid((w·x - t) / temperature)``; a leaf's
         weight is the product of the probabilities along its path, and the output mixes the leaf
-        values by these weights. Gradients reach ``weight``, ``threshold`` and ``leaf_value`` (once
-        they require grad). As ``temperature -> 0`` the output tends to the hard one for every ``x``
+        values (linear leaves: each leaf's clipped output at ``x``) by these weights. Gradients
+        reach ``weight``, ``threshold``, ``leaf_value`` and ``leaf_weight`` (once they require grad). As ``temperature -> 0`` the output tends to the hard one for every ``x``
         not on a hyperplane (where the soft mode splits 50/50 while the hard mode goes left).
 
         Example:
@@ -335,7 +430,12 @@ class ObliqueTree(nn.Module):
             prob = torch.stack((prob * left[..., lo:hi], prob * right[..., lo:hi]), dim=-1)
             prob = prob.reshape(n_ens, n_rows, 2 ** (level + 1))
         values = self.leaf_value.reshape(n_ens, self.n_leaves, self.n_outputs)
-        out = torch.bmm(prob, values)
+        if self.leaf_weight is None:
+            out = torch.bmm(prob, self._clip(values))
+        else:  # every leaf's output at every x: [e, b, L, K]
+            slope = self.leaf_weight.reshape(n_ens, self.n_leaves, self.n_outputs, dim)
+            per_leaf = self._clip(torch.einsum("ebd,elkd->eblk", xf, slope) + values.unsqueeze(1))
+            out = (prob.unsqueeze(-1) * per_leaf).sum(-2)
         return out.reshape((*self.ensemble_shape, *batch, self.n_outputs))
 
     # ------------------------------------------------------------------ ensembles
@@ -358,7 +458,8 @@ class ObliqueTree(nn.Module):
         for i in index:
             if i is Ellipsis or i is None:
                 raise IndexError("Ellipsis/None indices are not supported; index the ensemble dims only")
-        return ObliqueTree(self.weight[index], self.threshold[index], self.leaf_value[index], **self._meta())
+        return self._like(self.weight[index], self.threshold[index], self.leaf_value[index],
+                          None if self.leaf_weight is None else self.leaf_weight[index])
 
     def select(self, index) -> ObliqueTree:
         """Same as ``tree[index]``: one member (or a sub-ensemble) of an ensemble."""
@@ -400,22 +501,27 @@ class ObliqueTree(nn.Module):
                     f"but trees[0] has {tuple(first.weight.shape)}, {tuple(first.leaf_value.shape)}{hint}"
                 )
             if tr._meta() != first._meta():
-                raise ValueError(f"trees[{i}] differs from trees[0] in kind or feature/action names: "
-                                 f"{tr._meta()} vs {first._meta()}")
+                raise ValueError(f"trees[{i}] differs from trees[0] in kind or feature/action names (or action "
+                                 f"bounds): {tr._meta()} vs {first._meta()}")
+            if tr.has_linear_leaves != first.has_linear_leaves:
+                raise ValueError(f"trees[{i}] has {'linear' if tr.has_linear_leaves else 'constant'} leaves, "
+                                 f"trees[0] {'linear' if first.has_linear_leaves else 'constant'} ones; "
+                                 "an ensemble's members share one leaf kind")
             if tr.weight.dtype != first.weight.dtype or tr.weight.device != first.weight.device:
                 raise ValueError(f"trees[{i}] has dtype/device {tr.weight.dtype}/{tr.weight.device}, "
                                  f"trees[0] {first.weight.dtype}/{first.weight.device}")
-        return ObliqueTree(
+        return first._like(
             torch.stack([tr.weight for tr in trees]),
             torch.stack([tr.threshold for tr in trees]),
             torch.stack([tr.leaf_value for tr in trees]),
-            **first._meta(),
+            None if first.leaf_weight is None else torch.stack([tr.leaf_weight for tr in trees]),
         )
 
     def with_depth(self, depth: int) -> ObliqueTree:
         """The same function as a complete tree of a larger (or equal) ``depth``.
 
-        The old leaves become pass-through nodes whose subtrees' leaves all carry the old value.
+        The old leaves become pass-through nodes whose subtrees' leaves all carry the old value
+        (and linear model).
 
         Example:
             >>> tree = ObliqueTree(torch.ones(1, 1), torch.zeros(1), torch.tensor([[0.0], [1.0]]))
@@ -431,7 +537,8 @@ class ObliqueTree(nn.Module):
         threshold = torch.cat([self.threshold, self.threshold.new_zeros(*ens, extra)], dim=-1)
         old_leaf = torch.arange(2**depth, device=self.weight.device) >> (depth - self.depth)
         leaf_value = self.leaf_value.index_select(-2, old_leaf)
-        return ObliqueTree(weight, threshold, leaf_value, **self._meta())
+        leaf_weight = None if self.leaf_weight is None else self.leaf_weight.index_select(-3, old_leaf)
+        return self._like(weight, threshold, leaf_value, leaf_weight)
 
     # ------------------------------------------------------------------ reading
     def _reachable(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -458,9 +565,10 @@ class ObliqueTree(nn.Module):
         """Number of trainable tree parameters, counting only real split nodes and reachable leaves.
 
         Each real split has ``D + 1`` parameters (weights and threshold); each leaf has one (the
-        action, for classification) or ``K`` (the action vector, for regression). For a complete
-        tree of depth ``d`` with only real splits this is the paper's Table 4 formula
-        ``(2**d - 1) * (D + 1) + 2**d`` (times ``K`` on the leaves for a ``K``-dim regression).
+        action, for classification) or ``K`` (the action vector, for regression), and a linear leaf
+        also its non-zero ``leaf_weight`` entries. For a complete tree of depth ``d`` with only real
+        splits this is the paper's Table 4 formula ``(2**d - 1) * (D + 1) + 2**d`` (times ``K`` on
+        the leaves for a ``K``-dim regression).
 
         Returns:
             an ``int`` for a single tree, an int64 tensor of shape ``[*E]`` for an ensemble.
@@ -473,6 +581,8 @@ class ObliqueTree(nn.Module):
         real, _, leaves = self._reachable()
         per_leaf = 1 if self.kind == "classification" else self.n_outputs
         count = real.sum(-1) * (self.n_features + 1) + leaves.sum(-1) * per_leaf
+        if self.leaf_weight is not None:
+            count = count + ((self.leaf_weight != 0).sum((-1, -2)) * leaves).sum(-1)
         return int(count) if count.ndim == 0 else count
 
     def to_text(self, precision: int = 4) -> str:
@@ -481,7 +591,9 @@ class ObliqueTree(nn.Module):
         Each split reads ``if w·x <= t:`` (left branch) ``else:`` (right branch), scaled so that the
         largest ``|w_i|`` is 1 (a one-feature split reads ``x_i <= t`` or ``x_i >= t``); weights and
         thresholds are shown with ``precision`` significant digits, zero weights are omitted and
-        pass-through nodes do not appear. Leaves read ``action = a (name)`` (classification) or ``action = [v, ...]``.
+        pass-through nodes do not appear. Leaves read ``action = a (name)`` (classification) or ``action = [v, ...]``;
+        a linear leaf reads one line per action dimension, ``force = clip(0.31*x - 1.2*theta_dot + 0.05, -3, 3)``
+        with only its non-zero terms (``clip`` only with ``action_low``/``action_high``).
 
         Example:
             >>> import torch
@@ -507,7 +619,12 @@ class ObliqueTree(nn.Module):
         classification tree, or the list of ``K`` floats of a regression tree. Weights and thresholds
         are written exactly (``repr`` of the float32 values); the arithmetic is Python's float64, so an
         observation within float32 rounding of a hyperplane may go the other way than in the float32
-        tensor forward pass (axis-parallel splits, whose weights are 1, always agree).
+        tensor forward pass (axis-parallel splits, whose weights are 1, always agree), and a linear
+        leaf's ``b + w·x`` agrees with the forward pass to float32 rounding (constant and clipped
+        outputs exactly). Clipping to ``action_low``/``action_high`` is written as conditional
+        expressions: the code needs no builtins. A NaN observation goes left at every split in both;
+        at a linear leaf it makes the outputs with a non-zero weight on it NaN in both, and in the
+        forward pass the other outputs too (``0 * NaN``), which the code writes without the term.
 
         Example:
             >>> import torch
@@ -561,10 +678,13 @@ class ObliqueTree(nn.Module):
                                                        feature_names=feature_names, action_names=action_names))
 
     def save(self, path: str | os.PathLike) -> None:
-        """Write the tree to ``path`` (a ``torch.save`` file holding only tensors, strings and ints).
+        """Write the tree to ``path`` (a ``torch.save`` file holding only tensors, strings and numbers).
 
         The file is written to a temporary name in the same folder and renamed into place, so a killed
-        process never leaves a half-written tree.
+        process never leaves a half-written tree. A constant-leaf tree without bounds is written in
+        format version 1, which every release reads; ``leaf_weight`` or ``action_low``/``action_high``
+        make it version 2 (:data:`~torchrl_trees.modules.export.VERSION`), which older releases refuse
+        rather than misread.
 
         Example:
             >>> import tempfile, os
@@ -612,4 +732,10 @@ class ObliqueTree(nn.Module):
 
     def extra_repr(self) -> str:
         ens = f", ensemble={tuple(self.ensemble_shape)}" if self.ensemble_shape else ""
-        return f"depth={self.depth}, features={self.n_features}, outputs={self.n_outputs}, kind={self.kind}{ens}"
+        linear = ""
+        if self.leaf_weight is not None:
+            most = int((self.leaf_weight != 0).sum(-1).max()) if self.leaf_weight.numel() else 0
+            linear = f", leaves=linear (at most {most} non-zero weights per output)"
+        clip = f", clip=[{list(self.action_low)}, {list(self.action_high)}]" if self.action_low is not None else ""
+        return (f"depth={self.depth}, features={self.n_features}, outputs={self.n_outputs}, "
+                f"kind={self.kind}{ens}{linear}{clip}")

@@ -133,6 +133,8 @@ def why_not(policy, env_name: str) -> str | None:
     action, tree = policy.module, policy.tree
     if not isinstance(tree, ObliqueTree) or len(tree.ensemble_shape) > 1:
         return "the tree is not an ObliqueTree or 1-D ensemble of them"
+    if tree.leaf_weight is not None:  # the kernel's leaves are constants; the torch runner computes b + W x
+        return "the tree has linear leaves (leaf_weight); the kernel runs constant-leaf trees"
     if tree.weight.dtype != torch.float32 or tree.weight.device.type != "cpu":
         return (f"the tree is {tree.weight.dtype} on {tree.weight.device}; the kernel runs float32 "
                 "trees on the CPU")
@@ -166,7 +168,8 @@ def fused_policy(policy, env_name: str) -> tuple[torch.Tensor, torch.Tensor, tor
     if why_not(policy, env_name) is not None:
         return None
     action, tree = policy.module, policy.tree
-    leaves = tree.leaf_value.detach().reshape(-1, tree.n_leaves, tree.n_outputs)
+    # the tree's own clip (action_low / action_high, if it has one), then TreeAction's
+    leaves = tree._clip(tree.leaf_value.detach()).reshape(-1, tree.n_leaves, tree.n_outputs)
     if env_name in CONTINUOUS:
         values = torch.clamp(leaves, action.low, action.high) if action.encoding == "clip" else leaves
         leaf_action = values.to(action.dtype).to(torch.float32)[..., 0]  # the env takes float32
