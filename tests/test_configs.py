@@ -22,7 +22,7 @@ def options(group):
 def test_groups_are_complete():
     assert options("env") == sorted(ENVS)
     assert options("sampler") == ["bb", "eps", "iter"]
-    assert options("tree") == ["cart", "opct"]
+    assert options("tree") == ["cart", "linear", "opct"]
     assert options("logger") == ["csv", "none", "tensorboard"]
     assert {"paper", "quick"} <= set(options("experiment"))
 
@@ -31,6 +31,10 @@ def test_every_combination_composes():
     with initialize_config_dir(str(CONF), version_base=None):
         for env, sampler, tree in itertools.product(options("env"), options("sampler"), options("tree")):
             cfg = compose("config", overrides=[f"env={env}", f"sampler={sampler}", f"tree={tree}"])
+            if tree == "linear" and ENVS[env].discrete:  # linear leaves compute continuous actions
+                with pytest.raises(ValueError, match="linear leaves"):
+                    distill_kwargs(cfg)
+                continue
             kwargs = distill_kwargs(cfg)
             assert kwargs["env"] == env and kwargs["sampler"].name == sampler and kwargs["tree"] == tree
             assert cfg.oracle.algorithm in {"ppo", "dqn", "td3", "sac"}

@@ -200,14 +200,34 @@ def test_a_logger_gets_scalars_per_generation():
     assert sorted(s for n, s in rec.scalars if n == "refine/incumbent_return") == [0, 1]
 
 
-def test_an_env_step_budget_stops_refinement():
-    result = refine(pendulum_tree(), "pendulum", generations=None, max_env_steps=10_000,
-                    population=6, episodes=3, final_episodes=2, progress=False)
+def test_an_env_step_budget_is_a_hard_cap_final_reselection_included(monkeypatch):
+    budget, population, episodes, final_episodes = 20_000, 6, 3, 2
+    counted = []
+
+    def counting(*args, **kwargs):  # an independent count: the episode lengths every rollout returned
+        result = evaluate(*args, **kwargs)
+        counted.append(int(result.lengths.sum()))
+        return result
+
+    monkeypatch.setattr(refine_module, "evaluate", counting)
+    result = refine(pendulum_tree(), "pendulum", generations=None, max_env_steps=budget,
+                    population=population, episodes=episodes, final_episodes=final_episodes, progress=False)
+    assert sum(counted) == result.env_steps <= budget
+    # Pendulum's episodes all last 200 steps: it stopped only when the next generation (at most
+    # pop + 3 candidates) and a final of at most 4 + 3 candidates could have run past the cap
     steps = [h.env_steps for h in result.history]
-    # a generation starts only while the budget is not spent: all but the last began under it
-    assert len(steps) >= 2 and steps[-2] < 10_000 <= steps[-1]
+    assert len(steps) >= 2
+    assert steps[-1] + (population + 3) * episodes * 200 + (4 + 3) * final_episodes * 200 > budget
     final = result.env_steps - steps[-1]  # the final re-selection: 2 episodes of 200 steps per finalist
     assert final > 0 and final % 400 == 0
+
+
+def test_an_env_step_budget_too_small_for_one_generation_is_refused():
+    floor = refine_module.RefineOptions(population=6, episodes=3, final_episodes=2).env_step_floor(200, 11)
+    assert floor == 200 * (3 + 8 * 3 + 3 * 2)
+    with pytest.raises(ValueError, match="cannot pay for one generation"):
+        refine(pendulum_tree(), "pendulum", generations=None, max_env_steps=floor - 1, population=6,
+               episodes=3, final_episodes=2, progress=False)
 
 
 @pytest.mark.parametrize("bad, match", [

@@ -34,7 +34,7 @@ from torchrl_trees.collectors import (
 )
 from torchrl_trees.collectors.options import check_bool, check_int, check_positive
 from torchrl_trees.envs import EnvSpec, get_spec
-from torchrl_trees.fitting import fit_cart, fit_opct
+from torchrl_trees.fitting import fit_cart, fit_linear, fit_opct
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.native.threads import torch_threads
 from torchrl_trees.refine import (
@@ -64,11 +64,12 @@ __all__ = [
     "derive_seed",
     "distill",
     "json_ready",
+    "oracle_training_frames",
 ]
 
 logger = logging.getLogger(__name__)
 
-TREE_KINDS = {"opct": fit_opct, "cart": fit_cart}
+TREE_KINDS = {"opct": fit_opct, "cart": fit_cart, "linear": fit_linear}
 
 
 @dataclass
@@ -100,8 +101,9 @@ class DistillResult:
         test_returns: its returns on ``test_episodes`` fresh episodes, ``[test_episodes]``.
         oracle_returns: the oracle's returns on the same test episodes (``None`` if not measured).
         history: one :class:`IterationRecord` per iteration.
-        dataset: the final dataset (``"observation"``, ``"action"``, ``"iteration"``).
-        oracle_queries: observations the oracle labelled (collection included).
+        dataset: the final dataset (``"observation"``, ``"action"``, ``"iteration"``; ``None`` for a
+            search without an oracle, :func:`torchrl_trees.direct.search`).
+        oracle_queries: observations the oracle labelled (collection included; ``None`` without one).
         times: wall time in seconds split into ``fitting``, ``evaluation``, ``labelling``, ``total``
             (and ``refinement`` with ``refine``).
         config: the arguments of the run.
@@ -120,6 +122,9 @@ class DistillResult:
             initial data, BB's box), ``evaluation`` (selection), ``reselection`` (``final_episodes``),
             ``test`` (trees and oracle), ``refinement`` and ``total``.
         steps_per_second: ``env_steps`` per second of each phase (``None`` for a phase without steps).
+        oracle_training_frames: the env frames the oracle was trained on, where its checkpoint records
+            them (the shipped zoo oracles and ``examples/train_oracle.py``'s do; SB3 imports do not),
+            so that a run's cost can be told with its oracle's: ``None`` where unknown.
     """
 
     tree: ObliqueTree
@@ -127,8 +132,8 @@ class DistillResult:
     test_returns: torch.Tensor
     oracle_returns: torch.Tensor | None
     history: list[IterationRecord]
-    dataset: TensorDict
-    oracle_queries: int
+    dataset: TensorDict | None
+    oracle_queries: int | None
     times: dict[str, float]
     config: dict[str, Any] = field(default_factory=dict)
     env_spec: EnvSpec | None = None
@@ -139,6 +144,7 @@ class DistillResult:
     unrefined_fidelity: dict[str, Any] | None = None
     env_steps: dict[str, int] = field(default_factory=dict)
     steps_per_second: dict[str, float | None] = field(default_factory=dict)
+    oracle_training_frames: int | None = None
 
     @property
     def test_return(self) -> float:
@@ -149,7 +155,9 @@ class DistillResult:
 
         Undefined values are ``None`` (``null`` in JSON), never NaN: ``test_return_std`` of a single
         test episode, ``oracle_return`` when the oracle was not measured, ``reward_threshold`` and
-        ``solved`` for an env without a threshold. A refined run (``refine``) adds ``refine``
+        ``solved`` for an env without a threshold, ``oracle_training_frames`` where the oracle's
+        checkpoint does not record them; every oracle field (and ``dataset_size``) of a search
+        without an oracle (:func:`torchrl_trees.direct.search`). A refined run (``refine``) adds ``refine``
         (:meth:`~torchrl_trees.refine.RefineResult.summary` or ``None``), ``unrefined_test_return``
         ``unrefined_selection_return`` and ``unrefined_fidelity`` (see the attributes).
         """
@@ -180,8 +188,9 @@ class DistillResult:
             "test_episodes": int(self.test_returns.numel()),
             "solved": None if threshold is None else self.test_return >= threshold,
             "fidelity": self.fidelity,
-            "dataset_size": int(self.dataset.numel()),
-            "oracle_queries": int(self.oracle_queries),
+            "dataset_size": None if self.dataset is None else int(self.dataset.numel()),
+            "oracle_queries": None if self.oracle_queries is None else int(self.oracle_queries),
+            "oracle_training_frames": self.oracle_training_frames,
             "n_parameters": int(self.tree.n_parameters()),
             "wall_time": dict(self.times),
             "env_steps": dict(self.env_steps),
@@ -264,6 +273,9 @@ class DistillArguments(RunArguments):
         object.__setattr__(self, "sampler", sampler_options(self.sampler))
         if self.tree not in TREE_KINDS:
             raise ValueError(f"unknown tree kind {self.tree!r}; valid kinds are: {', '.join(TREE_KINDS)}")
+        if self.tree == "linear" and spec.discrete:
+            raise ValueError(f"tree='linear' (linear leaves) computes continuous actions, but {spec.name}'s "
+                             f"actions are discrete ({spec.n_actions} choices); use tree='opct' or 'cart'")
         check_int("depth", self.depth, minimum=1, maximum=MAX_DEPTH,
                   why=f": a depth-d tree stores 2**d - 1 nodes of {spec.observation_dim} weights for each "
                       f"of the {self.n_trees} candidates, and time and memory double with every level "
@@ -276,6 +288,13 @@ class DistillArguments(RunArguments):
             raise ValueError(f"tree_kwargs must be a dict of fitter hyperparameters, got {self.tree_kwargs!r}")
         object.__setattr__(self, "tree_kwargs", dict(self.tree_kwargs or {}))
         object.__setattr__(self, "refine", refine_options(self.refine))
+        if self.refine is not None and self.refine.max_env_steps is not None:
+            fixed = (self.refine.episodes + self.refine.final_episodes) * spec.max_episode_steps
+            if self.refine.max_env_steps < fixed:  # the units and a final of the start tree alone
+                raise ValueError(f"refine.max_env_steps={self.refine.max_env_steps:,} is below what refinement "
+                                 f"spends without a single generation, up to {fixed:,} env steps on {spec.name} "
+                                 f"({self.refine.episodes} + {self.refine.final_episodes} episodes of up to "
+                                 f"{spec.max_episode_steps} steps); raise it or lower episodes / final_episodes")
         self.sampler.check(spec, eval_episodes=self.eval_episodes)
 
     def config(self) -> dict[str, Any]:
@@ -331,7 +350,8 @@ def distill(
             :class:`~torchrl_trees.collectors.EpsOptions` (oracle episodes: ``n_samples``) or
             :class:`~torchrl_trees.collectors.BBOptions` (bounding box: ``n_samples``,
             ``iqr_factor``); a name, ``"iter"``, ``"eps"`` or ``"bb"``, means its paper defaults.
-        tree: ``"opct"`` or ``"cart"``.
+        tree: ``"opct"``, ``"cart"`` or ``"linear"`` (OPCT splits with sparse linear leaves, for
+            continuous actions: :func:`~torchrl_trees.fitting.fit_linear`).
         depth: tree depth ``d``, 1 to :data:`MAX_DEPTH`.
         n_trees: candidate trees per iteration (``T_max``), fitted and evaluated as one batch.
         eval_episodes: episodes per candidate for selection (``n_eps``).
@@ -371,6 +391,9 @@ def distill(
         >>> result.tree.depth, len(result.history), result.dataset.numel()
         (1, 2, 1200)
     """
+    if oracle is None:
+        raise ValueError("distill needs an oracle to imitate; without one, search the tree for return "
+                         "directly: torchrl_trees.direct.search(env, depth=...) (oracle=none in Hydra)")
     values = locals()  # the parameters but the oracle are the fields of DistillArguments
     args = DistillArguments(**{f.name: values[f.name] for f in fields(DistillArguments)})
     with torch_threads(num_threads):
@@ -506,6 +529,7 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
         fidelity=agreement, unrefined_fidelity=None if args.refine is None else unrefined_agreement,
         env_steps=steps,
         steps_per_second={k: n / seconds[k] if n and seconds[k] > 0 else None for k, n in steps.items()},
+        oracle_training_frames=oracle_training_frames(oracle),
     )
     scalars = {"test/return_mean": result.test_return, "test/return_std": _std(result.test_returns),
                **{f"fidelity/{k}": v for k, v in result.fidelity.items() if k != "states"},
@@ -517,6 +541,21 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
                 times["total"], steps["total"] / times["total"])
     sink.text("tree/rules", best_tree.to_text())
     return result
+
+
+def oracle_training_frames(oracle) -> int | None:
+    """The env frames ``oracle`` was trained on, from its checkpoint's metadata
+    (``oracle.oracle_info["metadata"]["frames"]``, :func:`~torchrl_trees.oracles.load_checkpoint`'s);
+    ``None`` where it records none (an SB3 import, a hand-made actor).
+
+    >>> from torchrl_trees.oracles import load_oracle
+    >>> oracle_training_frames(load_oracle("cartpole")) > 0, oracle_training_frames(object())
+    (True, None)
+    """
+    info = getattr(oracle, "oracle_info", None)
+    metadata = info.get("metadata") if isinstance(info, dict) else None
+    frames = metadata.get("frames") if isinstance(metadata, dict) else None
+    return frames if isinstance(frames, int) and not isinstance(frames, bool) and frames >= 0 else None
 
 
 def _refine_selected(tree: ObliqueTree, args: DistillArguments, *, times: dict[str, float],
@@ -549,5 +588,7 @@ def _fit(fit, data: TensorDict, spec, *, depth: int, n_trees: int, seed: int, **
     if spec.discrete:
         return fit(obs, data["action"].reshape(-1), depth=depth, n_trees=n_trees, task="classification",
                    n_classes=spec.n_actions, seed=seed, **kwargs)
+    if fit is fit_linear:  # linear leaves extrapolate: the tree clips its output to the env's bounds
+        kwargs.update(action_low=spec.action_low, action_high=spec.action_high)
     return fit(obs, data["action"].reshape(obs.shape[0], -1), depth=depth, n_trees=n_trees,
                task="regression", seed=seed, **kwargs)

@@ -129,8 +129,14 @@ class RefineOptions:
     """The settings of one :func:`refine` run (all but the tree, env, seed and display), checked once.
 
     :func:`torchrl_trees.distillation.distill` takes one as ``refine=`` to refine its selected tree
-    before the test; the Hydra node ``refine:`` (``experiment=shallowest``) builds one with
-    :func:`refine_options`. The fields are :func:`refine`'s keyword arguments of the same names.
+    before the test, :func:`torchrl_trees.direct.search` as the settings of each of its starts; the
+    Hydra node ``refine:`` (``experiment=shallowest``) builds one with :func:`refine_options`. The
+    fields are :func:`refine`'s keyword arguments of the same names.
+
+    ``max_env_steps`` is a hard cap on every env step the refinement takes, the final re-selection
+    included: a generation starts only if it and the final re-selection fit even if every one of
+    their episodes ran to the env's step limit (:meth:`env_step_floor` is the least cap that admits
+    one generation).
 
     >>> RefineOptions(generations=50, sigma=0.3).episodes
     20
@@ -173,6 +179,19 @@ class RefineOptions:
         if self.keep_sparsity is not None:
             check_bool("keep_sparsity", self.keep_sparsity)
         check_bool("restarts", self.restarts)
+
+    def env_step_floor(self, max_episode_steps: int, n_free: int) -> int:
+        """The most env steps the units, one generation and the final re-selection can take (every
+        episode to the step limit ``max_episode_steps``; ``n_free`` free parameters give CMA-ES's
+        default population): the least ``max_env_steps`` under which :func:`refine` runs a generation.
+
+        >>> RefineOptions(population=10, episodes=2, final_episodes=5).env_step_floor(200, n_free=7)
+        8200
+        """
+        # cmaes' default population (its eq. 48); a generation also plays the search mean and the incumbent
+        pop = self.population if self.population is not None else 4 + int(np.floor(3 * np.log(n_free)))
+        # after one generation the final re-selection has at most the start, the mean and a challenger
+        return max_episode_steps * (self.episodes + (pop + 2) * self.episodes + 3 * self.final_episodes)
 
 
 def refine_options(value: RefineOptions | Mapping[str, Any] | None) -> RefineOptions | None:
@@ -280,6 +299,11 @@ class TreeCodec:
     - a regression leaf ``v`` as ``(v - c) / h`` with ``c, h`` the centre and half-width of the
       action bounds (``0, 1`` when unbounded); decoded values are clipped to the bounds, which does
       not change the acted action.
+    - a linear leaf ``b + W x`` (``tree.leaf_weight``) as its action at the visited mean,
+      ``(b + W·mu - c) / h`` (not clipped: the tree clips its output), and each **non-zero** weight
+      as ``W_kj s_j / h_k``, so a step of ``sigma`` moves action ``k`` by ``sigma`` half-widths per
+      standard deviation of feature ``j``; zero weights stay zero (a leaf keeps its sparse support),
+      whatever ``keep_sparsity`` says.
     - a classification leaf as ``K`` scores starting at ``margin * one_hot(action)``; the argmax acts,
       so a leaf changes its action when noise overcomes the margin. Decoded leaves keep their original
       scores where the action is unchanged and become one-hot scores of the new action otherwise.
@@ -301,6 +325,10 @@ class TreeCodec:
         >>> back = codec.decode_one(codec.x0)
         >>> torch.allclose(back.weight, tree.weight), torch.allclose(back.threshold, tree.threshold)
         (True, True)
+        >>> linear = ObliqueTree(tree.weight, tree.threshold, tree.leaf_value, kind="regression",
+        ...                      leaf_weight=torch.tensor([[[0.0, 0.3]], [[-1.0, 0.0]]]))
+        >>> TreeCodec(linear, torch.zeros(2), torch.ones(2)).x0.shape     # and 2 non-zero leaf weights
+        (7,)
     """
 
     def __init__(self, tree: ObliqueTree, obs_mean: torch.Tensor, obs_std: torch.Tensor,
@@ -346,7 +374,16 @@ class TreeCodec:
             self.actions0 = leaf_value.argmax(-1)  # [L]
             l0 = margin * torch.nn.functional.one_hot(self.actions0[self.leaves], self.n_outputs).to(f64)
         self.n_weights = int(free.sum())
-        self.x0 = torch.cat([self.u0[free], b0, l0.reshape(-1)]).numpy()
+        self.slope = None if tree.leaf_weight is None else tree.leaf_weight.detach().to(f64)  # [L, K, D]
+        omega0 = l0.new_zeros(0)
+        if self.slope is not None:
+            slope = self.slope[self.leaves]  # [Lr, K, D]
+            self.slope_free = slope != 0
+            at_mean = leaf_value[self.leaves] + (slope * self.mu).sum(-1)
+            l0 = (at_mean - self.centre) / self.half
+            omega0 = (slope * self.s / self.half.unsqueeze(-1))[self.slope_free]
+        self.n_leaf_values = int(l0.numel())
+        self.x0 = torch.cat([self.u0[free], b0, l0.reshape(-1), omega0]).numpy()
 
     @staticmethod
     def _representatives(weight, threshold, depth) -> list[int]:
@@ -368,12 +405,14 @@ class TreeCodec:
         return int(self.x0.shape[0])
 
     def _split(self, x: torch.Tensor):
-        nw, nr = self.n_weights, self.nodes.numel()
-        return x[:, :nw], x[:, nw : nw + nr], x[:, nw + nr :].reshape(x.shape[0], -1, self.n_outputs)
+        """Split weights, thresholds, leaves ``[P, Lr, K]`` and linear-leaf weights of ``x [P, dim]``."""
+        nw, nr, nl = self.n_weights, self.nodes.numel(), self.n_leaf_values
+        leaves = x[:, nw + nr : nw + nr + nl].reshape(x.shape[0], -1, self.n_outputs)
+        return x[:, :nw], x[:, nw : nw + nr], leaves, x[:, nw + nr + nl :]
 
     def _splits(self, x: torch.Tensor):
         """Weights ``[P, n, D]`` and thresholds ``[P, n]`` for parameter vectors ``x [P, dim]``."""
-        uw, b, _ = self._split(x)
+        uw, b, _, _ = self._split(x)
         p = x.shape[0]
         u = self.u0.expand(p, -1, -1).clone()
         u[:, self.free] = uw
@@ -389,8 +428,18 @@ class TreeCodec:
         """Regression leaf values clipped to the action bounds (where there are bounds)."""
         return value if self.low is None else value.clamp(self.low, self.high)
 
+    def _linear_leaves(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Biases ``[P, L, K]`` and weights ``[P, L, K, D]`` of linear leaves for ``x [P, dim]``."""
+        _, _, leaves, omega = self._split(x)
+        p = x.shape[0]
+        slope = self.slope[self.leaves].expand(p, -1, -1, -1).clone()
+        slope[:, self.slope_free] = omega
+        slope = slope * self.half.unsqueeze(-1) / self.s
+        bias = self.centre + self.half * leaves - (slope * self.mu).sum(-1)
+        return bias[:, self.rep_pos], slope[:, self.rep_pos]
+
     def _leaf_values(self, x: torch.Tensor, keep_scores: bool) -> torch.Tensor:
-        _, _, leaves = self._split(x)
+        _, _, leaves, _ = self._split(x)
         if self.kind == "regression":
             return self._clip(self.centre + self.half * leaves)[:, self.rep_pos]
         action = leaves.argmax(-1)[:, self.rep_pos]  # [P, L]
@@ -404,9 +453,15 @@ class TreeCodec:
         """Parameter vectors ``[P, dim]`` -> an ensemble tree of ``P`` members (for evaluation;
         ``keep_scores``: as :meth:`decode_one`)."""
         x = torch.as_tensor(np.asarray(x, dtype=np.float64)).reshape(-1, self.dim)
-        (weight, threshold), leaf_value = self._splits(x), self._leaf_values(x, keep_scores)
+        weight, threshold = self._splits(x)
         dtype = self.tree.weight.dtype
-        return ObliqueTree(weight.to(dtype), threshold.to(dtype), leaf_value.to(dtype), **self.tree._meta())
+        if self.slope is None:
+            leaf_value, leaf_weight = self._leaf_values(x, keep_scores), None
+        else:
+            leaf_value, leaf_weight = self._linear_leaves(x)
+            leaf_weight = leaf_weight.to(dtype)
+        return ObliqueTree(weight.to(dtype), threshold.to(dtype), leaf_value.to(dtype), leaf_weight=leaf_weight,
+                           **self.tree._meta())
 
     def decode_one(self, x: np.ndarray) -> ObliqueTree:
         """One parameter vector ``[dim]`` -> a single tree (classification leaves keep their scores
@@ -423,7 +478,9 @@ def _keep_sparsity(tree: ObliqueTree, keep_sparsity: bool | None) -> bool:
 
 
 def free_parameters(tree: ObliqueTree, keep_sparsity: bool | None = None) -> int:
-    """How many parameters :func:`refine` would tune in ``tree`` (it needs at least 2).
+    """How many parameters :func:`refine` would tune in ``tree`` (it needs at least 2): the free
+    split weights, the real splits' thresholds, each reachable leaf's ``K`` values (or class
+    scores) and, for linear leaves, their non-zero weights (:class:`TreeCodec`).
 
     >>> constant = ObliqueTree(torch.zeros(1, 3), torch.zeros(1), torch.ones(2, 1), kind="regression")
     >>> free_parameters(constant)     # a pass-through root: one leaf value is all there is
@@ -461,7 +518,11 @@ def refine(
         tree: a single :class:`ObliqueTree` for ``env`` (e.g. ``distill(...).tree``).
         env: a registry name or any env :func:`torchrl_trees.envs.resolve_env` accepts.
         generations: stop after this many generations (``None``: no limit).
-        max_env_steps: stop before a generation once this many environment steps were spent.
+        max_env_steps: a hard cap on the environment steps of the whole refinement, the units'
+            episodes and the final re-selection included: a generation starts only if it and the
+            final re-selection fit even with every episode at the env's step limit, so
+            ``result.env_steps <= max_env_steps`` always (a cap below
+            :meth:`RefineOptions.env_step_floor` is refused: not even one generation would fit).
         max_seconds: a wall-time cap, the final re-selection included: the first generation
             starts if the cap has not passed, each later one only if it and the final re-selection
             still fit, by the estimate of the last generation (its seconds, and its seconds per env
@@ -524,6 +585,12 @@ def refine(
     if n_free < 2:
         raise ValueError(f"the tree has {n_free} free parameter(s) and CMA-ES needs at least 2: "
                          "a deeper tree, or keep_sparsity=False, gives it more")
+    floor = options.env_step_floor(spec.max_episode_steps, n_free)
+    if max_env_steps is not None and max_env_steps < floor:
+        raise ValueError(f"max_env_steps={max_env_steps:,} cannot pay for one generation: the units, one "
+                         f"generation and the final re-selection may take {floor:,} env steps on {spec.name} "
+                         f"({spec.max_episode_steps} steps an episode); raise max_env_steps or lower "
+                         "population, episodes or final_episodes")
     with torch_threads(num_threads):
         return _refine(tree, args, options, oracle=oracle)
 
@@ -589,9 +656,20 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions, oracl
         final = last_seconds / last_steps * (len(finalists()) + 1) * options.final_episodes * last_length
         return elapsed + generation + final <= options.max_seconds
 
-    g, start_length = 0, float(scale.lengths.double().mean())
-    while ((options.generations is None or g < options.generations)
-           and (options.max_env_steps is None or env_steps < options.max_env_steps) and time_left()):
+    def steps_left() -> bool:
+        """Whether the env-step cap admits another generation and the final re-selection after it,
+        with every episode at the step limit: the next generation plays ``pop`` samples, the mean,
+        the incumbent and the challenger; the final after it at most the start, the recent
+        incumbents (one more if the challenger wins), the mean and a new challenger."""
+        if options.max_env_steps is None:
+            return True
+        generation = (pop + 2 + (challenger is not None)) * episodes * max_length
+        pool = {x.tobytes() for x in (codec.x0, *incumbents[-options.finalists:], challenger) if x is not None}
+        final = (len(pool) + 2) * options.final_episodes * max_length
+        return env_steps + generation + final <= options.max_env_steps
+
+    g, start_length, max_length = 0, float(scale.lengths.double().mean()), spec.max_episode_steps
+    while ((options.generations is None or g < options.generations) and steps_left() and time_left()):
         t0, steps0 = perf_counter(), env_steps
         samples = [cma.ask() for _ in range(pop)]
         members = [*samples, cma.mean.copy(), incumbent] + ([challenger] if challenger is not None else [])
@@ -638,6 +716,11 @@ def _refine(tree: ObliqueTree, args: RunArguments, options: RefineOptions, oracl
             cma = make_cma(incumbent, restart)
             challenger = None
     bar.close()
+    if not history and options.max_env_steps is not None and not steps_left():
+        logger.warning("max_env_steps=%d leaves no room for a generation (%d env steps spent on the units; a "
+                       "generation and the final re-selection may take %d more): the start tree is kept",
+                       options.max_env_steps, env_steps,
+                       (pop + 2) * episodes * max_length + 3 * options.final_episodes * max_length)
 
     # ---- final re-selection on fresh episodes (the start tree itself is the first candidate)
     trees = [tree, *(codec.decode_one(x) for x in finalists()[1:])]

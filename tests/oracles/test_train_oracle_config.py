@@ -35,7 +35,8 @@ def _options(algo):
 
 def test_every_algorithm_has_its_config():
     assert set(ALGORITHMS) == set(DISCRETE + CONTINUOUS)
-    assert {p.stem for p in (CONF / "oracle").glob("*.yaml")} == set(ALGORITHMS) | {"sb3"}
+    # sb3: import a trained agent; none: no oracle (distillation's oracle=none, a direct search)
+    assert {p.stem for p in (CONF / "oracle").glob("*.yaml")} == set(ALGORITHMS) | {"sb3", "none"}
 
 
 @pytest.mark.parametrize("name", sorted(ENVS))

@@ -3,7 +3,9 @@
 #   torchrl-trees distill env=pendulum depth=5        # = python examples/iter.py env=pendulum depth=5
 #   python examples/iter.py -m env=cartpole,pendulum depth=1,2,3 seed=0,1
 defaults:
-  - oracle: td3           # conf/oracle/*.yaml; each env/*.yaml selects its shipped oracle's algorithm
+  - oracle: td3           # conf/oracle/*.yaml; each env/*.yaml selects its shipped oracle's algorithm;
+                          #   oracle=none: no oracle, the tree is searched for return directly (method
+                          #   DIRECT+OPCT, torchrl_trees.direct.search; its settings: conf/oracle/none.yaml)
   - env: pendulum         # conf/env/*.yaml: acrobot, cartpole, cartpole_swingup, lunarlander,
                           #   mountaincar, mountaincar_continuous, pendulum
   - sampler: iter         # conf/sampler/*.yaml: iter (Algorithm 1), eps, bb
@@ -28,16 +30,17 @@ env_backend: null     # env simulation of every evaluation: null (auto: the pure
 progress: true        # progress bar over iterations
 num_threads: 1        # torch threads during the run: the work is many small ops, fastest on one thread
 
-# One directory per distinct config: <env>/<sampler>-<tree>-d<depth>-s<seed>-<config hash>, where the
+# One directory per distinct config: <env>/<sampler>-<tree>-d<depth>-s<seed>-<config hash> (<sampler> is
+# "direct" for oracle=none), where the
 # hash (torchrl_trees.experiment.config_hash) covers every resolved key that can change the result
 # (all but logger, progress, num_threads). Relaunching a command skips runs whose summary.json is
 # already there, redoes unfinished ones from scratch, and refuses to overwrite another config's run.
 hydra:
   run:
-    dir: outputs/${env.name}/${sampler.name}-${tree.name}-d${depth}-s${seed}-${config_hash:}
+    dir: outputs/${env.name}/${run_method:}-${tree.name}-d${depth}-s${seed}-${config_hash:}
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}   # pass an existing one to resume a sweep
-    subdir: ${env.name}/${sampler.name}-${tree.name}-d${depth}-s${seed}-${config_hash:}
+    subdir: ${env.name}/${run_method:}-${tree.name}-d${depth}-s${seed}-${config_hash:}
   job:
     name: iter           # names the log file in the run dir
     chdir: false

@@ -14,6 +14,7 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from torchrl_trees.collectors import SAMPLER_OPTIONS, sampler_options
+from torchrl_trees.direct import SearchArguments
 from torchrl_trees.distillation import DistillArguments
 from torchrl_trees.envs import resolve_env
 from torchrl_trees.refine import refine_options
@@ -29,7 +30,9 @@ __all__ = [
     "env_from_config",
     "load_oracle_from_config",
     "make_logger",
+    "oracle_free",
     "result_config",
+    "search_kwargs",
 ]
 
 logger = logging.getLogger(__name__)
@@ -43,6 +46,9 @@ NOT_RESULT_KEYS = ("hydra", "logger", "progress", "num_threads", "grid")
 """Top-level config keys that cannot change a run's result (where it logs, what it shows, how many
 threads it uses, and ``grid``, the lists a sweep was expanded from); every other key, resolved, is
 part of :func:`config_hash`."""
+NOT_RESULT_WITHOUT_ORACLE = ("sampler", "eval_episodes", "evaluate_oracle")
+"""Top-level keys a search without an oracle (``oracle=none``) does not read: left out of its hash,
+with ``tree.n_trees`` and ``tree.params``."""
 NOT_RESULT_TREE_PARAMS = ("kernel_threads",)
 """Fitter options under ``tree.params`` that cannot change the tree (the OPCT kernel's thread count:
 threaded fits are bit-identical to one-thread fits)."""
@@ -61,6 +67,11 @@ def result_config(cfg: DictConfig) -> dict[str, Any]:
         if key in NOT_RESULT_KEYS or (value := cfg[key]) is None:
             continue
         out[key] = OmegaConf.to_container(value, resolve=True) if isinstance(value, DictConfig | ListConfig) else value
+    if isinstance(out.get("oracle"), dict) and out["oracle"].get("algorithm") == "none":
+        for name in NOT_RESULT_WITHOUT_ORACLE:
+            out.pop(name, None)
+        if isinstance(out.get("tree"), dict):
+            out["tree"] = {k: v for k, v in out["tree"].items() if k not in ("n_trees", "params")}
     params = out.get("tree", {}).get("params") if isinstance(out.get("tree"), dict) else None
     if isinstance(params, dict):
         for name in NOT_RESULT_TREE_PARAMS:
@@ -181,6 +192,44 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
     DistillArguments(**kwargs)
     if cfg.env.get("id") is None:  # a registry group (env=cartpole) is passed by its name; env=custom
         kwargs["env"] = resolved.spec.name  # resolved, with the threshold and step limit it asks for
+    return kwargs
+
+
+def oracle_free(cfg: DictConfig) -> bool:
+    """Whether ``cfg`` asks for a tree without an oracle (``oracle=none``: :func:`search_kwargs`)."""
+    return cfg.get("oracle") is not None and cfg.oracle.get("algorithm") == "none"
+
+
+SEARCH_NODE_KEYS = ("algorithm",)
+"""Keys of ``conf/oracle/none.yaml`` that are not :func:`torchrl_trees.direct.search` arguments."""
+
+
+def search_kwargs(cfg: DictConfig) -> dict[str, Any]:
+    """The keyword arguments of :func:`torchrl_trees.direct.search` that an ``oracle=none`` config asks for.
+
+    The search's own settings are ``cfg.oracle``'s (``conf/oracle/none.yaml``; an unknown key is refused
+    with the valid ones); ``env``, ``depth``, ``tree.name``, ``seed``, ``final_episodes``,
+    ``test_episodes``, ``env_backend``, ``progress`` and ``num_threads`` come from the top level.
+    ``refine`` must be null: the search is the refinement. Every value is checked here, by
+    :class:`torchrl_trees.direct.SearchArguments`, before any work starts.
+    """
+    if cfg.get("refine") is not None:
+        raise ValueError("refine refines a distilled tree; with oracle=none the search is the refinement: "
+                         "drop refine (and experiment=shallowest) and set its options under oracle.*, e.g. "
+                         "oracle.max_env_steps=10000000 oracle.population=40")
+    node = OmegaConf.to_container(cfg.oracle, resolve=True)
+    resolved = env_from_config(cfg)
+    kwargs: dict[str, Any] = {
+        "env": resolved, "tree": cfg.tree.name, "depth": cfg.depth, "seed": cfg.seed,
+        "final_episodes": cfg.final_episodes, "test_episodes": cfg.test_episodes, "progress": cfg.progress,
+        "num_threads": cfg.get("num_threads", 1), "backend": cfg.get("env_backend") or "auto",
+        **{k: v for k, v in node.items() if k not in SEARCH_NODE_KEYS},
+    }
+    if kwargs["backend"] not in BACKENDS:  # named as the config key the user wrote
+        raise ValueError(f"env_backend={kwargs['backend']!r}: backend must be one of {BACKENDS}")
+    SearchArguments.from_kwargs(**kwargs)
+    if cfg.env.get("id") is None:  # a registry group is passed by its name, env=custom resolved
+        kwargs["env"] = resolved.spec.name
     return kwargs
 
 

@@ -12,6 +12,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_trees.collectors import fidelity_text
+from torchrl_trees.direct import search
 from torchrl_trees.distillation import DistillResult, distill
 from torchrl_trees.experiment.config import (
     check_added_keys,
@@ -20,6 +21,8 @@ from torchrl_trees.experiment.config import (
     distill_kwargs,
     load_oracle_from_config,
     make_logger,
+    oracle_free,
+    search_kwargs,
 )
 from torchrl_trees.rundir import RunDir
 
@@ -51,6 +54,9 @@ class RunOutcome:
 def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
     """Check ``cfg``, load the oracle, distil, and write a complete run into ``output_dir``.
 
+    ``oracle=none`` (``conf/oracle/none.yaml``) loads no oracle and searches the tree for return
+    directly (:func:`torchrl_trees.direct.search`, method ``DIRECT+OPCT``) into the same files.
+
     Every option is checked and the oracle loaded before anything is written. If ``output_dir``
     already holds this config's complete run (``summary.json`` with the same
     :func:`~torchrl_trees.experiment.config_hash`), nothing is run; another config's run there is
@@ -72,9 +78,10 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
     output_dir = Path(output_dir)
     try:
         _check_command_line()
-        kwargs = distill_kwargs(cfg)
+        direct = oracle_free(cfg)  # oracle=none: a search for return, no oracle to load
+        kwargs = search_kwargs(cfg) if direct else distill_kwargs(cfg)
         digest = config_hash(cfg)
-        oracle = load_oracle_from_config(cfg)
+        oracle = None if direct else load_oracle_from_config(cfg)
     except Exception:
         _discard_unused_run_dir(output_dir)  # a refused config leaves no empty run directory
         raise
@@ -87,7 +94,7 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> RunOutcome:
                              + OmegaConf.to_yaml(cfg, resolve=True))
         logger_ = make_logger(cfg, output_dir)
         try:
-            result = distill(oracle, logger_=logger_, **kwargs)
+            result = search(logger_=logger_, **kwargs) if direct else distill(oracle, logger_=logger_, **kwargs)
             result.config["oracle"] = OmegaConf.to_container(cfg.oracle, resolve=True)
             paths = result.save_tree(output_dir)  # the results first, whatever the logger does
         finally:

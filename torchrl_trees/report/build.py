@@ -57,15 +57,19 @@ def oracle_facts(runs: Iterable[Run]) -> tuple[dict[str, int | None], dict[str, 
     Where the summaries do not record them and the runs used the env's shipped oracle (a registry
     env, ``config.oracle.path`` null), the parameters are counted from its shipped checkpoint. An
     oracle file a summary names is never opened (a summary may come from anywhere): such an env's
-    count is ``None`` (printed ``—``).
+    count is ``None`` (printed ``—``), as is that of an env whose runs all ran without an oracle
+    (``oracle=none``, DIRECT).
     """
     from torchrl_trees.envs import ENVS
 
     first: dict[str, Run] = {}
     for run in runs:
-        first.setdefault(run.env, run)
+        if run.oracle.get("algorithm") != "none":  # a search without an oracle (DIRECT) has none to count
+            first.setdefault(run.env, run)
     params: dict[str, int | None] = {}
     algorithms: dict[str, str | None] = {}
+    for env in {run.env for run in runs} - set(first):
+        params[env] = algorithms[env] = None
     for env, run in first.items():
         algorithms[env] = run.oracle.get("algorithm")
         params[env] = run.oracle_parameters
