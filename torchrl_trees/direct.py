@@ -45,7 +45,7 @@ from torch import nn
 
 from torchrl_trees._seeds import derive_seed
 from torchrl_trees.collectors.options import check_int
-from torchrl_trees.distillation import MAX_DEPTH, DistillResult, _std, json_ready
+from torchrl_trees.distillation import MAX_DEPTH, DistillResult, _distances, _std, json_ready
 from torchrl_trees.envs import EnvSpec
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.native.threads import torch_threads
@@ -478,7 +478,8 @@ def _search(args: SearchArguments) -> SearchResult:
 
     # ---- the held-out test: a distilled run's test episodes
     t0 = time.perf_counter()
-    test = run(best_tree, args.test_episodes, derive_seed(seed, "test"), progress=args.progress)
+    test = run(best_tree, args.test_episodes, derive_seed(seed, "test"), progress=args.progress,
+               record=spec.forward_velocity is not None)  # a walker's states give its distance
     steps["test"] = int(test.lengths.sum())
     seconds["test"] = time.perf_counter() - t0
     total = time.perf_counter() - start
@@ -490,7 +491,7 @@ def _search(args: SearchArguments) -> SearchResult:
         oracle_returns=None, history=[], dataset=None, oracle_queries=None, times=times, config=args.config(),
         env_spec=spec, env_steps=steps,
         steps_per_second={k_: n / seconds[k_] if n and seconds[k_] > 0 else None for k_, n in steps.items()},
-        starts=results, best_start=k, start_returns=start_returns,
+        starts=results, best_start=k, start_returns=start_returns, test_distances=_distances(test, spec),
     )
     sink.scalars({"test/return_mean": out.test_return, **{f"env_steps/{k_}": v for k_, v in steps.items()},
                   **({} if _std(out.test_returns) is None else {"test/return_std": _std(out.test_returns)})},

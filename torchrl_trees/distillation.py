@@ -125,6 +125,10 @@ class DistillResult:
         oracle_training_frames: the env frames the oracle was trained on, where its checkpoint records
             them (the shipped zoo oracles and ``examples/train_oracle.py``'s do; SB3 imports do not),
             so that a run's cost can be told with its oracle's: ``None`` where unknown.
+        test_distances / oracle_distances: for a locomotion task (``EnvSpec.forward_velocity``:
+            Hopper, HalfCheetah, Walker2d, Swimmer), how far the tree's and the oracle's bodies
+            travelled in each test episode (:meth:`~torchrl_trees.rollout.EvaluationResult.distance`),
+            ``None`` otherwise: a return without distance is an alive-bonus exploit, not a gait.
     """
 
     tree: ObliqueTree
@@ -142,6 +146,8 @@ class DistillResult:
     unrefined_selection_return: float | None = None
     fidelity: dict[str, Any] | None = None
     unrefined_fidelity: dict[str, Any] | None = None
+    test_distances: torch.Tensor | None = None
+    oracle_distances: torch.Tensor | None = None
     env_steps: dict[str, int] = field(default_factory=dict)
     steps_per_second: dict[str, float | None] = field(default_factory=dict)
     oracle_training_frames: int | None = None
@@ -188,6 +194,8 @@ class DistillResult:
             "test_episodes": int(self.test_returns.numel()),
             "solved": None if threshold is None else self.test_return >= threshold,
             "fidelity": self.fidelity,
+            "test_distance_mean": _mean(self.test_distances),
+            "oracle_distance_mean": _mean(self.oracle_distances),
             "dataset_size": None if self.dataset is None else int(self.dataset.numel()),
             "oracle_queries": None if self.oracle_queries is None else int(self.oracle_queries),
             "oracle_training_frames": self.oracle_training_frames,
@@ -505,8 +513,9 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
         unrefined_test = test if refinement is None else run(unrefined_tree, test_episodes, test_seed, record=True)
     oracle_test = None
     if args.evaluate_oracle:
-        oracle_test = evaluate(  # on the trees' test episodes, whichever runner runs it
-            oracle, resolved, episodes=test_episodes, seed=test_seed, record_observations=False,
+        oracle_test = evaluate(  # on the trees' test episodes, whichever runner runs it (a walker's
+            oracle, resolved, episodes=test_episodes, seed=test_seed,  # states give its distance)
+            record_observations=spec.forward_velocity is not None,
             progress=args.progress, backend=episodes_backend(backend, oracle, resolved), num_threads=None,
         )
     seconds["test"] = time.perf_counter() - t0
@@ -530,6 +539,7 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
         env_steps=steps,
         steps_per_second={k: n / seconds[k] if n and seconds[k] > 0 else None for k, n in steps.items()},
         oracle_training_frames=oracle_training_frames(oracle),
+        test_distances=_distances(test, spec), oracle_distances=_distances(oracle_test, spec),
     )
     scalars = {"test/return_mean": result.test_return, "test/return_std": _std(result.test_returns),
                **{f"fidelity/{k}": v for k, v in result.fidelity.items() if k != "states"},
@@ -541,6 +551,16 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
                 times["total"], steps["total"] / times["total"])
     sink.text("tree/rules", best_tree.to_text())
     return result
+
+
+def _distances(result, spec) -> torch.Tensor | None:
+    """Per test episode, how far a locomotion task's body travelled (``None`` for other tasks)."""
+    distance = None if result is None else result.distance(spec)
+    return None if distance is None else distance.reshape(-1)
+
+
+def _mean(values: torch.Tensor | None) -> float | None:
+    return None if values is None else float(values.double().mean())
 
 
 def oracle_training_frames(oracle) -> int | None:

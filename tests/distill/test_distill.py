@@ -310,3 +310,6 @@ def test_loop_runs_for_every_control_env(name):
     assert result.tree.kind == "regression" and 300 < result.dataset.numel() <= 350  # falls: fewer states
     summary = result.summary()
     assert summary["env"] == name and summary["reward_threshold"] == spec.reward_threshold
+    # locomotion tasks report how far the tree and the oracle moved (EvaluationResult.distance)
+    assert (summary["test_distance_mean"] is None) == (spec.forward_velocity is None)
+    assert (summary["oracle_distance_mean"] is None) == (spec.forward_velocity is None)

@@ -162,13 +162,20 @@ def _plain(value: Any) -> Any:
 
 def one_line(summary: dict[str, Any]) -> str:
     """A one-line account of a finished run, from its summary (``DistillResult.summary()``); the
-    fidelity, env steps and steps per second where the summary has them (older ones do not)."""
+    distance travelled (locomotion), fidelity, env steps and steps per second where the summary has
+    them (older ones do not)."""
     s = {k: _plain(v) for k, v in summary.items()}
     fidelity = f", {fidelity_text(s['fidelity'])}" if "fidelity" in s else ""
     steps, rate = (s.get(k) if isinstance(s.get(k), dict) else {} for k in ("env_steps", "steps_per_second"))
     work = f", {steps['total']:,} env steps" if isinstance(steps.get("total"), int) else ""
     speed = f" ({rate['total']:,.0f} steps/s)" if isinstance(rate.get("total"), int | float) else ""
     oracle = "" if s["oracle_return"] is None else f", oracle {s['oracle_return']:.1f}"
+    moved = s.get("test_distance_mean")
+    if isinstance(moved, int | float):  # a locomotion task: a return without distance is no gait
+        by = s.get("oracle_distance_mean")
+        moved = f", moved {moved:.2f} m{f' (oracle {by:.2f} m)' if isinstance(by, int | float) else ''}"
+    else:
+        moved = ""
     std = "" if s["test_return_std"] is None else f" ± {s['test_return_std']:.1f}"
     episodes = f"{s['test_episodes']} episode{'s' if s['test_episodes'] != 1 else ''}"
     if s["reward_threshold"] is None:
@@ -177,7 +184,7 @@ def one_line(summary: dict[str, Any]) -> str:
         solved = f"{'solved' if s['solved'] else 'not solved'}, threshold {s['reward_threshold']:g}"
     return (
         f"{s['env']} {s['sampler'].upper()}+{s['tree'].upper()}{'+R' if s.get('refine') else ''} depth {s['depth']} seed {s['seed']}: "
-        f"test return {s['test_return_mean']:.1f}{std} over {episodes} "
+        f"test return {s['test_return_mean']:.1f}{std} over {episodes}{moved} "
         f"({solved}; "
         f"selection {s['selection_return']:.1f}{oracle}), {s['n_parameters']} parameters{fidelity}{work}, "
         f"{s['wall_time']['total']:.1f} s{speed}"
