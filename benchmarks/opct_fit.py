@@ -10,8 +10,11 @@ swing-up + PD balance).
 Run: ``.venv/bin/python benchmarks/opct_fit.py [--repeats 3] [--depths 1 3 5 10]
 [--kernel-threads 1 auto] [--variants tol=0.05 ...]``.
 Prints one row per (env, depth, n_trees, fitter): median wall-clock and CPU fit time, training
-accuracy / R² (best and mean over the T trees), and the ratio of the spyct time (T trees one after
-another, the medians quoted in issue 4, measured on this machine) to our wall-clock time. A
+accuracy / R² (best and mean over the T trees), and the ratio of the spyct time (spyct 1.0's OPCT, the
+paper's fitter, built by ``benchmarks/reference/build_spyct.py``: T trees one after another, one
+``spyct.Model(max_depth=d, num_trees=1)`` each, as the paper's code fits them, measured in the same run
+on the same data) to our wall-clock time; where spyct cannot be imported those columns say "not
+measured". A
 ``torch`` row times the pure-torch backend (one run) against the default compiled kernel, and
 ``cart`` rows time scikit-learn's CART on the same data. ``--kernel-threads`` times the compiled
 kernel on each listed thread count (``auto``: fit_opct's default, the available CPUs) in the same
@@ -25,21 +28,29 @@ import argparse
 import importlib
 import os
 import statistics
+import sys
 import time
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from reference.paper_loop import load_spyct
+
 from torchrl_trees.fitting import _kernel, fit_cart, fit_opct
 from torchrl_trees.native import build as native
 
-# spyct (spyct-tstepi, one tree, 30k CartPole / Pendulum oracle samples) medians quoted in issue 4
-SPYCT_MS = {
-    "cartpole": {1: 83, 3: 243, 5: 367, 10: 559},
-    "pendulum": {1: 70, 3: 191, 5: 318, 10: 719},
-}
+NOT_MEASURED = "not measured"
+
+
+def spyct_fit(spyct, x: np.ndarray, y: np.ndarray, depth: int, n_trees: int, task: str) -> None:
+    """``n_trees`` spyct OPCTs one after another (the paper's way); classes one-hot encoded."""
+    target = (y[:, None] == np.unique(y)[None, :]).astype(int) if task == "classification" else y.reshape(len(y), -1)
+    for seed in range(n_trees):
+        spyct.Model(max_depth=depth, num_trees=1, random_state=seed).fit(x, target)
 
 
 def cartpole_controller(obs: np.ndarray) -> np.ndarray:
@@ -159,6 +170,8 @@ def main() -> None:
         kernel = native.build(_kernel.SOURCE)
         print(f"kernel {kernel.path.name} ({kernel.compiler_version or 'prebuilt'}; {' '.join(native.FLAGS)})")
     fit_cart(*warm, depth=1, seed=0)
+    spyct, spyct_about = load_spyct()
+    print(f"spyct reference: {spyct_about if spyct is not None else NOT_MEASURED + ' (' + spyct_about + ')'}")
     print(
         f"{'env':9} {'depth':>5} {'T':>3} {'fitter':9} {'wall ms':>8} {'cpu ms':>7} {'score (best/mean)':>18} "
         f"{'spyct T x ms':>13} {'ratio':>6}"
@@ -173,6 +186,10 @@ def main() -> None:
         print(f"# {env_name}: {env_id}, labels from the {source}, x {tuple(x.shape)}, y {tuple(y.shape)}")
         for depth in args.depths:
             for n_trees in args.trees:
+                t_spyct = None
+                if spyct is not None:
+                    (t_spyct, _), _ = timed(lambda x=x_np, y=y_np, d=depth, t=n_trees, k=task: spyct_fit(spyct, x, y, d, t, k),
+                                            args.repeats)
                 settings = [(f"opct k{k}", {"kernel_threads": None if k == "auto" else int(k)})
                             for k in args.kernel_threads]
                 settings += [(v.replace("split_subsample", "sub").replace("score_tol", "stol")[:9], {key: float(val) if "." in val or "e" in val else int(val)
@@ -192,10 +209,11 @@ def main() -> None:
                         same = "" if all(torch.equal(getattr(tree, k), getattr(reference, k))
                                          for k in ("weight", "threshold", "leaf_value")) else " TREES DIFFER"
                     s = score(tree, x, y, task)
-                    spyct = n_trees * SPYCT_MS[env_name][depth] if depth in SPYCT_MS[env_name] else float("nan")
+                    ref = (f"{1e3 * t_spyct:13.0f} {t_spyct / t_opct[0]:5.1f}x" if t_spyct is not None
+                           else f"{NOT_MEASURED:>13}")
                     print(
                         f"{env_name:9} {depth:5d} {n_trees:3d} {label:9} {1e3 * t_opct[0]:8.1f} {1e3 * t_opct[1]:7.1f} "
-                        f"{max(s):8.4f}/{statistics.mean(s):.4f} {spyct:13.0f} {spyct / (1e3 * t_opct[0]):5.1f}x{same}"
+                        f"{max(s):8.4f}/{statistics.mean(s):.4f} {ref}{same}"
                     )
             if not args.no_torch_row and args.backend != "torch":
                 t_max = max(args.trees)
