@@ -287,7 +287,7 @@ class SearchArguments(RunArguments):
             "starts": self.starts, "init_episodes": self.init_episodes,
             "final_episodes": self.options.final_episodes, "test_episodes": self.test_episodes,
             "seed": self.seed, "search": asdict(self.options),
-        })
+        }, search=True)
         if self.env.kind != "registry":
             config["env_spec"] = {"gym_id": spec.gym_id, "max_episode_steps": spec.max_episode_steps,
                                   "reward_threshold": spec.reward_threshold}
@@ -350,6 +350,7 @@ def search(
     progress: bool = True,
     num_threads: int | None = 1,
     backend: str = "auto",
+    search_backend: str = "auto",
 ) -> SearchResult:
     """Search a tree of depth ``depth`` for mean return on ``env`` directly, without an oracle (DIRECT).
 
@@ -375,8 +376,9 @@ def search(
         final_episodes: fresh episodes of each start's final re-selection and of the one among starts.
         test_episodes: the held-out test (``derive_seed(seed, "test")``: a distilled run's episodes).
         seed: same arguments and seed -> same tree (without ``max_seconds``).
-        logger_, progress, num_threads, backend: as in :func:`~torchrl_trees.distillation.distill`
-            (scalars per start under ``direct/``, a progress bar over the starts).
+        logger_, progress, num_threads, backend, search_backend: as in
+            :func:`~torchrl_trees.distillation.distill` (scalars per start under ``direct/``, a
+            progress bar over the starts; ``backend`` runs the test, ``search_backend`` the rest).
 
     Returns:
         A :class:`SearchResult`; ``result.save(directory)`` writes a run directory like a distilled
@@ -403,15 +405,17 @@ def _search(args: SearchArguments) -> SearchResult:
     seconds = dict.fromkeys(steps, 0.0)
     start = time.perf_counter()
 
-    def run(trees: ObliqueTree, episodes: int, seed_: int, record: bool = False, progress: bool = False):
+    def run(trees: ObliqueTree, episodes: int, seed_: int, record: bool = False, progress: bool = False,
+            test: bool = False):  # the search's episodes on args.search, the test's on args.backend
         return evaluate(TreePolicy(trees, action_spec), resolved, episodes=episodes, seed=seed_,
-                        record_observations=record, progress=progress, backend=args.backend, num_threads=None)
+                        record_observations=record, progress=progress,
+                        backend=args.backend if test else args.search, num_threads=None)
 
     # ---- the random policy's states
     t0 = time.perf_counter()
     policy = random_policy(resolved, derive_seed(seed, "direct", "random actions"))
     visited = evaluate(policy, resolved, episodes=args.init_episodes, seed=derive_seed(seed, "direct", "random policy"),
-                       record_observations=True, progress=False, backend=episodes_backend(args.backend, policy, resolved),
+                       record_observations=True, progress=False, backend=episodes_backend(args.search, policy, resolved),
                        num_threads=None)
     random_states = visited.observations
     steps["sampling"] += int(visited.lengths.sum())
@@ -449,7 +453,7 @@ def _search(args: SearchArguments) -> SearchResult:
             cap = max(cap, 1e-9)  # the first start always runs (its units and final re-selection, at least)
         start_options = replace(options, max_env_steps=budget, max_seconds=cap, margin=margin)
         start_args = RunArguments(resolved, seed=derive_seed(seed, "direct", "start", r), progress=False,
-                                  num_threads=None, backend=args.backend)
+                                  num_threads=None, backend=args.search)
         t0 = time.perf_counter()
         result = _refine(tree, start_args, start_options)
         seconds["search"] += time.perf_counter() - t0
@@ -479,7 +483,7 @@ def _search(args: SearchArguments) -> SearchResult:
     # ---- the held-out test: a distilled run's test episodes
     t0 = time.perf_counter()
     test = run(best_tree, args.test_episodes, derive_seed(seed, "test"), progress=args.progress,
-               record=spec.forward_velocity is not None)  # a walker's states give its distance
+               record=spec.forward_velocity is not None, test=True)  # a walker's states give its distance
     steps["test"] = int(test.lengths.sum())
     seconds["test"] = time.perf_counter() - t0
     total = time.perf_counter() - start

@@ -314,7 +314,7 @@ class DistillArguments(RunArguments):
             "test_episodes": self.test_episodes, "final_episodes": self.final_episodes,
             "evaluate_oracle": self.evaluate_oracle, "seed": self.seed, "tree_kwargs": self.tree_kwargs,
             "refine": None if self.refine is None else asdict(self.refine),
-        })
+        }, search=True)
         if self.env.kind != "registry":
             config["env_spec"] = {"gym_id": spec.gym_id, "max_episode_steps": spec.max_episode_steps,
                                   "reward_threshold": spec.reward_threshold}
@@ -340,6 +340,7 @@ def distill(
     progress: bool = True,
     num_threads: int | None = 1,
     backend: str = "auto",
+    search_backend: str = "auto",
 ) -> DistillResult:
     """Distil ``oracle`` into an oblique (OPCT) or axis-parallel (CART) tree of depth ``depth``.
 
@@ -377,12 +378,18 @@ def distill(
             same test episodes (``unrefined_test_returns``). ``None``: no refinement (the paper).
         seed, logger_, progress, num_threads: as in :func:`~torchrl_trees.refine.refine`
             (scalars per iteration, a progress bar over iterations).
-        backend: the env backend of every evaluation (selection, test, oracle, refinement):
+        backend: the env backend of the test (the tree's, the unrefined tree's and the oracle's):
             ``"auto"`` or any backend of :func:`~torchrl_trees.rollout.evaluate`, e.g.
             ``"envpool"`` for EnvPool's much faster simulation of every gymnasium id it has
             (LunarLander, LunarLanderContinuous, BipedalWalker, the MuJoCo v5 tasks).
             ``"fused"`` (what ``"auto"`` picks for the trees on the six torch envs) evaluates the
             trees in C and the oracle on the torch env, on the same episodes.
+        search_backend: the env backend of the search's episodes (the candidates' selection, the
+            re-selection, refinement; :func:`~torchrl_trees.rollout.search_backend`): ``"auto"``,
+            EnvPool where ``backend`` is ``"auto"``, the env would step in gymnasium and EnvPool is
+            installed and has it (LunarLander: the search several times faster, gymnasium still the
+            test), else ``backend``; ``"test"``: ``backend``; or any backend by name. The config
+            records it (``search_backend``) where it is not the test's.
 
     Every argument is checked before any work starts (:class:`DistillArguments`: ``ValueError``
     naming it); ``env`` is resolved once, here, and every step after runs on the resolved env.
@@ -413,9 +420,10 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
     resolved, options, seed, backend, sink = args.env, args.sampler, args.seed, args.backend, args.sink
     spec, action_spec, fit = resolved.spec, resolved.action_spec, TREE_KINDS[args.tree]
 
-    def run(trees: ObliqueTree, episodes: int, seed_: int, record: bool = False, progress: bool = False):
+    def run(trees: ObliqueTree, episodes: int, seed_: int, record: bool = False, progress: bool = False,
+            test: bool = False):  # the search's episodes on args.search, the test's on backend
         return evaluate(TreePolicy(trees, action_spec), resolved, episodes=episodes, seed=seed_,
-                        record_observations=record, progress=progress, backend=backend,
+                        record_observations=record, progress=progress, backend=backend if test else args.search,
                         num_threads=None)  # distill's num_threads holds
 
     times = {"fitting": 0.0, "evaluation": 0.0, "labelling": 0.0}
@@ -507,10 +515,11 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
     t0 = time.perf_counter()
     test_seed, test_episodes = derive_seed(seed, "test"), args.test_episodes
     # the visited states are recorded for the fidelity (the returns are the same either way)
-    test = run(best_tree, test_episodes, test_seed, record=True, progress=args.progress)
+    test = run(best_tree, test_episodes, test_seed, record=True, progress=args.progress, test=True)
     unrefined_test = None
     if args.refine is not None:  # the selected tree before refinement, on the same test episodes
-        unrefined_test = test if refinement is None else run(unrefined_tree, test_episodes, test_seed, record=True)
+        unrefined_test = test if refinement is None else run(unrefined_tree, test_episodes, test_seed, record=True,
+                                                             test=True)
     oracle_test = None
     if args.evaluate_oracle:
         oracle_test = evaluate(  # on the trees' test episodes, whichever runner runs it (a walker's
@@ -597,7 +606,9 @@ def _refine_selected(tree: ObliqueTree, args: DistillArguments, *, times: dict[s
                        "it is tested as selected", n_free)
         return None
     t0 = time.perf_counter()
-    result = _refine(tree, args, options, oracle=oracle)
+    on = RunArguments(args.env, seed=args.seed, logger_=args.logger_, progress=args.progress,  # the search's
+                      num_threads=args.num_threads, backend=args.search)  # backend, the sink's logger
+    result = _refine(tree, on, options, oracle=oracle)
     times["refinement"] = time.perf_counter() - t0
     return result
 

@@ -38,7 +38,7 @@ from torchrl_trees.collectors.options import check_bool, check_int, check_number
 from torchrl_trees.envs import resolve_env
 from torchrl_trees.modules import ObliqueTree, TreePolicy
 from torchrl_trees.native.threads import torch_threads
-from torchrl_trees.rollout import check_backend, evaluate
+from torchrl_trees.rollout import SEARCH_BACKENDS, check_backend, evaluate, search_backend
 from torchrl_trees.rollout.loop import progress_bar
 
 __all__ = ["GenerationRecord", "RefineOptions", "RefineResult", "RunArguments", "TreeCodec", "free_parameters",
@@ -105,12 +105,19 @@ class RunArguments:
     progress: bool = True
     num_threads: int | None = 1
     backend: str = "auto"
+    search_backend: str = "auto"
 
     def __post_init__(self):
         object.__setattr__(self, "env", resolve_env(self.env))
         check_int("seed", self.seed)
         check_bool("progress", self.progress)
         check_backend(self.backend, self.env)
+        if self.search_backend not in SEARCH_BACKENDS:
+            raise ValueError(f"search_backend must be one of {SEARCH_BACKENDS}, got {self.search_backend!r} "
+                             "('auto': EnvPool where the test steps gymnasium and EnvPool has the env, 'test': "
+                             "the test's backend)")
+        if self.search_backend not in ("auto", "test"):
+            check_backend(self.search_backend, self.env)
         if self.num_threads is not None:
             check_int("num_threads", self.num_threads, minimum=1)
 
@@ -119,9 +126,19 @@ class RunArguments:
         """``logger_``, dropped with a warning at its first failure: never fatal to the run."""
         return _SafeLogger(self.logger_)
 
-    def tagged(self, config: dict[str, Any]) -> dict[str, Any]:
-        """``config`` with ``backend`` added unless it is ``"auto"`` (a result's record of its run)."""
-        return config if self.backend == "auto" else {**config, "backend": self.backend}
+    @functools.cached_property
+    def search(self) -> str:
+        """The backend of a search's episodes (:func:`~torchrl_trees.distillation.distill`'s selection,
+        re-selection and refinement; :func:`~torchrl_trees.direct.search`'s starts and re-selection):
+        :func:`~torchrl_trees.rollout.search_backend` of ``search_backend`` and ``backend``, the test's.
+        :func:`refine` alone runs every episode on ``backend``."""
+        return search_backend(self.search_backend, self.backend, self.env)
+
+    def tagged(self, config: dict[str, Any], search: bool = False) -> dict[str, Any]:
+        """``config`` with ``backend`` added unless it is ``"auto"`` (a result's record of its run), and
+        with ``search``, ``search_backend`` (the resolved :attr:`search`) where it is not ``backend``."""
+        out = config if self.backend == "auto" else {**config, "backend": self.backend}
+        return {**out, "search_backend": self.search} if search and self.search != self.backend else out
 
 
 @dataclass(frozen=True)

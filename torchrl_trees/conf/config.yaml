@@ -27,6 +27,10 @@ env_backend: null     # env simulation of every evaluation: null (auto: the pure
                       #   for LunarLander) or envpool (EnvPool's C++ envs for every gymnasium id it has:
                       #   LunarLander(Continuous), BipedalWalker, the MuJoCo v5 tasks; several times
                       #   faster, its own physics build; pip install "torchrl-trees[envpool]")
+search_backend: null  # env simulation of the search's episodes (selection, re-selection, refinement; the
+                      #   test stays on env_backend): null (auto: envpool where env_backend is auto, the env
+                      #   steps in gymnasium and EnvPool has it, e.g. LunarLander; else env_backend), test
+                      #   (env_backend's, everywhere) or a backend by name
 progress: true        # progress bar over iterations
 num_threads: 1        # torch threads during the run: the work is many small ops, fastest on one thread
 

@@ -18,7 +18,7 @@ from torchrl_trees.direct import SearchArguments
 from torchrl_trees.distillation import DistillArguments
 from torchrl_trees.envs import resolve_env
 from torchrl_trees.refine import refine_options
-from torchrl_trees.rollout import BACKENDS
+from torchrl_trees.rollout import BACKENDS, SEARCH_BACKENDS
 
 __all__ = [
     "CONF_DIR",
@@ -42,10 +42,12 @@ CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 ``eps.yaml``, ``bb.yaml`` (distillation), ``explain.yaml``, ``train_oracle.yaml`` and their groups.
 Pass it to ``hydra.main(config_path=str(CONF_DIR), ...)`` or ``hydra.initialize_config_dir``."""
 
-NOT_RESULT_KEYS = ("hydra", "logger", "progress", "num_threads", "grid")
+NOT_RESULT_KEYS = ("hydra", "logger", "progress", "num_threads", "grid", "refine_max_env_steps",
+                   "refine_max_seconds")
 """Top-level config keys that cannot change a run's result (where it logs, what it shows, how many
-threads it uses, and ``grid``, the lists a sweep was expanded from); every other key, resolved, is
-part of :func:`config_hash`."""
+threads it uses, ``grid``, the lists a sweep was expanded from, and ``experiment=shallowest``'s
+per-env budget tables, whose entry for the run's env is in the resolved ``refine`` node); every
+other key, resolved, is part of :func:`config_hash`."""
 NOT_RESULT_WITHOUT_ORACLE = ("sampler", "eval_episodes", "evaluate_oracle")
 """Top-level keys a search without an oracle (``oracle=none``) does not read: left out of its hash,
 with ``tree.n_trees`` and ``tree.params``."""
@@ -184,11 +186,13 @@ def distill_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "num_threads": cfg.get("num_threads", 1),
         "refine": _refine(cfg),
         "backend": cfg.get("env_backend") or "auto",
+        "search_backend": cfg.get("search_backend") or "auto",
     }
     if kwargs["backend"] not in BACKENDS:  # named as the config key the user wrote
         raise ValueError(f"env_backend={kwargs['backend']!r}: backend must be one of {BACKENDS}; "
                          "env_backend=null is 'auto' (gymnasium for LunarLander), env_backend=envpool "
                          "needs the envpool extra")
+    _check_search_backend(kwargs["search_backend"])
     DistillArguments(**kwargs)
     if cfg.env.get("id") is None:  # a registry group (env=cartpole) is passed by its name; env=custom
         kwargs["env"] = resolved.spec.name  # resolved, with the threshold and step limit it asks for
@@ -223,14 +227,22 @@ def search_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "env": resolved, "tree": cfg.tree.name, "depth": cfg.depth, "seed": cfg.seed,
         "final_episodes": cfg.final_episodes, "test_episodes": cfg.test_episodes, "progress": cfg.progress,
         "num_threads": cfg.get("num_threads", 1), "backend": cfg.get("env_backend") or "auto",
+        "search_backend": cfg.get("search_backend") or "auto",
         **{k: v for k, v in node.items() if k not in SEARCH_NODE_KEYS},
     }
     if kwargs["backend"] not in BACKENDS:  # named as the config key the user wrote
         raise ValueError(f"env_backend={kwargs['backend']!r}: backend must be one of {BACKENDS}")
+    _check_search_backend(kwargs["search_backend"])
     SearchArguments.from_kwargs(**kwargs)
     if cfg.env.get("id") is None:  # a registry group is passed by its name, env=custom resolved
         kwargs["env"] = resolved.spec.name
     return kwargs
+
+
+def _check_search_backend(value: str) -> None:
+    if value not in SEARCH_BACKENDS:  # named as the config key the user wrote
+        raise ValueError(f"search_backend={value!r}: must be null (auto: envpool where the test steps gymnasium "
+                         f"and EnvPool has the env), test (env_backend's) or one of {BACKENDS}")
 
 
 def _refine(cfg: DictConfig):

@@ -7,10 +7,12 @@ from torchrl_trees.rollout.evaluator import (
     AUTO,
     BACKENDS,
     RUNNERS,
+    SEARCH_BACKENDS,
     VECTORIZATIONS,
     check_backend,
     episodes_backend,
     evaluate,
+    search_backend,
     select_runner,
 )
 from torchrl_trees.rollout.fused import FusedRunner
@@ -21,7 +23,7 @@ from torchrl_trees.rollout.torch_env import TorchRunner
 from torchrl_trees.rollout.torchrl_env import TorchRLRunner
 
 __all__ = [
-    "AUTO", "BACKENDS", "RUNNERS", "VECTORIZATIONS", "EnvPoolRunner", "EvaluationResult", "FusedRunner",
+    "AUTO", "BACKENDS", "RUNNERS", "SEARCH_BACKENDS", "VECTORIZATIONS", "EnvPoolRunner", "EvaluationResult", "FusedRunner",
     "GymRunner", "Runner", "SteppedRunner", "TorchRLRunner", "TorchRunner", "check_backend",
-    "episode_seeds", "episodes_backend", "evaluate", "policy_ensemble_size", "select_runner",
+    "episode_seeds", "episodes_backend", "evaluate", "policy_ensemble_size", "search_backend", "select_runner",
 ]

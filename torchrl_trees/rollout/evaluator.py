@@ -92,6 +92,39 @@ def episodes_backend(backend: str, policy, env, device: str | torch.device = "cp
     return runner.twin
 
 
+SEARCH_BACKENDS = (*BACKENDS, "test")
+"""What ``search_backend=`` takes: a backend of :data:`BACKENDS`, or ``"test"`` (the test's own)."""
+
+
+def search_backend(search: str, backend: str, env) -> str:
+    """The backend of a search's episodes (ITER's selection, the re-selection, refinement) when its
+    test runs on ``backend``.
+
+    ``search="auto"``: EnvPool where the test's ``backend`` is ``"auto"``, the env has no torch
+    implementation (``"auto"`` would step it in gymnasium: LunarLander, the MuJoCo and Box2D control
+    tasks) and EnvPool is installed and has it: several times faster, with gymnasium still the test
+    (EnvPool's physics is its own build, its returns agree with gymnasium's in distribution, not
+    step for step). Otherwise ``backend``. ``"test"``: ``backend``, always (every episode in one
+    simulator). A named backend: that backend.
+
+    >>> search_backend("auto", "auto", "cartpole"), search_backend("test", "gym", "lunarlander")
+    ('auto', 'gym')
+    """
+    if search not in SEARCH_BACKENDS:
+        raise ValueError(f"search_backend must be one of {SEARCH_BACKENDS}, got {search!r}")
+    if search == "test":
+        return backend
+    if search != "auto":
+        return search
+    env = resolve_env(env)
+    if backend != "auto" or (env.kind == "registry" and RUNNERS["torch"].supports_env(env) is None):
+        return backend
+    try:
+        return "envpool" if RUNNERS["envpool"].supports_env(env) is None else backend
+    except ImportError:  # the envpool extra is not installed
+        return backend
+
+
 def evaluate(
     policy,
     env_name,

@@ -7,10 +7,12 @@
 # Every key of refine: is a field of torchrl_trees.refine.RefineOptions, which checks it.
 refine:
   generations: 150      # CMA-ES generations (one batched rollout of the whole population each)
-  max_env_steps: null   # or stop once this many env steps were spent
-  max_seconds: 240      # and a cap on the whole refinement, final re-selection included: a generation starts only
-                        #   if it and the final fit, by the last one's cost (a safety cap; it makes a capped run
-                        #   machine-dependent)
+  max_env_steps: ${oc.select:refine_max_env_steps.${env.name},null}  # or stop before this many env steps
+                        #   (a hard cap, final re-selection included: the env's entry below, else none)
+  max_seconds: ${oc.select:refine_max_seconds.${env.name},240}  # and a cap on the whole refinement, final
+                        #   re-selection included: a generation starts only if it and the final fit, by the last
+                        #   one's cost (a safety cap; it makes a capped run machine-dependent: an env with an
+                        #   env-step budget below has none)
   population: 40        # candidates per generation (null: CMA-ES's 4 + 3 ln(free parameters), ~15;
                         #   too few to see past the noise on CartPole-SwingUp at depth 3)
   episodes: ${oc.select:refine_episodes.${env.name},20}  # per candidate and generation (common to all
@@ -27,3 +29,11 @@ refine:
 refine_episodes:
   mountaincar: 100
   pendulum: 100
+
+# Env-step budgets where episodes are expensive (a budget in env steps gives the same result on every
+# machine; a wall-clock cap does not). LunarLander: ~20 generations of 42 x 20 episodes; about 2.5
+# minutes of EnvPool on 2 cores (search_backend auto), the whole ITER+OPCT+R run under 5 minutes.
+refine_max_env_steps:
+  lunarlander: 6000000
+refine_max_seconds:
+  lunarlander: null
