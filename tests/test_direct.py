@@ -217,3 +217,36 @@ def test_the_benchmark_writes_its_table_from_the_run_summaries_and_reuses_them(t
     assert steps["total"] - steps["test"] <= 1_500_000
     bench.main()  # a relaunch: the same config's run is read back, not run again
     assert summary_path.stat().st_mtime_ns == written and out.read_text() == text
+
+
+def test_linear_start_trees_act_as_their_constant_leaves_at_the_mean_state_with_every_weight_free():
+    spec = ENVS["pendulum"]
+    states = torch.randn(2000, 3, generator=torch.Generator().manual_seed(0)) * torch.tensor([0.5, 0.5, 3.0])
+    g = lambda: torch.Generator().manual_seed(4)  # noqa: E731
+    linear = direct_module.start_tree(spec, 2, states, tree="linear", generator=g())
+    constant = direct_module.start_tree(spec, 2, states, tree="opct", generator=g())
+    assert torch.equal(linear.weight, constant.weight) and torch.equal(linear.threshold, constant.threshold)
+    assert linear.leaf_weight.shape == (4, 1, 3) and bool((linear.leaf_weight != 0).all())
+    # b + W x at the mean state is the constant tree's leaf value there (the same leaf is reached)
+    mean = states.mean(0, keepdim=True)
+    torch.testing.assert_close(linear(mean), constant(mean), atol=1e-5, rtol=0)
+    # counted as stored: 3 splits x (3 weights + 1 threshold), 4 leaves x (1 bias + 3 weights)
+    assert linear.n_parameters() == 3 * 4 + 4 * 4
+    with pytest.raises(ValueError, match="linear leaves"):
+        direct_module.start_tree(ENVS["cartpole"], 1, torch.randn(10, 4), tree="linear")
+
+
+def test_direct_with_linear_leaves_searches_their_weights():
+    result = direct_module.search("pendulum", depth=1, tree="linear", starts=1, max_env_steps=60_000,
+                                  population=6, episodes=3, init_episodes=5, final_episodes=5, test_episodes=5,
+                                  seed=0, progress=False)
+    tree = result.tree
+    assert result.summary()["tree"] == "linear" and tree.leaf_weight is not None
+    assert float(tree.leaf_weight.abs().max()) > 10 * direct_module.LINEAR_START  # the weights moved
+    # the test's returns are the returned tree's on the test episodes (the torch env's: a linear tree
+    # is not fused), replayed
+    replay = evaluate(TreePolicy(tree, resolve_env("pendulum").action_spec), "pendulum",
+                      episodes=5, seed=derive_seed(0, "test"), backend="torch", progress=False)
+    torch.testing.assert_close(result.test_returns.double(), replay.returns.reshape(-1).double(), atol=1e-3, rtol=1e-4)
+    with pytest.raises(ValueError, match="linear leaves"):
+        direct_module.search("cartpole", depth=1, tree="linear", progress=False)

@@ -67,8 +67,15 @@ logger = logging.getLogger(__name__)
 INITS = ("median", "random")
 """The start trees :func:`search` can draw (see the module): ``"median"``, ``"random"``."""
 
-KINDS = ("opct", "cart")
-"""The trees :func:`search` searches: oblique (``"opct"``) or axis-parallel (``"cart"``) splits."""
+KINDS = ("opct", "cart", "linear")
+"""The trees :func:`search` searches: oblique (``"opct"``) or axis-parallel (``"cart"``) splits with
+constant leaves, or oblique splits with dense linear leaves ``a = clip(W x + b)`` (``"linear"``,
+continuous actions only: every leaf weight is searched, a linear policy per leaf)."""
+
+LINEAR_START = 1e-3
+"""The start trees' linear-leaf weights, in standardised units (observation std per action half-range):
+random and this small, so that the start acts as its constant leaves do while every weight is one
+the search may move (the codec searches the non-zero weights of a leaf)."""
 
 ZERO_MARGIN = 1e-3
 """The classification leaves' starting margin of ``init="random"`` (zero leaves): next to ``sigma``
@@ -151,6 +158,9 @@ def start_tree(spec: EnvSpec, depth: int, states: torch.Tensor, *, tree: str = "
         raise ValueError(f"unknown init {init!r}; valid inits are: {', '.join(INITS)}")
     if tree not in KINDS:
         raise ValueError(f"unknown tree kind {tree!r}; valid kinds are: {', '.join(KINDS)}")
+    if tree == "linear" and spec.discrete:
+        raise ValueError(f"tree='linear' (linear leaves) computes continuous actions, but {spec.name}'s actions are "
+                         f"discrete; use tree='opct' or 'cart'")
     g = generator if generator is not None else torch.Generator()
     x = states.detach().to(torch.float64).reshape(-1, spec.observation_dim)
     ref = x if scale_states is None else scale_states.detach().to(torch.float64).reshape(-1, spec.observation_dim)
@@ -160,7 +170,7 @@ def start_tree(spec: EnvSpec, depth: int, states: torch.Tensor, *, tree: str = "
     weight, threshold = torch.zeros(n, d, dtype=torch.float64), torch.zeros(n, dtype=torch.float64)
     node = torch.zeros(x.shape[0], dtype=torch.long)  # the node each state reaches at the current level
     for i in range(n):
-        if tree == "opct":
+        if tree != "cart":
             u = torch.randn(d, generator=g, dtype=torch.float64)
             u = u / u.norm()
         else:
@@ -196,8 +206,16 @@ def start_tree(spec: EnvSpec, depth: int, states: torch.Tensor, *, tree: str = "
             leaf_value = centre.expand(leaves, -1).clone()
         kind = "regression"
     dtype = torch.get_default_dtype()
+    leaf_weight = None
+    if tree == "linear":  # W x + b with W tiny: b - W mu keeps the leaf's action at the mean state
+        half = torch.where(finite, (torch.where(finite, high, 1.0) - torch.where(finite, low, -1.0)) / 2, 1.0)
+        slope = LINEAR_START * torch.randn(leaves, half.numel(), d, generator=g, dtype=torch.float64)
+        leaf_weight = slope * half[:, None] / s
+        leaf_value = leaf_value - (leaf_weight * mu).sum(-1)
+        leaf_weight = leaf_weight.to(dtype)
     return ObliqueTree(weight.to(dtype), threshold.to(dtype), leaf_value.to(dtype), kind=kind,
-                       feature_names=spec.observation_names, action_names=spec.action_names)
+                       feature_names=spec.observation_names, action_names=spec.action_names, leaf_weight=leaf_weight,
+                       **({} if leaf_weight is None else {"action_low": spec.action_low, "action_high": spec.action_high}))
 
 
 @dataclass(frozen=True, eq=False)
@@ -224,6 +242,9 @@ class SearchArguments(RunArguments):
         check_int("depth", self.depth, minimum=1, maximum=MAX_DEPTH)
         if self.tree not in KINDS:
             raise ValueError(f"unknown tree kind {self.tree!r}; valid kinds are: {', '.join(KINDS)}")
+        if self.tree == "linear" and spec.discrete:
+            raise ValueError(f"tree='linear' (linear leaves) computes continuous actions, but {spec.name}'s actions "
+                             f"are discrete ({spec.n_actions} choices); use tree='opct' or 'cart'")
         if self.init not in INITS:
             raise ValueError(f"unknown init {self.init!r}; valid inits are: {', '.join(INITS)}")
         check_int("starts", self.starts, minimum=1)
@@ -359,7 +380,8 @@ def search(
 
     Args:
         env: a registry name or any env :func:`~torchrl_trees.envs.resolve_env` accepts.
-        tree: ``"opct"`` (oblique splits) or ``"cart"`` (axis-parallel splits, which stay so).
+        tree: ``"opct"`` (oblique splits), ``"cart"`` (axis-parallel splits, which stay so) or ``"linear"`` (oblique
+            splits, dense linear leaves; continuous actions).
         depth: tree depth, 1 to :data:`~torchrl_trees.distillation.MAX_DEPTH`.
         init: the start trees, ``"median"`` or ``"random"`` (:func:`start_tree`).
         starts: independent CMA-ES starts; with more than one the best is re-selected on fresh episodes.

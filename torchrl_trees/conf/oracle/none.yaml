@@ -4,8 +4,9 @@
 # A random policy's states place random start trees; each of `starts` independent CMA-ES runs
 # (torchrl_trees.refine) tunes one for mean return; the best start is re-selected on final_episodes fresh
 # episodes, then tested on the same test_episodes held-out episodes as a distilled run. Also used from
-# the top level: env, depth, tree.name (opct: oblique, cart: axis-parallel), seed, final_episodes (>= 1),
-# test_episodes, env_backend. Not used (and not in the config hash): sampler, eval_episodes,
+# the top level: env, depth, tree.name (opct: oblique, cart: axis-parallel, linear: oblique splits and
+# dense linear leaves, continuous actions), seed, final_episodes (>= 1),
+# test_episodes, env_backend, search_backend. Not used (and not in the config hash): sampler, eval_episodes,
 # evaluate_oracle, tree.n_trees, tree.params; refine must stay null (the search is the refinement).
 algorithm: none
 init: median             # start trees: median (random hyperplanes through the median of the states reaching
