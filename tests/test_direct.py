@@ -17,7 +17,7 @@ from torchrl_trees.report.summaries import load_sweep
 from torchrl_trees.rollout import evaluate
 
 SMALL = dict(starts=1, population=8, episodes=4, final_episodes=10, test_episodes=10, progress=False)
-ORACLE_FIELDS = ("oracle_return", "oracle_return_std", "fidelity", "oracle_queries", "dataset_size",
+ORACLE_FIELDS = ("oracle_return", "oracle_return_std", "versus_oracle", "fidelity", "oracle_queries", "dataset_size",
                  "oracle_training_frames")
 
 

@@ -166,6 +166,8 @@ class DistillResult:
         without an oracle (:func:`torchrl_trees.direct.search`). A refined run (``refine``) adds ``refine``
         (:meth:`~torchrl_trees.refine.RefineResult.summary` or ``None``), ``unrefined_test_return``
         ``unrefined_selection_return`` and ``unrefined_fidelity`` (see the attributes).
+        ``versus_oracle`` is the paired comparison with the oracle on the test episodes
+        (:func:`versus_oracle`).
         """
         spec = self.env_spec or get_spec(self.config["env"])
         threshold = spec.reward_threshold
@@ -188,6 +190,7 @@ class DistillResult:
             "reward_threshold": threshold,
             "oracle_return": None if oracle is None else float(oracle.mean()),
             "oracle_return_std": None if oracle is None else _std(oracle),
+            "versus_oracle": versus_oracle(self.test_returns, oracle),
             "selection_return": self.selection_return,
             "test_return_mean": self.test_return,
             "test_return_std": _std(self.test_returns),
@@ -230,6 +233,33 @@ class DistillResult:
 def _std(values: torch.Tensor) -> float | None:
     """The sample standard deviation, ``None`` where it is undefined (fewer than two values)."""
     return float(values.std()) if values.numel() > 1 else None
+
+
+def versus_oracle(tree_returns: torch.Tensor, oracle_returns: torch.Tensor | None) -> dict[str, Any] | None:
+    """The tree against its oracle on the same test episodes: a paired comparison.
+
+    ``difference``: the mean over episodes of tree minus oracle; ``standard_error``: its standard
+    error; ``p_value``: one-sided, of a paired t-test that the tree's mean return is above the
+    oracle's (``None`` where every episode's difference is the same, e.g. 500 against 500 on
+    CartPole: then there is nothing to test); ``better``: ``p_value < 0.05``. ``None`` without an
+    oracle or with fewer than two episodes.
+
+    >>> versus_oracle(torch.tensor([3.0, 4.0, 5.0]), torch.tensor([1.0, 1.0, 2.0]))["difference"]
+    2.6666666666666665
+    """
+    if oracle_returns is None or oracle_returns.numel() != tree_returns.numel() or tree_returns.numel() < 2:
+        return None
+    d = (tree_returns.double() - oracle_returns.double()).reshape(-1)
+    n, mean, sd = d.numel(), float(d.mean()), float(d.std())
+    se = sd / math.sqrt(n)
+    p_value = None
+    if se > 0:
+        # scipy comes with scikit-learn; imported only when needed
+        from scipy.stats import t as student_t
+
+        p_value = float(student_t.sf(mean / se, n - 1))
+    return {"difference": mean, "standard_error": se, "p_value": p_value,
+            "better": p_value is not None and p_value < 0.05, "episodes": n}
 
 
 def json_ready(value: Any) -> Any:
