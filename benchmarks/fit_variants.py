@@ -8,7 +8,9 @@ samples, 10 iterations of 1,000, 10 candidates x 100 episodes, 100 test episodes
 paper depth (the shallowest at which the paper's ITER + OPCT solves it), once with spyct's fitter
 settings (the default: every node runs Adam until spyct's ``tol`` rule, in practice all 100
 iterations) and once per variant (``KEY=VALUE[,KEY=VALUE]`` of ``fit_opct``'s hyperparameters, e.g.
-``score_tol=0.01``: stop a node whose soft-split score has not risen by 1 % in 5 iterations).
+``score_tol=0.01``: stop a node whose soft-split score has not risen by 1 % in 5 iterations;
+``direction_tol=1e-4``: stop a node once 5 steps in a row each turned its hyperplane by less than
+that; ``warm_start=true``: each refit starts from the last iteration's splits).
 Both runs of a seed draw the same base data and episodes; only the fit differs. Reported per env:
 
 - fit: the run's total fit time (10 candidates x 11 iterations), mean over seeds, and the ratio;
@@ -43,8 +45,15 @@ from torchrl_trees.envs import ENVS
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def parse_value(v: str):
+    if v.lower() in ("true", "false"):
+        return v.lower() == "true"
+    return float(v) if "." in v or "e" in v else int(v)
+
+
 def parse_variant(text: str) -> dict:
-    return {k: float(v) if "." in v or "e" in v else int(v) for k, v in (kv.split("=") for kv in text.split(","))}
+    """``"warm_start=true,direction_tol=1e-4"`` -> distill's ``tree_kwargs``."""
+    return {k: parse_value(v) for k, v in (kv.split("=") for kv in text.split(","))}
 
 
 def score(tree, data, spec) -> float:

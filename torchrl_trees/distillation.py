@@ -325,6 +325,12 @@ class DistillArguments(RunArguments):
         if self.tree_kwargs is not None and not isinstance(self.tree_kwargs, dict):
             raise ValueError(f"tree_kwargs must be a dict of fitter hyperparameters, got {self.tree_kwargs!r}")
         object.__setattr__(self, "tree_kwargs", dict(self.tree_kwargs or {}))
+        if "warm_start" in self.tree_kwargs:
+            check_bool("tree_kwargs['warm_start']", self.tree_kwargs["warm_start"])
+            if self.tree_kwargs["warm_start"] and (self.tree == "cart" or self.sampler.name != "iter"):
+                raise ValueError("warm_start=True starts each ITER refit from the last iteration's OPCT splits: "
+                                 f"it needs sampler 'iter' and tree 'opct' or 'linear', got {self.sampler.name!r} "
+                                 f"and {self.tree!r}")
         object.__setattr__(self, "refine", refine_options(self.refine))
         if self.refine is not None and self.refine.max_env_steps is not None:
             fixed = (self.refine.episodes + self.refine.final_episodes) * spec.max_episode_steps
@@ -400,7 +406,9 @@ def distill(
             candidates, which favours the luckiest). Not part of the paper; on pendulum at depth 5
             it lifted the mean test return over 5 seeds from -188 to -169.
         evaluate_oracle: also measure the oracle on the test episodes (for the summary).
-        tree_kwargs: extra hyperparameters for the fitter (e.g. OPCT's ``C``, ``max_iter``).
+        tree_kwargs: extra hyperparameters for the fitter (e.g. OPCT's ``C``, ``max_iter``,
+            ``direction_tol``); ``warm_start=True`` (ITER with OPCT splits) starts each refit's
+            nodes from the last iteration's candidates' splits (``fit_opct(warm_start=...)``).
         refine: refine the selected tree for return before the test
             (:func:`torchrl_trees.refine.refine` with these :class:`~torchrl_trees.refine.RefineOptions`,
             or a mapping of them, on its own episode seeds ``derive_seed(seed, "refine", ...)``);
@@ -474,14 +482,19 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
     # ---- iterations 0 .. I_max
     best: tuple[float, ObliqueTree, torch.Tensor | None] | None = None
     finalists: list[ObliqueTree] = []  # the best candidate of every iteration
+    history_trees: list[ObliqueTree] = []  # the last iteration's candidates (tree_kwargs warm_start)
     history: list[IterationRecord] = []
     bar = progress_bar(args.progress, range(options.iterations + 1), unit="it", leave=True, dynamic_ncols=True,
                        desc=f"{options.name.upper()} {args.tree.upper()} d={args.depth} {spec.name}")
     for i in bar:
         data = buffer[:]
         t0 = time.perf_counter()
+        fit_kwargs = dict(args.tree_kwargs)
+        if fit_kwargs.pop("warm_start", False):  # each refit starts from the last iteration's trees
+            fit_kwargs["warm_start"] = history_trees[-1] if history_trees else None
         candidates = _fit(fit, data, spec, depth=args.depth, n_trees=args.n_trees,
-                          seed=derive_seed(seed, "fit", i), **args.tree_kwargs)
+                          seed=derive_seed(seed, "fit", i), **fit_kwargs)
+        history_trees[:] = [candidates]
         fit_time = time.perf_counter() - t0
         t0 = time.perf_counter()
         evaluation = run(candidates, args.eval_episodes, derive_seed(seed, "select", i),

@@ -198,7 +198,7 @@ def test_an_impossible_node_size_and_bad_widths_are_errors_not_crashes():
                              torch.ones(1, 2, dtype=torch.float64).data_ptr(), None,
                              torch.zeros(1, dtype=torch.int64).data_ptr(), one.data_ptr(), one.data_ptr(),
                              offsets.data_ptr(), wb.data_ptr(), torch.zeros(1, dtype=torch.int64).data_ptr(),
-                             1, 3, 2, 10, 0.1, 0.1, 0.01, 1e-8, 0.9, 0.999, 1, 0.0, None)
+                             1, 3, 2, 10, 0.1, 0.1, 0.01, 1e-8, 0.9, 0.999, 1, 0.0, 0.0, None)
     assert code == 1 and lib.opct_debug_live_allocations() == 0
     wide = torch.zeros(1, _kernel.MAX_WIDTH + 1)
     with pytest.raises(ValueError, match="invalid arguments"):

@@ -193,13 +193,16 @@ def test_max_iter_one_early_stop_and_hyperparameters_change_the_result(fit):
 
 
 # ---------------------------------------------------------------------------------- spyct reference
-def spyct_learn_split(x: np.ndarray, y: np.ndarray, init: np.ndarray, hp: dict):
+def spyct_learn_split(x: np.ndarray, y: np.ndarray, init: np.ndarray, hp: dict, warm=None):
     """Slow float32 numpy transcription of spyct's ``GradSplitter.learn_split`` (one node).
 
     Returns the raw-space (weights [D], threshold) of spyct's split ``x·w > t`` and the Adam steps
     made. ``hp["score_tol"] > 0`` adds our stall rule (not spyct's): stop before a step once the
     score ``Σ_children n_c |mean_c|²`` has not exceeded ``(1 + score_tol)`` times its best for
-    ``SCORE_PATIENCE`` iterations in a row.
+    ``SCORE_PATIENCE`` iterations in a row. ``hp["direction_tol"] > 0`` adds our settled-direction
+    rule: stop after a step once ``SCORE_PATIENCE`` steps in a row each turned ``[w, b]`` by less than
+    it (``1 - cos``). ``warm = (w, t)``, a raw hyperplane ``x·w > t``, starts the node from it (in
+    standardised units, L2-normalised) instead of spyct's median-centred draws.
     """
     f = np.float32
     eps, lr, b1, b2, reg, tol = (f(hp[k]) for k in ("eps", "lr", "adam_beta1", "adam_beta2", "C", "tol"))
@@ -214,15 +217,21 @@ def spyct_learn_split(x: np.ndarray, y: np.ndarray, init: np.ndarray, hp: dict):
     ym, ysd = y.mean(0), y.std(0)
     ysd[ysd < eps] = 1
     ys = ((y - ym) / ysd).astype(f)
-    wb = init.astype(f).copy()
-    wb[-1] = 0
-    wb[-1] = -np.median(xs @ wb)
+    if warm is None:
+        wb = init.astype(f).copy()
+        wb[-1] = 0
+        wb[-1] = -np.median(xs @ wb)
+    else:
+        w0, t0 = np.asarray(warm[0], np.float64), float(warm[1])
+        wb = np.append(w0 * std[:-1].astype(np.float64), w0 @ mean[:-1].astype(np.float64) - t0).astype(f)
     wb /= np.sqrt((wb * wb).sum())
     m1 = np.zeros(d + 1, f)
     m2 = np.zeros(d + 1, f)
     b1t = b2t = f(1)
     score_tol, best, stalled, steps = hp.get("score_tol", 0.0), -1.0, 0, 0
+    dir_tol, settled = hp.get("direction_tol", 0.0), 0
     for it in range(hp["max_iter"]):
+        before = wb.astype(np.float64).copy()
         r = (1 / (1 + np.exp(-(xs @ wb).astype(np.float64)))).astype(f)
         nl, nr = (1 - r).sum() + eps, r.sum() + eps
         pr, pl = (r @ ys) / nr, ((1 - r) @ ys) / nl
@@ -253,7 +262,11 @@ def spyct_learn_split(x: np.ndarray, y: np.ndarray, init: np.ndarray, hp: dict):
                 delta = -wb[c] + eps
             total += abs(delta)
             wb[c] += delta
-        if total / ((d + 1) * lr) < tol:
+        if dir_tol > 0:
+            after = wb.astype(np.float64)
+            moved = 1 - before @ after / np.sqrt((before @ before) * (after @ after))
+            settled = settled + 1 if moved < dir_tol else 0
+        if total / ((d + 1) * lr) < tol or (dir_tol > 0 and settled >= SCORE_PATIENCE):
             break
     norm = np.abs(wb[:-1]).sum() + eps
     wb = np.where(np.abs(wb) < 2 * eps, 0, wb / norm)
@@ -289,6 +302,68 @@ def test_root_split_matches_a_slow_transcription_of_spyct(task, max_iter, score_
     tree = fit(x, y, depth=1, task=task, seed=[seed], max_iter=max_iter, score_tol=score_tol)
     np.testing.assert_allclose(tree.weight[0, 0].numpy(), w_ref, rtol=2e-3, atol=1e-5)
     np.testing.assert_allclose(float(tree.threshold[0, 0]), t_ref, rtol=2e-3, atol=1e-4)
+
+
+def _oblique_root_case(task: str):
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn(300, 3, generator=g) * torch.tensor([1.0, 5.0, 0.2]) + 3.0
+    lin = x[:, 0] - 0.1 * x[:, 1] + 4 * x[:, 2]
+    if task == "classification":
+        y = (lin > lin.median()).long()
+        return x, y, np.eye(2, dtype=np.float32)[y.numpy()]
+    y = torch.stack([lin, torch.tanh(lin - lin.mean())], 1)
+    return x, y, y.numpy()
+
+
+@pytest.mark.parametrize("task", ["classification", "regression"])
+@pytest.mark.parametrize("warm", [False, True])
+def test_direction_tol_and_warm_starts_match_the_slow_transcription(task, warm, fit):
+    """Our two options for a faster fit, against the numpy transcription: ``direction_tol`` stops
+    a node whose hyperplane has settled (the case stops it early), ``warm_start`` starts the root
+    from a given tree's root hyperplane."""
+    x, y, yv = _oblique_root_case(task)
+    seed = tree_seeds(0, 1)[0]
+    init = OPCT_DEFAULTS["eps"] * standard_normal([np.random.Generator(np.random.PCG64(seed))], 4)
+    start = None
+    kwargs = {}
+    if warm:  # another tree's root: a hyperplane the node did not find itself
+        other = fit(x, y, depth=1, task=task, seed=[seed + 1], max_iter=10)
+        start = (other.weight[0, 0].double().numpy(), float(other.threshold[0, 0]))
+        kwargs["warm_start"] = other
+    hp = {**OPCT_DEFAULTS, "direction_tol": 1e-4}
+    w_ref, t_ref, steps = spyct_learn_split(x.numpy(), yv, init[0].astype(np.float32), hp, warm=start)
+    assert steps < hp["max_iter"]  # the rule stopped the node early
+    tree = fit(x, y, depth=1, task=task, seed=[seed], direction_tol=1e-4, **kwargs)
+    np.testing.assert_allclose(tree.weight[0, 0].numpy(), w_ref, rtol=2e-3, atol=1e-5)
+    np.testing.assert_allclose(float(tree.threshold[0, 0]), t_ref, rtol=2e-3, atol=1e-4)
+
+
+def test_a_huge_direction_tol_stops_every_node_after_its_first_patience_steps(fit):
+    x, y = oblique_data(n=600, d=3)
+    settled = fit(x, y, depth=3, n_trees=2, seed=0, direction_tol=1e9)
+    capped = fit(x, y, depth=3, n_trees=2, seed=0, max_iter=SCORE_PATIENCE)
+    for name in ("weight", "threshold", "leaf_value"):
+        assert torch.equal(getattr(settled, name), getattr(capped, name)), name
+    assert torch.equal(fit(x, y, depth=3, seed=0).weight, fit(x, y, depth=3, seed=0, direction_tol=0.0).weight)
+    with pytest.raises(ValueError, match="direction_tol must be >= 0"):
+        fit(x, y, depth=1, seed=0, direction_tol=-1.0)
+
+
+def test_warm_start_starts_only_the_nodes_the_given_trees_split():
+    """A node the warm tree does not split starts from spyct's draws: a warm tree without splits
+    changes nothing; a wrong shape is refused with the expected one."""
+    x, y = oblique_data(n=500, d=3)
+    base = fit_opct(x, y, depth=2, n_trees=2, seed=3)
+    empty = fit_opct(x, y, depth=2, n_trees=2, seed=3, warm_start=ObliqueTree(
+        torch.zeros(2, 3, 3), torch.zeros(2, 3), torch.zeros(2, 4, 4), kind="classification"))
+    for name in ("weight", "threshold", "leaf_value"):
+        assert torch.equal(getattr(base, name), getattr(empty, name)), name
+    warm = fit_opct(x, y, depth=2, n_trees=2, seed=3, warm_start=base[0])  # one tree for both
+    assert not torch.equal(warm.weight, base.weight)
+    with pytest.raises(ValueError, match="warm_start must be 1 or 2 trees of depth 2"):
+        fit_opct(x, y, depth=2, n_trees=2, seed=3, warm_start=fit_opct(x, y, depth=1, seed=0))
+    with pytest.raises(TypeError, match="warm_start must be an ObliqueTree"):
+        fit_opct(x, y, depth=2, seed=3, warm_start="tree.pt")
 
 
 # ---------------------------------------------------------------------------------- inputs

@@ -49,7 +49,7 @@ _ERRORS = {1: "out of memory", 2: "invalid arguments"}
 
 def _declare(lib: ctypes.CDLL) -> None:
     p, i64, dbl = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
-    lib.opct_optimise.argtypes = [p] * 10 + [i64] * 4 + [dbl] * 6 + [ctypes.c_int, dbl, p]
+    lib.opct_optimise.argtypes = [p] * 10 + [i64] * 4 + [dbl] * 6 + [ctypes.c_int, dbl, dbl, p]
     lib.opct_optimise.restype = ctypes.c_int
     lib.opct_sigmoid.argtypes = [p, p, i64]
     lib.opct_sigmoid.restype = None
@@ -150,6 +150,7 @@ def optimise(
     n_threads: int | None = None,
     rows: torch.Tensor | None = None,
     lib: ctypes.CDLL | None = None,
+    warm: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Optimise the splits of ``G`` nodes whose samples are contiguous row ranges.
 
@@ -159,7 +160,9 @@ def optimise(
             (``labels`` stay one per sample): no gathered copy of the inputs.
         counts: samples per node ``[G]``.
         wb: ``[G, D+1]`` initial weights: the raw ``N(0, eps)`` draws; each node sets its bias to
-            minus the median projection and L2-normalises (spyct's init).
+            minus the median projection and L2-normalises (spyct's init). With ``warm``, a row whose
+            last entry is not NaN is a warm start instead: the raw hyperplane ``w·x > t`` as
+            ``[w, -t]``, mapped into the node's standardised units and L2-normalised.
         mean, std: ``[G, K]`` target standardisation of each node (std already replaced where pure).
         ys: raw targets ``[M, K]`` (dense path), or
         labels: class ids ``[M]`` (one-hot targets).
@@ -184,8 +187,8 @@ def optimise(
     else:
         ys = ys.detach().float().contiguous()
     hyper = (int(hp["max_iter"]), float(hp["lr"]), 1.0 / float(hp["C"]), float(hp["tol"]),
-             float(hp["eps"]), float(hp["adam_beta1"]), float(hp["adam_beta2"]), 1,  # init: spyct's (see wb)
-             float(hp.get("score_tol", 0.0)))
+             float(hp["eps"]), float(hp["adam_beta1"]), float(hp["adam_beta2"]), 2 if warm else 1,  # init (see wb)
+             float(hp.get("score_tol", 0.0)), float(hp.get("direction_tol", 0.0)))
     if rows is not None:
         rows = rows.to(torch.int64).contiguous()
         if rows.numel() != int(offsets[-1]) or (rows.numel() and not (

@@ -212,6 +212,7 @@ typedef struct {
     float lr, reg, tol, eps, b1, b2;
     double score_tol; /* > 0: also stop when the soft-split score stalls (see SCORE_PATIENCE) */
     int init;
+    double dir_tol; /* > 0: also stop when the hyperplane's direction has settled (see SCORE_PATIENCE) */
 } problem;
 
 /* score_tol > 0: a node stops once its score has not risen above (1 + score_tol) times its best
@@ -291,7 +292,19 @@ CLONES static int node(const problem *P, int64_t g, int64_t base, int64_t n, dou
         w[d] = wb[g * d1 + d];
         m1[d] = m2[d] = 0.0f;
     }
-    if (P->init && n > 0) { /* bias = -median projection (numpy's median), then L2-normalise */
+    if (P->init == 2 && !isnan(w[d1 - 1])) { /* a warm start: the raw hyperplane w·x > t as [w, -t] */
+        double bias = (double)w[d1 - 1];
+        for (int64_t d = 0; d < dx; ++d) { /* into this node's standardised units, in row order */
+            bias += (double)w[d] * xmean[g * dx + d];
+            w[d] = (float)((double)w[d] * xstd[g * dx + d]);
+        }
+        w[d1 - 1] = (float)bias;
+        float nrm = 0.0f;
+        for (int64_t d = 0; d < d1; ++d) nrm += w[d] * w[d];
+        nrm = sqrtf(nrm);
+        if (nrm > 0.0f)
+            for (int64_t d = 0; d < d1; ++d) w[d] /= nrm;
+    } else if (P->init && n > 0) { /* bias = -median projection (numpy's median), then L2-normalise */
         w[d1 - 1] = 0.0f;
         for (int64_t i = 0; i < n; ++i) r[i] = 0.0f;
         for (int64_t d = 0; d < d1 - 1; ++d) {
@@ -312,7 +325,7 @@ CLONES static int node(const problem *P, int64_t g, int64_t base, int64_t n, dou
         for (int64_t d = 0; d < d1; ++d) w[d] /= nrm;
     }
     float b1t = 1.0f, b2t = 1.0f;
-    int64_t it = 0, stalled = 0;
+    int64_t it = 0, stalled = 0, settled = 0;
     double best_score = -1.0;
     /* two classes: c1 = class-1 indicator; one dense target: c1 = the target itself */
     const float *fused = c1 ? c1 : ((!labels && k == 1) ? yt : NULL);
@@ -391,8 +404,21 @@ CLONES static int node(const problem *P, int64_t g, int64_t base, int64_t n, dou
             delta[d] = dl;
             step += fabsf(dl);
         }
+        int done_dir = 0;
+        if (P->dir_tol > 0.0) { /* 1 - cos(angle) between [w, b] before and after this step */
+            double dt = 0.0, n0 = 0.0, n1 = 0.0;
+            for (int64_t d = 0; d < d1; ++d) {
+                const double a = (double)w[d], b = (double)(w[d] + delta[d]);
+                dt += a * b;
+                n0 += a * a;
+                n1 += b * b;
+            }
+            const double moved = n0 > 0.0 && n1 > 0.0 ? 1.0 - dt / sqrt(n0 * n1) : 1.0;
+            settled = moved < P->dir_tol ? settled + 1 : 0;
+            done_dir = settled >= SCORE_PATIENCE;
+        }
         for (int64_t d = 0; d < d1; ++d) w[d] += delta[d];
-        if (step / ((float)d1 * lr) < tol) break;
+        if (step / ((float)d1 * lr) < tol || done_dir) break;
     }
 #undef ROW
     for (int64_t d = 0; d < d1; ++d) wb[g * d1 + d] = w[d];
@@ -420,21 +446,26 @@ done:
  * labels:  [M] class ids in [0, k) (label path) or NULL; then ys = (onehot - tmean) / tstd
  * offsets: [G + 1] first row of each node
  * wb:      [G, d1] in: initial weights (init = 1: the raw N(0, eps) draws; the node then sets
- *          the bias to minus the median projection and L2-normalises, as spyct does), out: optimised
- *          weights
+ *          the bias to minus the median projection and L2-normalises, as spyct does; init = 2: a
+ *          row whose last entry is not NaN is a warm start, the raw hyperplane w.x > t as [w, -t],
+ *          which the node maps into its standardised units and L2-normalises, the other rows are
+ *          draws as for init = 1), out: optimised weights
  * iters:   [G] out: iterations run
  * score_tol: 0: spyct's stopping rule only; > 0: also stop a node whose score stalls
+ * dir_tol: 0: off; > 0: also stop a node once each of SCORE_PATIENCE steps in a row turned its
+ *          [w, b] by less than this (1 - cos of the angle): the hard split has settled, while the
+ *          soft score would keep rising with the weights' scale
  * rows:    [M] or NULL (see x); labels stay one per sample
  */
 int opct_optimise(const float *x, double *xmean, double *xstd, const float *ys, const int64_t *labels,
                   const float *lmean, const float *lstd, const int64_t *offsets, float *wb,
                   int64_t *iters, int64_t n_seg, int64_t d1, int64_t k, int64_t max_iter, double lr,
                   double reg, double tol, double eps, double b1, double b2, int init, double score_tol,
-                  const int64_t *rows) {
+                  double dir_tol, const int64_t *rows) {
     if (d1 < 1 || d1 > MAX_WIDTH || k < 1 || k > MAX_WIDTH || n_seg < 0 || (!ys && !labels))
         return OPCT_BAD_ARGUMENT;
     const problem P = {x, ys, lmean, lstd, labels, rows, d1, k, max_iter, (float)lr, (float)reg,
-                       (float)tol, (float)eps, (float)b1, (float)b2, score_tol, init};
+                       (float)tol, (float)eps, (float)b1, (float)b2, score_tol, init, dir_tol};
     fenv_t env;
     fegetenv(&env);
     fesetenv(FE_DFL_ENV); /* round to nearest, no flush-to-zero: the same floats for every caller */

@@ -34,6 +34,7 @@ class _OPCTBase(BaseEstimator):
         min_impurity_decrease: float = 0.05,
         score_tol: float = 0.0,
         split_subsample: int = 0,
+        direction_tol: float = 0.0,
     ):
         self.max_depth = max_depth
         self.random_state = random_state
@@ -48,6 +49,7 @@ class _OPCTBase(BaseEstimator):
         self.min_impurity_decrease = min_impurity_decrease
         self.score_tol = score_tol
         self.split_subsample = split_subsample
+        self.direction_tol = direction_tol
 
     def _seed(self) -> int:
         if isinstance(self.random_state, numbers.Integral) and not isinstance(self.random_state, bool):
@@ -81,7 +83,7 @@ class OPCTClassifier(ClassifierMixin, _OPCTBase):
         max_depth: depth of the (complete, tensor-stored) tree.
         random_state: int, ``RandomState`` or None: the seed of the hyperplane initialisation.
         max_iter, lr, C, tol, eps, adam_beta1, adam_beta2, min_examples_to_split,
-            min_impurity_decrease, score_tol, split_subsample: see
+            min_impurity_decrease, score_tol, split_subsample, direction_tol: see
             :data:`~torchrl_trees.fitting.OPCT_DEFAULTS`.
 
     Attributes:

@@ -46,7 +46,10 @@ log = logging.getLogger(__name__)
 #: ``(1 + score_tol)`` times its best for :data:`SCORE_PATIENCE` iterations in a row (with spyct's
 #: rule alone nearly every node runs all ``max_iter`` iterations); ``split_subsample`` (ours, off:
 #: 0): a node with more rows learns its split on that many of them, drawn without replacement by
-#: its own random stream (the tree's seed, level and node); the split is then applied to all its rows.
+#: its own random stream (the tree's seed, level and node); the split is then applied to all its rows;
+#: ``direction_tol`` (ours, off: 0): > 0 also stops a node once :data:`SCORE_PATIENCE` Adam steps in a
+#: row each turned its hyperplane ``[w, b]`` by less than this (``1 - cos`` of the angle): the hard
+#: split has settled, while the soft score (and so ``score_tol``) keeps rising with the weights' scale.
 OPCT_DEFAULTS: dict[str, float] = {
     "max_iter": 100,  # Adam iterations per node at most
     "lr": 0.1,  # Adam learning rate
@@ -59,6 +62,7 @@ OPCT_DEFAULTS: dict[str, float] = {
     "min_impurity_decrease": 0.05,  # a child's relative impurity must fall below 1 - this
     "score_tol": 0.0,  # not spyct's: > 0 stops a node whose score stalls (see above)
     "split_subsample": 0,  # not spyct's: > 0 learns a larger node's split on this many of its rows
+    "direction_tol": 0.0,  # not spyct's: > 0 stops a node whose hyperplane has settled (see above)
 }
 
 #: iterations without a relative score gain above ``score_tol`` that stop a node (``score_tol > 0``)
@@ -83,7 +87,7 @@ def _check_hyperparameters(hp: dict) -> dict:
     for key in ("adam_beta1", "adam_beta2"):
         if not 0 <= out[key] < 1:
             raise ValueError(f"{key} must be in [0, 1), got {out[key]!r}")
-    for key in ("tol", "score_tol"):
+    for key in ("tol", "score_tol", "direction_tol"):
         if not out[key] >= 0:
             raise ValueError(f"{key} must be >= 0, got {out[key]!r}")
     if not 0 <= out["min_impurity_decrease"] <= 1:
@@ -301,9 +305,10 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
     n_r = t_r.counts.to(xs.dtype)
     dead_samples = 0
     b1t = b2t = 1.0
-    score_tol = hp.get("score_tol", 0.0)
+    score_tol, dir_tol = hp.get("score_tol", 0.0), hp.get("direction_tol", 0.0)
     best_score = torch.full((n_seg,), -1.0, dtype=torch.float64, device=wb.device)  # per node
     stalled = torch.zeros(n_seg, dtype=torch.long, device=wb.device)
+    settled = torch.zeros(n_seg, dtype=torch.long, device=wb.device)
     for it in range(hp["max_iter"]):
         b1t *= b1
         b2t *= b2
@@ -339,13 +344,21 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
         delta = lr * (mm1 / (1 - b1t)) / ((mm2 / (1 - b2t)).sqrt() + eps)
         delta = torch.where((w > 0) & (w + delta < 0), -w - eps, delta)
         delta = torch.where((w < 0) & (w + delta > 0), -w + eps, delta)
+        dir_stop = torch.zeros_like(live)
+        if dir_tol > 0:  # the kernel's settled-direction rule: 1 - cos between [w, b] and after the step
+            a, b = w.double(), (w + delta).double()
+            na, nb = (a * a).sum(-1), (b * b).sum(-1)
+            moved = torch.where((na > 0) & (nb > 0), 1 - (a * b).sum(-1) / (na * nb).sqrt(), 1.0)
+            settled[run_idx] = torch.where(live, torch.where(moved < dir_tol, settled[run_idx] + 1, 0),
+                                           settled[run_idx])
+            dir_stop = live & (settled[run_idx] >= SCORE_PATIENCE)
         step = live & ~stall_stop  # a stalled node stops before this step
         upd = run_idx[step]
         wb[upd] = (w + delta)[step]
         m1[upd] = mm1[step]
         m2[upd] = mm2[step]
         iters[upd] = it + 1
-        stop = stall_stop | (live & (delta.abs().sum(-1) / (d1 * lr) < tol))
+        stop = stall_stop | dir_stop | (live & (delta.abs().sum(-1) / (d1 * lr) < tol))
         if bool(stop.any()):
             live = live & ~stop
             if not bool(live.any()):
@@ -361,7 +374,7 @@ def _optimise_splits(xs: torch.Tensor, targets: _Targets, wb: torch.Tensor, hp: 
     return wb, iters
 
 
-def _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std, yr=None, labels=None):
+def _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std, yr=None, labels=None, warm=False):
     """The pure-torch counterpart of ``_kernel.optimise`` (same arguments and results)."""
     # per-node mean and population std (two-pass) of the inputs
     csr, xd, n = _Csr(ccount, torch.float64), xr.double(), ccount.clamp_min(1).double()[:, None]
@@ -371,7 +384,13 @@ def _torch_node_splits(xr, cseg, ccount, wb, hp, ys_mean, ys_std, yr=None, label
     xs = (xr - x_mean.to(xr.dtype)[cseg]) / x_std.to(xr.dtype)[cseg]
     xs = torch.cat([xs, torch.ones_like(xs[:, :1])], 1)
     wb = wb.clone()
+    started = torch.isfinite(wb[:, -1]) if warm else torch.zeros(len(wb), dtype=torch.bool)
+    given = wb[started].double()  # warm starts: the raw [w, -t], into each node's standardised units
+    wb[:, -1] = torch.where(started, 0.0, wb[:, -1])
     wb[:, -1] = -_median_per_segment(_rowdot(xs, wb[cseg]), ccount)
+    if bool(started.any()):
+        bias = given[:, -1] + (given[:, :-1] * x_mean[started]).sum(-1)
+        wb[started] = torch.cat([given[:, :-1] * x_std[started], bias[:, None]], 1).to(wb.dtype)
     wb = wb / wb.norm(dim=-1, keepdim=True)
     if labels is None:
         targets = _Targets(cseg, ccount, ys=(yr - ys_mean[cseg]) / ys_std[cseg])
@@ -420,6 +439,7 @@ def fit_opct(
     backend: str = "auto",
     num_threads: int | None = 1,
     kernel_threads: int | None = None,
+    warm_start: ObliqueTree | None = None,
     **hyperparameters,
 ) -> ObliqueTree:
     """Fit ``n_trees`` oblique predictive clustering trees (spyct's algorithm) at once.
@@ -463,6 +483,13 @@ def fit_opct(
             initial draws and differ by float32 summation order only: about 9 trees in 10 (in the
             tests) have the same splits and leaves, up to ~1e-4 (relative); at an ill-conditioned
             node Adam can amplify the difference into another hyperplane, and the subtree differs.
+        warm_start: trees of the same depth and observation size (``T`` of them, or one for all)
+            whose splits start the optimisation of the nodes at the same places: where tree ``t``
+            of ``warm_start`` splits at a node, that node's Adam loop starts from its hyperplane
+            (in the node's own standardised units, L2-normalised as spyct's start) instead of a
+            random one; other nodes start as usual. For ITER's refits on data that grew by a few
+            percent (``IterOptions(warm_start=True)``); with ``score_tol`` such a node stops once its
+            score stalls. ``None`` (default): spyct's start everywhere.
         **hyperparameters: overrides of :data:`OPCT_DEFAULTS`: spyct's, and two of ours, off by
             default, for a faster fit whose trees differ from spyct's: ``score_tol`` (e.g. ``0.01``:
             stop a node whose score stalls) and ``split_subsample`` (e.g. ``4000``: learn a larger
@@ -486,8 +513,26 @@ def fit_opct(
         observations, targets, depth=depth, n_trees=n_trees, task=task, seed=seed,
         n_classes=n_classes, feature_names=feature_names, action_names=action_names,
         backend=backend, num_threads=num_threads, kernel_threads=kernel_threads,
-        hyperparameters=hyperparameters,
+        hyperparameters=hyperparameters, warm_start=warm_start,
     )[0]
+
+
+def _warm_splits(warm_start, depth: int, d_feat: int, n_t: int):
+    """``warm_start``'s split weights ``[T, 2**d - 1, D]`` and thresholds (float64), checked against
+    the fit (one tree is used for all ``T``), or ``(None, None)``."""
+    if warm_start is None:
+        return None, None
+    if not isinstance(warm_start, ObliqueTree):
+        raise TypeError(f"warm_start must be an ObliqueTree or None, got {type(warm_start).__name__}")
+    w, t = warm_start.weight.detach().double(), warm_start.threshold.detach().double()
+    if w.dim() == 2:
+        w, t = w[None], t[None]
+    if w.dim() != 3 or w.shape[1:] != (2**depth - 1, d_feat) or w.shape[0] not in (1, n_t):
+        raise ValueError(f"warm_start must be 1 or {n_t} trees of depth {depth} on {d_feat} features "
+                         f"(weight [T, {2**depth - 1}, {d_feat}]), got weight {tuple(warm_start.weight.shape)}")
+    if not (bool(torch.isfinite(w).all()) and bool(torch.isfinite(t).all())):
+        raise ValueError("warm_start's splits must be finite")
+    return w.expand(n_t, -1, -1), t.expand(n_t, -1)
 
 
 #: the fewest rows (summed over a level's nodes) per kernel thread for ``kernel_threads=None``: a
@@ -516,11 +561,12 @@ def _fit_opct_with_info(observations, targets, *, num_threads, kernel_threads=No
 
 def _fit_opct(
     observations, targets, *, depth, n_trees, task, seed, n_classes, hyperparameters, kernel_threads,
-    feature_names=None, action_names=None, backend="auto",
+    feature_names=None, action_names=None, backend="auto", warm_start=None,
 ) -> tuple[ObliqueTree, dict]:
     hp = _check_hyperparameters(hyperparameters)
     x, y, labels, depth = fit_inputs(observations, targets, depth=depth, task=task, n_classes=n_classes)
     n, d_feat = x.shape
+    warm_w, warm_t = _warm_splits(warm_start, depth, d_feat, len(tree_seeds(seed, n_trees)))
     if task == "classification" and labels is None and bool(((y == 0) | (y == 1)).all() and (y.sum(-1) == 1).all()):
         labels = y.argmax(-1)  # exactly one-hot: same fast path as class indices
     k_out = y.shape[1]
@@ -595,6 +641,13 @@ def _fit_opct(
             # spyct's init: tiny random weights, bias = -median projection, L2-normalised
             wb = draws.reshape(n_seg, d_feat + 1)[cand_ids].clone()
             wb[:, -1] = 0.0
+            warm = warm_w is not None
+            if warm:  # a warm start where the same node of the same tree splits there: [w, -t]
+                heap = width - 1 + cand_ids % width
+                ww, wt = warm_w[cand_ids // width, heap].to(dt), warm_t[cand_ids // width, heap].to(dt)
+                started = (ww != 0).any(-1)
+                wb[:, -1] = float("nan")  # the kernel's mark of a row that starts as spyct's
+                wb[started] = torch.cat([ww, -wt[:, None]], 1)[started]
             # the rows each node learns its split on: all, or a subsample of a large node's
             lseg, lcount, lsmp, lcls = cseg, ccount, smp_c, cls_c
             limit = hp["split_subsample"]
@@ -615,11 +668,11 @@ def _fit_opct(
                 tgt = dict(labels=lcls) if labels is not None else dict(ys=y if c_rows else _take(y, lsmp))
                 wb, iters, x_mean, x_std = _kernel.optimise(
                     x if c_rows else _take(x, lsmp), lcount, wb, hp, mean=ys_mean, std=ys_std, rows=rows,
-                    n_threads=_kernel_threads_for(kernel_threads, lsmp.shape[0]), **tgt)
+                    n_threads=_kernel_threads_for(kernel_threads, lsmp.shape[0]), warm=warm, **tgt)
             else:
                 wb, iters, x_mean, x_std = _torch_node_splits(
                     _take(x, lsmp), lseg, lcount, wb, hp, ys_mean, ys_std, _take(y, lsmp) if labels is None else None,
-                    lcls)
+                    lcls, warm=warm)
             total_iters += int(iters.sum())
             max_iters = max(max_iters, int(iters.max()))
             # weights below 2 eps -> 0, L1-normalise, undo the standardisation
