@@ -43,7 +43,7 @@ CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 Pass it to ``hydra.main(config_path=str(CONF_DIR), ...)`` or ``hydra.initialize_config_dir``."""
 
 NOT_RESULT_KEYS = ("hydra", "logger", "progress", "num_threads", "grid", "refine_max_env_steps",
-                   "refine_max_seconds")
+                   "refine_max_seconds", "refine_population")
 """Top-level config keys that cannot change a run's result (where it logs, what it shows, how many
 threads it uses, ``grid``, the lists a sweep was expanded from, and ``experiment=shallowest``'s
 per-env budget tables, whose entry for the run's env is in the resolved ``refine`` node); every

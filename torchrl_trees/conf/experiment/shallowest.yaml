@@ -13,8 +13,9 @@ refine:
                         #   re-selection included: a generation starts only if it and the final fit, by the last
                         #   one's cost (a safety cap; it makes a capped run machine-dependent: an env with an
                         #   env-step budget below has none)
-  population: 40        # candidates per generation (null: CMA-ES's 4 + 3 ln(free parameters), ~15;
-                        #   too few to see past the noise on CartPole-SwingUp at depth 3)
+  population: ${oc.select:refine_population.${env.name},40}  # candidates per generation (the env's entry
+                        #   below, else 40; null: CMA-ES's 4 + 3 ln(free parameters), ~15, too few to see past
+                        #   the noise on CartPole-SwingUp at depth 3)
   episodes: ${oc.select:refine_episodes.${env.name},20}  # per candidate and generation (common to all
                         #   candidates): 20, or the env's entry below
   final_episodes: 100   # fresh episodes of the final re-selection (start tree, incumbents, mean)
@@ -31,9 +32,13 @@ refine_episodes:
   pendulum: 100
 
 # Env-step budgets where episodes are expensive (a budget in env steps gives the same result on every
-# machine; a wall-clock cap does not). LunarLander: ~20 generations of 42 x 20 episodes; about 2.5
-# minutes of EnvPool on 2 cores (search_backend auto), the whole ITER+OPCT+R run under 5 minutes.
+# machine; a wall-clock cap does not). LunarLander: 6M steps, about 30 generations of 22 x 20 episodes
+# (population 20: twice the generations of 40 in the same steps; seeds 0-2 test 268.3 / 264.4 / 256.0
+# against 261.2 / 256.0 / 252.1 with 40), about 2.5 minutes of EnvPool on 2 cores (search_backend
+# auto), the whole ITER+OPCT+R run about 4 minutes.
 refine_max_env_steps:
   lunarlander: 6000000
 refine_max_seconds:
   lunarlander: null
+refine_population:
+  lunarlander: 20
