@@ -36,9 +36,21 @@ ANCHORS = {
 
 
 def method(summary: dict) -> str:
+    """``ITER+OPCT+R (population 20)``: the method, and the refinement's population where it ran."""
     name = "DIRECT" if summary.get("sampler") == "direct" else str(summary.get("sampler", "?")).upper()
     name += "+" + str(summary.get("tree", "?")).upper()
+    refine = (summary.get("config") or {}).get("refine")
+    if summary.get("refine") and isinstance(refine, dict):
+        return f"{name}+R (population {refine.get('population')})"
     return name + ("+R" if summary.get("refine") else "")
+
+
+def versus_text(v: dict | None) -> str:
+    """The paired difference with the oracle on the test episodes: ``+12.3 ± 4.5 (p 0.003)``."""
+    if not v:
+        return "n/a"
+    p = v.get("p_value")
+    return f"{v['difference']:+.1f} ± {v['standard_error']:.1f}" + ("" if p is None else f" (p {p:.3g})")
 
 
 def fmt(value, spec: str = ".1f") -> str:
@@ -75,6 +87,7 @@ def main(argv: list[str] | None = None) -> None:
         rows.append(
             f"| {md.text(s['env'])} | {md.text(method(s))} | {s['depth']} | {s['seed']} | "
             f"{s['test_return_mean']:.1f} ± {fmt(s.get('test_return_std'))} | {fmt(oracle)} | {frac} | "
+            f"{versus_text(s.get('versus_oracle'))} | "
             f"{fmt(s.get('unrefined_test_return'))} | {s.get('n_parameters', 'n/a')} | "
             f"{fidelity_text(s.get('fidelity'))} | {dist} | {fmt(steps, ',')} | {fmt(wall, '.0f')} s |")
     print(f"# {md.text(args.title)}\n")
@@ -94,8 +107,9 @@ def main(argv: list[str] | None = None) -> None:
               f"{min(tests):.1f} | {fmt(ENVS[env].reward_threshold, 'g')} | {fmt(mean_oracle)} | {frac} | "
               f"{statistics.fmean(g.get('n_parameters', 0) for g in group):.0f} | {md.text(ANCHORS.get(env, ''))} |")
     print("\n## Every run\n")
-    print("| env | method | depth | seed | test return | oracle | fraction | unrefined | parameters | fidelity | "
-          "distance (oracle) | env steps | wall |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| env | method | depth | seed | test return | oracle | fraction | tree − oracle (paired) | unrefined | "
+          "parameters | fidelity | distance (oracle) | env steps | wall |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(sorted(rows)))
 
 
