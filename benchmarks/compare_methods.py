@@ -1,0 +1,139 @@
+"""ITER+OPCT, ITER+OPCT+R and DIRECT side by side on the paper's seven envs (#26), from run summaries.
+
+    python benchmarks/compare_methods.py docs/results/sweep docs/results/direct > docs/results/methods.md
+
+Every number is read from the ``summary.json`` files under the given folders (bounded reads,
+:func:`torchrl_trees.rundir.find_runs`) and from the shipped oracles' checkpoint metadata (their
+training frames); none is typed in. Per env and method:
+
+- the solved depth of every seed (the shallowest depth run whose held-out test return reaches the
+  threshold; ``d+``: none up to the deepest run ``d``) and their mean;
+- at the floor depth (the shallowest depth any method solves there, at most the paper's floor), the
+  test return of every seed, the tree against its oracle on the same test episodes — the paired test
+  where the summary has it (``versus_oracle``), else Welch's unpaired z from the two means and
+  standard deviations (older summaries keep no per-episode returns), marked ``w``; a DIRECT run,
+  which has no oracle, against the oracle of a distilled run of the same seed (the same test
+  episodes) — and the env
+  steps and wall time per run where the summaries record them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+from collections import defaultdict
+from pathlib import Path
+
+from torchrl_trees import _markdown as md
+from torchrl_trees.envs import ENVS, PAPER_ENVS
+from torchrl_trees.oracles import load_checkpoint, zoo_path
+from torchrl_trees.rundir import find_runs
+
+#: the shallowest depth that can solve each env (a depth-1 tree cannot swing up, pump Pendulum or
+#: use LunarLander's four actions)
+FLOOR = {"acrobot": 1, "cartpole": 1, "cartpole_swingup": 2, "lunarlander": 2, "mountaincar": 1,
+         "mountaincar_continuous": 1, "pendulum": 2}
+METHODS = ("ITER+OPCT", "ITER+OPCT+R", "DIRECT+OPCT (median)", "DIRECT+OPCT (random)")
+
+
+def method(s: dict) -> str | None:
+    if s.get("sampler") == "direct":
+        return f"DIRECT+{str(s.get('tree')).upper()} ({(s.get('config') or {}).get('init', '?')})"
+    if s.get("sampler") == "iter" and s.get("tree") == "opct":
+        return "ITER+OPCT+R" if s.get("refine") is not None or "unrefined_test_return" in s else "ITER+OPCT"
+    return None
+
+
+def versus(s: dict, oracle: dict | None = None) -> tuple[float, float, str] | None:
+    """(difference, its standard error, how) of the tree against its oracle on the test episodes;
+    ``oracle``: a distilled run of the same env and seed (the same test episodes) whose oracle figures
+    stand in for a run without one (DIRECT)."""
+    v = s.get("versus_oracle")
+    if v:
+        return v["difference"], v["standard_error"], "paired"
+    if s.get("oracle_return") is None and oracle is not None:
+        s = {**s, "oracle_return": oracle.get("oracle_return"), "oracle_return_std": oracle.get("oracle_return_std")}
+    if s.get("oracle_return") is None or s.get("test_return_std") is None or s.get("oracle_return_std") is None:
+        return None
+    n = s.get("test_episodes") or 100
+    se = math.sqrt((s["test_return_std"] ** 2 + s["oracle_return_std"] ** 2) / n)
+    return s["test_return_mean"] - s["oracle_return"], se, "w"
+
+
+def versus_text(s: dict, oracle: dict | None = None) -> str:
+    out = versus(s, oracle)
+    if out is None:
+        return "n/a"
+    diff, se, how = out
+    if se == 0:
+        return f"{diff:+.1f} (tie)" if diff == 0 else f"{diff:+.1f}"
+    p = 0.5 * math.erfc((diff / se) / math.sqrt(2))  # one-sided, tree above oracle
+    mark = "**" if p < 0.05 else ""
+    return f"{mark}{diff:+.1f} ± {se:.1f}{mark}{'w' if how == 'w' else ''}"
+
+
+def oracle_frames(env: str) -> str:
+    try:
+        frames = load_checkpoint(zoo_path(env))["metadata"].get("frames")
+    except Exception:  # no shipped oracle, an unreadable file: say so
+        return "n/a"
+    return f"{frames:,}" if isinstance(frames, int) else "n/a"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("folders", nargs="+", type=Path)
+    args = parser.parse_args(argv)
+    runs: dict[tuple[str, str], dict[int, dict[int, dict]]] = defaultdict(lambda: defaultdict(dict))
+    oracles: dict[tuple[str, int], dict] = {}  # a distilled run per (env, seed): its oracle's test figures
+    for folder in args.folders:
+        for run in find_runs(folder):
+            s = run.read_summary()
+            name = method(s)
+            if name is None or s.get("env") not in PAPER_ENVS:
+                continue
+            runs[(s["env"], name)][s["seed"]][s["depth"]] = s
+            if s.get("oracle_return") is not None and s.get("test_episodes") == 100:
+                oracles[(s["env"], s["seed"])] = s
+    print("# ITER+OPCT, ITER+OPCT+R and DIRECT side by side\n")
+    print(f"Generated by `python benchmarks/compare_methods.py` from the run summaries under "
+          f"{', '.join(md.code(f) for f in args.folders)}; every number is read from them (and the shipped "
+          "oracles' training frames from their checkpoints). Held-out test: 100 episodes. Tree − oracle: on "
+          "the same test episodes, paired where the summary keeps the paired test, else Welch's unpaired "
+          "estimate from means and standard deviations (`w`; older summaries); **bold**: above the oracle "
+          "at 5 % (one-sided). Seeds: those the folders hold.\n")
+    print("| env | method | solved depth per seed | mean | floor | test return at the floor per seed | "
+          "tree − oracle at the floor per seed | env steps / run | wall / run | oracle training frames |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for env in PAPER_ENVS:
+        threshold = ENVS[env].reward_threshold
+        floor = FLOOR[env]
+        for name in METHODS:
+            seeds = runs.get((env, name))
+            if not seeds:
+                continue
+            solved, tests, vs, steps, walls = [], [], [], [], []
+            for seed in sorted(seeds):
+                by_depth = seeds[seed]
+                ok = [d for d, s in by_depth.items() if s["test_return_mean"] >= threshold]
+                solved.append(str(min(ok)) if ok else f"{max(by_depth)}+")
+                s = by_depth.get(floor)
+                if s is not None:
+                    tests.append(f"{s['test_return_mean']:.1f}")
+                    vs.append(versus_text(s, oracles.get((env, seed))))
+                    total = (s.get("env_steps") or {}).get("total")
+                    if total is not None:
+                        steps.append(total)
+                    walls.append((s.get("wall_time") or {}).get("total") or float("nan"))
+            numeric = [int(x) for x in solved if x.isdigit()]
+            mean = f"{statistics.fmean(numeric):.2f}" if len(numeric) == len(solved) else "—"
+            print(f"| {md.text(env)} | {md.text(name)} | {' / '.join(solved)} | {mean} | {floor} | "
+                  f"{' / '.join(tests) or 'not run'} | {' / '.join(vs) or 'n/a'} | "
+                  f"{f'{statistics.fmean(steps):,.0f}' if steps else 'n/a'} | "
+                  f"{f'{statistics.fmean(walls):.0f} s' if walls else 'n/a'} | "
+                  f"{oracle_frames(env) if not name.startswith('DIRECT') else '— (no oracle)'} |")
+
+
+if __name__ == "__main__":
+    main()
