@@ -12,6 +12,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from torchrl_trees.envs import PAPER_ENVS
 from torchrl_trees.experiment.sweeps import (
     PROGRESS_FILE,
     SweepProgress,
@@ -54,8 +55,8 @@ def test_paper_grid_is_the_papers_grid():
         "sampler": "iter,eps,bb", "tree": "opct,cart",
         "depth": "1,2,3,4,5,6,7,8,9,10", "seed": "0,1,2,3,4,5,6,7,8,9",
     }
-    registry_envs = (p.stem for p in (CONF / "env").glob("*.yaml") if p.stem != "custom")  # env=custom: any id
-    assert sorted(params["env"].split(",")) == sorted(registry_envs)
+    assert sorted(params["env"].split(",")) == sorted(PAPER_ENVS)  # the paper's seven, not the control tasks
+    assert set(PAPER_ENVS) < {p.stem for p in (CONF / "env").glob("*.yaml")}
     assert cfg.hydra.mode.name == "MULTIRUN"
     assert _sweep_size(cfg) == 7 * 10 * 10 * 3 * 2
 

@@ -53,6 +53,7 @@ from torchrl_trees.refine import (
     RefineOptions,
     RefineResult,
     RunArguments,
+    SearchingArguments,
     _refine,
     free_parameters,
     refine_options,
@@ -219,7 +220,7 @@ def start_tree(spec: EnvSpec, depth: int, states: torch.Tensor, *, tree: str = "
 
 
 @dataclass(frozen=True, eq=False)
-class SearchArguments(RunArguments):
+class SearchArguments(SearchingArguments):
     """:func:`search`'s arguments, checked once before any work (``ValueError`` naming the first bad
     one, a budget too small for the search included); ``options`` holds the CMA-ES settings.
 
@@ -308,7 +309,7 @@ class SearchArguments(RunArguments):
             "starts": self.starts, "init_episodes": self.init_episodes,
             "final_episodes": self.options.final_episodes, "test_episodes": self.test_episodes,
             "seed": self.seed, "search": asdict(self.options),
-        }, search=True)
+        })
         if self.env.kind != "registry":
             config["env_spec"] = {"gym_id": spec.gym_id, "max_episode_steps": spec.max_episode_steps,
                                   "reward_threshold": spec.reward_threshold}

@@ -41,6 +41,7 @@ from torchrl_trees.refine import (
     RefineOptions,
     RefineResult,
     RunArguments,
+    SearchingArguments,
     _refine,
     free_parameters,
     refine_options,
@@ -286,7 +287,7 @@ of minutes and gigabytes in the first iteration. The paper's trees are 1 to 10 d
 
 
 @dataclass(frozen=True, eq=False)
-class DistillArguments(RunArguments):
+class DistillArguments(SearchingArguments):
     """:func:`distill`'s arguments but the oracle (see there), checked once before any work.
 
         >>> args = DistillArguments("cartpole", sampler="eps", depth=3)
@@ -350,7 +351,7 @@ class DistillArguments(RunArguments):
             "test_episodes": self.test_episodes, "final_episodes": self.final_episodes,
             "evaluate_oracle": self.evaluate_oracle, "seed": self.seed, "tree_kwargs": self.tree_kwargs,
             "refine": None if self.refine is None else asdict(self.refine),
-        }, search=True)
+        })
         if self.env.kind != "registry":
             config["env_spec"] = {"gym_id": spec.gym_id, "max_episode_steps": spec.max_episode_steps,
                                   "reward_threshold": spec.reward_threshold}

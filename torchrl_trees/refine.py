@@ -41,7 +41,7 @@ from torchrl_trees.native.threads import torch_threads
 from torchrl_trees.rollout import SEARCH_BACKENDS, check_backend, evaluate, search_backend
 from torchrl_trees.rollout.loop import progress_bar
 
-__all__ = ["GenerationRecord", "RefineOptions", "RefineResult", "RunArguments", "TreeCodec", "free_parameters",
+__all__ = ["GenerationRecord", "RefineOptions", "RefineResult", "RunArguments", "SearchingArguments", "TreeCodec", "free_parameters",
            "refine", "refine_options"]
 
 logger = logging.getLogger(__name__)
@@ -105,19 +105,12 @@ class RunArguments:
     progress: bool = True
     num_threads: int | None = 1
     backend: str = "auto"
-    search_backend: str = "auto"
 
     def __post_init__(self):
         object.__setattr__(self, "env", resolve_env(self.env))
         check_int("seed", self.seed)
         check_bool("progress", self.progress)
         check_backend(self.backend, self.env)
-        if self.search_backend not in SEARCH_BACKENDS:
-            raise ValueError(f"search_backend must be one of {SEARCH_BACKENDS}, got {self.search_backend!r} "
-                             "('auto': EnvPool where the test steps gymnasium and EnvPool has the env, 'test': "
-                             "the test's backend)")
-        if self.search_backend not in ("auto", "test"):
-            check_backend(self.search_backend, self.env)
         if self.num_threads is not None:
             check_int("num_threads", self.num_threads, minimum=1)
 
@@ -126,19 +119,40 @@ class RunArguments:
         """``logger_``, dropped with a warning at its first failure: never fatal to the run."""
         return _SafeLogger(self.logger_)
 
+    def tagged(self, config: dict[str, Any]) -> dict[str, Any]:
+        """``config`` with ``backend`` added unless it is ``"auto"`` (a result's record of its run)."""
+        return config if self.backend == "auto" else {**config, "backend": self.backend}
+
+
+@dataclass(frozen=True, eq=False)
+class SearchingArguments(RunArguments):
+    """:class:`RunArguments` of a run with a search and a test (:func:`~torchrl_trees.distillation.distill`,
+    :func:`~torchrl_trees.direct.search`): ``backend`` runs the test, ``search_backend`` the search.
+    (:func:`refine` alone runs every episode on ``backend``.)"""
+
+    search_backend: str = "auto"
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.search_backend not in SEARCH_BACKENDS:
+            raise ValueError(f"search_backend must be one of {SEARCH_BACKENDS}, got {self.search_backend!r} "
+                             "('auto': EnvPool where the test steps gymnasium and EnvPool has the env, 'test': "
+                             "the test's backend)")
+        if self.search_backend not in ("auto", "test"):
+            check_backend(self.search_backend, self.env)
+
     @functools.cached_property
     def search(self) -> str:
-        """The backend of a search's episodes (:func:`~torchrl_trees.distillation.distill`'s selection,
-        re-selection and refinement; :func:`~torchrl_trees.direct.search`'s starts and re-selection):
-        :func:`~torchrl_trees.rollout.search_backend` of ``search_backend`` and ``backend``, the test's.
-        :func:`refine` alone runs every episode on ``backend``."""
+        """The backend of the search's episodes (distill's selection, re-selection and refinement;
+        DIRECT's starts and re-selection): :func:`~torchrl_trees.rollout.search_backend` of
+        ``search_backend`` and ``backend``, the test's."""
         return search_backend(self.search_backend, self.backend, self.env)
 
-    def tagged(self, config: dict[str, Any], search: bool = False) -> dict[str, Any]:
-        """``config`` with ``backend`` added unless it is ``"auto"`` (a result's record of its run), and
-        with ``search``, ``search_backend`` (the resolved :attr:`search`) where it is not ``backend``."""
-        out = config if self.backend == "auto" else {**config, "backend": self.backend}
-        return {**out, "search_backend": self.search} if search and self.search != self.backend else out
+    def tagged(self, config: dict[str, Any]) -> dict[str, Any]:
+        """:meth:`RunArguments.tagged`, and ``search_backend`` (the resolved :attr:`search`) where it
+        is not ``backend``."""
+        out = super().tagged(config)
+        return out if self.search == self.backend else {**out, "search_backend": self.search}
 
 
 @dataclass(frozen=True)

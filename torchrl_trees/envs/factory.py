@@ -257,11 +257,13 @@ def resolve_env(
         >>> spec, factory = resolve_env("Acrobot-v1")
         >>> spec.name, spec.reward_threshold
         ('acrobot', -100.0)
-        >>> spec, factory = resolve_env("LunarLanderContinuous-v3")
-        >>> spec.name, spec.action_dim, spec.max_episode_steps, spec.observation_names[:2], spec.action_names
-        ('LunarLanderContinuous-v3', 2, 1000, ('x', 'y'), ('main engine', 'lateral boosters'))
+        >>> resolve_env("LunarLanderContinuous-v3").spec.name   # a registry env's id: the registry's
+        'lunarlander_continuous'
+        >>> spec, factory = resolve_env("BipedalWalkerHardcore-v3")   # any other id: a spec from the env
+        >>> spec.name, spec.action_dim, spec.max_episode_steps, spec.observation_names[:2]
+        ('BipedalWalkerHardcore-v3', 4, 2000, ('obs_0', 'obs_1'))
         >>> factory(batch_size=3, seed=0).rollout(2)["observation"].shape
-        torch.Size([3, 2, 8])
+        torch.Size([3, 2, 24])
         >>> resolve_env("CartPole-v0", feature_names=["x", "v", "angle", "spin"]).spec.observation_names
         ('x', 'v', 'angle', 'spin')
     """
