@@ -38,7 +38,10 @@ refine_episodes:
 # auto), the whole ITER+OPCT+R run about 4 minutes.
 refine_max_env_steps:
   lunarlander: 6000000
+  lunarlander_continuous: 6000000
 refine_max_seconds:
   lunarlander: null
+  lunarlander_continuous: null
 refine_population:
   lunarlander: 20
+  lunarlander_continuous: 20
