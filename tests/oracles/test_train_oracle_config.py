@@ -3,33 +3,21 @@
 (tests/oracles/test_training.py runs the script: every option reaches the training code.)
 """
 
-import sys
-from pathlib import Path
-
 import pytest
-from hydra import compose, initialize_config_dir
+from train_oracle_script import compose_config
+from train_oracle_utils import ALGORITHMS, TRAIN_DEFAULTS, hyperparameters
 
 from torchrl_trees.envs import ENVS
 from torchrl_trees.experiment import CONF_DIR
 
-ROOT = Path(__file__).resolve().parents[2]
 CONF = CONF_DIR
-if str(ROOT / "examples") not in sys.path:
-    sys.path.insert(0, str(ROOT / "examples"))
-
-from train_oracle_utils import ALGORITHMS, TRAIN_DEFAULTS, hyperparameters  # noqa: E402
 
 DISCRETE, CONTINUOUS = ("ppo", "dqn"), ("td3", "sac")
 
 
-def _compose(overrides):
-    with initialize_config_dir(config_dir=str(CONF), version_base=None):
-        return compose(config_name="train_oracle", overrides=overrides)
-
-
 def _options(algo):
     """What an algorithm accepts: its conf/oracle/<algo>.yaml (minus the keys other jobs use) + env.train."""
-    cfg = _compose([f"oracle={algo}", "env=cartpole" if algo in DISCRETE else "env=pendulum"])
+    cfg = compose_config([f"oracle={algo}", "env=cartpole" if algo in DISCRETE else "env=pendulum"])
     return set(cfg.oracle) - {"algorithm", "path"} | set(TRAIN_DEFAULTS)
 
 
@@ -41,7 +29,7 @@ def test_every_algorithm_has_its_config():
 
 @pytest.mark.parametrize("name", sorted(ENVS))
 def test_every_env_composes_with_its_default_algorithm(name):
-    cfg = _compose([f"env={name}"])
+    cfg = compose_config([f"env={name}"])
     assert cfg.env.name == name
     algo = cfg.oracle.algorithm
     assert algo in (DISCRETE if ENVS[name].discrete else CONTINUOUS)
@@ -57,26 +45,26 @@ def test_every_algorithm_composes_with_every_compatible_env(algo):
         overrides = [f"env={name}", f"oracle={algo}"]
         if spec.discrete != (algo in DISCRETE):
             with pytest.raises(ValueError, match="actions: use oracle="):
-                hyperparameters(_compose(overrides))
+                hyperparameters(compose_config(overrides))
             continue
-        cfg = _compose(overrides)
+        cfg = compose_config(overrides)
         assert cfg.oracle.algorithm == algo
         assert set(hyperparameters(cfg)) == _options(algo), name
 
 
 def test_precedence_oracle_then_env_then_command_line():
-    hp = hyperparameters(_compose(["env=acrobot", "oracle=dqn"]))
+    hp = hyperparameters(compose_config(["env=acrobot", "oracle=dqn"]))
     assert hp["lr"] == 6.3e-4  # env.dqn beats conf/oracle/dqn.yaml
     assert hp["total_frames"] == 100000  # env.dqn beats env.train
     assert hp["shaping"] is None and hp["shaping_scale"] == 5.0  # env.dqn, then env.train
     assert hp["eval_episodes"] == 50 and hp["hidden"] == (256, 256)
-    assert hyperparameters(_compose(["env=acrobot", "oracle=dqn", "env.dqn.lr=0.01"]))["lr"] == 0.01
-    assert hyperparameters(_compose(["env=cartpole", "oracle.lr=0.02"]))["lr"] == 0.02
-    assert hyperparameters(_compose(["env=cartpole"]))["shaping_scale"] == 1.0  # the default
+    assert hyperparameters(compose_config(["env=acrobot", "oracle=dqn", "env.dqn.lr=0.01"]))["lr"] == 0.01
+    assert hyperparameters(compose_config(["env=cartpole", "oracle.lr=0.02"]))["lr"] == 0.02
+    assert hyperparameters(compose_config(["env=cartpole"]))["shaping_scale"] == 1.0  # the default
 
 
 def test_the_run_options_compose():
-    cfg = _compose(["env=cartpole", "backend=gym", "logger=csv", "ship=true", "seed=4"])
+    cfg = compose_config(["env=cartpole", "backend=gym", "logger=csv", "ship=true", "seed=4"])
     assert (cfg.backend, cfg.logger.backend, cfg.ship, cfg.seed) == ("gym", "csv", True, 4)
     for logger in ("none", "tensorboard"):
-        assert _compose([f"logger={logger}"]).logger.backend == (None if logger == "none" else logger)
+        assert compose_config([f"logger={logger}"]).logger.backend == (None if logger == "none" else logger)

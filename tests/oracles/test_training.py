@@ -1,7 +1,6 @@
 """examples/train_oracle.py: tiny runs of every algorithm keep their pinned weights and record what they
 measured; the benchmark and the zoo step; the training-only reward shaping against its equations."""
 
-import importlib.util
 import math
 import os
 import subprocess
@@ -12,32 +11,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+import train_oracle_utils
 from tensordict import TensorDict
+from train_oracle_script import EXAMPLES, compose_config, load_script
+from train_oracle_shaping import SHAPINGS, shape_reward
 
 from torchrl_trees.envs import ENVS
-from torchrl_trees.experiment import CONF_DIR
 from torchrl_trees.oracles import OracleNet, load_checkpoint, load_oracle, save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
-EXAMPLES = ROOT / "examples"
-if str(EXAMPLES) not in sys.path:  # the script imports its sibling modules, as `python examples/...` does
-    sys.path.insert(0, str(EXAMPLES))
-
-import train_oracle_utils  # noqa: E402
-from train_oracle_shaping import SHAPINGS, shape_reward  # noqa: E402
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("train_oracle_script", EXAMPLES / "train_oracle.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def _compose(overrides):
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-        return compose(config_name="train_oracle", overrides=overrides)
 
 
 def _gym_returns(actor, name, seeds):
@@ -101,11 +83,11 @@ PIN_FRAMES = {"ppo_cartpole": 2048, "dqn_cartpole": 608, "td3_mountaincar_contin
 
 def _pinned_run(name, directory, recorder=None):
     path = Path(directory) / f"{name}.pt"
-    script = _script()
+    script = load_script()
     if recorder is not None:
         script.hyperparameters = lambda cfg: recorder.setdefault("hp", _ReadRecorder(
             train_oracle_utils.hyperparameters(cfg)))
-    best = script.main(_compose([*PIN_COMMON, *PIN_CASES[name], f"out={path}"]))
+    best = script.main(compose_config([*PIN_COMMON, *PIN_CASES[name], f"out={path}"]))
     return path, best
 
 
@@ -147,7 +129,7 @@ def test_tiny_run_gives_the_pinned_weights_and_records_its_evaluation(name, tmp_
 )
 def test_bad_requests_fail_before_training(overrides, match, tmp_path):
     with pytest.raises(ValueError, match=match):
-        _script().main(_compose([*overrides, "logger=none", f"out={tmp_path / 'c.pt'}"]))
+        load_script().main(compose_config([*overrides, "logger=none", f"out={tmp_path / 'c.pt'}"]))
     assert not (tmp_path / "c.pt").exists()
 
 
@@ -175,7 +157,7 @@ def test_the_documented_command_trains_benchmarks_and_logs(tmp_path):
 
 @pytest.mark.slow
 def test_ppo_learns_cartpole(tmp_path):
-    best = _script().main(_compose([
+    best = load_script().main(compose_config([
         "env=cartpole", "logger=none", "progress=false", "benchmark_episodes=0", "seed=1",
         f"out={tmp_path / 'c.pt'}", "env.train.total_frames=30720", "env.train.eval_interval=10240",
         "env.train.eval_episodes=5"]))

@@ -8,37 +8,17 @@ counters, optimiser steps, exploration annealing, replay layout and evaluation s
 the uninterrupted run's end.
 """
 
-import importlib.util
 import logging
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+import train_oracle_utils
+from train_oracle_script import compose_config, load_script
+from train_oracle_utils import TrainingState, training_state_path
 
-from torchrl_trees.experiment import CONF_DIR
 from torchrl_trees.oracles import OracleNet, load_checkpoint, save_checkpoint
-
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
-if str(EXAMPLES) not in sys.path:  # the script imports its sibling modules, as `python examples/...` does
-    sys.path.insert(0, str(EXAMPLES))
-
-import train_oracle_utils  # noqa: E402
-from train_oracle_utils import TrainingState, training_state_path  # noqa: E402
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("train_oracle_script", EXAMPLES / "train_oracle.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def _compose(overrides):
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-        return compose(config_name="train_oracle", overrides=overrides)
 
 COMMON = ["logger=none", "progress=false", "benchmark_episodes=0", "seed=3", "env.train.eval_episodes=1"]
 # name -> (overrides, total frames, frames at the interruption's last state, state_interval)
@@ -122,10 +102,10 @@ def _assert_same(a, b, where="state", skip=("wall_time_s", "best_path")):
 
 def _run(algo, out, monkeypatch, *extra, total=None, kill_after=None):
     overrides, default_total, _, interval = CASES[algo]
-    script = _script()
+    script = load_script()
     recorder = Recorder(script, algo, monkeypatch, kill_after=kill_after)
     replaced = {o.split("=", 1)[0] for o in extra}  # env=... / oracle=... replace the case's own
-    cfg = _compose([*COMMON, *(o for o in overrides if o.split("=", 1)[0] not in replaced),
+    cfg = compose_config([*COMMON, *(o for o in overrides if o.split("=", 1)[0] not in replaced),
                     f"env.train.total_frames={total or default_total}", f"state_interval={interval}",
                     f"out={out}", *extra])
     recorder.best = script.main(cfg)
@@ -278,10 +258,10 @@ def test_a_damaged_state_is_refused(damage, match, td3_state, monkeypatch):
 
 
 def test_a_state_larger_than_the_config_can_write_is_refused_before_reading(td3_state, monkeypatch):
-    script = _script()
+    script = load_script()
     script.max_state_bytes = lambda spec, hp: 1000
     monkeypatch.setattr(torch, "load", lambda *a, **k: pytest.fail("read an oversized state"))
-    cfg = _compose([*COMMON, *CASES["td3"][0], "env.train.total_frames=600", "resume=true",
+    cfg = compose_config([*COMMON, *CASES["td3"][0], "env.train.total_frames=600", "resume=true",
                     f"out={td3_state.parent / 'o.pt'}"])
     with pytest.raises(ValueError, match="more than the 1,000 bytes a training state"):
         script.main(cfg)
