@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reference.paper_loop import load_spyct
+from reference.paper_loop import fit_spyct, load_spyct
 
 from torchrl_trees.fitting import _kernel, fit_cart, fit_opct
 from torchrl_trees.native import build as native
@@ -47,10 +47,9 @@ NOT_MEASURED = "not measured"
 
 
 def spyct_fit(spyct, x: np.ndarray, y: np.ndarray, depth: int, n_trees: int, task: str) -> None:
-    """``n_trees`` spyct OPCTs one after another (the paper's way); classes one-hot encoded."""
-    target = (y[:, None] == np.unique(y)[None, :]).astype(int) if task == "classification" else y.reshape(len(y), -1)
+    """``n_trees`` spyct OPCTs one after another, as the paper's loop fits them (``paper_loop.fit_spyct``)."""
     for seed in range(n_trees):
-        spyct.Model(max_depth=depth, num_trees=1, random_state=seed).fit(x, target)
+        fit_spyct(spyct, x, y, depth=depth, discrete=task == "classification", seed=seed)
 
 
 def cartpole_controller(obs: np.ndarray) -> np.ndarray:

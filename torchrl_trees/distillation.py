@@ -483,7 +483,7 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
     # ---- iterations 0 .. I_max
     best: tuple[float, ObliqueTree, torch.Tensor | None] | None = None
     finalists: list[ObliqueTree] = []  # the best candidate of every iteration
-    history_trees: list[ObliqueTree] = []  # the last iteration's candidates (tree_kwargs warm_start)
+    previous: ObliqueTree | None = None  # the last iteration's candidates (tree_kwargs warm_start)
     history: list[IterationRecord] = []
     bar = progress_bar(args.progress, range(options.iterations + 1), unit="it", leave=True, dynamic_ncols=True,
                        desc=f"{options.name.upper()} {args.tree.upper()} d={args.depth} {spec.name}")
@@ -492,10 +492,10 @@ def _distill(oracle: TensorDictModuleBase, args: DistillArguments) -> DistillRes
         t0 = time.perf_counter()
         fit_kwargs = dict(args.tree_kwargs)
         if fit_kwargs.pop("warm_start", False):  # each refit starts from the last iteration's trees
-            fit_kwargs["warm_start"] = history_trees[-1] if history_trees else None
+            fit_kwargs["warm_start"] = previous
         candidates = _fit(fit, data, spec, depth=args.depth, n_trees=args.n_trees,
                           seed=derive_seed(seed, "fit", i), **fit_kwargs)
-        history_trees[:] = [candidates]
+        previous = candidates
         fit_time = time.perf_counter() - t0
         t0 = time.perf_counter()
         evaluation = run(candidates, args.eval_episodes, derive_seed(seed, "select", i),
