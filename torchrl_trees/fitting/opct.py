@@ -488,8 +488,8 @@ def fit_opct(
             of ``warm_start`` splits at a node, that node's Adam loop starts from its hyperplane
             (in the node's own standardised units, L2-normalised as spyct's start) instead of a
             random one; other nodes start as usual. For ITER's refits on data that grew by a few
-            percent (``IterOptions(warm_start=True)``); with ``score_tol`` such a node stops once its
-            score stalls. ``None`` (default): spyct's start everywhere.
+            percent (``distill(tree_kwargs={"warm_start": True})``), with ``direction_tol`` to stop
+            such a node once its hyperplane has settled. ``None`` (default): spyct's start everywhere.
         **hyperparameters: overrides of :data:`OPCT_DEFAULTS`: spyct's, and two of ours, off by
             default, for a faster fit whose trees differ from spyct's: ``score_tol`` (e.g. ``0.01``:
             stop a node whose score stalls) and ``split_subsample`` (e.g. ``4000``: learn a larger
@@ -566,12 +566,13 @@ def _fit_opct(
     hp = _check_hyperparameters(hyperparameters)
     x, y, labels, depth = fit_inputs(observations, targets, depth=depth, task=task, n_classes=n_classes)
     n, d_feat = x.shape
-    warm_w, warm_t = _warm_splits(warm_start, depth, d_feat, len(tree_seeds(seed, n_trees)))
     if task == "classification" and labels is None and bool(((y == 0) | (y == 1)).all() and (y.sum(-1) == 1).all()):
         labels = y.argmax(-1)  # exactly one-hot: same fast path as class indices
     k_out = y.shape[1]
     seeds = tree_seeds(seed, n_trees)
     n_t = len(seeds)
+    warm_w, warm_t = _warm_splits(warm_start, depth, d_feat, n_t)
+    warm = warm_w is not None
     eps, max_rel = hp["eps"], 1.0 - hp["min_impurity_decrease"]
     dev, dt = x.device, x.dtype
     use_c = _use_c_kernel(backend, x, d_feat + 1, k_out)
@@ -641,7 +642,6 @@ def _fit_opct(
             # spyct's init: tiny random weights, bias = -median projection, L2-normalised
             wb = draws.reshape(n_seg, d_feat + 1)[cand_ids].clone()
             wb[:, -1] = 0.0
-            warm = warm_w is not None
             if warm:  # a warm start where the same node of the same tree splits there: [w, -t]
                 heap = width - 1 + cand_ids % width
                 ww, wt = warm_w[cand_ids // width, heap].to(dt), warm_t[cand_ids // width, heap].to(dt)
