@@ -4,11 +4,13 @@
 """
 
 import pytest
-from train_oracle_script import compose_config
+import train_oracle_script  # before the examples/ modules: it puts examples/ on sys.path
 from train_oracle_utils import ALGORITHMS, TRAIN_DEFAULTS, hyperparameters
 
 from torchrl_trees.envs import ENVS
 from torchrl_trees.experiment import CONF_DIR
+
+compose_config = train_oracle_script.compose_config
 
 CONF = CONF_DIR
 

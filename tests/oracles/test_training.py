@@ -11,13 +11,16 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+import train_oracle_script  # before the examples/ modules: it puts examples/ on sys.path
 import train_oracle_utils
 from tensordict import TensorDict
-from train_oracle_script import EXAMPLES, compose_config, load_script
 from train_oracle_shaping import SHAPINGS, shape_reward
 
 from torchrl_trees.envs import ENVS
 from torchrl_trees.oracles import OracleNet, load_checkpoint, load_oracle, save_checkpoint
+
+EXAMPLES = train_oracle_script.EXAMPLES
+compose_config, load_script = train_oracle_script.compose_config, train_oracle_script.load_script
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -14,11 +14,13 @@ from pathlib import Path
 
 import pytest
 import torch
+import train_oracle_script  # before the examples/ modules: it puts examples/ on sys.path
 import train_oracle_utils
-from train_oracle_script import compose_config, load_script
 from train_oracle_utils import TrainingState, training_state_path
 
 from torchrl_trees.oracles import OracleNet, load_checkpoint, save_checkpoint
+
+compose_config, load_script = train_oracle_script.compose_config, train_oracle_script.load_script
 
 COMMON = ["logger=none", "progress=false", "benchmark_episodes=0", "seed=3", "env.train.eval_episodes=1"]
 # name -> (overrides, total frames, frames at the interruption's last state, state_interval)
